@@ -1,0 +1,140 @@
+"""Cross-field rules of a mission, each reported as (key path, what was expected)."""
+
+from __future__ import annotations
+
+from collections import deque
+
+from gcs_formation.mission.schema import (
+    BacksteppingFormation,
+    DesFormation,
+    GraphConfig,
+    Mission,
+    PigeonFormation,
+)
+
+
+def graph_adjacency(graph: GraphConfig, order: list[int]) -> list[list[int]]:
+    """Adjacency a_ij (i receives from j) over ``order`` (vehicle ids)."""
+    n = len(order)
+    index = {vid: k for k, vid in enumerate(order)}
+    a = [[0] * n for _ in range(n)]
+    if graph.kind == "complete":
+        for i in range(n):
+            for j in range(n):
+                a[i][j] = int(i != j)
+    elif graph.kind == "ring":
+        for i in range(n):
+            if n > 1:
+                a[i][(i - 1) % n] = 1  # i receives from its predecessor: a21 = a32 = a13 = 1
+    else:
+        for i_id, j_id in graph.edges or []:
+            if i_id in index and j_id in index and i_id != j_id:
+                a[index[i_id]][index[j_id]] = 1
+    return a
+
+
+def unreachable_from_pinned(adjacency: list[list[int]], pinned_rows: list[int]) -> list[int]:
+    """Rows that no information path from a pinned row reaches (j -> i when a_ij = 1)."""
+    n = len(adjacency)
+    seen = set(pinned_rows)
+    queue = deque(pinned_rows)
+    while queue:
+        j = queue.popleft()
+        for i in range(n):
+            if adjacency[i][j] and i not in seen:
+                seen.add(i)
+                queue.append(i)
+    return [i for i in range(n) if i not in seen]
+
+
+def check_mission(m: Mission) -> list[tuple[str, str]]:
+    """Every cross-field problem of ``m``, in file order."""
+    problems: list[tuple[str, str]] = []
+    ids = [v.id for v in m.vehicles]
+    seen: dict[int, int] = {}
+    for k, vid in enumerate(ids):
+        if vid in seen:
+            problems.append((f"vehicles[{k}].id", f"a unique system id; {vid} is also vehicles[{seen[vid]}].id"))
+        seen.setdefault(vid, k)
+    known = set(ids)
+    leader_id = m.leader.vehicle_id
+    if leader_id is not None and leader_id not in known:
+        problems.append(("leader.vehicle_id", f"the id of a vehicle in vehicles, got {leader_id}"))
+    followers = [vid for vid in ids if vid != leader_id]
+
+    f = m.formation
+    if isinstance(f, PigeonFormation):
+        if leader_id is None:
+            problems.append(("leader", "pigeon_apf needs a fleet leader (leader.vehicle_id)"))
+        if len(ids) < 3:
+            problems.append(("vehicles", f"pigeon_apf needs at least 3 vehicles, got {len(ids)}"))
+        if f.order is not None:
+            if sorted(f.order) != sorted(ids):
+                problems.append(("formation.order", "a permutation of the vehicle ids"))
+            elif leader_id is not None and f.order[0] != leader_id:
+                problems.append(("formation.order", f"the leader ({leader_id}) first"))
+        if f.superiors is not None:
+            for vid, sups in f.superiors.items():
+                if vid not in known:
+                    problems.append((f"formation.superiors.{vid}", "a vehicle id of the fleet"))
+                for s in sups:
+                    if s not in known or s == vid:
+                        problems.append((f"formation.superiors.{vid}", f"ids of other vehicles, got {s}"))
+    elif isinstance(f, DesFormation):
+        if leader_id is None:
+            problems.append(("leader", "des_follower needs a fleet leader (leader.vehicle_id)"))
+        if f.setpoints_body_m is not None:
+            missing = [vid for vid in followers if vid not in f.setpoints_body_m]
+            extra = [vid for vid in f.setpoints_body_m if vid not in followers]
+            if missing:
+                problems.append(("formation.setpoints_body_m", f"a setpoint for every follower; missing {missing}"))
+            if extra:
+                problems.append(("formation.setpoints_body_m", f"follower ids only; not followers: {extra}"))
+        if f.shape is not None and f.shape.name == "diamond" and len(followers) != 3:
+            problems.append(("formation.shape.name", f"diamond needs 3 followers, got {len(followers)}"))
+        for vid in (f.yaw_deg or {}):
+            if vid not in known:
+                problems.append((f"formation.yaw_deg.{vid}", "a vehicle id of the fleet"))
+    elif isinstance(f, BacksteppingFormation):
+        if m.leader.virtual is None:
+            problems.append(("leader", "backstepping tracks a virtual leader (leader.virtual)"))
+        if f.offsets_ned_m is not None:
+            missing = [vid for vid in ids if vid not in f.offsets_ned_m]
+            extra = [vid for vid in f.offsets_ned_m if vid not in known]
+            if missing:
+                problems.append(("formation.offsets_ned_m", f"an offset for every vehicle; missing {missing}"))
+            if extra:
+                problems.append(("formation.offsets_ned_m", f"fleet vehicle ids only; unknown {extra}"))
+        if f.shape is not None and f.shape.name == "diamond" and len(ids) != 3:
+            problems.append(("formation.shape.name", f"diamond needs 3 vehicles, got {len(ids)}"))
+        g = f.graph
+        for k, (i_id, j_id) in enumerate(g.edges or []):
+            if i_id not in known or j_id not in known:
+                problems.append((f"formation.graph.edges[{k}]", f"ids of fleet vehicles, got [{i_id}, {j_id}]"))
+            elif i_id == j_id:
+                problems.append((f"formation.graph.edges[{k}]", "two different vehicles (no self-loop)"))
+        bad_pins = [p for p in g.pinned if p not in known]
+        if bad_pins:
+            problems.append(("formation.graph.pinned", f"fleet vehicle ids, unknown {bad_pins}"))
+        elif not problems:
+            adjacency = graph_adjacency(g, ids)
+            unreached = unreachable_from_pinned(adjacency, [ids.index(p) for p in g.pinned])
+            if unreached:
+                names = [ids[r] for r in unreached]
+                problems.append((
+                    "formation.graph",
+                    "a spanning tree rooted at a pinned vehicle (L+B must be nonsingular); "
+                    f"no information path from {list(g.pinned)} reaches vehicles {names}",
+                ))
+    for k, w in enumerate(m.faults.comm_loss):
+        if w.source != "leader" and w.source not in known:
+            problems.append((f"faults.comm_loss[{k}].source", f"'leader' or a fleet vehicle id, got {w.source}"))
+        if w.to != "all":
+            unknown = [t for t in w.to if t not in known]
+            if unknown:
+                problems.append((f"faults.comm_loss[{k}].to", f"fleet vehicle ids, unknown {unknown}"))
+    snaps = m.outputs.snapshot_times_s or []
+    late = [t for t in snaps if t > m.timing.duration_s]
+    if late:
+        problems.append(("outputs.snapshot_times_s", f"times within the mission (<= {m.timing.duration_s} s), got {late}"))
+    return problems

@@ -1,0 +1,76 @@
+"""Velocity constraint set Pi of laws.md (D3), vectorised over vehicles.
+
+The set is a per-axis NED box, an optional bound on the 3-D speed, and an optional
+side-slip cone ``|v_lateral| <= tan(psi_max) * v_forward`` about a fixed forward axis
+(North or East). All three are convex; :meth:`VelocityLimits.project` clips the box, then
+the cone, then the speed, which returns a feasible point (not always the Euclidean
+projection onto the intersection, which the papers do not require).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class VelocityLimits:
+    """Stacked limits for k vehicles.
+
+    Attributes:
+        vel_min_ned_m_s: (k, 3) lower bounds per NED axis (-inf where unbounded).
+        vel_max_ned_m_s: (k, 3) upper bounds per NED axis (+inf where unbounded).
+        max_speed_m_s: (k,) bound on the norm of the 3-D velocity (+inf where unbounded).
+        tan_max_sideslip: (k,) tan(psi_max) of the side-slip cone (+inf where unbounded).
+        forward_axis: (k,) 0 for North, 1 for East: the cone's forward axis.
+    """
+
+    vel_min_ned_m_s: np.ndarray
+    vel_max_ned_m_s: np.ndarray
+    max_speed_m_s: np.ndarray
+    tan_max_sideslip: np.ndarray
+    forward_axis: np.ndarray
+
+    @staticmethod
+    def unbounded(k: int) -> VelocityLimits:
+        return VelocityLimits(
+            np.full((k, 3), -np.inf), np.full((k, 3), np.inf), np.full(k, np.inf),
+            np.full(k, np.inf), np.zeros(k, dtype=int),
+        )
+
+    @staticmethod
+    def stack(items: list[VelocityLimits]) -> VelocityLimits:
+        return VelocityLimits(
+            np.concatenate([i.vel_min_ned_m_s for i in items]),
+            np.concatenate([i.vel_max_ned_m_s for i in items]),
+            np.concatenate([i.max_speed_m_s for i in items]),
+            np.concatenate([i.tan_max_sideslip for i in items]),
+            np.concatenate([i.forward_axis for i in items]),
+        )
+
+    def subset(self, rows: np.ndarray | list[int]) -> VelocityLimits:
+        rows = np.asarray(rows, dtype=int)
+        return VelocityLimits(
+            self.vel_min_ned_m_s[rows], self.vel_max_ned_m_s[rows], self.max_speed_m_s[rows],
+            self.tan_max_sideslip[rows], self.forward_axis[rows],
+        )
+
+    def project(self, vel_ned_m_s: np.ndarray) -> np.ndarray:
+        """Return a copy of ``vel_ned_m_s`` (k, 3) moved into the constraint set."""
+        v = np.clip(vel_ned_m_s, self.vel_min_ned_m_s, self.vel_max_ned_m_s)
+        if np.isfinite(self.tan_max_sideslip).any():
+            rows = np.arange(v.shape[0])
+            fwd = self.forward_axis
+            lat = 1 - fwd
+            bound = self.tan_max_sideslip * np.maximum(v[rows, fwd], 0.0)
+            v[rows, lat] = np.clip(v[rows, lat], -bound, bound)
+        if np.isfinite(self.max_speed_m_s).any():
+            speed = np.linalg.norm(v, axis=1)
+            scale = np.where(speed > self.max_speed_m_s, self.max_speed_m_s / np.maximum(speed, 1e-12), 1.0)
+            v = v * scale[:, None]
+        return v
+
+    def violation(self, vel_ned_m_s: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+        """Per-vehicle boolean: is ``vel_ned_m_s`` (k, 3) outside the set by more than ``tol``?"""
+        return np.linalg.norm(self.project(vel_ned_m_s) - vel_ned_m_s, axis=-1) > tol
