@@ -43,10 +43,13 @@ def _strip_union_tags(loc: tuple[Any, ...], data: Any) -> tuple[Any, ...]:
             elif last:
                 kept.append(part)
             continue  # a tag that is not a key of the input
-        if isinstance(node, list) and isinstance(part, int) and 0 <= part < len(node):
-            kept.append(part)
-            node = node[part]
-            continue
+        if isinstance(node, list):
+            if isinstance(part, int) and 0 <= part < len(node):
+                kept.append(part)
+                node = node[part]
+            elif isinstance(part, int):
+                kept.append(part)
+            continue  # a str here is a union tag
         if not last and isinstance(part, str) and not isinstance(node, (dict, list)):
             continue
         kept.append(part)
@@ -60,16 +63,24 @@ def _shown(value: Any) -> str:
 
 def _expectation(error: dict[str, Any]) -> str:
     kind = error["type"]
+    ctx = error.get("ctx") or {}
+    got = f", got {_shown(error.get('input'))}"
     if kind == "missing":
         return "missing required key"
     if kind == "extra_forbidden":
         return "unknown key (not part of mission schema v1)"
-    msg = str(error["msg"])
-    msg = msg.replace("Input should be", "expected").replace("Value error, ", "")
-    if kind.startswith(("literal_", "int_", "float_", "greater", "less", "string_", "bool_",
-                        "too_", "tuple_", "list_", "dict_", "finite_", "union_tag")):
-        msg += f", got {_shown(error.get('input'))}"
-    return msg
+    if kind == "too_short":
+        return f"expected at least {ctx.get('min_length')} item(s){got}"
+    if kind == "too_long":
+        return f"expected at most {ctx.get('max_length')} item(s){got}"
+    if kind == "union_tag_not_found":
+        return f"missing key {ctx.get('discriminator', '')} (one of {ctx.get('expected_tags', '?')})"
+    if kind == "union_tag_invalid":
+        return f"expected {ctx.get('discriminator', '')} to be one of {ctx.get('expected_tags')}{got}"
+    if kind == "value_error":
+        return str(error["msg"]).removeprefix("Value error, ")
+    msg = str(error["msg"]).replace("Input should be", "expected")
+    return msg + got
 
 
 def parse_mission(data: Any, file: str) -> Mission:
@@ -84,13 +95,17 @@ def parse_mission(data: Any, file: str) -> Mission:
         mission = Mission.model_validate(data)
     except ValidationError as exc:
         errors = exc.errors(include_url=False)
-        # Pydantic reports every branch of a failed union; the deepest one is the real cause.
-        first = max(errors, key=lambda e: len(e["loc"]))
-        if first["type"] == "union_tag_invalid" or len(errors) == 1:
-            first = errors[0] if first["type"] != "union_tag_invalid" else first
-        path = format_key_path(_strip_union_tags(tuple(first["loc"]), data))
+        # For a plain union (e.g. ``Vec3 | None``) pydantic reports one error per branch,
+        # all under the same key; the first error in file order is the one to show.
+        first = errors[0]
+        loc = _strip_union_tags(tuple(first["loc"]), data)
+        expected = _expectation(first)
+        if first["type"] == "missing" and loc and isinstance(loc[-1], int):
+            expected = f"expected at least {loc[-1] + 1} items, got {_shown(first.get('input'))}"
+            loc = loc[:-1]
+        path = format_key_path(loc)
         more = f" (and {len(errors) - 1} more error(s))" if len(errors) > 1 else ""
-        raise MissionConfigError(file, path, _expectation(first) + more) from None
+        raise MissionConfigError(file, path, expected + more) from None
     problems = check_mission(mission)
     if problems:
         path, expected = problems[0]

@@ -1,0 +1,111 @@
+"""Command line: thin. Parse arguments, call the library, map errors to exit codes.
+
+Exit codes: 0 success; 1 a run failed (FormationError); 2 bad input (mission file or
+arguments). Errors are one line on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from gcs_formation import __version__
+from gcs_formation.errors import FormationError, MissionConfigError
+from gcs_formation.mission.loader import load_mission
+
+EXIT_RUN_FAILED = 1
+EXIT_BAD_INPUT = 2
+
+
+def _fail(message: str, code: int) -> None:
+    click.echo(f"error: {message}", err=True)
+    sys.exit(code)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="gcs-formation")
+def cli() -> None:
+    """gcs-formation: formation laws for MAVLink vehicles, offline or on the wire."""
+
+
+@cli.command()
+@click.argument("mission_file", type=click.Path(dir_okay=False, path_type=Path))
+def validate(mission_file: Path) -> None:
+    """Check MISSION_FILE against mission schema v1; exit 0 if good, 2 if not."""
+    try:
+        mission = load_mission(mission_file)
+    except MissionConfigError as exc:
+        _fail(str(exc), EXIT_BAD_INPUT)
+    click.echo(
+        f"{mission_file}: ok ({mission.formation.law}, {len(mission.vehicles)} vehicles, "
+        f"{mission.timing.duration_s:g} s)"
+    )
+
+
+@cli.command()
+@click.argument("mission_file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output directory (default: out/<mission name>).")
+@click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
+@click.option("--quiet", "-q", is_flag=True, help="No progress bar or summary.")
+def simulate(mission_file: Path, out_dir: Path | None, no_plots: bool, quiet: bool) -> None:
+    """Run MISSION_FILE offline (models + law, no MAVLink) and write its outputs."""
+    from gcs_formation.outputs import write_metrics_json, write_timeseries_csv
+    from gcs_formation.simulate import simulate as run_simulation
+
+    try:
+        mission = load_mission(mission_file)
+    except MissionConfigError as exc:
+        _fail(str(exc), EXIT_BAD_INPUT)
+    out_dir = out_dir or Path("out") / mission.name
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        _fail(f"{out_dir}: cannot create the output directory: {exc.strerror}", EXIT_BAD_INPUT)
+
+    started = time.perf_counter()
+    try:
+        if quiet:
+            result = run_simulation(mission)
+        else:
+            from rich.progress import Progress
+
+            with Progress(transient=True) as bar:
+                task = bar.add_task(f"simulating {mission.name}", total=1.0)
+                result = run_simulation(mission, progress=lambda f: bar.update(task, completed=f))
+    except FormationError as exc:
+        _fail(str(exc), EXIT_RUN_FAILED)
+    wall_s = time.perf_counter() - started
+    result.metrics["wall_time_s"] = wall_s
+    rows = write_timeseries_csv(result.recording, out_dir / "timeseries.csv",
+                                mission.outputs.timeseries_period_s)
+    write_metrics_json(result.metrics, out_dir / "metrics.json")
+    plots = []
+    if mission.outputs.plots and not no_plots:
+        from gcs_formation.plots import write_plots
+
+        plots = write_plots(result.recording, out_dir, mission.name,
+                            mission.timing.formation_tolerance_m, mission.outputs.snapshot_times_s)
+    if not quiet:
+        m = result.metrics
+        t_form = m["formation_time_s"]
+        click.echo(
+            f"{mission.name}: {m['law']}, {m['duration_s']:g} s simulated in {wall_s:.1f} s; "
+            f"formed at {'never' if t_form is None else f'{t_form:.1f} s'} "
+            f"(tolerance {m['formation_tolerance_m']:g} m); final error "
+            f"{m['final_formation_error_m']:.4f} m; min separation {m['min_separation_m']:.2f} m"
+        )
+        click.echo(f"wrote {out_dir}/timeseries.csv ({rows} rows), metrics.json"
+                   + "".join(f", {p.name}" for p in plots))
+
+
+def main() -> None:
+    """Console-script entry point."""
+    cli(prog_name="gcs-formation")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,47 @@
+"""Small valid missions and paths for tests (importable: tests/ is on pythonpath)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSIONS = ROOT / "missions"
+
+
+def small_backstepping() -> dict[str, Any]:
+    """A valid 3-vehicle back-stepping mission (virtual leader, complete graph)."""
+    return {
+        "schema_version": 1,
+        "name": "bs_small",
+        "vehicles": [
+            {"id": i, "initial": {"position_ned_m": [-10.0 * i, 5.0 * i, -10.0], "speed_m_s": 10.0},
+             "model": {"kind": "point_mass_3dof"}}
+            for i in (1, 2, 3)
+        ],
+        "leader": {"virtual": {"speed_m_s": 12.0}},
+        "formation": {
+            "law": "backstepping",
+            "offsets_ned_m": {1: [0, 0, 0], 2: [-20, -20, 0], 3: [-20, 20, 0]},
+            "graph": {"kind": "complete", "pinned": [1]},
+        },
+        "timing": {"law_period_s": 0.01, "duration_s": 2.0, "formation_tolerance_m": 0.2},
+    }
+
+
+def small_pigeon(n: int = 5) -> dict[str, Any]:
+    """A valid n-vehicle pigeon mission (fleet leader 1 flying straight East)."""
+    return {
+        "schema_version": 1,
+        "name": "pigeon_small",
+        "vehicles": [
+            {"id": i + 1,
+             "initial": {"position_ned_m": [7.5 * ((i + 1) // 2) * (1 if i % 2 else -1) * (i > 0), 0.0, 0.0],
+                         "velocity_ned_m_s": [0.0, 3.0 if i == 0 else 0.0, 0.0]},
+             "model": {"kind": "first_order", "tau_s": [1.0, 1.0, 1.0]}}
+            for i in range(n)
+        ],
+        "leader": {"vehicle_id": 1, "profile": {"kind": "stages", "stages": [{"accel_ned_m_s2": [0, 0, 0]}]}},
+        "formation": {"law": "pigeon_apf"},
+        "timing": {"law_period_s": 0.5, "duration_s": 10.0, "formation_tolerance_m": 0.75},
+    }
