@@ -39,9 +39,10 @@ class FirstOrderVelocityModel:
         self, vel_sp_ned_m_s: np.ndarray, dt_s: float,
         accel_ff_ned_m_s2: np.ndarray | None = None,
     ) -> None:
-        command = self.limits.project(np.asarray(vel_sp_ned_m_s, dtype=float))
+        command = np.asarray(vel_sp_ned_m_s, dtype=float)
         if accel_ff_ned_m_s2 is not None:
             command = command + self.tau_s * accel_ff_ned_m_s2
+        command = self.limits.project(command)  # the held target stays in Pi (D3)
         decay = np.exp(-dt_s / self.tau_s)
         gap = self.vel_ned_m_s - command
         self.pos_ned_m = self.pos_ned_m + command * dt_s + gap * self.tau_s * (1.0 - decay)

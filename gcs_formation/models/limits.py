@@ -3,8 +3,10 @@
 The set is a per-axis NED box, an optional bound on the 3-D speed, and an optional
 side-slip cone ``|v_lateral| <= tan(psi_max) * v_forward`` about a fixed forward axis
 (North or East). All three are convex; :meth:`VelocityLimits.project` clips the box, then
-the cone, then the speed, which returns a feasible point (not always the Euclidean
-projection onto the intersection, which the papers do not require).
+the cone, then moves the point toward the slowest point of the box until it meets the
+speed bound. The result always lies in the box and cone, and within the speed bound
+whenever the three intersect; it is not always the Euclidean projection, which the papers
+do not require.
 """
 
 from __future__ import annotations
@@ -58,6 +60,24 @@ class VelocityLimits:
 
     def project(self, vel_ned_m_s: np.ndarray) -> np.ndarray:
         """Return a copy of ``vel_ned_m_s`` (k, 3) moved into the constraint set."""
+        v = self._box_and_cone(vel_ned_m_s)
+        if np.isfinite(self.max_speed_m_s).any():
+            # Pull v toward c, the slowest point of the box (inside the cone too, when the
+            # forward bound is >= 0), along the segment c->v, which stays in box and cone by
+            # convexity: largest s in [0, 1] with |c + s (v - c)| <= max_speed.
+            c = np.clip(np.zeros_like(v), self.vel_min_ned_m_s, self.vel_max_ned_m_s)
+            d = v - c
+            a = np.einsum("ij,ij->i", d, d)
+            b = 2.0 * np.einsum("ij,ij->i", c, d)
+            cc = np.einsum("ij,ij->i", c, c) - self.max_speed_m_s**2
+            over = np.einsum("ij,ij->i", v, v) > self.max_speed_m_s**2
+            with np.errstate(invalid="ignore", divide="ignore"):
+                root = (-b + np.sqrt(np.maximum(b * b - 4 * a * cc, 0.0))) / (2 * a)
+            s = np.where(over, np.clip(np.nan_to_num(root, nan=0.0), 0.0, 1.0), 1.0)
+            v = c + s[:, None] * d
+        return v
+
+    def _box_and_cone(self, vel_ned_m_s: np.ndarray) -> np.ndarray:
         v = np.clip(vel_ned_m_s, self.vel_min_ned_m_s, self.vel_max_ned_m_s)
         if np.isfinite(self.tan_max_sideslip).any():
             rows = np.arange(v.shape[0])
@@ -65,10 +85,6 @@ class VelocityLimits:
             lat = 1 - fwd
             bound = self.tan_max_sideslip * np.maximum(v[rows, fwd], 0.0)
             v[rows, lat] = np.clip(v[rows, lat], -bound, bound)
-        if np.isfinite(self.max_speed_m_s).any():
-            speed = np.linalg.norm(v, axis=1)
-            scale = np.where(speed > self.max_speed_m_s, self.max_speed_m_s / np.maximum(speed, 1e-12), 1.0)
-            v = v * scale[:, None]
         return v
 
     def violation(self, vel_ned_m_s: np.ndarray, tol: float = 1e-9) -> np.ndarray:

@@ -163,3 +163,20 @@ def test_stage_profile_accel_rule_s1_and_sine() -> None:
     # t = 75 s: sin(2 pi 75 / 100) = -1 -> a_D = +1, v_sp = v + tau a
     assert_allclose(leader.command(75.0, np.zeros(3), vel), [0.0, 3.0, 1.0], atol=1e-12)
     assert_allclose(leader.command(200.0, np.zeros(3), np.zeros(3)), [0.0, 3.0, 0.0])
+
+
+def test_speed_bound_never_pushes_below_a_positive_lower_bound() -> None:
+    lim = VelocityLimits(np.array([[-0.35, 1.0, -0.4]]), np.array([[0.35, 5.0, 0.4]]), np.array([1.05]),
+                         np.array([np.inf]), np.array([1]))
+    v = lim.project(np.array([[0.35, 1.0, 0.0]]))
+    assert v[0, 1] >= 1.0
+    assert np.linalg.norm(v) <= 1.05 + 1e-9
+
+
+def test_accel_feedforward_target_is_projected() -> None:
+    lim = VelocityLimits(np.full((1, 3), -1.0), np.full((1, 3), 1.0), np.array([np.inf]),
+                         np.array([np.inf]), np.array([0]))
+    m = FirstOrderVelocityModel(np.zeros((1, 3)), np.zeros((1, 3)), np.full((1, 3), 0.5), lim,
+                                project_state=False)
+    m.step(np.array([[1.0, 0.0, 0.0]]), 10.0, np.array([[4.0, 0.0, 0.0]]))  # 1 + 0.5 * 4 = 3 > 1
+    assert m.vel_ned_m_s[0, 0] == pytest.approx(1.0, abs=1e-6)
