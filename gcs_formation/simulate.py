@@ -14,13 +14,14 @@ from typing import Any
 
 import numpy as np
 
+from gcs_formation.comm import link_status
 from gcs_formation.errors import SimulationError
 from gcs_formation.laws import build_law
 from gcs_formation.laws.base import FormationLaw, LawInput, LeaderSample, Recording
 from gcs_formation.leader import ScriptedLeader, VirtualLeader
-from gcs_formation.metrics import core_metrics
 from gcs_formation.mission.schema import Mission
 from gcs_formation.models import FleetModel, velocity_lag_s
+from gcs_formation.recording import RecordingBuilder, run_metrics
 
 
 @dataclass(frozen=True)
@@ -30,33 +31,6 @@ class SimulationResult:
     mission: Mission
     recording: Recording
     metrics: dict[str, Any]
-
-
-def link_status(mission: Mission, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Which links carry data at ``t_s`` under the mission's comm-loss windows.
-
-    Returns ``leader_up`` (n,) and ``neighbor_up`` (n, n) (row i hears row j).
-    """
-    ids = list(mission.vehicle_ids)
-    n = len(ids)
-    leader_up = np.ones(n, dtype=bool)
-    neighbor_up = np.ones((n, n), dtype=bool)
-    for w in mission.faults.comm_loss:
-        if not (w.start_s <= t_s < w.end_s):
-            continue
-        receivers = range(n) if w.to == "all" else [ids.index(v) for v in w.to]
-        for r in receivers:
-            if w.source == "leader" or w.source == mission.leader.vehicle_id:
-                leader_up[r] = False
-            if w.source != "leader":
-                neighbor_up[r, ids.index(w.source)] = False
-    return leader_up, neighbor_up
-
-
-def _stack(rows: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    if not rows:
-        return {}
-    return {key: np.stack([r[key] for r in rows]) for key in rows[0]}
 
 
 def simulate(
@@ -93,13 +67,7 @@ def simulate(
     noise = mission.faults.noise
     rng = np.random.default_rng(noise.seed if noise else 0)
 
-    t_arr = np.empty(n_samples)
-    pos = np.empty((n_samples, n, 3))
-    vel = np.empty((n_samples, n, 3))
-    sp = np.empty((n_samples, n, 3))
-    lead_pos = np.empty((n_samples, 3))
-    lead_vel = np.empty((n_samples, 3))
-    diagnostics: list[dict[str, np.ndarray]] = []
+    recorder = RecordingBuilder(ids, follower_rows)
     report_every = max(1, n_samples // 100)
 
     for k in range(n_samples):
@@ -139,10 +107,8 @@ def simulate(
             raise SimulationError(f"{mission.name}: law produced a non-finite setpoint at t = {t:.3f} s")
         command = fleet.limits.project(command)
 
-        t_arr[k] = t
-        pos[k], vel[k], sp[k] = true_pos, true_vel, command
-        lead_pos[k], lead_vel[k] = true_leader.pos_ned_m, true_leader.vel_ned_m_s
-        diagnostics.append(out.diagnostics)
+        recorder.append(t, true_pos, true_vel, command, true_leader.pos_ned_m,
+                        true_leader.vel_ned_m_s, out.diagnostics)
         if progress is not None and k % report_every == 0:
             progress(k / (n_samples - 1) if n_samples > 1 else 1.0)
         if k == n_samples - 1:
@@ -154,13 +120,5 @@ def simulate(
     if progress is not None:
         progress(1.0)
 
-    error = law.formation_error_m(t_arr, pos, vel, lead_pos, lead_vel)
-    rec = Recording(
-        vehicle_ids=ids, follower_rows=follower_rows, t_s=t_arr, pos_ned_m=pos, vel_ned_m_s=vel,
-        vel_sp_ned_m_s=sp, leader_pos_ned_m=lead_pos, leader_vel_ned_m_s=lead_vel,
-        formation_error_m=error, diagnostics=_stack(diagnostics),
-    )
-    metrics = core_metrics(rec, timing.formation_tolerance_m)
-    metrics["law"] = mission.formation.law
-    metrics["law_metrics"] = law.law_metrics(rec)
-    return SimulationResult(mission=mission, recording=rec, metrics=metrics)
+    rec = recorder.build(law)
+    return SimulationResult(mission=mission, recording=rec, metrics=run_metrics(rec, mission, law))

@@ -1,0 +1,75 @@
+"""Builds a :class:`~gcs_formation.laws.base.Recording` sample by sample, and its metrics.
+
+``simulate`` (from model states) and ``fly`` (from telemetry and the setpoints we sent)
+both record through this, so timeseries.csv and metrics.json mean the same in both.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from gcs_formation.laws.base import FormationLaw, Recording
+from gcs_formation.metrics import core_metrics
+from gcs_formation.mission.schema import Mission
+
+
+class RecordingBuilder:
+    """Collects one row per law sample; :meth:`build` stacks them (NED, SI units)."""
+
+    def __init__(self, vehicle_ids: tuple[int, ...], follower_rows: np.ndarray) -> None:
+        self.vehicle_ids = vehicle_ids
+        self.follower_rows = np.asarray(follower_rows, dtype=int)
+        self._t: list[float] = []
+        self._pos: list[np.ndarray] = []
+        self._vel: list[np.ndarray] = []
+        self._sp: list[np.ndarray] = []
+        self._lead_pos: list[np.ndarray] = []
+        self._lead_vel: list[np.ndarray] = []
+        self._diag: list[dict[str, np.ndarray]] = []
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    def append(
+        self, t_s: float, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray, vel_sp_ned_m_s: np.ndarray,
+        leader_pos_ned_m: np.ndarray, leader_vel_ned_m_s: np.ndarray,
+        diagnostics: dict[str, np.ndarray],
+    ) -> None:
+        """Add the sample at ``t_s``: fleet state (n, 3), setpoints (n, 3), leader (3,)."""
+        self._t.append(t_s)
+        self._pos.append(np.array(pos_ned_m, dtype=float))
+        self._vel.append(np.array(vel_ned_m_s, dtype=float))
+        self._sp.append(np.array(vel_sp_ned_m_s, dtype=float))
+        self._lead_pos.append(np.array(leader_pos_ned_m, dtype=float))
+        self._lead_vel.append(np.array(leader_vel_ned_m_s, dtype=float))
+        self._diag.append(diagnostics)
+
+    def build(self, law: FormationLaw) -> Recording:
+        """Stack the samples and compute every vehicle's formation error with ``law``."""
+        if not self._t:
+            raise ValueError("no samples recorded")
+        t = np.asarray(self._t)
+        pos, vel = np.stack(self._pos), np.stack(self._vel)
+        lead_pos, lead_vel = np.stack(self._lead_pos), np.stack(self._lead_vel)
+        keys = self._diag[0].keys() if self._diag else ()
+        diagnostics = {
+            k: np.stack([d[k] for d in self._diag]) for k in keys if all(k in d for d in self._diag)
+        }
+        return Recording(
+            vehicle_ids=self.vehicle_ids, follower_rows=self.follower_rows, t_s=t,
+            pos_ned_m=pos, vel_ned_m_s=vel, vel_sp_ned_m_s=np.stack(self._sp),
+            leader_pos_ned_m=lead_pos, leader_vel_ned_m_s=lead_vel,
+            formation_error_m=law.formation_error_m(t, pos, vel, lead_pos, lead_vel),
+            diagnostics=diagnostics,
+        )
+
+
+def run_metrics(rec: Recording, mission: Mission, law: FormationLaw) -> dict[str, Any]:
+    """metrics.json content: the core metrics plus the law's own."""
+    metrics = core_metrics(rec, mission.timing.formation_tolerance_m)
+    metrics["mission"] = mission.name
+    metrics["law"] = mission.formation.law
+    metrics["law_metrics"] = law.law_metrics(rec)
+    return metrics
