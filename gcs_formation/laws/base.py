@@ -55,10 +55,12 @@ class LawInput:
 @dataclass(frozen=True)
 class LawOutput:
     """Velocity setpoints (n, 3) NED [m/s], optional acceleration feed-forward (n, 3) NED
-    [m/s^2], and per-sample diagnostics (each an array) the law's metrics use."""
+    [m/s^2], optional yaw setpoints (n,) [rad from North toward East; NaN = let the
+    autopilot hold yaw], and per-sample diagnostics (each an array) the law's metrics use."""
 
     vel_sp_ned_m_s: np.ndarray
     accel_ff_ned_m_s2: np.ndarray | None = None
+    yaw_rad: np.ndarray | None = None
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
 
 

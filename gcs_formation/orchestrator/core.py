@@ -1,0 +1,187 @@
+"""The synchronous orchestrator core: ``tick(now_s, fleet) -> setpoints``.
+
+No sockets, no clock: the caller passes its monotonic time and the fleet as last heard, in
+the mission's shared NED frame. The core runs the mission's law at its own sample time
+(catching up when ticks are slower than the law), flies a scripted fleet leader or a
+virtual leader, saturates every setpoint to the vehicles' limits (Pi of laws.md D3) and
+records what it saw and sent, for the same metrics as ``simulate``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs_formation.comm import link_status
+from gcs_formation.laws import build_law
+from gcs_formation.laws.base import FormationLaw, LawInput, LawOutput, LeaderSample, Recording
+from gcs_formation.leader import ScriptedLeader, VirtualLeader
+from gcs_formation.mission.schema import Mission
+from gcs_formation.models import VelocityLimits, limits_from_config, velocity_lag_s
+from gcs_formation.recording import RecordingBuilder
+
+
+@dataclass(frozen=True)
+class FleetObservation:
+    """The fleet as last heard, rows in mission vehicle order.
+
+    ``pos_ned_m``/``vel_ned_m_s`` (n, 3) are in the mission frame; ``age_s`` (n,) is how old
+    each vehicle's latest position report is [s] (inf if never heard).
+    """
+
+    pos_ned_m: np.ndarray
+    vel_ned_m_s: np.ndarray
+    age_s: np.ndarray
+
+
+@dataclass(frozen=True)
+class VelocitySetpoint:
+    """A NED velocity setpoint [m/s] with optional acceleration feed-forward [m/s^2] and
+    yaw [rad from North toward East] for one vehicle."""
+
+    vehicle_id: int
+    vel_ned_m_s: tuple[float, float, float]
+    accel_ff_ned_m_s2: tuple[float, float, float] | None = None
+    yaw_rad: float | None = None
+
+
+class FormationController:
+    """Runs one mission's law against observed vehicles.
+
+    Args:
+        mission: the validated mission.
+        link_timeout_s: a vehicle whose report is older than this counts as not heard
+            (its data link is down for the law's purposes: DES predicts the leader).
+        max_catchup_samples: law samples run in one tick at most; beyond that the law time
+            jumps ahead and :attr:`skipped_law_samples` counts what was dropped.
+        external_leader: the fleet leader is flown by someone else; we only observe it.
+    """
+
+    def __init__(
+        self, mission: Mission, *, law: FormationLaw | None = None, link_timeout_s: float = 1.0,
+        max_catchup_samples: int = 50, external_leader: bool = False,
+    ) -> None:
+        self.mission = mission
+        self.law = law or build_law(mission)
+        self.ids = mission.vehicle_ids
+        self.n = len(self.ids)
+        self.period_s = mission.timing.law_period_s
+        self.link_timeout_s = link_timeout_s
+        self.max_catchup_samples = max_catchup_samples
+        self.limits = VelocityLimits.stack([limits_from_config(v.limits) for v in mission.vehicles])
+        self.leader_row: int | None = None
+        self.scripted: ScriptedLeader | None = None
+        self.virtual: VirtualLeader | None = None
+        if mission.leader.vehicle_id is not None:
+            self.leader_row = self.ids.index(mission.leader.vehicle_id)
+            if not external_leader:
+                assert mission.leader.profile is not None
+                lag = velocity_lag_s(mission.vehicles[self.leader_row])
+                self.scripted = ScriptedLeader(mission.leader.profile, np.where(lag > 0, lag, self.period_s))
+        else:
+            assert mission.leader.virtual is not None
+            self.virtual = VirtualLeader(mission.leader.virtual)
+        self.commanded_rows = np.array(
+            [r for r in range(self.n) if r != self.leader_row or self.scripted is not None], dtype=int
+        )
+        follower_rows = np.array([r for r in range(self.n) if r != self.leader_row], dtype=int)
+        self.recorder = RecordingBuilder(self.ids, follower_rows)
+        self.t0_s: float | None = None
+        self.next_sample = 0
+        self.skipped_law_samples = 0
+        self._last: LawOutput | None = None
+        self._command = np.zeros((self.n, 3))
+
+    # ------------------------------------------------------------------ time
+
+    def start(self, now_s: float) -> None:
+        """Mission time 0 is ``now_s``."""
+        self.t0_s = now_s
+        self.next_sample = 0
+
+    def mission_time_s(self, now_s: float) -> float:
+        if self.t0_s is None:
+            raise RuntimeError("start() the controller first")
+        return now_s - self.t0_s
+
+    @property
+    def finished(self) -> bool:
+        """All law samples of the mission's duration have run."""
+        return self.next_sample * self.period_s > self.mission.timing.duration_s + 1e-9
+
+    # ------------------------------------------------------------------ tick
+
+    def _leader_sample(self, t_s: float, fleet: FleetObservation) -> LeaderSample:
+        if self.virtual is not None:
+            return self.virtual.sample()
+        assert self.leader_row is not None
+        r = self.leader_row
+        accel = self.scripted.input_accel_ned_m_s2(t_s) if self.scripted else np.zeros(3)
+        return LeaderSample(fleet.pos_ned_m[r], fleet.vel_ned_m_s[r], accel)
+
+    def _law_sample(self, t_s: float, fleet: FleetObservation) -> tuple[LawOutput, np.ndarray]:
+        leader = self._leader_sample(t_s, fleet)
+        heard = fleet.age_s <= self.link_timeout_s
+        leader_up, neighbor_up = link_status(self.mission, t_s)
+        neighbor_up = neighbor_up & heard[None, :]
+        if self.leader_row is not None:
+            leader_up = leader_up & bool(heard[self.leader_row])
+        out = self.law.step(LawInput(
+            t_s=t_s, pos_ned_m=fleet.pos_ned_m, vel_ned_m_s=fleet.vel_ned_m_s, leader=leader,
+            leader_link_up=leader_up, neighbor_link_up=neighbor_up,
+            relative_measurement=self.law.relative_measurement(fleet.pos_ned_m, leader.pos_ned_m),
+        ))
+        command = self._with_leader(t_s, out.vel_sp_ned_m_s, fleet)
+        self.recorder.append(t_s, fleet.pos_ned_m, fleet.vel_ned_m_s, command, leader.pos_ned_m,
+                             leader.vel_ned_m_s, out.diagnostics)
+        if self.virtual is not None:
+            self.virtual.advance(self.period_s)
+        return out, command
+
+    def _with_leader(self, t_s: float, vel_sp: np.ndarray, fleet: FleetObservation) -> np.ndarray:
+        command = np.array(vel_sp, dtype=float)
+        if self.scripted is not None and self.leader_row is not None:
+            r = self.leader_row
+            command[r] = self.scripted.command(t_s, fleet.pos_ned_m[r], fleet.vel_ned_m_s[r])
+        rows = self.commanded_rows
+        command[rows] = self.limits.subset(rows).project(command[rows])
+        return command
+
+    def tick(self, now_s: float, fleet: FleetObservation) -> list[VelocitySetpoint]:
+        """Run every law sample due by ``now_s`` and return the setpoints to stream now.
+
+        The setpoints repeat the last law sample's output between law samples (zero-order
+        hold, as in ``simulate``; the autopilots need >= 10 Hz).
+        """
+        t = self.mission_time_s(now_s)
+        ran = 0
+        while self.next_sample * self.period_s <= t + 1e-9 and not self.finished:
+            if ran == self.max_catchup_samples:
+                behind = int(math.floor(t / self.period_s + 1e-9)) + 1 - self.next_sample
+                if behind > 0:
+                    self.skipped_law_samples += behind
+                    self.next_sample += behind
+                    if self.virtual is not None:
+                        self.virtual.advance(behind * self.period_s)
+                break
+            self._last, self._command = self._law_sample(self.next_sample * self.period_s, fleet)
+            self.next_sample += 1
+            ran += 1
+        if self._last is None:
+            return []
+        command = self._command
+        accel = self._last.accel_ff_ned_m_s2
+        yaw = self._last.yaw_rad
+        out = []
+        for r in self.commanded_rows:
+            ff = None if accel is None or r == self.leader_row else tuple(float(x) for x in accel[r])
+            y = None if yaw is None or not np.isfinite(yaw[r]) else float(yaw[r])
+            out.append(VelocitySetpoint(self.ids[r], (float(command[r, 0]), float(command[r, 1]),
+                                                      float(command[r, 2])), ff, y))
+        return out
+
+    def recording(self) -> Recording:
+        """What the law saw and sent, one row per law sample run."""
+        return self.recorder.build(self.law)
