@@ -102,6 +102,68 @@ def simulate(mission_file: Path, out_dir: Path | None, no_plots: bool, quiet: bo
                    + "".join(f", {p.name}" for p in plots))
 
 
+@cli.command()
+@click.argument("mission_file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--speedup", type=float, default=None,
+              help="Embedded simulator speed-up (default: the mission's flight.speedup).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output directory (default: out/<mission name>-fly).")
+@click.option("--connect", "connect", multiple=True, metavar="ID=URL",
+              help="Fly vehicle ID over URL (udpin:H:P, udpout:H:P, tcp:H:P, DEVICE,BAUD); repeatable.")
+@click.option("--gcs-forward", default=None, metavar="URL",
+              help="Forward all telemetry to a GCS, e.g. udpout:127.0.0.1:14550.")
+@click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
+@click.option("--quiet", "-q", is_flag=True, help="No live view or summary.")
+def fly(mission_file: Path, speedup: float | None, out_dir: Path | None, connect: tuple[str, ...],
+        gcs_forward: str | None, no_plots: bool, quiet: bool) -> None:
+    """Fly MISSION_FILE on MAVLink vehicles (the embedded SITL stub by default).
+
+    Exit 0 only if the mission completed and every vehicle ended as planned.
+    """
+    from gcs_formation.orchestrator.fly import FlyOptions, fly_mission
+
+    try:
+        mission = load_mission(mission_file)
+    except MissionConfigError as exc:
+        _fail(str(exc), EXIT_BAD_INPUT)
+    connections: dict[int, str] = {}
+    for item in connect:
+        vid, sep, url = item.partition("=")
+        if not sep or not vid.strip().isdigit() or int(vid) not in mission.vehicle_ids:
+            _fail(f"--connect {item!r}: expected ID=URL with ID one of {list(mission.vehicle_ids)}",
+                  EXIT_BAD_INPUT)
+        connections[int(vid)] = url.strip()
+    if speedup is not None and speedup <= 0:
+        _fail("--speedup must be > 0", EXIT_BAD_INPUT)
+    opts = FlyOptions(out_dir=out_dir or Path("out") / f"{mission.name}-fly", speedup=speedup,
+                      connections=connections or None, gcs_forward=gcs_forward, quiet=quiet,
+                      plots=not no_plots)
+    try:
+        if quiet:
+            result, metrics = fly_mission(mission, mission_file, opts)
+        else:
+            from gcs_formation.orchestrator.view import LiveView
+
+            with LiveView() as view:
+                result, metrics = fly_mission(mission, mission_file, opts, on_tick=view)
+    except FormationError as exc:
+        _fail(str(exc), EXIT_RUN_FAILED)
+    if not quiet:
+        for vid, rep in result.reports.items():
+            click.echo(f"  vehicle {vid}: {rep.autopilot}, ended {rep.final_mode}, "
+                       f"{'armed' if rep.final_armed else 'disarmed'}"
+                       + (f"; error: {rep.error}" if rep.error else ""))
+        if metrics.get("formation_time_s", "missing") != "missing":
+            t_form = metrics["formation_time_s"]
+            click.echo(
+                f"{mission.name}: formed at {'never' if t_form is None else f'{t_form:.1f} s'}, final "
+                f"error {metrics['final_formation_error_m']:.3f} m, min separation "
+                f"{metrics['min_separation_m']:.2f} m; outputs in {opts.out_dir}"
+            )
+    if not result.ok:
+        _fail(f"mission not completed: {result.error}", EXIT_RUN_FAILED)
+
+
 def main() -> None:
     """Console-script entry point."""
     cli(prog_name="gcs-formation")

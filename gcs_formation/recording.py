@@ -32,6 +32,10 @@ class RecordingBuilder:
     def __len__(self) -> int:
         return len(self._t)
 
+    def latest_leader(self) -> tuple[np.ndarray, np.ndarray]:
+        """The leader's (position, velocity) of the newest sample."""
+        return self._lead_pos[-1], self._lead_vel[-1]
+
     def append(
         self, t_s: float, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray, vel_sp_ned_m_s: np.ndarray,
         leader_pos_ned_m: np.ndarray, leader_vel_ned_m_s: np.ndarray,

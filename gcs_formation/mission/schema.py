@@ -502,6 +502,59 @@ class OutputsConfig(StrictModel):
     )
 
 
+class GeoOrigin(StrictModel):
+    """Geodetic origin of the mission's NED frame."""
+
+    lat_deg: Annotated[float, Field(ge=-90, le=90)] = Field(description="Latitude [deg].")
+    lon_deg: Annotated[float, Field(ge=-180, le=180)] = Field(description="Longitude [deg].")
+    alt_amsl_m: FiniteFloat = Field(description="Ground altitude AMSL at the origin [m].")
+
+
+class FlightConfig(StrictModel):
+    """How ``gcs-formation fly`` flies the mission on MAVLink vehicles.
+
+    The mission frame's origin is ``origin`` on the ground; a mission position with
+    down = -h is h metres above that ground. ``frame_height_m`` lifts the whole mission
+    frame (for paper missions written about z = 0).
+    """
+
+    autopilot: Literal["ardupilot", "px4"] = Field(
+        "ardupilot", description="Firmware of the vehicles (and of the embedded stub)."
+    )
+    simulator: Literal["embedded", "none"] = Field(
+        "embedded", description="'embedded': start sitl_stub for the vehicles; 'none': real links."
+    )
+    connections: dict[SystemId, str] | None = Field(
+        None, description="Connection string per vehicle id (udpin:H:P, udpout:H:P, tcp:H:P, DEV,BAUD)."
+    )
+    origin: GeoOrigin | None = Field(
+        None, description="Geodetic origin; null = ArduPilot SITL's default home (embedded) or "
+        "the first vehicle's home (real vehicles)."
+    )
+    frame_height_m: NonNegativeFloat = Field(0.0, description="Height of the mission frame [m].")
+    entry_run_up_s: NonNegativeFloat = Field(
+        5.0, description="Run-up before mission time 0 that brings each vehicle to its initial "
+        "position and velocity together [s]; 0 = start from hover at the initial positions."
+    )
+    entry_speed_max_m_s: PositiveFloat = Field(
+        5.0, description="Speed limit while flying to the entry points [m/s]."
+    )
+    end_action: Literal["land", "rtl", "hold"] = Field("land", description="What to do at the end.")
+    setup_timeout_s: PositiveFloat = Field(
+        120.0, description="Discovery, readiness, arming and takeoff must finish within this [s]."
+    )
+    link_timeout_s: PositiveFloat = Field(
+        1.0, description="A vehicle unheard for this long counts as a lost link [s]."
+    )
+    telemetry_rate_hz: Annotated[float, Field(ge=1, le=100)] = Field(
+        20.0, description="Position telemetry rate requested from each vehicle [Hz]."
+    )
+    speedup: PositiveFloat = Field(1.0, description="Embedded simulator speed-up (time scale).")
+    stub_warmup_s: NonNegativeFloat = Field(
+        5.0, description="Embedded stub: simulated EKF/GPS warm-up before arming is allowed [s]."
+    )
+
+
 class Mission(StrictModel):
     """A whole mission file."""
 
@@ -514,6 +567,7 @@ class Mission(StrictModel):
     timing: TimingConfig
     faults: FaultsConfig = Field(default_factory=FaultsConfig)
     outputs: OutputsConfig = Field(default_factory=OutputsConfig)
+    flight: FlightConfig = Field(default_factory=FlightConfig)
 
     @property
     def vehicle_ids(self) -> tuple[int, ...]:

@@ -1,0 +1,85 @@
+"""ArduPilot Copter: GUIDED (custom mode 4), takeoff in GUIDED to an altitude above home.
+
+Facts used (shared/design/autopilot_facts.md, observed on ArduCopter 4.7 SITL): streams
+must be requested with SET_MESSAGE_INTERVAL; SET_POSITION_TARGET_* is obeyed only in GUIDED;
+a velocity target is flown for GUID_TIMEOUT (3 s) after the last one, then the vehicle
+brakes — which is the failsafe we rely on when our process stops streaming.
+"""
+
+from __future__ import annotations
+
+from gcs_formation.autopilots.base import (
+    MAV_CMD_DO_SET_MODE,
+    MAV_CMD_NAV_TAKEOFF,
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MSG_EXTENDED_SYS_STATE,
+    MSG_GLOBAL_POSITION_INT,
+    MSG_GPS_RAW_INT,
+    MSG_HOME_POSITION,
+    MSG_LOCAL_POSITION_NED,
+    MSG_SYS_STATUS,
+    CommandSpec,
+    command,
+    message_interval,
+)
+
+COPTER_MODES = {
+    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
+    7: "CIRCLE", 9: "LAND", 16: "POSHOLD", 17: "BRAKE", 20: "GUIDED_NOGPS", 21: "SMART_RTL",
+    23: "FOLLOW",
+}
+GUIDED, LOITER, RTL, LAND, BRAKE = 4, 5, 6, 9, 17
+
+
+def _mode(custom_mode: int, name: str) -> CommandSpec:
+    return command(MAV_CMD_DO_SET_MODE, f"set mode {name}", MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                   custom_mode)
+
+
+class ArduPilotCopter:
+    """Adapter for ArduPilot Copter."""
+
+    name = "ardupilot"
+    needs_setpoints_before_formation_mode = False
+
+    def mode_name(self, custom_mode: int) -> str:
+        return COPTER_MODES.get(custom_mode, f"MODE{custom_mode}")
+
+    def formation_mode(self) -> CommandSpec:
+        return _mode(GUIDED, "GUIDED")
+
+    def in_formation_mode(self, custom_mode: int) -> bool:
+        return custom_mode == GUIDED
+
+    def takeoff_mode(self) -> CommandSpec:
+        return _mode(GUIDED, "GUIDED")
+
+    def in_takeoff_mode(self, custom_mode: int) -> bool:
+        return custom_mode == GUIDED
+
+    def takeoff(self, alt_above_home_m: float, home_alt_amsl_m: float) -> CommandSpec:
+        # ArduPilot's param7 is the altitude above home.
+        return command(MAV_CMD_NAV_TAKEOFF, f"take off to {alt_above_home_m:g} m", 0, 0, 0, 0, 0, 0,
+                       alt_above_home_m)
+
+    def hold(self) -> CommandSpec:
+        return _mode(BRAKE, "BRAKE")
+
+    def land(self) -> CommandSpec:
+        return _mode(LAND, "LAND")
+
+    def rtl(self) -> CommandSpec:
+        return _mode(RTL, "RTL")
+
+    def stream_requests(self, position_rate_hz: float) -> list[CommandSpec]:
+        return [
+            message_interval(MSG_LOCAL_POSITION_NED, position_rate_hz),
+            message_interval(MSG_GLOBAL_POSITION_INT, position_rate_hz),
+            message_interval(MSG_SYS_STATUS, 2.0),
+            message_interval(MSG_GPS_RAW_INT, 2.0),
+            message_interval(MSG_EXTENDED_SYS_STATE, 2.0),
+            message_interval(MSG_HOME_POSITION, 0.5),
+        ]
+
+    def setup_params(self) -> dict[str, float]:
+        return {}

@@ -1,0 +1,73 @@
+"""What every autopilot adapter provides."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+FORCE_ARM_MAGIC = 21196.0
+
+MSG_SYS_STATUS = 1
+MSG_GPS_RAW_INT = 24
+MSG_LOCAL_POSITION_NED = 32
+MSG_GLOBAL_POSITION_INT = 33
+MSG_EXTENDED_SYS_STATE = 245
+MSG_HOME_POSITION = 242
+
+
+@dataclass(frozen=True)
+class CommandSpec:
+    """One COMMAND_LONG to send: id, its seven params, and what it is for (for messages)."""
+
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    purpose: str
+
+
+def command(cmd: int, purpose: str, *params: float) -> CommandSpec:
+    """A :class:`CommandSpec` with missing params filled by 0."""
+    p = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
+    return CommandSpec(cmd, p[:7], purpose)  # type: ignore[arg-type]
+
+
+def message_interval(msg_id: int, rate_hz: float) -> CommandSpec:
+    """MAV_CMD_SET_MESSAGE_INTERVAL for ``msg_id`` at ``rate_hz`` (interval in us)."""
+    return command(MAV_CMD_SET_MESSAGE_INTERVAL, f"stream message {msg_id} at {rate_hz:g} Hz",
+                   msg_id, 1e6 / rate_hz)
+
+
+def arm(force: bool = False) -> CommandSpec:
+    return command(MAV_CMD_COMPONENT_ARM_DISARM, "arm", 1.0, FORCE_ARM_MAGIC if force else 0.0)
+
+
+def disarm() -> CommandSpec:
+    return command(MAV_CMD_COMPONENT_ARM_DISARM, "disarm", 0.0)
+
+
+class AutopilotAdapter(Protocol):
+    """Firmware differences, as data. Altitudes in metres; rates in Hz."""
+
+    name: str
+    #: PX4 refuses OFFBOARD until setpoints have streamed for > 1 s.
+    needs_setpoints_before_formation_mode: bool
+
+    def mode_name(self, custom_mode: int) -> str: ...
+    def formation_mode(self) -> CommandSpec: ...
+    def in_formation_mode(self, custom_mode: int) -> bool: ...
+    def takeoff_mode(self) -> CommandSpec: ...
+    def in_takeoff_mode(self, custom_mode: int) -> bool: ...
+    def takeoff(self, alt_above_home_m: float, home_alt_amsl_m: float) -> CommandSpec: ...
+    def hold(self) -> CommandSpec: ...
+    def land(self) -> CommandSpec: ...
+    def rtl(self) -> CommandSpec: ...
+    def stream_requests(self, position_rate_hz: float) -> list[CommandSpec]: ...
+    def setup_params(self) -> dict[str, float]: ...

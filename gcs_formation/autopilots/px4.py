@@ -1,0 +1,96 @@
+"""PX4: OFFBOARD (main mode 6) after > 1 s of streamed setpoints; takeoff in AUTO.TAKEOFF.
+
+Facts used (shared/design/autopilot_facts.md, observed on PX4 SITL): custom_mode =
+main << 16 | sub << 24; DO_SET_MODE(1, main, sub); NAV_TAKEOFF param7 is an altitude AMSL;
+arming is refused from a mode that cannot arm, so select Hold (AUTO.LOITER) first; when
+setpoints stop for COM_OF_LOSS_T (1 s) the offboard-loss action COM_OBL_RC_ACT fires; we
+set it to Hold (5) deliberately instead of relying on the default.
+"""
+
+from __future__ import annotations
+
+from gcs_formation.autopilots.base import (
+    MAV_CMD_DO_SET_MODE,
+    MAV_CMD_NAV_TAKEOFF,
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MSG_EXTENDED_SYS_STATE,
+    MSG_GLOBAL_POSITION_INT,
+    MSG_HOME_POSITION,
+    MSG_LOCAL_POSITION_NED,
+    CommandSpec,
+    command,
+    message_interval,
+)
+
+MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
+              7: "STABILIZED", 8: "RATTITUDE"}
+AUTO_SUB = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
+OFFBOARD = (6, 0)
+HOLD = (4, 3)
+TAKEOFF = (4, 2)
+LAND = (4, 6)
+RTL = (4, 5)
+COM_OBL_RC_ACT_HOLD = 5.0
+
+
+def custom_mode(main: int, sub: int = 0) -> int:
+    return (main << 16) | (sub << 24)
+
+
+def split_mode(mode: int) -> tuple[int, int]:
+    return (mode >> 16) & 0xFF, (mode >> 24) & 0xFF
+
+
+def _mode(main_sub: tuple[int, int], name: str) -> CommandSpec:
+    return command(MAV_CMD_DO_SET_MODE, f"set mode {name}", MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                   main_sub[0], main_sub[1])
+
+
+class Px4:
+    """Adapter for PX4 multicopters."""
+
+    name = "px4"
+    needs_setpoints_before_formation_mode = True
+
+    def mode_name(self, custom_mode_value: int) -> str:
+        main, sub = split_mode(custom_mode_value)
+        if main == 4:
+            return f"AUTO.{AUTO_SUB.get(sub, sub)}"
+        return MAIN_MODES.get(main, f"MODE{main}")
+
+    def formation_mode(self) -> CommandSpec:
+        return _mode(OFFBOARD, "OFFBOARD")
+
+    def in_formation_mode(self, custom_mode_value: int) -> bool:
+        return split_mode(custom_mode_value)[0] == OFFBOARD[0]
+
+    def takeoff_mode(self) -> CommandSpec:
+        return _mode(HOLD, "AUTO.LOITER (Hold)")
+
+    def in_takeoff_mode(self, custom_mode_value: int) -> bool:
+        return split_mode(custom_mode_value) in (HOLD, TAKEOFF)
+
+    def takeoff(self, alt_above_home_m: float, home_alt_amsl_m: float) -> CommandSpec:
+        # PX4's param7 is AMSL (observed: home 489.4 m, param7 499.4 climbed to 9.9 m).
+        return command(MAV_CMD_NAV_TAKEOFF, f"take off to {alt_above_home_m:g} m", 0, 0, 0,
+                       float("nan"), float("nan"), float("nan"), home_alt_amsl_m + alt_above_home_m)
+
+    def hold(self) -> CommandSpec:
+        return _mode(HOLD, "AUTO.LOITER (Hold)")
+
+    def land(self) -> CommandSpec:
+        return _mode(LAND, "AUTO.LAND")
+
+    def rtl(self) -> CommandSpec:
+        return _mode(RTL, "AUTO.RTL")
+
+    def stream_requests(self, position_rate_hz: float) -> list[CommandSpec]:
+        return [
+            message_interval(MSG_LOCAL_POSITION_NED, position_rate_hz),
+            message_interval(MSG_GLOBAL_POSITION_INT, position_rate_hz),
+            message_interval(MSG_EXTENDED_SYS_STATE, 2.0),
+            message_interval(MSG_HOME_POSITION, 0.5),
+        ]
+
+    def setup_params(self) -> dict[str, float]:
+        return {"COM_OBL_RC_ACT": COM_OBL_RC_ACT_HOLD}

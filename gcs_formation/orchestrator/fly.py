@@ -1,0 +1,195 @@
+"""``gcs-formation fly``: wire a mission to links (or the embedded simulator) and fly it.
+
+With ``flight.simulator: embedded`` (and no ``--connect``) we bind one UDP port per vehicle
+on 127.0.0.1, start ``python -m sitl_stub`` as a child process streaming to those ports,
+fly, and stop it. Otherwise each vehicle's connection string (``--connect ID=URL`` or the
+mission's ``flight.connections``) names its link; vehicles that share a string share a
+link and are told apart by system id.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from gcs_formation.errors import FormationError, LinkError
+from gcs_formation.geodesy import GeoPoint
+from gcs_formation.logs import EventLog, TlogWriter
+from gcs_formation.mavlink.codec import fast_crc_active
+from gcs_formation.mavlink.link import Link, UdpLink, open_link
+from gcs_formation.mavlink.router import FleetRouter
+from gcs_formation.mission.schema import Mission
+from gcs_formation.orchestrator.runner import ARDUPILOT_SITL_HOME, FlightResult, FlightRunner, wall_clock
+from gcs_formation.outputs import write_metrics_json, write_timeseries_csv
+from gcs_formation.recording import run_metrics
+
+
+@dataclass(frozen=True)
+class FlyOptions:
+    """Command-line choices of ``fly``."""
+
+    out_dir: Path
+    speedup: float | None = None
+    connections: dict[int, str] | None = None
+    gcs_forward: str | None = None
+    quiet: bool = False
+    plots: bool = True
+    stub_args: tuple[str, ...] = ()
+
+
+class _TeeLink:
+    """Wraps a link so every datagram we send is also written to the tlog."""
+
+    def __init__(self, inner: Link, tlog: TlogWriter) -> None:
+        self.inner = inner
+        self.tlog = tlog
+
+    def send(self, data: bytes, addr: tuple[str, int] | None = None) -> None:
+        self.tlog.write(data)
+        self.inner.send(data, addr)
+
+    def recv(self, max_datagrams: int = 64) -> list[tuple[bytes, tuple[str, int]]]:
+        return self.inner.recv(max_datagrams)
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def fileno(self) -> int:
+        return self.inner.fileno()
+
+
+def _start_stub(mission_path: Path, mission: Mission, ports: list[int], speedup: float,
+                origin: GeoPoint, log_path: Path, extra: tuple[str, ...]) -> subprocess.Popen[bytes]:
+    f = mission.flight
+    args = [
+        sys.executable, "-m", "sitl_stub", "--mission", str(mission_path),
+        "--autopilot", f.autopilot, "--speedup", f"{speedup:g}",
+        f"--home={origin.lat_deg:.9f},{origin.lon_deg:.9f},{origin.alt_m:.3f}",  # '=': lat may be < 0
+        "--gcs", ",".join(f"127.0.0.1:{p}" for p in ports), "--warmup", f"{f.stub_warmup_s:g}",
+        *extra,
+    ]
+    log = log_path.open("wb")
+    try:
+        return subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+    finally:
+        log.close()
+
+
+def _stop(proc: subprocess.Popen[bytes] | None) -> None:
+    if proc is None or proc.poll() is not None:
+        return
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=5)
+
+
+def fly_mission(
+    mission: Mission, mission_path: Path, opts: FlyOptions,
+    on_tick: Callable[[FlightRunner], None] | None = None,
+) -> tuple[FlightResult, dict[str, Any]]:
+    """Fly ``mission`` and write its outputs into ``opts.out_dir``; returns the result and metrics.
+
+    Raises:
+        LinkError: a connection string is bad or a port cannot be bound.
+        FormationError: the embedded simulator could not be started.
+    """
+    started = time.monotonic()
+    out = opts.out_dir
+    out.mkdir(parents=True, exist_ok=True)
+    f = mission.flight
+    connections = dict(opts.connections or f.connections or {})
+    embedded = not connections and f.simulator == "embedded"
+    if not embedded:
+        missing = [v for v in mission.vehicle_ids if v not in connections]
+        if missing:
+            raise LinkError(f"no connection for vehicles {missing}: give --connect ID=URL "
+                            "or flight.connections")
+    speedup = (opts.speedup or f.speedup) if embedded else 1.0
+    events = EventLog(out / "events.jsonl")
+    tlog = TlogWriter(out / "flight.tlog")
+    forward = open_link(opts.gcs_forward) if opts.gcs_forward else None
+
+    def on_raw(index: int, data: bytes, addr: tuple[str, int], now_s: float) -> None:
+        if forward is not None:
+            forward.send(data)
+
+    router = FleetRouter(on_raw=on_raw if forward else None, on_frame=lambda fr, _t: tlog.write(fr))
+    link_of: dict[int, int] = {}
+    stub: subprocess.Popen[bytes] | None = None
+    origin = GeoPoint(f.origin.lat_deg, f.origin.lon_deg, f.origin.alt_amsl_m) if f.origin else None
+    events.write("start", 0.0, mission=mission.name, embedded=embedded, speedup=speedup,
+                 fast_crc=fast_crc_active())
+    if not fast_crc_active():
+        print("warning: pymavlink's fast CRC (fastcrc) is not active: MAVLink encode/decode "
+              "is several times slower; `pip install fastcrc`", file=sys.stderr)
+    try:
+        if embedded:
+            ports = []
+            for vid in mission.vehicle_ids:
+                link = UdpLink(("127.0.0.1", 0))
+                ports.append(link.local_addr[1])
+                link_of[vid] = router.add_link(_TeeLink(link, tlog))
+            origin = origin or ARDUPILOT_SITL_HOME
+            stub = _start_stub(mission_path, mission, ports, speedup, origin, out / "stub.log",
+                               opts.stub_args)
+            events.write("simulator_started", 0.0, pid=stub.pid, ports=ports)
+        else:
+            by_url: dict[str, int] = {}
+            for vid in mission.vehicle_ids:
+                url = connections[vid]
+                if url not in by_url:
+                    by_url[url] = router.add_link(_TeeLink(open_link(url), tlog))
+                link_of[vid] = by_url[url]
+        clock = wall_clock(speedup)
+
+        def idle(deadline_s: float) -> None:
+            if stub is not None and stub.poll() is not None:
+                raise FormationError(f"the embedded simulator exited with code {stub.returncode} "
+                                     f"(see {out / 'stub.log'})")
+            router.wait(max(0.0, (deadline_s - clock()) / speedup))
+
+        runner = FlightRunner(mission, router, link_of, clock=clock, idle=idle, events=events,
+                              on_tick=on_tick)
+        if origin is not None:
+            runner.origin = origin
+        result = runner.fly()
+    finally:
+        _stop(stub)
+        router.close()
+        if forward is not None:
+            forward.close()
+        tlog.close()
+    metrics: dict[str, Any] = {}
+    if result.controller is not None and len(result.controller.recorder) > 0:
+        rec = result.controller.recording()
+        metrics = run_metrics(rec, mission, result.controller.law)
+        write_timeseries_csv(rec, out / "timeseries.csv", mission.outputs.timeseries_period_s)
+        if opts.plots and mission.outputs.plots:
+            from gcs_formation.plots import write_plots
+
+            write_plots(rec, out, f"{mission.name} (flown)", mission.timing.formation_tolerance_m,
+                        mission.outputs.snapshot_times_s)
+    metrics.update({
+        "mission": mission.name, "flown": True, "ok": result.ok, "error": result.error,
+        "speedup": speedup, "embedded_simulator": embedded, "counters": result.counters,
+        "vehicles": {str(v): r.__dict__ for v, r in result.reports.items()},
+        "wall_time_s": round(time.monotonic() - started, 3),
+    })
+    write_metrics_json(metrics, out / "metrics.json")
+    events.write("end", 0.0, ok=result.ok, error=result.error)
+    events.close()
+    return result, metrics

@@ -1,0 +1,596 @@
+"""Flies a mission on MAVLink vehicles: discovery, preflight, entry, formation, landing.
+
+One synchronous loop (``selectors``), not asyncio: the hot path (receive, tick, send) must
+serve thousands of vehicle-messages per second on one core with no per-message task
+switch, and a single loop with a manual clock makes the whole flight deterministic in
+tests. Every step of every vehicle is a small state machine advanced by that loop, so
+fleet-wide phases (set mode, arm, take off) run for all vehicles at once, each command
+acknowledged, retried with backoff and verified from telemetry.
+
+Time: ``clock()`` returns *simulated* seconds (wall seconds times the speed-up for the
+embedded simulator, plain wall seconds for real vehicles). Every rate and timeout below is
+in those seconds, exactly as real SITL scales them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from gcs_formation.autopilots import AutopilotAdapter, adapter_for
+from gcs_formation.autopilots.base import CommandSpec, command
+from gcs_formation.errors import LinkTimeout, VehicleCommandError
+from gcs_formation.geodesy import GeoPoint
+from gcs_formation.logs import EventLog
+from gcs_formation.mavlink.messages import CommandAck, Heartbeat, Setpoint, StatusText
+from gcs_formation.mavlink.router import FleetRouter
+from gcs_formation.mavlink.vehicle import MAV_LANDED_STATE_ON_GROUND, VehicleSession
+from gcs_formation.mission.schema import Mission
+from gcs_formation.orchestrator.core import FleetObservation, FormationController, VelocitySetpoint
+
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
+                    4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
+MAV_CMD_REQUEST_MESSAGE = 512
+MSG_HOME_POSITION = 242
+ARDUPILOT_SITL_HOME = GeoPoint(-35.363261, 149.165230, 584.0)
+
+RUNNING, DONE = "running", "done"
+
+
+# --------------------------------------------------------------------------- steps
+
+
+class Step:
+    """One step of a vehicle's sequence. ``update`` returns RUNNING or DONE or raises."""
+
+    describe = "step"
+
+    def begin(self, now_s: float) -> None:
+        self.started_s = now_s
+
+    def update(self, v: VehicleSession, now_s: float) -> str:
+        raise NotImplementedError
+
+
+class CommandStep(Step):
+    """Send a command until ``verify(vehicle)`` holds, retrying with backoff (0.5 -> 4 s)."""
+
+    def __init__(self, spec: CommandSpec, verify: Callable[[VehicleSession], bool], timeout_s: float,
+                 accept_ack: bool = False) -> None:
+        self.spec = spec
+        self.verify = verify
+        self.timeout_s = timeout_s
+        self.accept_ack = accept_ack  # an ACCEPTED ack is itself the verification
+        self.describe = spec.purpose
+        self.sent = 0
+
+    def begin(self, now_s: float) -> None:
+        super().begin(now_s)
+        self.next_send_s = now_s
+        self.backoff_s = 0.5
+        self.last_result: int | None = None
+
+    def update(self, v: VehicleSession, now_s: float) -> str:
+        ack = v.acks.get(self.spec.command)
+        if ack is not None:
+            self.last_result = ack.result
+            if self.accept_ack and ack.result == MAV_RESULT_ACCEPTED:
+                return DONE
+        if self.verify(v):
+            return DONE
+        if now_s - self.started_s > self.timeout_s:
+            result = MAV_RESULT_NAMES.get(self.last_result, "no acknowledgement") if self.last_result \
+                is not None else "no acknowledgement"
+            raise VehicleCommandError(
+                f"vehicle {v.system_id}: '{self.spec.purpose}' not done after {self.timeout_s:g} s "
+                f"({self.sent} tries, last result {result})",
+                command=self.spec.command, result=self.last_result,
+                status_text=v.last_status_text(self.started_s),
+            )
+        if now_s >= self.next_send_s:
+            v.send_command(self.spec)
+            self.sent += 1
+            self.next_send_s = now_s + self.backoff_s
+            self.backoff_s = min(self.backoff_s * 2.0, 4.0)
+        return RUNNING
+
+
+class WaitStep(Step):
+    """Wait until ``predicate(vehicle)``; fail after ``timeout_s`` quoting the vehicle."""
+
+    def __init__(self, describe: str, predicate: Callable[[VehicleSession], bool], timeout_s: float) -> None:
+        self.describe = describe
+        self.predicate = predicate
+        self.timeout_s = timeout_s
+
+    def update(self, v: VehicleSession, now_s: float) -> str:
+        if self.predicate(v):
+            return DONE
+        if now_s - self.started_s > self.timeout_s:
+            raise VehicleCommandError(
+                f"vehicle {v.system_id}: {self.describe} not reached after {self.timeout_s:g} s",
+                status_text=v.last_status_text(self.started_s),
+            )
+        return RUNNING
+
+
+class DelayStep(Step):
+    def __init__(self, describe: str, delay_s: float) -> None:
+        self.describe = describe
+        self.delay_s = delay_s
+
+    def update(self, v: VehicleSession, now_s: float) -> str:
+        return DONE if now_s - self.started_s >= self.delay_s else RUNNING
+
+
+class ActionStep(Step):
+    def __init__(self, describe: str, action: Callable[[VehicleSession], None]) -> None:
+        self.describe = describe
+        self.action = action
+
+    def update(self, v: VehicleSession, now_s: float) -> str:
+        self.action(v)
+        return DONE
+
+
+@dataclass
+class VehiclePlan:
+    """A vehicle's steps and where it is in them."""
+
+    session: VehicleSession
+    steps: list[Step]
+    index: int = 0
+    started: bool = False
+
+    @property
+    def done(self) -> bool:
+        return self.index >= len(self.steps)
+
+    def advance(self, now_s: float) -> Step | None:
+        """Run the current step; returns a step that just finished (for the event log)."""
+        if self.done:
+            return None
+        step = self.steps[self.index]
+        if not self.started:
+            step.begin(now_s)
+            self.started = True
+        if step.update(self.session, now_s) == DONE:
+            self.index += 1
+            self.started = False
+            return step
+        return None
+
+
+# --------------------------------------------------------------------------- runner
+
+
+@dataclass
+class VehicleReport:
+    """Per-vehicle outcome, for the summary and metrics.json."""
+
+    vehicle_id: int
+    autopilot: str = "?"
+    phase: str = "undiscovered"
+    error: str | None = None
+    final_mode: str | None = None
+    final_armed: bool | None = None
+    final_landed: bool | None = None
+
+
+@dataclass
+class FlightResult:
+    ok: bool
+    controller: FormationController | None
+    reports: dict[int, VehicleReport]
+    counters: dict[str, Any] = field(default_factory=dict)
+    error: str | None = None
+
+
+class FlightRunner:
+    """Flies ``mission`` over ``router``.
+
+    Args:
+        mission: the validated mission.
+        router: links and sessions; ``link_of[vehicle_id]`` is the vehicle's link index.
+        clock: simulated seconds (see the module docstring).
+        idle: called with a deadline [s, clock time] when the loop has nothing to do; waits
+            on the sockets (or, in tests, advances a manual clock and an in-process stub).
+        events: the event log.
+        on_tick: called about twice a second (wall) with the runner, for a live view.
+        send_hook: called with every datagram we send (the tlog).
+    """
+
+    def __init__(
+        self, mission: Mission, router: FleetRouter, link_of: dict[int, int], *,
+        clock: Callable[[], float], idle: Callable[[float], None], events: EventLog,
+        on_tick: Callable[[FlightRunner], None] | None = None,
+    ) -> None:
+        self.mission = mission
+        self.flight = mission.flight
+        self.router = router
+        self.link_of = link_of
+        self.clock = clock
+        self.idle = idle
+        self.events = events
+        self.on_tick = on_tick
+        self.ids = mission.vehicle_ids
+        self.reports = {vid: VehicleReport(vid) for vid in self.ids}
+        self.sessions: dict[int, VehicleSession] = {}
+        self.adapters: dict[int, AutopilotAdapter] = {}
+        self.stream: dict[int, Setpoint] = {}
+        self.stream_period_s = 1.0 / mission.timing.stream_rate_hz
+        self.next_stream_s = 0.0
+        self.next_heartbeat_s = 0.0
+        self.phase = "discovery"
+        self.controller: FormationController | None = None
+        self.origin: GeoPoint | None = None
+        self.frame_height_m = self.flight.frame_height_m
+        self.late_stream_ticks = 0
+        self._last_view = 0.0
+        for vid in self.ids:
+            router.expect(link_of[vid], vid)
+
+    # ------------------------------------------------------------------ loop
+
+    def _cycle(self, until_s: float) -> None:
+        """One loop iteration: receive, housekeeping, stream, then idle until a deadline."""
+        now = self.clock()
+        for session, rec in self.router.poll(now):
+            self._on_record(session, rec, now)
+        if now >= self.next_heartbeat_s:
+            for s in self.sessions.values():
+                s.send_heartbeat()
+            self.next_heartbeat_s = now + 1.0
+        if now >= self.next_stream_s:
+            if now - self.next_stream_s > 2 * self.stream_period_s and self.next_stream_s > 0:
+                self.late_stream_ticks += 1
+            self._stream_tick(now)
+            self.next_stream_s = max(self.next_stream_s + self.stream_period_s, now)
+        if self.on_tick is not None and time.monotonic() - self._last_view > 0.5:
+            self._last_view = time.monotonic()
+            self.on_tick(self)
+        self.events.maybe_flush()
+        deadline = min(until_s, self.next_stream_s, self.next_heartbeat_s)
+        if deadline > self.clock():
+            self.idle(deadline)
+
+    def _stream_tick(self, now_s: float) -> None:
+        """Called at the stream rate: the formation tick, or the entry/hold setpoints."""
+        if self.controller is not None and self.controller.t0_s is not None and self.phase == "formation":
+            obs = self.observe(now_s)
+            for sp in self.controller.tick(now_s, obs):
+                self.stream[sp.vehicle_id] = _to_wire(sp)
+        elif self._entry_command is not None:
+            for vid, sp in self._entry_command(now_s).items():
+                self.stream[vid] = sp
+        for vid, sp in self.stream.items():
+            s = self.sessions.get(vid)
+            if s is not None:
+                s.send_setpoint(sp, int(now_s * 1000))
+
+    _entry_command: Callable[[float], dict[int, Setpoint]] | None = None
+
+    def pump_until(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
+        deadline = self.clock() + timeout_s
+        while not done():
+            if self.clock() > deadline:
+                raise LinkTimeout(f"{what}: not done after {timeout_s:g} s")
+            self._cycle(min(deadline, self.clock() + 0.05))
+
+    def run_plans(self, plans: dict[int, VehiclePlan], phase: str) -> None:
+        """Advance every vehicle's plan until all are done; any failure raises."""
+        self.phase = phase
+        for vid in plans:
+            self.reports[vid].phase = phase
+        while not all(p.done for p in plans.values()):
+            now = self.clock()
+            for vid, plan in plans.items():
+                try:
+                    finished = plan.advance(now)
+                except VehicleCommandError as exc:
+                    self.reports[vid].error = str(exc)
+                    self.events.write("vehicle_failed", self._t(now), vehicle=vid, phase=phase,
+                                      error=str(exc), status_text=exc.status_text)
+                    self.events.flush()
+                    raise
+                if finished is not None:
+                    self.events.write("step_done", self._t(now), vehicle=vid, step=finished.describe)
+            self._cycle(now + 0.02)
+
+    def _t(self, now_s: float) -> float:
+        if self.controller is not None and self.controller.t0_s is not None:
+            return now_s - self.controller.t0_s
+        return now_s
+
+    # ------------------------------------------------------------------ records
+
+    def _on_record(self, s: VehicleSession, rec: Any, now_s: float) -> None:
+        vid = s.system_id
+        if vid not in self.sessions and isinstance(rec, Heartbeat) and rec.component_id == 1:
+            self.sessions[vid] = s
+            adapter = adapter_for(rec.autopilot) if rec.autopilot in (3, 12) else adapter_for(
+                self.flight.autopilot)
+            self.adapters[vid] = adapter
+            self.reports[vid].autopilot = adapter.name
+            self.reports[vid].phase = "discovered"
+            self.events.write("discovered", self._t(now_s), vehicle=vid, autopilot=adapter.name,
+                              mode=adapter.mode_name(rec.custom_mode), armed=rec.armed,
+                              link=self.link_of[vid], addr=str(s.addr))
+            if self.origin is not None:
+                s.set_origin(self.origin)
+            return
+        if isinstance(rec, Heartbeat) and vid in self.adapters and rec.component_id == 1:
+            previous = getattr(s, "_logged_mode", None)
+            state = (rec.custom_mode, rec.armed)
+            if previous != state:
+                s._logged_mode = state  # type: ignore[attr-defined]
+                self.events.write("mode", self._t(now_s), vehicle=vid,
+                                  mode=self.adapters[vid].mode_name(rec.custom_mode), armed=rec.armed)
+        elif isinstance(rec, CommandAck):
+            self.events.write("ack", self._t(now_s), vehicle=vid, command=rec.command,
+                              result=MAV_RESULT_NAMES.get(rec.result, rec.result))
+        elif isinstance(rec, StatusText):
+            self.events.write("statustext", self._t(now_s), vehicle=vid, severity=rec.severity,
+                              text=rec.text)
+
+    def observe(self, now_s: float) -> FleetObservation:
+        """The fleet in the mission frame (rows in mission order)."""
+        n = len(self.ids)
+        pos, vel, age = np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, np.inf)
+        for r, vid in enumerate(self.ids):
+            s = self.sessions.get(vid)
+            state = s.mission_state() if s is not None else None
+            if state is not None:
+                p, v, heard = state
+                pos[r] = p + (0.0, 0.0, self.frame_height_m)
+                vel[r] = v
+                age[r] = now_s - heard
+        return FleetObservation(pos, vel, age)
+
+    # ------------------------------------------------------------------ phases
+
+    def discover(self) -> None:
+        self.phase = "discovery"
+        self.pump_until(lambda: all(v in self.sessions for v in self.ids), self.flight.setup_timeout_s,
+                        f"discovery of vehicles {list(self.ids)} (heard: {sorted(self.sessions)})")
+
+    def prepare(self) -> None:
+        """Streams, parameters, home, the shared origin, readiness."""
+        if self.flight.origin is not None:
+            o = self.flight.origin
+            self.origin = GeoPoint(o.lat_deg, o.lon_deg, o.alt_amsl_m)
+        plans = {}
+        for vid in self.ids:
+            s, adapter = self.sessions[vid], self.adapters[vid]
+            steps: list[Step] = [
+                CommandStep(spec, lambda _v: False, 10.0, accept_ack=True)
+                for spec in adapter.stream_requests(self.flight.telemetry_rate_hz)
+            ]
+            for name, value in adapter.setup_params().items():
+                steps.append(ActionStep(f"set {name}={value:g}",
+                                        lambda v, n=name, x=value: v.set_param(n, x)))
+                steps.append(WaitStep(f"{name} = {value:g}",
+                                      lambda v, n=name, x=value: v.params.get(n) == x, 10.0))
+            steps.append(CommandStep(
+                command(MAV_CMD_REQUEST_MESSAGE, "request HOME_POSITION", MSG_HOME_POSITION),
+                lambda v: v.home is not None, self.flight.setup_timeout_s))
+            steps.append(WaitStep("position telemetry", lambda v: v.local is not None
+                                  or v.global_pos is not None, 20.0))
+            plans[vid] = VehiclePlan(s, steps)
+        self.run_plans(plans, "prepare")
+        if self.origin is None:
+            home = self.sessions[self.ids[0]].home
+            assert home is not None
+            self.origin = GeoPoint(home.lat_deg, home.lon_deg, home.alt_amsl_m)
+        for s in self.sessions.values():
+            s.set_origin(self.origin)
+        self.events.write("origin", 0.0, lat_deg=self.origin.lat_deg, lon_deg=self.origin.lon_deg,
+                          alt_m=self.origin.alt_m, frame_height_m=self.frame_height_m)
+
+    def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Mission initial positions (n, 3) and velocities (n, 3), mission frame."""
+        pos = np.array([v.initial.position_ned_m for v in self.mission.vehicles], dtype=float)
+        vel = np.array([v.initial.velocity() for v in self.mission.vehicles], dtype=float)
+        return pos, vel
+
+    def entry_points(self) -> np.ndarray:
+        """Where each vehicle waits before the run-up: p0 - v0 * run_up (mission frame)."""
+        pos, vel = self.initial_state()
+        return pos - vel * self.flight.entry_run_up_s
+
+    def launch(self) -> None:
+        """Mode, arm, take off to the entry altitude, then hover under our setpoints."""
+        entry = self.entry_points()
+        timeout = self.flight.setup_timeout_s
+        plans = {}
+        for r, vid in enumerate(self.ids):
+            s, ad = self.sessions[vid], self.adapters[vid]
+            alt = max(2.0, -(entry[r, 2] - self.frame_height_m) - self._home_height(s))
+            home_amsl = s.home.alt_amsl_m if s.home is not None else 0.0
+            steps: list[Step] = [
+                WaitStep("ready to arm (pre-arm checks)", lambda v: v.prearm_ok is not False, timeout),
+                CommandStep(ad.takeoff_mode(), lambda v, a=ad: a.in_takeoff_mode(v.custom_mode or 0), 15.0),
+                CommandStep(command(400, "arm", 1.0), lambda v: v.armed, 15.0),
+                CommandStep(ad.takeoff(alt, home_amsl), lambda v: (v.altitude_above_home_m() or 0) > 0.5,
+                            15.0, accept_ack=True),
+                WaitStep(f"takeoff altitude {alt:.1f} m",
+                         lambda v, a=alt: (v.altitude_above_home_m() or 0.0) >= a - max(0.5, 0.05 * a),
+                         max(60.0, 3 * alt)),
+                ActionStep("hover under our setpoints", lambda v: self._hold(v)),
+            ]
+            if ad.needs_setpoints_before_formation_mode:
+                steps.append(DelayStep("stream setpoints before OFFBOARD", 1.5))
+            steps.append(CommandStep(ad.formation_mode(), lambda v, a=ad: a.in_formation_mode(
+                v.custom_mode or 0), 15.0))
+            plans[vid] = VehiclePlan(s, steps)
+        self.run_plans(plans, "launch")
+
+    def _home_height(self, s: VehicleSession) -> float:
+        """Height of the vehicle's home above the mission origin's ground [m]."""
+        offset = s.local_origin_in_mission_ned()
+        if offset is None or s.home is None:
+            return 0.0
+        return float(-(offset[2] + s.home.pos_ned_m[2]))
+
+    def _hold(self, v: VehicleSession) -> None:
+        """Hover: zero velocity, altitude held by the autopilot's own zero vz."""
+        self.stream[v.system_id] = Setpoint(vel_ned_m_s=(0.0, 0.0, 0.0))
+
+    def enter(self) -> None:
+        """Fly to the entry points, then run up so mission time 0 starts at (p0, v0)."""
+        entry = self.entry_points()
+        p0, v0 = self.initial_state()
+        vmax = self.flight.entry_speed_max_m_s
+        run_up = self.flight.entry_run_up_s if np.abs(v0).max() > 0 else 0.0
+        k_goto, k_run = 0.6, 1.0
+        state = {"t_start": None}
+
+        def goto(now_s: float) -> dict[int, Setpoint]:
+            obs = self.observe(now_s)
+            out = {}
+            for r, vid in enumerate(self.ids):
+                if not np.isfinite(obs.age_s[r]):
+                    continue
+                gap = entry[r] - obs.pos_ned_m[r]
+                v = _saturate(k_goto * gap, vmax)
+                out[vid] = Setpoint(vel_ned_m_s=tuple(float(x) for x in v))
+            return out
+
+        def run(now_s: float) -> dict[int, Setpoint]:
+            t = now_s - state["t_start"] - run_up  # -run_up .. 0
+            obs = self.observe(now_s)
+            out = {}
+            for r, vid in enumerate(self.ids):
+                ref = p0[r] + v0[r] * t
+                v = v0[r] + _saturate(k_run * (ref - obs.pos_ned_m[r]), vmax)
+                out[vid] = Setpoint(vel_ned_m_s=tuple(float(x) for x in v))
+            return out
+
+        self.phase = "entry"
+        self._entry_command = goto
+
+        def arrived() -> bool:
+            obs = self.observe(self.clock())
+            gap = np.linalg.norm(obs.pos_ned_m - entry, axis=1)
+            return bool((gap < 1.0).all() and (np.linalg.norm(obs.vel_ned_m_s, axis=1) < 0.5).all())
+
+        self.pump_until(arrived, max(120.0, float(np.linalg.norm(entry, axis=1).max() / vmax * 3)),
+                        "flying to the entry points")
+        self.events.write("entry_reached", self.clock())
+        if run_up > 0:
+            state["t_start"] = self.clock()
+            self._entry_command = run
+            end = self.clock() + run_up
+            self.pump_until(lambda: self.clock() >= end - 0.5 * self.stream_period_s, run_up + 5.0,
+                            "run-up")
+
+    def formation(self) -> None:
+        """Run the law until the mission's duration is flown."""
+        self.controller = FormationController(self.mission, link_timeout_s=self.flight.link_timeout_s)
+        self._entry_command = None
+        now = self.clock()
+        self.controller.start(now)
+        self.phase = "formation"
+        for vid in self.ids:
+            self.reports[vid].phase = "formation"
+        self.events.write("formation_start", 0.0, law=self.mission.formation.law)
+        self.next_stream_s = now
+        self.pump_until(lambda: self.controller is not None and self.controller.finished,
+                        self.mission.timing.duration_s + 30.0, "formation")
+        self.events.write("formation_end", self._t(self.clock()),
+                          skipped_law_samples=self.controller.skipped_law_samples)
+
+    def finish(self, action: str | None = None) -> None:
+        """Stop streaming; land / RTL / hold every airborne vehicle; wait for the ground."""
+        action = action or self.flight.end_action
+        self.phase = f"end:{action}"
+        self.stream.clear()
+        self._entry_command = None
+        plans = {}
+        for vid, s in self.sessions.items():
+            ad = self.adapters[vid]
+            if not s.armed:
+                continue
+            spec = {"land": ad.land(), "rtl": ad.rtl(), "hold": ad.hold()}[action]
+            steps: list[Step] = [CommandStep(spec, lambda v, a=ad, c=spec: _in_mode(v, a, c), 15.0)]
+            if action != "hold":
+                steps.append(WaitStep("landed and disarmed", lambda v: not v.armed or
+                                      v.landed_state == MAV_LANDED_STATE_ON_GROUND, 300.0))
+            plans[vid] = VehiclePlan(s, steps)
+        try:
+            self.run_plans(plans, f"end:{action}")
+        finally:
+            for vid, s in self.sessions.items():
+                rep = self.reports[vid]
+                rep.final_armed = s.armed
+                rep.final_mode = self.adapters[vid].mode_name(s.custom_mode or 0)
+                rep.final_landed = (not s.armed) or s.landed_state == MAV_LANDED_STATE_ON_GROUND
+
+    def fly(self) -> FlightResult:
+        """The whole flight. Never raises for a vehicle problem: the result says what failed."""
+        error: str | None = None
+        ok = False
+        try:
+            self.discover()
+            self.prepare()
+            self.launch()
+            self.enter()
+            self.formation()
+            ok = True
+        except (VehicleCommandError, LinkTimeout) as exc:
+            error = str(exc)
+            self.events.write("abort", self._t(self.clock()), phase=self.phase, error=error)
+        except KeyboardInterrupt:
+            error = "interrupted by the operator (Ctrl-C): holding, then landing"
+            self.events.write("interrupt", self._t(self.clock()), phase=self.phase)
+            try:
+                self.finish("hold")
+            except (VehicleCommandError, LinkTimeout) as exc:
+                self.events.write("end_failed", self._t(self.clock()), error=str(exc))
+        try:
+            self.finish(None if ok else "land")
+        except (VehicleCommandError, LinkTimeout) as exc:
+            ok = False
+            error = error or str(exc)
+            self.events.write("end_failed", self._t(self.clock()), error=str(exc))
+        self.events.flush()
+        counters = {
+            "late_stream_ticks": self.late_stream_ticks,
+            "invalid_datagrams": self.router.invalid_datagrams(),
+            "unexpected_systems": {f"link{k[0]}:sys{k[1]}": c for k, c in self.router.unexpected_systems.items()},
+            "setpoints_sent": {str(v): s.setpoints_sent for v, s in self.sessions.items()},
+            "skipped_law_samples": self.controller.skipped_law_samples if self.controller else None,
+        }
+        return FlightResult(ok, self.controller, self.reports, counters, error)
+
+
+def _in_mode(v: VehicleSession, adapter: AutopilotAdapter, spec: CommandSpec) -> bool:
+    """Is the vehicle in the custom mode ``spec`` (a DO_SET_MODE) asks for?"""
+    if v.custom_mode is None:
+        return False
+    if adapter.name == "px4":
+        main, sub = int(spec.params[1]), int(spec.params[2])
+        return v.custom_mode == ((main << 16) | (sub << 24))
+    return v.custom_mode == int(spec.params[1])
+
+
+def _saturate(v: np.ndarray, vmax: float) -> np.ndarray:
+    speed = float(np.linalg.norm(v))
+    return v if speed <= vmax else v * (vmax / speed)
+
+
+def _to_wire(sp: VelocitySetpoint) -> Setpoint:
+    """Core setpoint -> MAVLink setpoint, LOCAL_NED (velocity is frame-origin independent)."""
+    return Setpoint(vel_ned_m_s=sp.vel_ned_m_s, accel_ff_ned_m_s2=sp.accel_ff_ned_m_s2,
+                    yaw_rad=sp.yaw_rad)
+
+
+def wall_clock(speedup: float) -> Callable[[], float]:
+    """Simulated seconds since now: wall time scaled by ``speedup``."""
+    start = time.monotonic()
+    return lambda: (time.monotonic() - start) * speedup

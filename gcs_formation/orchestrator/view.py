@@ -1,0 +1,63 @@
+"""Live terminal view of a flight (rich): per vehicle mode, armed, link age, formation error."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from gcs_formation.orchestrator.runner import FlightRunner
+
+
+class LiveView:
+    """A rich ``Live`` table refreshed by the runner's ``on_tick`` callback."""
+
+    def __init__(self, console: Console | None = None) -> None:
+        self.console = console or Console(stderr=True)
+        self.live = Live(Table(), console=self.console, refresh_per_second=4, transient=False)
+
+    def __enter__(self) -> LiveView:
+        self.live.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.live.__exit__(None, None, None)
+
+    def __call__(self, runner: FlightRunner) -> None:
+        self.live.update(self.table(runner))
+
+    @staticmethod
+    def table(runner: FlightRunner) -> Table:
+        now = runner.clock()
+        ctrl = runner.controller
+        t = f" t = {now - ctrl.t0_s:6.1f} / {runner.mission.timing.duration_s:g} s" if (
+            ctrl is not None and ctrl.t0_s is not None) else ""
+        table = Table(title=f"{runner.mission.name}: {runner.phase}{t}")
+        for col in ("vehicle", "autopilot", "mode", "armed", "link age [s]", "alt [m]", "formation error [m]"):
+            table.add_column(col, justify="right")
+        errors: dict[int, float] = {}
+        if ctrl is not None and len(ctrl.recorder) > 0 and runner.phase == "formation":
+            obs = runner.observe(now)
+            lead_pos, lead_vel = ctrl.recorder.latest_leader()
+            last = ctrl.law.formation_error_m(
+                np.array([0.0]), obs.pos_ned_m[None], obs.vel_ned_m_s[None], lead_pos[None], lead_vel[None])
+            errors = {vid: float(last[0, r]) for r, vid in enumerate(runner.ids)}
+        for vid in runner.ids:
+            s = runner.sessions.get(vid)
+            rep = runner.reports[vid]
+            if s is None:
+                table.add_row(str(vid), "-", "-", "-", "-", "-", "-")
+                continue
+            age = now - max(s.local_at_s, s.global_at_s)
+            alt = s.altitude_above_home_m()
+            err = errors.get(vid)
+            table.add_row(
+                str(vid), rep.autopilot,
+                runner.adapters[vid].mode_name(s.custom_mode or 0) if vid in runner.adapters else "?",
+                "yes" if s.armed else "no", f"{age:.2f}" if math.isfinite(age) else "-",
+                f"{alt:.1f}" if alt is not None else "-", f"{err:.3f}" if err is not None else "-",
+            )
+        return table
