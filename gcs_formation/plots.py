@@ -26,7 +26,7 @@ def plot_trajectories(rec: Recording, path: Path, title: str) -> None:
     """Horizontal trajectories (map view) with start (o) and end (x) markers."""
     fig, ax = plt.subplots(figsize=(7, 6))
     for r, label in enumerate(_labels(rec)):
-        ax.plot(rec.pos_ned_m[:, r, 1], rec.pos_ned_m[:, r, 0], label=label, lw=1.2)
+        ax.plot(rec.pos_ned_m[:, r, 1], rec.pos_ned_m[:, r, 0], label=label, lw=1.2, color=f"C{r % 10}")
         ax.plot(rec.pos_ned_m[0, r, 1], rec.pos_ned_m[0, r, 0], "o", color=ax.lines[-1].get_color())
         ax.plot(rec.pos_ned_m[-1, r, 1], rec.pos_ned_m[-1, r, 0], "x", color=ax.lines[-1].get_color())
     if rec.follower_rows.size == len(rec.vehicle_ids):  # no fleet leader: show the virtual one
@@ -53,7 +53,7 @@ def plot_snapshots(rec: Recording, path: Path, title: str, times_s: list[float])
         for r, label in enumerate(_labels(rec)):
             e, n = rec.pos_ned_m[k, r, 1] - ref[1], rec.pos_ned_m[k, r, 0] - ref[0]
             ax.plot([0.0, e], [0.0, n], color="0.8", lw=0.8, zorder=0)
-            ax.plot(e, n, "o", label=label)
+            ax.plot(e, n, "o", label=label, color=f"C{r % 10}")
         v = rec.leader_vel_ned_m_s[k]
         scale = 5.0 / max(float(np.hypot(v[0], v[1])), 1e-9)
         ax.arrow(0, 0, v[1] * scale, v[0] * scale, width=0.2, color="k", alpha=0.5)
@@ -74,13 +74,14 @@ def plot_errors_and_velocities(rec: Recording, path: Path, title: str, tolerance
     fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
     labels = _labels(rec)
     for r in rec.follower_rows:
-        axes[0].semilogy(rec.t_s, np.maximum(rec.formation_error_m[:, r], 1e-6), label=labels[r])
+        axes[0].semilogy(rec.t_s, np.maximum(rec.formation_error_m[:, r], 1e-6), label=labels[r],
+                         color=f"C{r % 10}")
     axes[0].axhline(tolerance_m, color="k", ls=":", lw=1, label="tolerance")
     axes[0].set_ylabel("formation error [m]")
     axes[0].legend(fontsize=7, ncol=3)
     for axis, name in enumerate(("v North", "v East", "v Down")):
         for r, label in enumerate(labels):
-            axes[axis + 1].plot(rec.t_s, rec.vel_ned_m_s[:, r, axis], label=label, lw=1)
+            axes[axis + 1].plot(rec.t_s, rec.vel_ned_m_s[:, r, axis], label=label, lw=1, color=f"C{r % 10}")
         axes[axis + 1].set_ylabel(f"{name} [m/s]")
     axes[-1].set_xlabel("t [s]")
     for ax in axes:
