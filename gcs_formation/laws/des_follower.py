@@ -188,6 +188,8 @@ class DesFollowerLaw:
         self._fsel: slice | np.ndarray = (
             slice(int(rows[0]), int(rows[0]) + nf) if contiguous else rows)
         self._cos_all = np.cos(p.yaw_rad)
+        # 2.8: each follower holds its fixed yaw delta_i (mask 2503 on the wire).
+        self._yaw_sp = np.where(np.arange(p.n) == p.leader_row, np.nan, p.yaw_rad)
         self._sin_all = np.sin(p.yaw_rad)
         self._rot = np.exp(1j * p.yaw_rad[rows])  # follower body -> NED
         self._sp = p.setpoints_body_m[:, 0] + 1j * p.setpoints_body_m[:, 1]
@@ -326,7 +328,7 @@ class DesFollowerLaw:
         flat = diag.view(float)
         c_n = self._row_nan.copy()
         c_n[fsel] = link
-        return LawOutput(vel_sp_ned_m_s=out, diagnostics={
+        return LawOutput(vel_sp_ned_m_s=out, yaw_rad=self._yaw_sp, diagnostics={
             "e_hat_body_m": flat[:, 0:2], "model_error_ned_m": flat[:, 2:4],
             "model_input_body_m_s": flat[:, 4:6], "leader_vel_est_ned_m_s": flat[:, 6:8],
             "c_n": c_n,

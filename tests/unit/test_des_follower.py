@@ -338,3 +338,14 @@ def test_params_reject_another_law() -> None:
     m = load_mission(MISSIONS / "pigeon_v5.yaml")
     with pytest.raises(ValueError, match="des_follower"):
         params_from_mission(m)
+
+
+def test_followers_hold_their_fixed_yaw_setpoint() -> None:
+    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "diamond.yaml")
+    law = build_law(mission)
+    pos = np.array([v.initial.position_ned_m for v in mission.vehicles])
+    out = law.step(LawInput(0.0, pos, np.zeros((4, 3)), LeaderSample(pos[0], np.zeros(3), np.zeros(3)),
+                            np.ones(4, bool), np.ones((4, 4), bool), law.relative_measurement(pos, pos[0])))
+    assert out.yaw_rad is not None
+    assert np.isnan(out.yaw_rad[0])
+    np.testing.assert_allclose(out.yaw_rad[1:], np.pi / 2)
