@@ -1,0 +1,226 @@
+"""``sitl-stub``: simulate N MAVLink vehicles over UDP, like N real SITL instances.
+
+Examples::
+
+    sitl-stub --vehicles 3                      # ArduCopter-like, streams to 14550/14560/14570
+    sitl-stub --vehicles 2 --autopilot px4      # PX4-like, streams to 14540/14541
+    sitl-stub --mission missions/diamond.yaml --speedup 5 --seed 1
+
+Vehicle k has system id k, its own socket, and its own home (``--home`` plus an offset:
+``--spacing`` metres East per vehicle, ``--offset K:N,E`` to override, or each mission
+vehicle's initial North/East position). The port map is printed at start; the line that
+starts with ``PORTMAP`` is the same as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from collections.abc import Sequence
+
+from gcs_formation.errors import FormationError
+from gcs_formation.mavlink.codec import fast_crc_active
+from sitl_stub.faults import BlackoutWindow, LinkFaults
+from sitl_stub.fleet import Fleet, default_gcs_port
+from sitl_stub.geo import GeoPoint, ned_to_geodetic
+from sitl_stub.vehicle import VehicleSpec
+
+_TRAFFIC = ("codec.frames_sent", "codec.bytes_sent", "codec.frames_received",
+            "codec.bytes_received")
+_INVALID = ("wrong_target", "sp_bad_frame", "sp_bad_mask", "sp_nonfinite", "cmd_bad_params",
+            "param_unknown")
+DEFAULT_HOME = "-35.363262,149.165237,584.0"  # ArduPilot SITL's default (CMAC)
+
+
+def _floats(text: str, n: int, what: str) -> list[float]:
+    parts = text.split(",")
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers") from None
+    if len(vals) != n:
+        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers")
+    return vals
+
+
+def _addr(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not port.isdigit():
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return host or "127.0.0.1", int(port)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sitl-stub", description=__doc__.split("\n\n")[0])
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--vehicles", type=int, metavar="N", help="number of vehicles (ids 1..N)")
+    src.add_argument("--mission", metavar="FILE", help="vehicles, models and homes from a mission")
+    p.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot")
+    p.add_argument("--speedup", type=float, default=1.0, metavar="K",
+                   help="simulated seconds per wall second (physics, rates, timeouts)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every random process")
+    p.add_argument("--home", default=DEFAULT_HOME, metavar="LAT,LON,ALT",
+                   help="home of vehicle 1 / the mission origin [deg, deg, m AMSL]")
+    p.add_argument("--spacing", type=float, default=5.0, metavar="M",
+                   help="--vehicles: home k is (k-1)*M metres East of --home")
+    p.add_argument("--offset", action="append", default=[], metavar="K:N,E",
+                   help="home of vehicle K at North,East metres from --home (repeatable)")
+    p.add_argument("--gcs", metavar="HOST:PORT[,HOST:PORT...]",
+                   help="GCS address of vehicle 1 (others follow the flavour's port stride) "
+                        "or one address per vehicle")
+    p.add_argument("--bind", default="127.0.0.1", metavar="HOST", help="address vehicle sockets bind")
+    p.add_argument("--vehicle-port", type=int, default=None, metavar="BASE",
+                   help="vehicle k binds BASE+k-1 (0 = ephemeral); default px4 14580+, ardupilot 0")
+    p.add_argument("--warmup", type=float, default=None, metavar="S",
+                   help="simulated seconds until arming is possible (default ardupilot 15, px4 1)")
+    p.add_argument("--physics-hz", type=float, default=50.0)
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="parameter override for every vehicle (repeatable)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S simulated seconds")
+    f = p.add_argument_group("faults (deterministic under --seed)")
+    f.add_argument("--loss", type=float, default=0.0, help="loss probability, both directions")
+    f.add_argument("--loss-up", type=float, default=None, help="GCS->vehicle loss probability")
+    f.add_argument("--loss-down", type=float, default=None, help="vehicle->GCS loss probability")
+    f.add_argument("--latency", type=float, default=0.0, metavar="S")
+    f.add_argument("--jitter", type=float, default=0.0, metavar="S")
+    f.add_argument("--duplicate", type=float, default=0.0, metavar="P")
+    f.add_argument("--reorder", type=float, default=0.0, metavar="P")
+    f.add_argument("--blackout", action="append", default=[], metavar="START:END[:DIR][@K]",
+                   help="drop traffic in DIR (up/down/both) during [START, END) s, for vehicle K or all")
+    f.add_argument("--die", action="append", default=[], metavar="K:T",
+                   help="vehicle K stops answering at T simulated seconds")
+    return p
+
+
+def specs_from_args(args: argparse.Namespace) -> list[VehicleSpec]:
+    """Vehicle specs from ``--vehicles``/``--mission``, ``--home`` and offsets."""
+    lat, lon, alt = _floats(args.home, 3, "--home")
+    origin = GeoPoint(lat, lon, alt)
+    params: dict[str, float] = {}
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise FormationError(f"--param {item!r}: expected NAME=VALUE")
+        params[name.strip()] = float(value)
+    offsets: dict[int, tuple[float, float]] = {}
+    for item in args.offset:
+        k, sep, ne = item.partition(":")
+        if not sep or not k.isdigit():
+            raise FormationError(f"--offset {item!r}: expected K:N,E")
+        n, e = _floats(ne, 2, "--offset")
+        offsets[int(k)] = (n, e)
+    specs: list[VehicleSpec] = []
+    if args.mission:
+        from gcs_formation.mission.loader import load_mission
+        from gcs_formation.mission.schema import FirstOrderModelConfig, PointMass3DOFModelConfig
+        from gcs_formation.models import limits_from_config
+
+        mission = load_mission(args.mission)
+        for v in mission.vehicles:
+            n, e = offsets.get(v.id, v.initial.position_ned_m[:2])
+            m = v.model
+            if isinstance(m, FirstOrderModelConfig):
+                tau = tuple(m.tau_s)
+            elif isinstance(m, PointMass3DOFModelConfig):
+                tau = (m.tau_speed_s,) * 3  # the stub flies it as a first-order lag
+            else:
+                tau = (0.0, 0.0, 0.0)
+            specs.append(VehicleSpec(v.id, ned_to_geodetic(origin, n, e, 0.0), tau,
+                                     limits_from_config(v.limits), dict(params), args.warmup,
+                                     v.initial.yaw_deg))
+    else:
+        if args.vehicles < 1 or args.vehicles > 254:
+            raise FormationError("--vehicles must be 1..254")
+        for k in range(1, args.vehicles + 1):
+            n, e = offsets.get(k, (0.0, (k - 1) * args.spacing))
+            specs.append(VehicleSpec(k, ned_to_geodetic(origin, n, e, 0.0), None, None,
+                                     dict(params), args.warmup))
+    return specs
+
+
+def faults_from_args(args: argparse.Namespace, ids: Sequence[int]) -> dict[int, LinkFaults]:
+    windows: dict[int | None, list[BlackoutWindow]] = {}
+    for item in args.blackout:
+        spec, _, who = item.partition("@")
+        parts = spec.split(":")
+        if len(parts) not in (2, 3):
+            raise FormationError(f"--blackout {item!r}: expected START:END[:DIR][@K]")
+        w = BlackoutWindow(float(parts[0]), float(parts[1]), parts[2] if len(parts) == 3 else "both")
+        windows.setdefault(int(who) if who else None, []).append(w)
+    deaths: dict[int, float] = {}
+    for item in args.die:
+        k, sep, t = item.partition(":")
+        if not sep or not k.isdigit():
+            raise FormationError(f"--die {item!r}: expected K:T")
+        deaths[int(k)] = float(t)
+    out = {}
+    for k in ids:
+        out[k] = LinkFaults(
+            loss_up=args.loss if args.loss_up is None else args.loss_up,
+            loss_down=args.loss if args.loss_down is None else args.loss_down,
+            latency_s=args.latency, jitter_s=args.jitter, duplicate=args.duplicate,
+            reorder=args.reorder,
+            blackouts=tuple(windows.get(None, []) + windows.get(k, [])), die_at_s=deaths.get(k))
+    return out
+
+
+def fleet_from_args(args: argparse.Namespace) -> Fleet:
+    specs = specs_from_args(args)
+    gcs_addrs = None
+    if args.gcs:
+        given = [_addr(a) for a in args.gcs.split(",")]
+        if len(given) == len(specs):
+            gcs_addrs = given
+        elif len(given) == 1:
+            host, port = given[0]
+            base = default_gcs_port(args.autopilot, 1)
+            gcs_addrs = [(host, port + default_gcs_port(args.autopilot, s.sysid) - base) for s in specs]
+        else:
+            raise FormationError(f"--gcs: give 1 or {len(specs)} addresses, not {len(given)}")
+    ports = None
+    if args.vehicle_port is not None:
+        ports = [0 if args.vehicle_port == 0 else args.vehicle_port + i for i in range(len(specs))]
+    return Fleet(args.autopilot, specs, physics_hz=args.physics_hz, seed=args.seed,
+                 bind_host=args.bind, gcs_addrs=gcs_addrs, vehicle_ports=ports,
+                 faults=faults_from_args(args, [s.sysid for s in specs]))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        fleet = fleet_from_args(args)
+    except (FormationError, KeyError, ValueError) as exc:
+        print(f"sitl-stub: error: {exc}", file=sys.stderr)
+        return 2
+    rows = fleet.port_map()
+    print(f"sitl-stub: {len(rows)} {args.autopilot} vehicle(s), speedup {args.speedup:g}, "
+          f"seed {args.seed}, fast CRC {'on' if fast_crc_active() else 'OFF'}")
+    for r in rows:
+        print(f"  sysid {r['sysid']:>3}  socket {r['vehicle']:<21}  streams to {r['gcs']}")
+    print("PORTMAP " + json.dumps(rows), flush=True)
+
+    def _stop(signum: int, frame: object) -> None:
+        fleet.stop()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    try:
+        stats = fleet.run(duration_s=args.duration, speedup=args.speedup)
+    finally:
+        fleet.close()
+    counts = fleet.invalid_counts()
+    ignored = sum(v for k, v in counts.items() if k.startswith("codec.") and k not in _TRAFFIC)
+    ignored += sum(v for k, v in counts.items() if not k.startswith("codec.") and k in _INVALID)
+    print(f"sitl-stub: stopped at t={fleet.t:.2f} s simulated, {stats.steps} steps, "
+          f"{stats.late_steps} late, {ignored} invalid inputs ignored", flush=True)
+    print("STATS " + json.dumps({"t_s": fleet.t, "steps": stats.steps, "late_steps": stats.late_steps,
+                                 "datagrams_in": stats.datagrams_in,
+                                 "datagrams_out": stats.datagrams_out, **counts}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
