@@ -48,3 +48,8 @@ timing:
 outputs:
   timeseries_period_s: 0.05
   snapshot_times_s: [0.0, 1.0, 3.0, 10.0, 20.0]
+
+# fly: initial altitudes reach -10 m (paper frame); fly the frame 30 m above the ground.
+flight:
+  frame_height_m: 30.0
+  speedup: 5.0

@@ -79,3 +79,8 @@ timing:
   integration_step_s: 0.5
   duration_s: 300.0
   formation_tolerance_m: 0.75
+
+# fly: the paper frame is about z = 0; fly it 20 m above the ground.
+flight:
+  frame_height_m: 20.0
+  speedup: 10.0

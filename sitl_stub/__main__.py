@@ -128,9 +128,15 @@ def specs_from_args(args: argparse.Namespace) -> list[VehicleSpec]:
                 tau = (m.tau_speed_s,) * 3  # the stub flies it as a first-order lag
             else:
                 tau = (0.0, 0.0, 0.0)
+            # The mission's velocity limits are the *formation's* constraint set (laws.md D3),
+            # which the orchestrator applies to its setpoints; an airframe can still hover
+            # and climb outside it (pigeon missions demand vE >= 1 m/s), so only the speed
+            # bound becomes physics here.
+            airframe = limits_from_config(v.limits.model_copy(update={
+                "vel_min_ned_m_s": (None, None, None), "vel_max_ned_m_s": (None, None, None),
+                "max_sideslip_rad": None}))
             specs.append(VehicleSpec(v.id, ned_to_geodetic(origin, n, e, 0.0), tau,
-                                     limits_from_config(v.limits), dict(params), args.warmup,
-                                     v.initial.yaw_deg))
+                                     airframe, dict(params), args.warmup, v.initial.yaw_deg))
     else:
         if args.vehicles < 1 or args.vehicles > 254:
             raise FormationError("--vehicles must be 1..254")
