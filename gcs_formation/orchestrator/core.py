@@ -35,6 +35,16 @@ class FleetObservation:
     vel_ned_m_s: np.ndarray
     age_s: np.ndarray
 
+    def at(self, dt_s: float) -> FleetObservation:
+        """The same fleet predicted ``dt_s`` later (constant velocity; ``dt_s`` <= 0 when a
+        law sample that fell due before now is caught up): the law sees positions of the
+        sample's own time, not of the tick's, which at 12 m/s and a 10 ms law period is
+        up to 0.12 m."""
+        if dt_s == 0.0:
+            return self
+        return FleetObservation(self.pos_ned_m + self.vel_ned_m_s * dt_s, self.vel_ned_m_s,
+                                self.age_s - dt_s)
+
 
 @dataclass(frozen=True)
 class VelocitySetpoint:
@@ -166,7 +176,8 @@ class FormationController:
                     if self.virtual is not None:
                         self.virtual.advance(behind * self.period_s)
                 break
-            self._last, self._command = self._law_sample(self.next_sample * self.period_s, fleet)
+            t_k = self.next_sample * self.period_s
+            self._last, self._command = self._law_sample(t_k, fleet.at(t_k - t))
             self.next_sample += 1
             ran += 1
         if self._last is None:

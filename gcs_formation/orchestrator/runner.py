@@ -339,7 +339,12 @@ class FlightRunner:
                               text=rec.text)
 
     def observe(self, now_s: float) -> FleetObservation:
-        """The fleet in the mission frame (rows in mission order)."""
+        """The fleet in the mission frame (rows in mission order), predicted to ``now_s``.
+
+        Each report is up to one telemetry period old (50 ms at 20 Hz); at 12 m/s that
+        staleness alone biases a tracking law by 0.3 m, so positions are extrapolated with
+        the reported velocity over their age (bounded by the link timeout).
+        """
         n = len(self.ids)
         pos, vel, age = np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, np.inf)
         for r, vid in enumerate(self.ids):
@@ -347,9 +352,10 @@ class FlightRunner:
             state = s.mission_state() if s is not None else None
             if state is not None:
                 p, v, heard = state
-                pos[r] = p + (0.0, 0.0, self.frame_height_m)
-                vel[r] = v
                 age[r] = now_s - heard
+                lead_s = min(max(age[r], 0.0), self.flight.link_timeout_s)
+                pos[r] = p + v * lead_s + (0.0, 0.0, self.frame_height_m)
+                vel[r] = v
         return FleetObservation(pos, vel, age)
 
     # ------------------------------------------------------------------ phases
