@@ -56,7 +56,10 @@ def simulate(
     virtual: VirtualLeader | None = None
     if mission.leader.vehicle_id is not None:
         leader_row = ids.index(mission.leader.vehicle_id)
-        assert mission.leader.profile is not None
+        if mission.leader.profile is None:
+            raise SimulationError(
+                f"{mission.name}: the leader is external (flown by a pilot) and has no profile "
+                "to stand in for the pilot offline; give leader.profile to simulate it")
         lag = velocity_lag_s(mission.vehicles[leader_row])
         scripted = ScriptedLeader(mission.leader.profile, np.where(lag > 0, lag, period))
     else:

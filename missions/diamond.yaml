@@ -31,3 +31,7 @@ timing:
 outputs:
   timeseries_period_s: 0.1
   snapshot_times_s: [0.0, 10.0, 20.0, 40.0, 120.0]
+
+# fly: the README quick start (about a minute of wall time with take-off and landing).
+flight:
+  speedup: 4.0

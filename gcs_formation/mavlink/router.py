@@ -1,9 +1,20 @@
 """Many links, many vehicles: receive, decode and dispatch by (link, system id).
 
 One :class:`MavCodec` per peer (link, remote address) so sequence numbers and partial
-frames never mix between vehicles. Each poll reads a bounded number of datagrams per link,
-so a telemetry flood on one link cannot starve the control tick. Traffic from system ids
-we do not expect on a link is counted and reported, never obeyed.
+frames never mix between vehicles. Traffic from system ids we do not expect on a link is
+counted and reported, never obeyed.
+
+Receiving is bounded twice per :meth:`FleetRouter.poll`: at most
+``max_datagrams_per_link`` from one link and ``max_datagrams_per_poll`` in all, so a
+telemetry flood can delay telemetry but never the control tick that follows the poll.
+Only links whose socket is readable are read (one ``epoll`` call instead of one failing
+``recvfrom`` per link: a fleet on a thousand ports costs what its traffic costs).
+
+Hot path: datagrams go through each peer's
+:class:`~gcs_formation.mavlink.fastpath.PeerDecoder`, which decodes HEARTBEAT,
+LOCAL_POSITION_NED and GLOBAL_POSITION_INT with ``struct`` (same acceptance and counters
+as the codec) and hands the rest to pymavlink; position payloads update the sessions in
+place.
 """
 
 from __future__ import annotations
@@ -14,10 +25,44 @@ from collections.abc import Callable
 from typing import Any
 
 from gcs_formation.mavlink.codec import MavCodec
-from gcs_formation.mavlink.link import Link
-from gcs_formation.mavlink.vehicle import GCS_COMPONENT_ID, GCS_SYSTEM_ID, VehicleSession
+from gcs_formation.mavlink.fastpath import (
+    FAST_PATH_AVAILABLE,
+    MSG_GLOBAL_POSITION_INT,
+    MSG_HEARTBEAT,
+    MSG_LOCAL_POSITION_NED,
+    PeerDecoder,
+)
+from gcs_formation.mavlink.link import Link, SerialLink, TcpLink
+from gcs_formation.mavlink.vehicle import (
+    GCS_COMPONENT_ID,
+    GCS_SYSTEM_ID,
+    VehicleSession,
+    global_position_record,
+    local_position_record,
+)
 
 Addr = tuple[str, int]
+_POSITION_TYPES = frozenset({"LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"})
+
+
+def is_stream_link(link: Link) -> bool:
+    """Does ``link`` carry a byte stream (TCP, serial) rather than whole-frame datagrams?
+
+    A link may say so itself with a ``stream`` attribute; wrappers that expose the link
+    they wrap as ``inner`` (the tlog tee of ``fly``) are looked through.
+    """
+    seen = 0
+    while seen < 8:
+        flag = getattr(link, "stream", None)
+        if isinstance(flag, bool):
+            return flag
+        if isinstance(link, (TcpLink, SerialLink)):
+            return True
+        inner = getattr(link, "inner", None)
+        if inner is None:
+            return False
+        link, seen = inner, seen + 1
+    return False
 
 
 class FleetRouter:
@@ -28,20 +73,34 @@ class FleetRouter:
             received (the GCS forwarder uses it).
         on_frame: optional callback ``(frame_bytes, now_s)`` for every valid frame received
             (the tlog uses it: one frame per record, as mavlogdump expects).
-        max_datagrams_per_link: the per-poll receive bound.
+        max_datagrams_per_link: receive bound per link and poll.
+        max_datagrams_per_poll: receive bound per poll over all links.
+        fast_path: decode the hot messages with :mod:`~gcs_formation.mavlink.fastpath`
+            (default: when ``fastcrc`` is available); False sends everything through
+            pymavlink (same results, several times slower).
+        position_records: also return LOCAL_POSITION_NED / GLOBAL_POSITION_INT records
+            from :meth:`poll` (they are in the sessions either way).
     """
 
     def __init__(self, *, on_raw: Callable[[int, bytes, Addr, float], None] | None = None,
                  on_frame: Callable[[bytes, float], None] | None = None,
-                 max_datagrams_per_link: int = 256) -> None:
+                 max_datagrams_per_link: int = 256, max_datagrams_per_poll: int = 4096,
+                 fast_path: bool | None = None, position_records: bool = False) -> None:
         self.links: list[Link] = []
         self.vehicles: dict[tuple[int, int], VehicleSession] = {}
         self._expected: dict[int, set[int]] = {}
         self._codecs: dict[tuple[int, Addr], MavCodec] = {}
+        self._decoders: dict[tuple[int, Addr], PeerDecoder] = {}
+        self._stream: list[bool] = []
         self._selector = selectors.DefaultSelector()
+        self._unselectable: list[int] = []  # links without a file descriptor (memory)
+        self._next_start = 0
         self.on_raw = on_raw
         self.on_frame = on_frame
         self.max_datagrams_per_link = max_datagrams_per_link
+        self.max_datagrams_per_poll = max_datagrams_per_poll
+        self.fast_path = FAST_PATH_AVAILABLE if fast_path is None else bool(fast_path and FAST_PATH_AVAILABLE)
+        self.position_records = position_records
         self.unexpected_systems: Counter[tuple[int, int]] = Counter()
         self.datagrams_received = 0
 
@@ -50,8 +109,11 @@ class FleetRouter:
         self.links.append(link)
         index = len(self.links) - 1
         self._expected[index] = set()
+        self._stream.append(is_stream_link(link))
         if link.fileno() >= 0:
             self._selector.register(link.fileno(), selectors.EVENT_READ, index)
+        else:
+            self._unselectable.append(index)
         return index
 
     def expect(self, link_index: int, system_id: int) -> None:
@@ -59,12 +121,21 @@ class FleetRouter:
         self._expected[link_index].add(system_id)
 
     def codec_for(self, link_index: int, addr: Addr | None) -> MavCodec:
+        """The codec of the peer at ``addr`` on ``link_index`` (created on first use)."""
         key = (link_index, addr or ("", 0))
         codec = self._codecs.get(key)
         if codec is None:
-            codec = MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+            codec = MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID, datagram_mode=not self._stream[link_index])
             self._codecs[key] = codec
         return codec
+
+    def _decoder_for(self, link_index: int, addr: Addr | None) -> PeerDecoder:
+        key = (link_index, addr or ("", 0))
+        dec = self._decoders.get(key)
+        if dec is None:
+            dec = self._decoders[key] = PeerDecoder(self.codec_for(link_index, addr))
+            dec.enabled = self.fast_path
+        return dec
 
     def invalid_datagrams(self) -> int:
         """Invalid frames/bytes counted by every codec."""
@@ -75,36 +146,103 @@ class FleetRouter:
         if timeout_s > 0 and self._selector.get_map():
             self._selector.select(timeout_s)
 
-    def poll(self, now_s: float) -> list[tuple[VehicleSession, Any]]:
-        """Read what has arrived (bounded per link) and dispatch it.
+    def _ready_links(self) -> list[int]:
+        """Indices of the links worth reading now, rotated for fairness."""
+        ready = list(self._unselectable)
+        if self._selector.get_map():
+            ready += [key.data for key, _ in self._selector.select(0)]
+        if len(ready) > 1:
+            k = self._next_start % len(ready)
+            self._next_start += 1
+            ready = ready[k:] + ready[:k]
+        return ready
 
-        Returns ``(session, telemetry record)`` pairs for records the caller may log.
+    def poll(self, now_s: float) -> list[tuple[VehicleSession, Any]]:
+        """Read what has arrived (bounded per link and per poll) and dispatch it.
+
+        Returns ``(session, telemetry record)`` pairs for the records the caller may log:
+        heartbeats, acks, status texts, home positions. Position telemetry only updates
+        the sessions (unless ``position_records``).
         """
         out: list[tuple[VehicleSession, Any]] = []
-        for index, link in enumerate(self.links):
-            for data, addr in link.recv(self.max_datagrams_per_link):
-                self.datagrams_received += 1
-                if self.on_raw is not None:
-                    self.on_raw(index, data, addr, now_s)
-                for msg in self.codec_for(index, addr).decode(data):
-                    if self.on_frame is not None:
-                        self.on_frame(bytes(msg.get_msgbuf()), now_s)
-                    sysid = msg.get_srcSystem()
-                    if sysid not in self._expected[index]:
+        budget = self.max_datagrams_per_poll
+        per_link = self.max_datagrams_per_link
+        links = self.links
+        for index in self._ready_links():
+            if budget <= 0:
+                break
+            batch = links[index].recv(min(per_link, budget))
+            if not batch:
+                continue
+            budget -= len(batch)
+            self._dispatch(index, batch, now_s, out)
+        return out
+
+    def _dispatch(self, index: int, batch: list[tuple[bytes, Addr]], now_s: float,
+                  out: list[tuple[VehicleSession, Any]]) -> None:
+        self.datagrams_received += len(batch)
+        on_raw, on_frame = self.on_raw, self.on_frame
+        expected = self._expected[index]
+        vehicles = self.vehicles
+        decoders = self._decoders
+        positions = self.position_records
+        for data, addr in batch:
+            if on_raw is not None:
+                on_raw(index, data, addr, now_s)
+            dec = decoders.get((index, addr))
+            if dec is None:
+                dec = self._decoder_for(index, addr)
+            for item in dec.decode(data):
+                if item.__class__ is tuple:  # a fast-path frame
+                    msg_id, sysid, compid, fields, start, end = item
+                    if on_frame is not None:
+                        on_frame(data[start:end], now_s)
+                    if sysid not in expected:
                         self.unexpected_systems[(index, sysid)] += 1
                         continue
-                    session = self.vehicles.get((index, sysid))
+                    session = vehicles.get((index, sysid))
                     if session is None:
-                        # First word from an expected vehicle: answer it where it spoke from.
-                        session = VehicleSession(sysid, link, addr, self.codec_for(index, addr))
-                        self.vehicles[(index, sysid)] = session
-                    elif session.addr != addr and msg.get_type() == "HEARTBEAT":
-                        session.addr = addr  # the vehicle moved (reconnect, new port)
-                        session.codec = self.codec_for(index, addr)
-                    rec = session.on_message(msg, now_s)
-                    if rec is not None:
-                        out.append((session, rec))
-        return out
+                        session = self._new_session(index, sysid, addr)
+                    if msg_id == MSG_LOCAL_POSITION_NED:
+                        session.on_local_position_ned(fields, now_s)
+                        if positions:
+                            out.append((session, local_position_record(sysid, fields)))
+                    elif msg_id == MSG_GLOBAL_POSITION_INT:
+                        session.on_global_position_int(fields, now_s)
+                        if positions:
+                            out.append((session, global_position_record(sysid, fields)))
+                    elif msg_id == MSG_HEARTBEAT:
+                        if session.addr != addr:
+                            self._moved(session, index, addr)
+                        out.append((session, session.on_heartbeat(compid, fields, now_s)))
+                    continue
+                msg = item
+                if on_frame is not None:
+                    on_frame(bytes(msg.get_msgbuf()), now_s)
+                sysid = msg.get_srcSystem()
+                if sysid not in expected:
+                    self.unexpected_systems[(index, sysid)] += 1
+                    continue
+                session = vehicles.get((index, sysid))
+                if session is None:
+                    session = self._new_session(index, sysid, addr)
+                elif session.addr != addr and msg.get_type() == "HEARTBEAT":
+                    self._moved(session, index, addr)
+                rec = session.on_message(msg, now_s)
+                if rec is not None and (positions or msg.get_type() not in _POSITION_TYPES):
+                    out.append((session, rec))
+
+    def _new_session(self, index: int, sysid: int, addr: Addr) -> VehicleSession:
+        # First word from an expected vehicle: answer it where it spoke from.
+        session = VehicleSession(sysid, self.links[index], addr, self.codec_for(index, addr))
+        session.fast_path = self.fast_path
+        self.vehicles[(index, sysid)] = session
+        return session
+
+    def _moved(self, session: VehicleSession, index: int, addr: Addr) -> None:
+        """The vehicle's heartbeat comes from a new address (reconnect, new port)."""
+        session.addr = addr
+        session.codec = self.codec_for(index, addr)
 
     def close(self) -> None:
         for link in self.links:

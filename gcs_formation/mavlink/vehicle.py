@@ -8,6 +8,14 @@ Frames: ``LOCAL_POSITION_NED`` is about the vehicle's own EKF origin; HOME_POSIT
 that home geodetically *and* in the local frame, so the local origin's place in the
 mission frame is ``geodetic_to_ned(home) - home.local``. Positions returned by
 :meth:`VehicleSession.mission_state` are NED [m] about the mission origin.
+
+Hot path: the router's fast decoder hands LOCAL_POSITION_NED, GLOBAL_POSITION_INT and
+HEARTBEAT payloads straight to :meth:`VehicleSession.on_local_position_ned`,
+:meth:`~VehicleSession.on_global_position_int` and :meth:`~VehicleSession.on_heartbeat`,
+which keep the unpacked field tuples; :attr:`~VehicleSession.local` and
+:attr:`~VehicleSession.global_pos` build their records from them only when read.
+Setpoints are packed by a per-vehicle
+:class:`~gcs_formation.mavlink.fastpath.SetpointEncoder` (bytes identical to the codec's).
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ import numpy as np
 from gcs_formation.autopilots.base import CommandSpec
 from gcs_formation.geodesy import GeoPoint, geodetic_to_ned
 from gcs_formation.mavlink.codec import MavCodec
+from gcs_formation.mavlink.fastpath import FrameTemplate, SetpointEncoder
 from gcs_formation.mavlink.link import Link
 from gcs_formation.mavlink.messages import (
     CommandAck,
@@ -33,6 +42,7 @@ from gcs_formation.mavlink.messages import (
     StatusText,
     setpoint_fields,
     telemetry_from_msg,
+    type_mask_for,
 )
 
 Addr = tuple[str, int]
@@ -60,6 +70,12 @@ class VehicleSession:
         link: the transport it is reached on.
         addr: its address on that link (None: the link's default peer).
         codec: our encoder for this peer (own sequence numbers).
+
+    Telemetry attributes (``None`` / ``-inf`` until heard): :attr:`heartbeat` (of the
+    autopilot component, or the first one heard) and ``heartbeat_at_s``; :attr:`local`
+    and ``local_at_s``; :attr:`global_pos` and ``global_at_s``; ``home``; ``acks``
+    (command -> :class:`AckResult`); ``status_texts`` ((time, severity, text), newest
+    last). Times are the caller's clock [s]. Non-finite positions are ignored.
     """
 
     def __init__(self, system_id: int, link: Link, addr: Addr | None, codec: MavCodec) -> None:
@@ -70,9 +86,13 @@ class VehicleSession:
         self.codec = codec
         self.heartbeat: Heartbeat | None = None
         self.heartbeat_at_s = -math.inf
-        self.local: LocalPosition | None = None
+        # LOCAL_POSITION_NED (time_boot_ms, x, y, z, vx, vy, vz), record built on demand
+        self._local_fields: tuple[float, ...] | None = None
+        self._local_rec: LocalPosition | None = None
         self.local_at_s = -math.inf
-        self.global_pos: GlobalPosition | None = None
+        # GLOBAL_POSITION_INT (time_boot_ms, lat, lon, alt, relative_alt, vx, vy, vz, hdg)
+        self._global_fields: tuple[int, ...] | None = None
+        self._global_rec: GlobalPosition | None = None
         self.global_at_s = -math.inf
         self.home: HomePosition | None = None
         self.prearm_ok: bool | None = None
@@ -84,11 +104,75 @@ class VehicleSession:
         self.setpoints_sent = 0
         self._origin: GeoPoint | None = None
         self._local_offset: np.ndarray | None = None
+        self._offset_xyz: tuple[float, float, float] | None = None
+        self.fast_path = True  # False: every frame through pymavlink (for comparisons)
+        self._sp_encoder: SetpointEncoder | None = None
+        self._hb_template: FrameTemplate | None = None
+
+    # ------------------------------------------------------------------ telemetry records
+
+    @property
+    def local(self) -> LocalPosition | None:
+        """The latest finite LOCAL_POSITION_NED (vehicle's own origin), or None."""
+        rec = self._local_rec
+        if rec is None and self._local_fields is not None:
+            rec = self._local_rec = local_position_record(self.system_id, self._local_fields)
+        return rec
+
+    @local.setter
+    def local(self, rec: LocalPosition | None) -> None:
+        self._local_rec = rec
+        self._local_fields = None if rec is None else (
+            rec.time_boot_s * 1e3, *rec.pos_ned_m, *rec.vel_ned_m_s)
+
+    @property
+    def global_pos(self) -> GlobalPosition | None:
+        """The latest GLOBAL_POSITION_INT in SI units, or None."""
+        rec = self._global_rec
+        if rec is None and self._global_fields is not None:
+            rec = self._global_rec = global_position_record(self.system_id, self._global_fields)
+        return rec
+
+    @global_pos.setter
+    def global_pos(self, rec: GlobalPosition | None) -> None:
+        self._global_rec = rec
+        self._global_fields = None  # readers use the record itself
 
     # ------------------------------------------------------------------ receive
 
+    def on_local_position_ned(self, fields: tuple[float, ...], now_s: float) -> None:
+        """LOCAL_POSITION_NED payload in wire order (time_boot_ms, x, y, z, vx, vy, vz)."""
+        self.messages_received += 1
+        s = fields[1] + fields[2] + fields[3] + fields[4] + fields[5] + fields[6]
+        # why: a sum of float32 values cannot overflow a double, so it is finite exactly
+        # when every term is (inf - inf and nan are not 0): one test instead of six.
+        if s - s == 0.0:
+            self._local_fields = fields
+            self._local_rec = None
+            self.local_at_s = now_s
+
+    def on_global_position_int(self, fields: tuple[int, ...], now_s: float) -> None:
+        """GLOBAL_POSITION_INT payload in wire order (time_boot_ms, lat, lon, alt,
+        relative_alt, vx, vy, vz, hdg): integers, always finite."""
+        self.messages_received += 1
+        self._global_fields = fields
+        self._global_rec = None
+        self.global_at_s = now_s
+
+    def on_heartbeat(self, component_id: int, fields: tuple[int, ...], now_s: float) -> Heartbeat:
+        """HEARTBEAT payload in wire order (custom_mode, type, autopilot, base_mode,
+        system_status, mavlink_version); returns its record."""
+        self.messages_received += 1
+        custom_mode, mav_type, autopilot, base_mode, system_status, _ = fields
+        rec = Heartbeat(self.system_id, component_id, mav_type, autopilot, base_mode, custom_mode,
+                        system_status)
+        if component_id == self.component_id or self.heartbeat is None:
+            self.heartbeat, self.heartbeat_at_s = rec, now_s
+        return rec
+
     def on_message(self, msg: Any, now_s: float) -> Any:
-        """Update the cache from one decoded message; returns its telemetry record or None."""
+        """Update the cache from one decoded pymavlink message; returns its telemetry
+        record or None."""
         self.messages_received += 1
         kind = msg.get_type()
         if kind == "SYS_STATUS":
@@ -107,14 +191,19 @@ class VehicleSession:
                 self.heartbeat, self.heartbeat_at_s = rec, now_s
         elif isinstance(rec, LocalPosition):
             if _finite(*rec.pos_ned_m, *rec.vel_ned_m_s):
-                self.local, self.local_at_s = rec, now_s
+                self._local_fields = (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+                self._local_rec = rec
+                self.local_at_s = now_s
         elif isinstance(rec, GlobalPosition):
-            if _finite(rec.lat_deg, rec.lon_deg, rec.alt_amsl_m, *rec.vel_ned_m_s):
-                self.global_pos, self.global_at_s = rec, now_s
+            self._global_fields = (msg.time_boot_ms, msg.lat, msg.lon, msg.alt, msg.relative_alt,
+                                   msg.vx, msg.vy, msg.vz, msg.hdg)
+            self._global_rec = rec
+            self.global_at_s = now_s
         elif isinstance(rec, HomePosition):
             if _finite(rec.lat_deg, rec.lon_deg, rec.alt_amsl_m, *rec.pos_ned_m):
                 self.home = rec
                 self._local_offset = None
+                self._offset_xyz = None
         elif isinstance(rec, CommandAck):
             self.acks[rec.command] = AckResult(rec.result, now_s)
         elif isinstance(rec, StatusText):
@@ -141,35 +230,44 @@ class VehicleSession:
         """The mission frame's geodetic origin."""
         self._origin = origin
         self._local_offset = None
+        self._offset_xyz = None
 
     def local_origin_in_mission_ned(self) -> np.ndarray | None:
         """Where this vehicle's LOCAL_POSITION_NED origin sits in the mission frame [m]."""
         if self._local_offset is None and self.home is not None and self._origin is not None:
             home = GeoPoint(self.home.lat_deg, self.home.lon_deg, self.home.alt_amsl_m)
             self._local_offset = geodetic_to_ned(home, self._origin) - np.asarray(self.home.pos_ned_m)
+            self._offset_xyz = tuple(float(v) for v in self._local_offset)  # type: ignore[assignment]
         return self._local_offset
 
     def mission_state(self) -> tuple[np.ndarray, np.ndarray, float] | None:
         """(position NED [m] in the mission frame, velocity NED [m/s], time heard [s]).
 
         Prefers LOCAL_POSITION_NED (float precision) shifted by the home offset; falls back
-        to GLOBAL_POSITION_INT (1e-7 deg, mm, cm/s). None until we know enough.
+        to GLOBAL_POSITION_INT (1e-7 deg, mm, cm/s). None until we know enough. The arrays
+        are new on every call.
         """
-        offset = self.local_origin_in_mission_ned()
-        if self.local is not None and offset is not None:
-            pos = np.asarray(self.local.pos_ned_m) + offset
-            return pos, np.asarray(self.local.vel_ned_m_s, dtype=float), self.local_at_s
-        if self.global_pos is not None and self._origin is not None:
-            g = self.global_pos
+        fields = self._local_fields
+        if fields is not None:
+            off = self._offset_xyz
+            if off is None and self.local_origin_in_mission_ned() is not None:
+                off = self._offset_xyz
+            if off is not None:
+                _, x, y, z, vx, vy, vz = fields
+                return (np.array((x + off[0], y + off[1], z + off[2])), np.array((vx, vy, vz)),
+                        self.local_at_s)
+        g = self.global_pos
+        if g is not None and self._origin is not None:
             pos = geodetic_to_ned(GeoPoint(g.lat_deg, g.lon_deg, g.alt_amsl_m), self._origin)
             return pos, np.asarray(g.vel_ned_m_s, dtype=float), self.global_at_s
         return None
 
     def altitude_above_home_m(self) -> float | None:
-        if self.local is not None and self.home is not None:
-            return float(self.home.pos_ned_m[2] - self.local.pos_ned_m[2])
-        if self.global_pos is not None:
-            return self.global_pos.alt_rel_home_m
+        if self._local_fields is not None and self.home is not None:
+            return float(self.home.pos_ned_m[2] - self._local_fields[3])
+        g = self.global_pos
+        if g is not None:
+            return g.alt_rel_home_m
         return None
 
     # ------------------------------------------------------------------ send
@@ -189,20 +287,64 @@ class VehicleSession:
         })
 
     def send_setpoint(self, sp: Setpoint, time_boot_ms: int = 0) -> None:
-        name, fields = setpoint_fields(sp, self.system_id, self.component_id, time_boot_ms)
-        self._send(name, fields)
+        """``sp`` as SET_POSITION_TARGET_LOCAL_NED (or _GLOBAL_INT for a global frame).
+
+        Ignored groups are sent as 0.0, as :func:`~gcs_formation.mavlink.messages.setpoint_fields`.
+        """
+        if sp.is_global or not self.fast_path:
+            name, fields = setpoint_fields(sp, self.system_id, self.component_id, time_boot_ms)
+            self._send(name, fields)
+        else:
+            enc = self._sp_encoder
+            if (enc is None or enc.codec is not self.codec or enc.target_system != self.system_id
+                    or enc.target_component != self.component_id):
+                enc = self._sp_encoder = SetpointEncoder(self.codec, self.system_id, self.component_id)
+            pos = sp.pos or _ZERO3
+            vel = sp.vel_ned_m_s or _ZERO3
+            acc = sp.accel_ff_ned_m_s2 or _ZERO3
+            yaw = sp.yaw_rad
+            yaw_rate = sp.yaw_rate_rad_s
+            self.link.send(enc.encode(
+                int(time_boot_ms) & 0xFFFFFFFF, type_mask_for(sp), int(sp.frame),
+                float(pos[0]), float(pos[1]), float(pos[2]), float(vel[0]), float(vel[1]), float(vel[2]),
+                float(acc[0]), float(acc[1]), float(acc[2]), float(yaw or 0.0), float(yaw_rate or 0.0),
+            ), self.addr)
         self.setpoints_sent += 1
 
     def send_heartbeat(self) -> None:
-        self._send("HEARTBEAT", {"type": MAV_TYPE_GCS, "autopilot": MAV_AUTOPILOT_INVALID,
-                                 "base_mode": 0, "custom_mode": 0, "system_status": 4,
-                                 "mavlink_version": 3})
+        """The GCS HEARTBEAT (a constant message: packed once, re-sequenced per send)."""
+        if not self.fast_path:
+            self._send("HEARTBEAT", _GCS_HEARTBEAT)
+            return
+        tpl = self._hb_template
+        if tpl is None or tpl.codec is not self.codec:
+            tpl = self._hb_template = FrameTemplate(self.codec, "HEARTBEAT", _GCS_HEARTBEAT)
+        self.link.send(tpl.encode(), self.addr)
 
     def set_param(self, name: str, value: float) -> None:
         self._send("PARAM_SET", {"target_system": self.system_id,
                                  "target_component": self.component_id,
                                  "param_id": name.encode(), "param_value": float(value),
                                  "param_type": 9})  # MAV_PARAM_TYPE_REAL32
+
+
+_ZERO3 = (0.0, 0.0, 0.0)
+_GCS_HEARTBEAT = {"type": MAV_TYPE_GCS, "autopilot": MAV_AUTOPILOT_INVALID, "base_mode": 0,
+                  "custom_mode": 0, "system_status": 4, "mavlink_version": 3}
+
+
+def local_position_record(system_id: int, fields: tuple[float, ...]) -> LocalPosition:
+    """The record of a LOCAL_POSITION_NED payload in wire order (as ``telemetry_from_msg``)."""
+    t, x, y, z, vx, vy, vz = fields
+    return LocalPosition(system_id, t / 1e3, (x, y, z), (vx, vy, vz))
+
+
+def global_position_record(system_id: int, fields: tuple[int, ...]) -> GlobalPosition:
+    """The record of a GLOBAL_POSITION_INT payload in wire order (as ``telemetry_from_msg``)."""
+    t, lat, lon, alt, rel, vx, vy, vz, hdg = fields
+    return GlobalPosition(system_id, t / 1e3, lat / 1e7, lon / 1e7, alt / 1e3, rel / 1e3,
+                          (vx / 100.0, vy / 100.0, vz / 100.0),
+                          None if hdg == 65535 else math.radians(hdg / 100.0))
 
 
 def _finite(*values: float) -> bool:

@@ -243,6 +243,10 @@ class LeaderConfig(StrictModel):
 
     vehicle_id: SystemId | None = Field(None, description="Fleet vehicle that leads.")
     profile: LeaderProfile | None = Field(None, description="Scripted profile of that vehicle.")
+    external: bool = Field(
+        False, description="The fleet leader is flown by someone else (a pilot, another GCS); "
+        "fly only observes it. Offline runs need a profile to stand in for the pilot."
+    )
     virtual: VirtualLeaderConfig | None = Field(None, description="Virtual leader (Z2).")
 
     @model_validator(mode="after")
@@ -250,8 +254,10 @@ class LeaderConfig(StrictModel):
         fleet = self.vehicle_id is not None
         if fleet == (self.virtual is not None):
             raise ValueError("give either vehicle_id (with a profile) or virtual, exactly one")
-        if fleet and self.profile is None:
-            raise ValueError("a fleet leader needs a profile")
+        if self.external and not fleet:
+            raise ValueError("external applies to a fleet leader (vehicle_id)")
+        if fleet and self.profile is None and not self.external:
+            raise ValueError("a fleet leader needs a profile (or external: true)")
         if not fleet and self.profile is not None:
             raise ValueError("profile belongs to a fleet leader (vehicle_id)")
         return self

@@ -64,14 +64,15 @@ class FormationController:
         mission: the validated mission.
         link_timeout_s: a vehicle whose report is older than this counts as not heard
             (its data link is down for the law's purposes: DES predicts the leader).
-        max_catchup_samples: law samples run in one tick at most; beyond that the law time
-            jumps ahead and :attr:`skipped_law_samples` counts what was dropped.
-        external_leader: the fleet leader is flown by someone else; we only observe it.
+        max_catchup_s: law samples run in one tick span at most this much mission time
+            (each sees the fleet predicted to its own time, so a short hiccup of the loop is
+            smoothed over, not a jump in the law's input); beyond that the law time jumps
+            ahead and :attr:`skipped_law_samples` counts what was dropped.
     """
 
     def __init__(
         self, mission: Mission, *, law: FormationLaw | None = None, link_timeout_s: float = 1.0,
-        max_catchup_samples: int = 50, external_leader: bool = False,
+        max_catchup_s: float = 1.0,
     ) -> None:
         self.mission = mission
         self.law = law or build_law(mission)
@@ -79,14 +80,14 @@ class FormationController:
         self.n = len(self.ids)
         self.period_s = mission.timing.law_period_s
         self.link_timeout_s = link_timeout_s
-        self.max_catchup_samples = max_catchup_samples
+        self.max_catchup_samples = max(1, round(max_catchup_s / self.period_s))
         self.limits = VelocityLimits.stack([limits_from_config(v.limits) for v in mission.vehicles])
         self.leader_row: int | None = None
         self.scripted: ScriptedLeader | None = None
         self.virtual: VirtualLeader | None = None
         if mission.leader.vehicle_id is not None:
             self.leader_row = self.ids.index(mission.leader.vehicle_id)
-            if not external_leader:
+            if not mission.leader.external:  # an external leader is observed, never commanded
                 assert mission.leader.profile is not None
                 lag = velocity_lag_s(mission.vehicles[self.leader_row])
                 self.scripted = ScriptedLeader(mission.leader.profile, np.where(lag > 0, lag, self.period_s))

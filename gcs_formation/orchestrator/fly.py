@@ -118,7 +118,9 @@ def fly_mission(
         if missing:
             raise LinkError(f"no connection for vehicles {missing}: give --connect ID=URL "
                             "or flight.connections")
-    speedup = (opts.speedup or f.speedup) if embedded else 1.0
+    # A SITL run with its own speed-up (ArduPilot --speedup, our stub) is flown at that rate;
+    # real vehicles run at 1.
+    speedup = opts.speedup or (f.speedup if embedded else 1.0)
     events = EventLog(out / "events.jsonl")
     tlog = TlogWriter(out / "flight.tlog")
     forward = open_link(opts.gcs_forward) if opts.gcs_forward else None

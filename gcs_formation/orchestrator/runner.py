@@ -231,6 +231,8 @@ class FlightRunner:
         self.origin: GeoPoint | None = None
         self.frame_height_m = self.flight.frame_height_m
         self.late_stream_ticks = 0
+        #: vehicles we observe but never command (an external leader)
+        self.observed_only = {mission.leader.vehicle_id} if mission.leader.external else set()
         self._last_view = 0.0
         for vid in self.ids:
             router.expect(link_of[vid], vid)
@@ -416,12 +418,20 @@ class FlightRunner:
         plans = {}
         for r, vid in enumerate(self.ids):
             s, ad = self.sessions[vid], self.adapters[vid]
+            if vid in self.observed_only:
+                plans[vid] = VehiclePlan(s, [WaitStep(
+                    "external leader airborne (flown by its pilot)",
+                    lambda v: v.armed and (v.altitude_above_home_m() or 0.0) > 1.0, timeout)])
+                continue
             alt = max(2.0, -(entry[r, 2] - self.frame_height_m) - self._home_height(s))
             home_amsl = s.home.alt_amsl_m if s.home is not None else 0.0
+            # Mode and arming are retried for the whole setup time: a real ArduCopter needs
+            # ~40 s of EKF/GPS warm-up and refuses both until then, saying why in a STATUSTEXT
+            # that the error quotes if it never comes good.
             steps: list[Step] = [
-                WaitStep("ready to arm (pre-arm checks)", lambda v: v.prearm_ok is not False, timeout),
-                CommandStep(ad.takeoff_mode(), lambda v, a=ad: a.in_takeoff_mode(v.custom_mode or 0), 15.0),
-                CommandStep(command(400, "arm", 1.0), lambda v: v.armed, 15.0),
+                CommandStep(ad.takeoff_mode(), lambda v, a=ad: a.in_takeoff_mode(v.custom_mode or 0),
+                            timeout),
+                CommandStep(command(400, "arm", 1.0), lambda v: v.armed, timeout),
                 CommandStep(ad.takeoff(alt, home_amsl), lambda v: (v.altitude_above_home_m() or 0) > 0.5,
                             15.0, accept_ack=True),
                 WaitStep(f"takeoff altitude {alt:.1f} m",
@@ -452,7 +462,8 @@ class FlightRunner:
         entry = self.entry_points()
         p0, v0 = self.initial_state()
         vmax = self.flight.entry_speed_max_m_s
-        run_up = self.flight.entry_run_up_s if np.abs(v0).max() > 0 else 0.0
+        moving = [r for r, vid in enumerate(self.ids) if vid not in self.observed_only]
+        run_up = self.flight.entry_run_up_s if np.abs(v0[moving]).max() > 0 else 0.0
         k_goto, k_run = 0.6, 1.0
         state = {"t_start": None}
 
@@ -460,7 +471,7 @@ class FlightRunner:
             obs = self.observe(now_s)
             out = {}
             for r, vid in enumerate(self.ids):
-                if not np.isfinite(obs.age_s[r]):
+                if not np.isfinite(obs.age_s[r]) or vid in self.observed_only:
                     continue
                 gap = entry[r] - obs.pos_ned_m[r]
                 v = _saturate(k_goto * gap, vmax)
@@ -472,6 +483,8 @@ class FlightRunner:
             obs = self.observe(now_s)
             out = {}
             for r, vid in enumerate(self.ids):
+                if vid in self.observed_only:
+                    continue
                 ref = p0[r] + v0[r] * t
                 v = v0[r] + _saturate(k_run * (ref - obs.pos_ned_m[r]), vmax)
                 out[vid] = Setpoint(vel_ned_m_s=tuple(float(x) for x in v))
@@ -480,10 +493,13 @@ class FlightRunner:
         self.phase = "entry"
         self._entry_command = goto
 
+        commanded = np.array([vid not in self.observed_only for vid in self.ids])
+
         def arrived() -> bool:
             obs = self.observe(self.clock())
             gap = np.linalg.norm(obs.pos_ned_m - entry, axis=1)
-            return bool((gap < 1.0).all() and (np.linalg.norm(obs.vel_ned_m_s, axis=1) < 0.5).all())
+            still = np.linalg.norm(obs.vel_ned_m_s, axis=1) < 0.5
+            return bool(((gap < 1.0) & still)[commanded].all())
 
         self.pump_until(arrived, max(120.0, float(np.linalg.norm(entry, axis=1).max() / vmax * 3)),
                         "flying to the entry points")
@@ -520,7 +536,7 @@ class FlightRunner:
         plans = {}
         for vid, s in self.sessions.items():
             ad = self.adapters[vid]
-            if not s.armed:
+            if not s.armed or vid in self.observed_only:
                 continue
             spec = {"land": ad.land(), "rtl": ad.rtl(), "hold": ad.hold()}[action]
             steps: list[Step] = [CommandStep(spec, lambda v, a=ad, c=spec: _in_mode(v, a, c), 15.0)]

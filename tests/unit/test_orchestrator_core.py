@@ -43,7 +43,7 @@ def test_core_at_20_hz_reproduces_simulate_for_pigeon() -> None:
 
 def test_core_catches_up_and_counts_skipped_samples() -> None:
     mission = load_mission(MISSIONS / "pigeon_v5.yaml")
-    controller = FormationController(mission, max_catchup_samples=4)
+    controller = FormationController(mission, max_catchup_s=2.0)
     plant = FleetModel(list(mission.vehicles))
     controller.start(10.0)
     obs = FleetObservation(plant.pos_ned_m, plant.vel_ned_m_s, np.zeros(5))

@@ -1,0 +1,242 @@
+"""Every paper mission flown end to end: ``fly`` -> real UDP on 127.0.0.1 -> ``sitl_stub``.
+
+Bands are laws.md's, with error thresholds widened 2x and times +-20 % as the fly issue
+allows for the wire (telemetry age, 20 Hz setpoint hold, the stub's physics step, jitter
+scaled by the speed-up). Each mission flies once per module.
+
+Known gaps to the offline result, and why:
+- vehicles start from a hover and are brought onto the mission's initial state by the
+  run-up (flight.entry_run_up_s), so t = 0 is matched only to within the run-up tracking;
+- setpoints are held for 1/stream_rate (50 ms) instead of one law period (10 ms for DES);
+- positions are up to one telemetry period old when they arrive (predicted forward by the
+  reported velocity, see FlightRunner.observe).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from helpers import MISSIONS
+
+from gcs_formation.laws.base import Recording
+from gcs_formation.mission.loader import load_mission
+from gcs_formation.mission.schema import Mission
+from gcs_formation.orchestrator.fly import FlyOptions, fly_mission
+from gcs_formation.orchestrator.runner import FlightResult
+
+pytestmark = [pytest.mark.network, pytest.mark.slow]
+
+
+@dataclass(frozen=True)
+class Flown:
+    mission: Mission
+    result: FlightResult
+    metrics: dict[str, Any]
+    rec: Recording
+    out: Path
+
+
+def fly(name: str, out: Path, speedup: float, **flight: Any) -> Flown:
+    path = MISSIONS / f"{name}.yaml"
+    mission = load_mission(path)
+    if flight:
+        mission = mission.model_copy(update={"flight": mission.flight.model_copy(update=flight)})
+    result, metrics = fly_mission(mission, path, FlyOptions(out_dir=out, speedup=speedup, plots=False))
+    assert result.ok, result.error
+    assert result.controller is not None
+    return Flown(mission, result, metrics, result.controller.recording(), out)
+
+
+def window_max(rec: Recording, t0: float, t1: float = np.inf) -> float:
+    sel = (rec.t_s >= t0) & (rec.t_s <= t1)
+    return float(rec.formation_error_m[sel][:, rec.follower_rows].max())
+
+
+def assert_flight_hygiene(f: Flown) -> None:
+    """Every vehicle discovered, landed and disarmed; setpoints inside the limits."""
+    for vid, rep in f.result.reports.items():
+        assert rep.final_armed is False, (vid, rep)
+        assert rep.final_landed is True, (vid, rep)
+    events = [json.loads(line) for line in (f.out / "events.jsonl").read_text().splitlines()]
+    discovered = {e["vehicle"] for e in events if e["event"] == "discovered"}
+    assert discovered == set(f.mission.vehicle_ids)
+    assert f.metrics["counters"]["skipped_law_samples"] == 0
+    sp = f.rec.vel_sp_ned_m_s[:, f.rec.follower_rows]
+    lo = np.array([np.inf if x is None else x for x in f.mission.vehicles[1].limits.vel_min_ned_m_s])
+    hi = np.array([np.inf if x is None else x for x in f.mission.vehicles[1].limits.vel_max_ned_m_s])
+    lo = np.where(np.isinf(lo), -np.inf, lo)
+    assert (sp >= lo - 1e-9).all() and (sp <= hi + 1e-9).all()
+
+
+# --------------------------------------------------------------------------- DES
+
+
+@pytest.fixture(scope="module")
+def diamond(tmp_path_factory: pytest.TempPathFactory) -> Flown:
+    return fly("diamond", tmp_path_factory.mktemp("diamond"), speedup=5.0)
+
+
+def test_diamond_b_t2_flown(diamond: Flown) -> None:
+    # B-T2: <= 0.05 m from 40 s (ref. 23.4 s), <= 0.02 m thereafter; widened 2x, time +20 %.
+    assert window_max(diamond.rec, 40.0 * 1.2) <= 2 * 0.02
+    assert diamond.metrics["formation_time_s"] <= 40.0 * 1.2
+    assert diamond.metrics["final_formation_error_m"] <= 2 * 0.02
+    assert_flight_hygiene(diamond)
+
+
+def test_diamond_tlog_reads_with_mavlogdump(diamond: Flown) -> None:
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", "SET_POSITION_TARGET_LOCAL_NED",
+         str(diamond.out / "flight.tlog")], capture_output=True, text=True, timeout=120, check=False)
+    if "No module named" in proc.stderr:
+        proc = subprocess.run(["mavlogdump.py", "--types", "SET_POSITION_TARGET_LOCAL_NED",
+                               str(diamond.out / "flight.tlog")], capture_output=True, text=True,
+                              timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = [ln for ln in proc.stdout.splitlines() if "SET_POSITION_TARGET_LOCAL_NED" in ln]
+    sent = sum(diamond.metrics["counters"]["setpoints_sent"].values())
+    assert len(lines) == sent  # every setpoint we sent is in the log, readable
+    # the DES followers fly velocity + yaw (mask 2503) holding yaw 90 deg (laws.md 2.8)
+    for sysid in (2, 3, 4):
+        mine = [ln for ln in lines if f"target_system : {sysid}," in ln and "type_mask : 2503" in ln]
+        assert len(mine) > 1000
+        assert all("yaw : 1.57079" in ln for ln in mine)
+
+
+@pytest.fixture(scope="module")
+def triangle(tmp_path_factory: pytest.TempPathFactory) -> Flown:
+    return fly("des_triangle_line", tmp_path_factory.mktemp("triangle"), speedup=8.0)
+
+
+def test_triangle_b_t1_flown(triangle: Flown) -> None:
+    # B-T1: <= 0.05 m for t >= 30 s, <= 0.01 m for t >= 60 s; widened 2x, times +20 %.
+    assert window_max(triangle.rec, 30.0 * 1.2) <= 2 * 0.05
+    assert window_max(triangle.rec, 60.0 * 1.2) <= 2 * 0.01
+    assert_flight_hygiene(triangle)
+
+
+@pytest.fixture(scope="module")
+def commloss(tmp_path_factory: pytest.TempPathFactory) -> Flown:
+    return fly("des_commloss", tmp_path_factory.mktemp("commloss"), speedup=10.0)
+
+
+def test_commloss_b_t3_rides_through_the_lost_link(commloss: Flown) -> None:
+    rec = commloss.rec
+    follower1 = rec.follower_rows[0]
+    e = rec.formation_error_m[:, follower1]
+    t = rec.t_s
+
+    def peak(t0: float, t1: float) -> float:
+        return float(e[(t >= t0) & (t < t1)].max())
+
+    # (a) steady windows <= 0.01 m, widened 2x
+    assert peak(150, 200) <= 0.02 and peak(350, 400) <= 0.02
+    # (b) transient peaks <= 0.05 / 0.2 / 0.1 m at 200 / 400 / 600 s, widened 2x
+    assert peak(200, 230) <= 0.10
+    assert peak(400, 430) <= 0.40
+    assert peak(600, 630) <= 0.20
+    # (c) back within 0.01 m (x2) within 20 s (+20 %) after 400 s and 600 s, and no drift to 800 s
+    assert peak(400 + 24, 600) <= 0.02
+    assert peak(600 + 24, 800) <= 0.02
+    # the leader's data really was cut: c_n = 0 while the window is open
+    c_n = rec.diagnostics["c_n"][:, follower1]
+    assert np.nanmax(c_n[(t >= 401) & (t < 799)]) == 0.0
+    assert np.nanmin(c_n[(t >= 10) & (t < 399)]) == 1.0
+    assert_flight_hygiene(commloss)
+
+
+# --------------------------------------------------------------------------- pigeon
+
+
+def _e_slot_max(rec: Recording, t0: float, t1: float = np.inf) -> float:
+    return window_max(rec, t0, t1)
+
+
+def _asymmetry(rec: Recording) -> np.ndarray:
+    """a(t) = ||y2 - y1| - |y3 - y1||, paper y = North."""
+    north = rec.pos_ned_m[:, :, 0]
+    return np.abs(np.abs(north[:, 1] - north[:, 0]) - np.abs(north[:, 2] - north[:, 0]))
+
+
+@pytest.fixture(scope="module")
+def pigeon(tmp_path_factory: pytest.TempPathFactory) -> Flown:
+    return fly("pigeon_v5", tmp_path_factory.mktemp("pigeon"), speedup=10.0)
+
+
+def test_pigeon_d_t1_flown(pigeon: Flown) -> None:
+    d = 7.5
+    lm = pigeon.metrics["law_metrics"]
+    t_form = lm["t_form_s"]
+    assert t_form is not None and 30.0 * 0.8 <= t_form <= 50.0 * 1.2           # (a)
+    assert _e_slot_max(pigeon.rec, t_form) <= 2 * 0.1 * d                       # (b)
+    assert pigeon.metrics["final_formation_error_m"] <= 2 * 0.01 * d            # (c)
+    after = pigeon.rec.t_s >= t_form
+    assert _asymmetry(pigeon.rec)[after].max() <= 2 * 0.01                      # (d)
+    assert lm["max_e_z_m"] <= 2 * 1.0                                           # (e)
+    assert_flight_hygiene(pigeon)                                               # (f) setpoints in Pi
+
+
+@pytest.fixture(scope="module")
+def pigeon_original(tmp_path_factory: pytest.TempPathFactory) -> Flown:
+    return fly("pigeon_v5_original", tmp_path_factory.mktemp("pigeon_original"), speedup=10.0)
+
+
+def test_pigeon_d_t2_original_loses_symmetry_when_flown(pigeon: Flown, pigeon_original: Flown) -> None:
+    k50 = int(np.argmin(np.abs(pigeon_original.rec.t_s - 50.0)))
+    a_original = float(_asymmetry(pigeon_original.rec)[k50])
+    a_enhanced = float(_asymmetry(pigeon.rec)[int(np.argmin(np.abs(pigeon.rec.t_s - 50.0)))])
+    assert a_original >= 1.0 / 2
+    assert a_original >= 10 * a_enhanced / 2
+
+
+@pytest.fixture(scope="module")
+def pigeon_sway(tmp_path_factory: pytest.TempPathFactory) -> Flown:
+    return fly("pigeon_v5_sway", tmp_path_factory.mktemp("pigeon_sway"), speedup=10.0)
+
+
+def test_pigeon_d_t3_sway_flown(pigeon_sway: Flown) -> None:
+    d = 7.5
+    assert _e_slot_max(pigeon_sway.rec, 50.0, 150.0) <= 2 * 0.5 * d
+    assert pigeon_sway.metrics["final_formation_error_m"] <= 2 * 0.1 * d
+    assert_flight_hygiene(pigeon_sway)
+
+
+# --------------------------------------------------------------------------- back-stepping
+
+
+@pytest.fixture(scope="module")
+def backstepping(tmp_path_factory: pytest.TempPathFactory) -> Flown:
+    return fly("backstepping_3", tmp_path_factory.mktemp("bs"), speedup=4.0)
+
+
+def test_backstepping_z_t1_flown(backstepping: Flown) -> None:
+    lm = backstepping.metrics["law_metrics"]
+    rec = backstepping.rec
+    err = rec.formation_error_m.max(axis=1)
+    e0 = err[0]
+    k = int(np.argmin(np.abs(rec.t_s - 3.0 * 1.2)))
+    assert err[k] <= 2 * 0.10 * e0                                               # (a)
+    assert err[int(np.argmin(np.abs(rec.t_s - 10.0)))] <= 2 * 0.2                  # (b)
+    assert err[-1] <= 2 * 0.01                                                     # (b)
+    assert abs(lm["log_slope_5_15_1_s"] / lm["expected_rate_1_s"] - 1.0) <= 0.2    # (c)
+    assert_flight_hygiene(backstepping)
+
+
+@pytest.fixture(scope="module")
+def backstepping_noff(tmp_path_factory: pytest.TempPathFactory) -> Flown:
+    return fly("backstepping_3_noff", tmp_path_factory.mktemp("bs_noff"), speedup=4.0)
+
+
+def test_backstepping_z_t2_lag_flown(backstepping_noff: Flown) -> None:
+    rec = backstepping_noff.rec
+    last = rec.t_s >= rec.t_s[-1] - 5.0
+    lag = rec.formation_error_m[last].mean(axis=0)
+    np.testing.assert_allclose(lag, [18.0, 24.0, 24.0], rtol=2 * 0.05)
