@@ -61,8 +61,9 @@ class CommandStep(Step):
     """Send a command until ``verify(vehicle)`` holds, retrying with backoff (0.5 -> 4 s)."""
 
     def __init__(self, spec: CommandSpec, verify: Callable[[VehicleSession], bool], timeout_s: float,
-                 accept_ack: bool = False) -> None:
+                 accept_ack: bool = False, hint: Callable[[VehicleSession], str | None] | None = None) -> None:
         self.spec = spec
+        self.hint = hint  # explains a failure the vehicle itself does not explain
         self.verify = verify
         self.timeout_s = timeout_s
         self.accept_ack = accept_ack  # an ACCEPTED ack is itself the verification
@@ -86,9 +87,10 @@ class CommandStep(Step):
         if now_s - self.started_s > self.timeout_s:
             result = MAV_RESULT_NAMES.get(self.last_result, "no acknowledgement") if self.last_result \
                 is not None else "no acknowledgement"
+            why = self.hint(v) if self.hint is not None else None
             raise VehicleCommandError(
                 f"vehicle {v.system_id}: '{self.spec.purpose}' not done after {self.timeout_s:g} s "
-                f"({self.sent} tries, last result {result})",
+                f"({self.sent} tries, last result {result})" + (f": {why}" if why else ""),
                 command=self.spec.command, result=self.last_result,
                 status_text=v.last_status_text(self.started_s),
             )
@@ -386,7 +388,9 @@ class FlightRunner:
                                       lambda v, n=name, x=value: v.params.get(n) == x, 10.0))
             steps.append(CommandStep(
                 command(MAV_CMD_REQUEST_MESSAGE, "request HOME_POSITION", MSG_HOME_POSITION),
-                lambda v: v.home is not None, self.flight.setup_timeout_s))
+                lambda v: v.home is not None, self.flight.setup_timeout_s,
+                hint=lambda v: "the vehicle has no home yet (no GPS fix / EKF origin" + (
+                    "; its pre-arm checks are failing)" if v.prearm_ok is False else ")")))
             steps.append(WaitStep("position telemetry", lambda v: v.local is not None
                                   or v.global_pos is not None, 20.0))
             plans[vid] = VehiclePlan(s, steps)

@@ -1,0 +1,183 @@
+"""``fly`` beyond the paper missions: --connect to a separately started SITL, an external
+leader flown by a pymavlink pilot, a vehicle that refuses to arm, PX4 flavour, and the
+README quick start as a user types it. All traffic is real UDP on 127.0.0.1."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import MISSIONS, ROOT
+from pymavlink import mavutil
+
+from gcs_formation.mission.loader import load_mission
+from gcs_formation.mission.schema import Mission
+from gcs_formation.orchestrator.fly import FlyOptions, fly_mission
+from sitl_stub.launch import StubProcess, free_udp_port
+
+pytestmark = [pytest.mark.network, pytest.mark.slow]
+
+HOME = "--home=-35.363261,149.165230,584.0"
+
+
+def _with(mission: Mission, **parts: object) -> Mission:
+    return mission.model_copy(update=parts)
+
+
+def _start_stub(mission_path: Path, speedup: float, ports: list[int], *extra: str) -> StubProcess:
+    return StubProcess(["--mission", str(mission_path), "--speedup", f"{speedup:g}", HOME,
+                        "--gcs", ",".join(f"127.0.0.1:{p}" for p in ports), "--warmup", "3", *extra])
+
+
+class Pilot(threading.Thread):
+    """A person's GCS (pymavlink mavutil, not our code) flying vehicle 1 East at 1 m/s."""
+
+    def __init__(self, addr: tuple[str, int], speedup: float) -> None:
+        super().__init__(daemon=True)
+        self.conn = mavutil.mavlink_connection(f"udpout:{addr[0]}:{addr[1]}", source_system=201,
+                                               dialect="ardupilotmega")
+        self.speedup = speedup
+        self.stop = threading.Event()
+        self.flying = threading.Event()
+        self.error: str | None = None
+
+    def _until_ack(self, command: int, *params: float, timeout_s: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not self.stop.is_set():
+            p = list(params) + [0.0] * (7 - len(params))
+            self.conn.mav.command_long_send(1, 1, command, 0, *p)
+            msg = self.conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+            if msg is not None and msg.command == command and msg.result == 0:
+                return
+        raise TimeoutError(f"command {command} never accepted")
+
+    def run(self) -> None:
+        try:
+            self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+            self._until_ack(176, 1, 4)            # GUIDED
+            self._until_ack(400, 1)               # arm
+            self._until_ack(22, 0, 0, 0, 0, 0, 0, 10.0)  # take off to 10 m
+            time.sleep(12.0 / self.speedup)
+            self.flying.set()
+            while not self.stop.is_set():
+                self.conn.mav.set_position_target_local_ned_send(
+                    0, 1, 1, 1, 3527, 0, 0, 0, 0.0, 1.0, 0.0, 0, 0, 0, 0, 0)
+                self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+                time.sleep(0.05)
+        except Exception as exc:  # reported by the test, never swallowed
+            self.error = repr(exc)
+
+
+def test_external_leader_is_observed_not_commanded(tmp_path: Path) -> None:
+    path = MISSIONS / "diamond.yaml"
+    base = load_mission(path)
+    mission = _with(base, leader=base.leader.model_copy(update={"external": True, "profile": None}),
+                    timing=base.timing.model_copy(update={"duration_s": 100.0}))
+    speedup = 5.0
+    ports = [free_udp_port() for _ in mission.vehicle_ids]
+    with _start_stub(path, speedup, ports) as stub:
+        pilot = Pilot(stub.vehicle_addr(1), speedup)
+        pilot.start()
+        connections = {vid: f"udpin:127.0.0.1:{p}" for vid, p in zip(mission.vehicle_ids, ports, strict=True)}
+        result, metrics = fly_mission(mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup,
+                                                                connections=connections, plots=False))
+        pilot.stop.set()
+        pilot.join(timeout=5)
+    assert pilot.error is None, pilot.error
+    assert result.ok, result.error
+    rec = result.controller.recording()  # type: ignore[union-attr]
+    # The pilot's leader was already flying East when the formation started, far from the
+    # diamond's entry: the followers catch up at their 3 m/s saturation first.
+    late = rec.t_s >= 80.0
+    # the followers hold the diamond on the pilot's leader (B-T2 bands, widened 2x)
+    assert rec.formation_error_m[late][:, rec.follower_rows].max() <= 2 * 0.05
+    assert np.abs(rec.leader_vel_ned_m_s[late, 1] - 1.0).max() < 0.05  # the pilot's 1 m/s East
+    # we never commanded the leader: no setpoint and no arm/mode/takeoff to system 1 in the tlog
+    log = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"), dialect="ardupilotmega")
+    to_leader, followers = 0, 0
+    while (m := log.recv_match(type=["SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG"])) is not None:
+        if m.get_srcSystem() != 255:
+            continue
+        if m.target_system == 1 and (m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+                                     or m.command in (176, 400, 22, 21, 20)):
+            to_leader += 1
+        elif m.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+            followers += 1
+    assert to_leader == 0
+    assert followers > 500
+    assert result.reports[1].final_armed is True  # still the pilot's: we did not land it
+    assert all(result.reports[v].final_landed for v in (2, 3, 4))
+
+
+def test_vehicle_that_refuses_to_arm_fails_clearly_and_others_land(tmp_path: Path) -> None:
+    path = MISSIONS / "diamond.yaml"
+    base = load_mission(path)
+    mission = _with(base, flight=base.flight.model_copy(update={"setup_timeout_s": 25.0}))
+    speedup = 5.0
+    ports = [free_udp_port() for _ in mission.vehicle_ids]
+    with _start_stub(path, speedup, ports) as stub:
+        # vehicle 3's EKF never gets ready: set through the parameter protocol, as a user would
+        conn = mavutil.mavlink_connection("udpout:%s:%d" % stub.vehicle_addr(3), source_system=202,
+                                          dialect="ardupilotmega")
+        for _ in range(20):
+            conn.mav.param_set_send(3, 1, b"SIM_WARMUP", 600.0, 9)
+            echo = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+            if echo is not None and echo.param_value == 600.0:
+                break
+        else:
+            pytest.fail("the stub never echoed SIM_WARMUP")
+        connections = {vid: f"udpin:127.0.0.1:{p}" for vid, p in zip(mission.vehicle_ids, ports, strict=True)}
+        result, metrics = fly_mission(mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup,
+                                                                connections=connections, plots=False))
+    assert not result.ok
+    assert result.error is not None and result.error.startswith("vehicle 3: ")
+    assert "vehicle said:" in result.error  # the autopilot's own STATUSTEXT, quoted
+    assert result.reports[3].error == result.error
+    for vid in (1, 2, 4):
+        assert result.reports[vid].final_armed is False, result.reports[vid]
+        assert result.reports[vid].final_landed is True
+    events = [json.loads(ln) for ln in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert any(e["event"] == "vehicle_failed" and e["vehicle"] == 3 for e in events)
+    assert metrics["ok"] is False
+
+
+def test_px4_flavour_flies_the_diamond(tmp_path: Path) -> None:
+    path = MISSIONS / "diamond.yaml"
+    base = load_mission(path)
+    mission = _with(base, flight=base.flight.model_copy(update={"autopilot": "px4"}),
+                    timing=base.timing.model_copy(update={"duration_s": 60.0}))
+    result, metrics = fly_mission(mission, path, FlyOptions(out_dir=tmp_path, speedup=5.0, plots=False))
+    assert result.ok, result.error
+    assert {r.autopilot for r in result.reports.values()} == {"px4"}
+    rec = result.controller.recording()  # type: ignore[union-attr]
+    assert rec.formation_error_m[rec.t_s >= 48.0][:, rec.follower_rows].max() <= 2 * 0.05
+    events = [json.loads(ln) for ln in (tmp_path / "events.jsonl").read_text().splitlines()]
+    modes = [e["mode"] for e in events if e["event"] == "mode" and e["vehicle"] == 2]
+    assert "OFFBOARD" in modes and modes[-1] == "AUTO.LAND"
+    # PX4 offboard-loss action set deliberately to Hold (COM_OBL_RC_ACT = 5)
+    assert any(e["event"] == "step_done" and e["step"] == "COM_OBL_RC_ACT = 5" for e in events)
+
+
+def test_readme_quick_start_runs_as_typed(tmp_path: Path) -> None:
+    readme = (ROOT / "README.md").read_text()
+    assert "gcs-formation fly missions/diamond.yaml" in readme
+    proc = subprocess.run(
+        [sys.executable, "-m", "gcs_formation.cli", "fly", "missions/diamond.yaml", "--quiet",
+         "--out", str(tmp_path / "out")],
+        cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert metrics["ok"] is True
+    assert metrics["final_formation_error_m"] <= 2 * 0.02
+    assert metrics["wall_time_s"] < 90.0  # "watch a diamond form" in about a minute
+    header = (tmp_path / "out" / "timeseries.csv").read_text().splitlines()[0]
+    assert header == ("t_s,vehicle_id,north_m,east_m,down_m,vn_m_s,ve_m_s,vd_m_s,"
+                      "sp_vn_m_s,sp_ve_m_s,sp_vd_m_s,formation_error_m")
+    for png in ("trajectories.png", "snapshots.png", "errors_velocities.png"):
+        assert (tmp_path / "out" / png).stat().st_size > 10_000
