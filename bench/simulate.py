@@ -107,9 +107,23 @@ def _des(n: int) -> dict[str, Any]:
     }
 
 
+def _large_mission(data: dict[str, Any]) -> Any:
+    """Validate the mission; past 254 vehicles (one MAVLink network's ids) the extra vehicles
+    are copies with ids beyond 254, which only the law step (not a link) sees."""
+    vehicles = data["vehicles"]
+    if len(vehicles) <= 254:
+        return parse_mission(data, "<bench>")
+    mission = parse_mission({**data, "vehicles": vehicles[:254]}, "<bench>")
+    extra = [mission.vehicles[-1].model_copy(update={
+        "id": v["id"], "initial": mission.vehicles[-1].initial.model_copy(
+            update={"position_ned_m": tuple(v["initial"]["position_ned_m"])})})
+        for v in vehicles[254:]]
+    return mission.model_copy(update={"vehicles": [*mission.vehicles, *extra]})
+
+
 def time_law_step(data: dict[str, Any], repeats: int = 300) -> float:
     """Median wall time of one law step [us] on a state drawn once (seeded)."""
-    mission = parse_mission(data, "<bench>")
+    mission = _large_mission(data)
     law = build_law(mission)
     n = len(mission.vehicles)
     rng = np.random.default_rng(7)
