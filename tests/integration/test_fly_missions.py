@@ -89,6 +89,16 @@ def test_diamond_b_t2_flown(diamond: Flown) -> None:
     assert_flight_hygiene(diamond)
 
 
+def test_diamond_shared_frame_from_homes_tens_of_metres_apart(diamond: Flown) -> None:
+    # Each stub vehicle's LOCAL_POSITION_NED is about its own home (15-30 m apart here); the
+    # recording is in the mission frame, so t = 0 must match the mission's initial positions.
+    initial = np.array([v.initial.position_ned_m for v in diamond.mission.vehicles])
+    assert np.abs(diamond.rec.pos_ned_m[0] - initial).max() < 0.5
+    homes = [e for e in map(json.loads, (diamond.out / "events.jsonl").read_text().splitlines())
+             if e["event"] == "discovered"]
+    assert len({e["addr"] for e in homes}) == 4  # four vehicles, four sockets
+
+
 def test_diamond_tlog_reads_with_mavlogdump(diamond: Flown) -> None:
     import subprocess
     import sys

@@ -5,6 +5,8 @@ README quick start as a user types it. All traffic is real UDP on 127.0.0.1."""
 from __future__ import annotations
 
 import json
+import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -80,11 +82,13 @@ def test_external_leader_is_observed_not_commanded(tmp_path: Path) -> None:
     mission = _with(base, leader=base.leader.model_copy(update={"external": True, "profile": None}),
                     timing=base.timing.model_copy(update={"duration_s": 100.0}))
     speedup = 5.0
-    ports = [free_udp_port() for _ in mission.vehicle_ids]
+    # All four vehicles stream to ONE port: the router tells them apart by system id.
+    port = free_udp_port()
+    ports = [port] * len(mission.vehicle_ids)
     with _start_stub(path, speedup, ports) as stub:
         pilot = Pilot(stub.vehicle_addr(1), speedup)
         pilot.start()
-        connections = {vid: f"udpin:127.0.0.1:{p}" for vid, p in zip(mission.vehicle_ids, ports, strict=True)}
+        connections = {vid: f"udpin:127.0.0.1:{port}" for vid in mission.vehicle_ids}
         result, metrics = fly_mission(mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup,
                                                                 connections=connections, plots=False))
         pilot.stop.set()
@@ -152,9 +156,37 @@ def test_px4_flavour_flies_the_diamond(tmp_path: Path) -> None:
     base = load_mission(path)
     mission = _with(base, flight=base.flight.model_copy(update={"autopilot": "px4"}),
                     timing=base.timing.model_copy(update={"duration_s": 60.0}))
-    result, metrics = fly_mission(mission, path, FlyOptions(out_dir=tmp_path, speedup=5.0, plots=False))
+    forward = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a QGC/MAVProxy stand-in
+    forward.bind(("127.0.0.1", 0))
+    forward.settimeout(0.2)
+    heard: list[bytes] = []
+    done = threading.Event()
+
+    def listen() -> None:
+        while not done.is_set():
+            try:
+                heard.append(forward.recv(65535))
+            except TimeoutError:
+                continue
+
+    listener = threading.Thread(target=listen, daemon=True)
+    listener.start()
+    try:
+        result, metrics = fly_mission(mission, path, FlyOptions(
+            out_dir=tmp_path, speedup=5.0, plots=False,
+            gcs_forward=f"udpout:127.0.0.1:{forward.getsockname()[1]}"))
+    finally:
+        done.set()
+        listener.join(timeout=2)
+        forward.close()
     assert result.ok, result.error
     assert {r.autopilot for r in result.reports.values()} == {"px4"}
+    # --gcs-forward: a watcher saw every vehicle's telemetry (decoded by pymavlink, not by us)
+    watcher = mavutil.mavlink.MAVLink(None)
+    watcher.robust_parsing = True
+    systems = {m.get_srcSystem() for d in heard for m in (watcher.parse_buffer(d) or [])
+               if m.get_type() == "GLOBAL_POSITION_INT"}
+    assert systems == {1, 2, 3, 4}
     rec = result.controller.recording()  # type: ignore[union-attr]
     assert rec.formation_error_m[rec.t_s >= 48.0][:, rec.follower_rows].max() <= 2 * 0.05
     events = [json.loads(ln) for ln in (tmp_path / "events.jsonl").read_text().splitlines()]
@@ -181,3 +213,31 @@ def test_readme_quick_start_runs_as_typed(tmp_path: Path) -> None:
                       "sp_vn_m_s,sp_ve_m_s,sp_vd_m_s,formation_error_m")
     for png in ("trajectories.png", "snapshots.png", "errors_velocities.png"):
         assert (tmp_path / "out" / png).stat().st_size > 10_000
+
+
+def test_ctrl_c_holds_then_lands_every_vehicle(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gcs_formation.cli", "fly", "missions/diamond.yaml", "--quiet",
+         "--speedup", "5", "--out", str(tmp_path)], cwd=ROOT, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
+    events = tmp_path / "events.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:  # wait for the formation phase, then interrupt
+        if events.exists() and '"formation_start"' in events.read_text():
+            break
+        time.sleep(0.2)
+    else:
+        proc.kill()
+        pytest.fail("the formation never started")
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=180)
+    assert proc.returncode == 1, err[-2000:]
+    assert "interrupted by the operator" in err
+    log = [json.loads(ln) for ln in events.read_text().splitlines()]
+    kinds = [e["event"] for e in log]
+    assert "interrupt" in kinds
+    holds = [e for e in log if e["event"] == "step_done" and e["step"].startswith("set mode BRAKE")]
+    lands = [e for e in log if e["event"] == "step_done" and e["step"] == "landed and disarmed"]
+    assert {e["vehicle"] for e in holds} == {1, 2, 3, 4}
+    assert {e["vehicle"] for e in lands} == {1, 2, 3, 4}
+    assert kinds.index("interrupt") < log.index(holds[0]) < log.index(lands[0])
