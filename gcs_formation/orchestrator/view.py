@@ -33,10 +33,14 @@ class LiveView:
     def table(runner: FlightRunner) -> Table:
         now = runner.clock()
         ctrl = runner.controller
-        t = f" t = {now - ctrl.t0_s:6.1f} / {runner.mission.timing.duration_s:g} s" if (
-            ctrl is not None and ctrl.t0_s is not None) else ""
+        t = ""
+        if ctrl is not None and ctrl.t0_s is not None and runner.phase == "formation":
+            duration = runner.mission.timing.duration_s
+            done = min(max((now - ctrl.t0_s) / duration, 0.0), 1.0)
+            bar = "█" * round(30 * done) + "·" * (30 - round(30 * done))
+            t = f"  {bar} {100 * done:3.0f} %  t = {now - ctrl.t0_s:6.1f} / {duration:g} s"
         table = Table(title=f"{runner.mission.name}: {runner.phase}{t}")
-        for col in ("vehicle", "autopilot", "mode", "armed", "link age [s]", "alt [m]", "formation error [m]"):
+        for col in ("vehicle", "autopilot", "mode", "armed", "link age (s)", "alt (m)", "formation error (m)"):
             table.add_column(col, justify="right")
         errors: dict[int, float] = {}
         if ctrl is not None and len(ctrl.recorder) > 0 and runner.phase == "formation":
