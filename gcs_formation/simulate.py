@@ -22,6 +22,7 @@ from gcs_formation.leader import ScriptedLeader, VirtualLeader
 from gcs_formation.mission.schema import Mission
 from gcs_formation.models import FleetModel, velocity_lag_s
 from gcs_formation.recording import RecordingBuilder, run_metrics
+from gcs_formation.safety import SetpointShaper
 
 
 @dataclass(frozen=True)
@@ -71,6 +72,8 @@ def simulate(
     rng = np.random.default_rng(noise.seed if noise else 0)
 
     recorder = RecordingBuilder(ids, follower_rows)
+    shaper = SetpointShaper(mission)
+    all_rows = np.arange(n)
     report_every = max(1, n_samples // 100)
 
     for k in range(n_samples):
@@ -108,7 +111,7 @@ def simulate(
             command[leader_row] = scripted.command(t, true_pos[leader_row], true_vel[leader_row])
         if not np.isfinite(command).all():
             raise SimulationError(f"{mission.name}: law produced a non-finite setpoint at t = {t:.3f} s")
-        command = fleet.limits.project(command)
+        command = shaper.shape(meas_pos, command, all_rows)
 
         recorder.append(t, true_pos, true_vel, command, true_leader.pos_ned_m,
                         true_leader.vel_ned_m_s, out.diagnostics)
@@ -124,4 +127,7 @@ def simulate(
         progress(1.0)
 
     rec = recorder.build(law)
-    return SimulationResult(mission=mission, recording=rec, metrics=run_metrics(rec, mission, law))
+    metrics = run_metrics(rec, mission, law)
+    metrics["separation_corrections"] = shaper.separation_corrections
+    metrics["geofence_clamps"] = shaper.fence_clamps
+    return SimulationResult(mission=mission, recording=rec, metrics=metrics)

@@ -508,6 +508,36 @@ class OutputsConfig(StrictModel):
     )
 
 
+class GeofenceConfig(StrictModel):
+    """Vertical cylinder plus altitude band in the mission frame."""
+
+    center_ne_m: Vec2 = Field((0.0, 0.0), description="Axis (North, East) [m].")
+    radius_m: PositiveFloat = Field(description="Horizontal radius [m].")
+    min_alt_m: FiniteFloat = Field(description="Floor, height above the mission origin [m].")
+    max_alt_m: FiniteFloat = Field(description="Ceiling, height above the mission origin [m].")
+    horizon_s: PositiveFloat = Field(2.0, description="Look-ahead of the clamp [s].")
+
+    @model_validator(mode="after")
+    def _band(self) -> GeofenceConfig:
+        if self.max_alt_m <= self.min_alt_m:
+            raise ValueError("max_alt_m must be above min_alt_m")
+        return self
+
+
+class SafetyConfig(StrictModel):
+    """The safety layer applied to every setpoint after the law, before the limits."""
+
+    min_separation_m: PositiveFloat | None = Field(
+        None, description="Minimum 3-D distance kept between any two vehicles [m]; null = off. "
+        "Off by default for now: laws whose setpoint is relative to the measured velocity "
+        "(pigeon D5, back-stepping Z9) wind up against the filter's corrections."
+    )
+    separation_gamma_1_s: PositiveFloat = Field(
+        1.0, description="Barrier rate of the separation filter (how fast pairs may close) [1/s]."
+    )
+    geofence: GeofenceConfig | None = Field(None, description="Geofence; null = none.")
+
+
 class GeoOrigin(StrictModel):
     """Geodetic origin of the mission's NED frame."""
 
@@ -573,6 +603,7 @@ class Mission(StrictModel):
     timing: TimingConfig
     faults: FaultsConfig = Field(default_factory=FaultsConfig)
     outputs: OutputsConfig = Field(default_factory=OutputsConfig)
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)
     flight: FlightConfig = Field(default_factory=FlightConfig)
 
     @property

@@ -19,8 +19,9 @@ from gcs_formation.laws import build_law
 from gcs_formation.laws.base import FormationLaw, LawInput, LawOutput, LeaderSample, Recording
 from gcs_formation.leader import ScriptedLeader, VirtualLeader
 from gcs_formation.mission.schema import Mission
-from gcs_formation.models import VelocityLimits, limits_from_config, velocity_lag_s
+from gcs_formation.models import velocity_lag_s
 from gcs_formation.recording import RecordingBuilder
+from gcs_formation.safety import SetpointShaper
 
 
 @dataclass(frozen=True)
@@ -81,7 +82,7 @@ class FormationController:
         self.period_s = mission.timing.law_period_s
         self.link_timeout_s = link_timeout_s
         self.max_catchup_samples = max(1, round(max_catchup_s / self.period_s))
-        self.limits = VelocityLimits.stack([limits_from_config(v.limits) for v in mission.vehicles])
+        self.shaper = SetpointShaper(mission)
         self.leader_row: int | None = None
         self.scripted: ScriptedLeader | None = None
         self.virtual: VirtualLeader | None = None
@@ -156,9 +157,7 @@ class FormationController:
         if self.scripted is not None and self.leader_row is not None:
             r = self.leader_row
             command[r] = self.scripted.command(t_s, fleet.pos_ned_m[r], fleet.vel_ned_m_s[r])
-        rows = self.commanded_rows
-        command[rows] = self.limits.subset(rows).project(command[rows])
-        return command
+        return self.shaper.shape(fleet.pos_ned_m, command, self.commanded_rows)
 
     def tick(self, now_s: float, fleet: FleetObservation) -> list[VelocitySetpoint]:
         """Run every law sample due by ``now_s`` and return the setpoints to stream now.
