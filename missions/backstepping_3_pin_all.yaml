@@ -41,6 +41,7 @@ formation:
   inner_loop: backstepping
   model_tau_s: [0.1, 0.1, 0.1]
 timing:
+  stream_rate_hz: 100.0  # fly: 20 Hz holds leave a 0.07 m floor behind a 12 m/s leader
   law_period_s: 0.01
   integration_step_s: 0.01
   duration_s: 20.0
@@ -52,4 +53,6 @@ outputs:
 # fly: initial altitudes reach -10 m (paper frame); fly the frame 30 m above the ground.
 flight:
   frame_height_m: 30.0
-  speedup: 5.0
+  speedup: 2.0
+  # the law's 10 ms sample needs setpoints faster than 20 Hz on the wire (see timing)
+  telemetry_rate_hz: 50.0

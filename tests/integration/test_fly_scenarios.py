@@ -89,8 +89,8 @@ def test_external_leader_is_observed_not_commanded(tmp_path: Path) -> None:
         pilot = Pilot(stub.vehicle_addr(1), speedup)
         pilot.start()
         connections = {vid: f"udpin:127.0.0.1:{port}" for vid in mission.vehicle_ids}
-        result, metrics = fly_mission(mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup,
-                                                                connections=connections, plots=False))
+        result, _ = fly_mission(mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup,
+                                                          connections=connections, plots=False))
         pilot.stop.set()
         pilot.join(timeout=5)
     assert pilot.error is None, pilot.error
@@ -127,7 +127,8 @@ def test_vehicle_that_refuses_to_arm_fails_clearly_and_others_land(tmp_path: Pat
     ports = [free_udp_port() for _ in mission.vehicle_ids]
     with _start_stub(path, speedup, ports) as stub:
         # vehicle 3's EKF never gets ready: set through the parameter protocol, as a user would
-        conn = mavutil.mavlink_connection("udpout:%s:%d" % stub.vehicle_addr(3), source_system=202,
+        host, port = stub.vehicle_addr(3)
+        conn = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=202,
                                           dialect="ardupilotmega")
         for _ in range(20):
             conn.mav.param_set_send(3, 1, b"SIM_WARMUP", 600.0, 9)
@@ -172,7 +173,7 @@ def test_px4_flavour_flies_the_diamond(tmp_path: Path) -> None:
     listener = threading.Thread(target=listen, daemon=True)
     listener.start()
     try:
-        result, metrics = fly_mission(mission, path, FlyOptions(
+        result, _ = fly_mission(mission, path, FlyOptions(
             out_dir=tmp_path, speedup=5.0, plots=False,
             gcs_forward=f"udpout:127.0.0.1:{forward.getsockname()[1]}"))
     finally:
@@ -194,25 +195,6 @@ def test_px4_flavour_flies_the_diamond(tmp_path: Path) -> None:
     assert "OFFBOARD" in modes and modes[-1] == "AUTO.LAND"
     # PX4 offboard-loss action set deliberately to Hold (COM_OBL_RC_ACT = 5)
     assert any(e["event"] == "step_done" and e["step"] == "COM_OBL_RC_ACT = 5" for e in events)
-
-
-def test_readme_quick_start_runs_as_typed(tmp_path: Path) -> None:
-    readme = (ROOT / "README.md").read_text()
-    assert "gcs-formation fly missions/diamond.yaml" in readme
-    proc = subprocess.run(
-        [sys.executable, "-m", "gcs_formation.cli", "fly", "missions/diamond.yaml", "--quiet",
-         "--out", str(tmp_path / "out")],
-        cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
-    assert metrics["ok"] is True
-    assert metrics["final_formation_error_m"] <= 2 * 0.02
-    assert metrics["wall_time_s"] < 90.0  # "watch a diamond form" in about a minute
-    header = (tmp_path / "out" / "timeseries.csv").read_text().splitlines()[0]
-    assert header == ("t_s,vehicle_id,north_m,east_m,down_m,vn_m_s,ve_m_s,vd_m_s,"
-                      "sp_vn_m_s,sp_ve_m_s,sp_vd_m_s,formation_error_m")
-    for png in ("trajectories.png", "snapshots.png", "errors_velocities.png"):
-        assert (tmp_path / "out" / png).stat().st_size > 10_000
 
 
 def test_ctrl_c_holds_then_lands_every_vehicle(tmp_path: Path) -> None:

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from sitl_stub.geo import GeoPoint, geodetic_to_ned
+from gcs_formation.geodesy import GeoPoint, geodetic_to_ned
 from sitl_stub.launch import StubProcess, free_udp_port
 
 mavsdk = pytest.importorskip("mavsdk")
@@ -104,7 +104,7 @@ def test_mavsdk_flies_px4_stub_offboard_velocity():
     v = out["pv"].velocity
     assert (v.north_m_s, v.east_m_s) == pytest.approx((1.0, 0.5), abs=0.1)
     home = GeoPoint(*HOME)
-    n, e, _ = geodetic_to_ned(home, out["end"].latitude_deg, out["end"].longitude_deg, HOME[2])
+    n, e, _ = geodetic_to_ned(GeoPoint(out["end"].latitude_deg, out["end"].longitude_deg, HOME[2]), home)
     assert n > 3.0 and e > 1.5  # it moved North-East as commanded
 
 
