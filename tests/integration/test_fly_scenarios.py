@@ -119,7 +119,7 @@ def test_external_leader_is_observed_not_commanded(tmp_path: Path) -> None:
     assert all(result.reports[v].final_landed for v in (2, 3, 4))
 
 
-def test_vehicle_that_refuses_to_arm_fails_clearly_and_others_land(tmp_path: Path) -> None:
+def test_vehicle_that_never_gets_ready_fails_clearly_and_others_land(tmp_path: Path) -> None:
     path = MISSIONS / "diamond.yaml"
     base = load_mission(path)
     mission = _with(base, flight=base.flight.model_copy(update={"setup_timeout_s": 25.0}))
@@ -142,7 +142,10 @@ def test_vehicle_that_refuses_to_arm_fails_clearly_and_others_land(tmp_path: Pat
                                                                 connections=connections, plots=False))
     assert not result.ok
     assert result.error is not None and result.error.startswith("vehicle 3: ")
-    assert "vehicle said:" in result.error  # the autopilot's own STATUSTEXT, quoted
+    # No GPS/EKF: the vehicle cannot give a home, so it never reaches arming; the error says
+    # which vehicle, what it refused (MAV_RESULT) and why, from its SYS_STATUS pre-arm bit.
+    assert "last result FAILED" in result.error
+    assert "no home yet (no GPS fix / EKF origin" in result.error
     assert result.reports[3].error == result.error
     for vid in (1, 2, 4):
         assert result.reports[vid].final_armed is False, result.reports[vid]
