@@ -10,6 +10,17 @@ Vehicle k has system id k, its own socket, and its own home (``--home`` plus an 
 ``--spacing`` metres East per vehicle, ``--offset K:N,E`` to override, or each mission
 vehicle's initial North/East position). The port map is printed at start; the line that
 starts with ``PORTMAP`` is the same as JSON.
+
+Airframe speed (``SIM_SPEED_MAX``, see :mod:`sitl_stub.params`): ``--vehicles`` uses the
+flavour's default (ArduPilot 11.5 m/s, the SITL quad at its 30 deg lean limit; PX4 none
+beyond its MPC_* limits). ``--mission`` takes each vehicle's ``limits.max_speed_m_s``, and
+no airframe limit when the mission gives none: a mission's model is the paper's plant
+(point-mass or first-order, unbounded unless the mission bounds it), ``simulate`` flies it
+so, and ``fly`` through the stub must not clip what that plant would fly (back-stepping
+transients command ~130 m/s, unsaturated in the paper). The mission's per-axis bounds and
+side-slip cone are the *formation's* constraint set, applied by the orchestrator to its
+setpoints, not physics: an airframe can hover and climb outside it (a pigeon mission
+demands vE >= 1 m/s). ``--param SIM_SPEED_MAX=...`` overrides both.
 """
 
 from __future__ import annotations
@@ -21,10 +32,10 @@ import sys
 from collections.abc import Sequence
 
 from gcs_formation.errors import FormationError
+from gcs_formation.geodesy import GeoPoint, ned_to_geodetic
 from gcs_formation.mavlink.codec import fast_crc_active
 from sitl_stub.faults import BlackoutWindow, LinkFaults
 from sitl_stub.fleet import Fleet, default_gcs_port
-from sitl_stub.geo import GeoPoint, ned_to_geodetic
 from sitl_stub.vehicle import VehicleSpec
 
 _TRAFFIC = ("codec.frames_sent", "codec.bytes_sent", "codec.frames_received",
@@ -116,7 +127,6 @@ def specs_from_args(args: argparse.Namespace) -> list[VehicleSpec]:
     if args.mission:
         from gcs_formation.mission.loader import load_mission
         from gcs_formation.mission.schema import FirstOrderModelConfig, PointMass3DOFModelConfig
-        from gcs_formation.models import limits_from_config
 
         mission = load_mission(args.mission)
         for v in mission.vehicles:
@@ -128,22 +138,17 @@ def specs_from_args(args: argparse.Namespace) -> list[VehicleSpec]:
                 tau = (m.tau_speed_s,) * 3  # the stub flies it as a first-order lag
             else:
                 tau = (0.0, 0.0, 0.0)
-            # The mission's velocity limits are the *formation's* constraint set (laws.md D3),
-            # which the orchestrator applies to its setpoints; an airframe can still hover
-            # and climb outside it (pigeon missions demand vE >= 1 m/s), so only the speed
-            # bound becomes physics here.
-            airframe = limits_from_config(v.limits.model_copy(update={
-                "vel_min_ned_m_s": (None, None, None), "vel_max_ned_m_s": (None, None, None),
-                "max_sideslip_rad": None}))
-            specs.append(VehicleSpec(v.id, ned_to_geodetic(origin, n, e, 0.0), tau,
-                                     airframe, dict(params), args.warmup, v.initial.yaw_deg))
+            # the airframe flies what the mission's plant flies (module docstring)
+            vparams = {"SIM_SPEED_MAX": v.limits.max_speed_m_s or 0.0, **params}
+            specs.append(VehicleSpec(v.id, ned_to_geodetic((n, e, 0.0), origin), tau, vparams,
+                                     args.warmup, v.initial.yaw_deg))
     else:
         if args.vehicles < 1 or args.vehicles > 254:
             raise FormationError("--vehicles must be 1..254")
         for k in range(1, args.vehicles + 1):
             n, e = offsets.get(k, (0.0, (k - 1) * args.spacing))
-            specs.append(VehicleSpec(k, ned_to_geodetic(origin, n, e, 0.0), None, None,
-                                     dict(params), args.warmup))
+            specs.append(VehicleSpec(k, ned_to_geodetic((n, e, 0.0), origin), None, dict(params),
+                                     args.warmup))
     return specs
 
 
@@ -221,8 +226,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ignored = sum(v for k, v in counts.items() if k.startswith("codec.") and k not in _TRAFFIC)
     ignored += sum(v for k, v in counts.items() if not k.startswith("codec.") and k in _INVALID)
     print(f"sitl-stub: stopped at t={fleet.t:.2f} s simulated, {stats.steps} steps, "
-          f"{stats.late_steps} late, {ignored} invalid inputs ignored", flush=True)
+          f"{stats.late_steps} late (worst {stats.max_lateness_s * 1e3:.1f} ms), "
+          f"{ignored} invalid inputs ignored", flush=True)
     print("STATS " + json.dumps({"t_s": fleet.t, "steps": stats.steps, "late_steps": stats.late_steps,
+                                 "max_lateness_ms": round(stats.max_lateness_s * 1e3, 2),
+                                 "steps_per_wake": fleet.steps_per_wake,
+                                 "lag_steps": stats.lag_steps,
                                  "datagrams_in": stats.datagrams_in,
                                  "datagrams_out": stats.datagrams_out, **counts}), flush=True)
     return 0

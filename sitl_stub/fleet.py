@@ -2,10 +2,35 @@
 in-process with a manual clock over in-memory links.
 
 Time: everything (physics, stream rates, timeouts) runs in simulated seconds. Physics steps
-at ``physics_hz`` (default 50 Hz); the state machines tick every 0.1 s. In real time the
-loop sleeps in ``selectors.select`` until the next step, reads at most 32 datagrams per
-socket per iteration, and counts a step *late* when it runs more than one step period
-(wall clock) after it was due.
+at ``physics_hz`` (default 50 Hz); each vehicle's state machine ticks every 0.1 s (the
+vehicles' ticks are spread over the steps of that period, so a large fleet does not tick
+all at once).
+
+Real time (:meth:`Fleet.run`): step k is due at wall time ``k * dt / speedup``. The loop
+wakes, reads what has arrived, runs every step that is due, and sleeps until the next
+batch is due: on ``epoll`` (millisecond resolution, waking for datagrams) while that is
+more than a couple of milliseconds away, then with a precise ``time.sleep``. Each wake-up
+costs a cold start (a context switch, cold caches) that at high speed-ups would cost more
+than a step, so wake-ups are at least ``MIN_WAKE_S`` (1 ms) apart: at 40x (0.5 ms steps)
+the loop runs 2 steps per wake-up, at 60x 3. Steps run back to back like this (or to catch
+up after a stall) are still integrated with the same ``dt``, so the physics is exactly
+that of an on-time run (zero-order hold); what changes is only when their telemetry
+leaves and when input that arrived meanwhile is applied.
+
+A step is *late* when it runs more than ``late_after_steps`` wake periods (one step
+period, or ``steps_per_wake`` of them at high speed-up) after it was due: beyond the
+loop's own time granularity, the stub then adds latency. Long-lived objects are frozen out
+of the garbage collector's scans (``gc.freeze``) before the loop starts, so a full
+collection cannot stall it.
+
+Streams are scheduled per (vehicle, message) in simulated time; a vehicle's streams of
+equal rate share one phase, and the phases are spread over the fleet (a GCS that sets the
+rates of 500 vehicles at once gets 500 staggered streams, not one burst per period).
+Each message is built, and stamped (``time_boot_ms``), at the step it is sent on.
+
+Datagrams: the ArduPilot flavour coalesces what a vehicle sends during one step (or in
+answer to one batch of input) into one datagram of whole frames, up to 1400 bytes, as
+ArduPilot's UDP ports do; the PX4 flavour sends one frame per datagram, as PX4 does.
 
 Addressing: vehicle k (system id k) owns one socket and streams to its GCS address
 (default 127.0.0.1:14550+10(k-1) for ardupilot, 127.0.0.1:14540+(k-1) for px4); it also
@@ -14,17 +39,18 @@ answers, and streams to, whoever sent it a valid datagram within the last 10 s.
 
 from __future__ import annotations
 
+import gc
 import heapq
-import selectors
+import math
+import select
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from gcs_formation.mavlink.link import Addr, ManualClock, MemoryLink, UdpLink, memory_link_pair
-from gcs_formation.models import VelocityLimits
 from sitl_stub.faults import FaultInjector, LinkFaults
 from sitl_stub.physics import FleetPhysics
 from sitl_stub.vehicle import SimVehicle, VehicleSpec, make_vehicle
@@ -32,6 +58,19 @@ from sitl_stub.vehicle import SimVehicle, VehicleSpec, make_vehicle
 PEER_TIMEOUT_S = 10.0
 TICK_PERIOD_S = 0.1
 MAX_DATAGRAMS_PER_SOCKET = 32
+MAX_DATAGRAM_BYTES = 1400  # coalesced datagrams stay below a typical MTU
+#: Real time: the loop sleeps at least this long [s, wall] between batches of steps. Each
+#: wake-up costs a cold start (caches, a context switch) that at high speed-ups would cost
+#: more than the step itself.
+MIN_WAKE_S = 0.001
+_GOLDEN = 0.6180339887
+
+
+def _lag_bucket(periods: int) -> str:
+    if periods < 2:
+        return str(periods)
+    lo = 1 << (periods.bit_length() - 1)
+    return f"{lo}-{2 * lo - 1}"
 
 
 def default_gcs_port(flavour: str, sysid: int) -> int:
@@ -46,13 +85,18 @@ def default_vehicle_port(flavour: str, sysid: int) -> int:
 
 @dataclass
 class FleetStats:
+    """Counters of :meth:`Fleet.run` / :meth:`Fleet.advance` (lateness only in real time)."""
+
     steps: int = 0
     late_steps: int = 0
-    max_lateness_s: float = 0.0
+    max_lateness_s: float = 0.0   # wall seconds a step ran after it was due, worst case
+    catchup_steps: int = 0        # steps run back to back because the loop was behind
+    #: real-time steps by how many step periods late they ran: "0" (< 1), "1", "2-3", "4-7", ...
+    lag_steps: dict[str, int] = field(default_factory=dict)
     datagrams_in: int = 0
     datagrams_out: int = 0
     wall_s: float = 0.0
-    busy_s: float = 0.0  # wall time spent working (not sleeping in select)
+    busy_s: float = 0.0  # CPU time the loop's thread used
 
 
 @dataclass
@@ -75,6 +119,8 @@ class Fleet:
         memory_latency_s: base latency of the in-memory links (faults come on top).
         allow_duplicate_ids: MAVLink ids stop at 255; fleets larger than that (benchmarks)
             repeat ids, each vehicle still on its own socket.
+        late_after_steps: real time: a step is counted late when it runs more than this
+            many wake periods after it was due (see the module docstring).
     """
 
     def __init__(
@@ -83,6 +129,7 @@ class Fleet:
         gcs_addrs: Sequence[Addr] | None = None, vehicle_ports: Sequence[int] | None = None,
         faults: LinkFaults | dict[int, LinkFaults] | None = None,
         memory_latency_s: float = 0.0, allow_duplicate_ids: bool = False,
+        late_after_steps: float = 1.0,
     ) -> None:
         ids = [s.sysid for s in specs]
         if not allow_duplicate_ids and len(set(ids)) != len(ids):
@@ -93,26 +140,38 @@ class Fleet:
         self.transport = transport
         self.dt_s = 1.0 / physics_hz
         self._tick_every = max(1, round(TICK_PERIOD_S / self.dt_s))
+        self.late_after_steps = late_after_steps
+        self.steps_per_wake = 1
+        self.min_wake_s = MIN_WAKE_S
         self.t = 0.0
         self.seed = seed
         self.stats = FleetStats()
         n = len(specs)
-        limits = VelocityLimits.stack([s.limits or VelocityLimits.unbounded(1) for s in specs])
-        self.phys = FleetPhysics(n, limits, np.ones((n, 3)), seed=seed)
+        self.phys = FleetPhysics(n, np.ones((n, 3)), seed=seed)
+        self._coalesce = flavour == "ardupilot"
+        self._outbox: list[list[bytes]] = [[] for _ in range(n)]
+        self._dirty: list[int] = []
+        self._timers: list[tuple[float, int, Callable[[float], None]]] = []
+        self._tseq = 0
         wall_epoch = time.time()
         self.vehicles: list[SimVehicle] = []
         for row, spec in enumerate(specs):
-            v = make_vehicle(flavour, spec, self.phys, row,
-                             lambda data, row=row: self._emit(row, data),
-                             seed=seed, wall_epoch_s=wall_epoch)
+            send = (lambda data, row=row: self._queue(row, data)) if self._coalesce else \
+                (lambda data, row=row: self._emit(row, data))
+            v = make_vehicle(flavour, spec, self.phys, row, send, seed=seed, wall_epoch_s=wall_epoch)
             v.on_interval_change = self._interval_changed
+            v.call_at = self._call_at
             self.vehicles.append(v)
+        # vehicle rows ticking on each step of a tick period
+        self._tick_rows = [list(range(k, n, self._tick_every)) for k in range(self._tick_every)]
         if isinstance(faults, LinkFaults) or faults is None:
             fmap = {s.sysid: faults or LinkFaults() for s in specs}
         else:
             fmap = {s.sysid: faults.get(s.sysid, LinkFaults()) for s in specs}
         self.faults = [FaultInjector(fmap[s.sysid], seed, s.sysid) for s in specs]
         self._clean = [fmap[s.sysid].is_clean for s in specs]
+        self._deaths = sorted((fmap[s.sysid].die_at_s, row) for row, s in enumerate(specs)
+                              if fmap[s.sysid].die_at_s is not None)
         self._delayed: list[tuple[float, int, str, int, bytes, Addr | None]] = []
         self._dseq = 0
         self._streams: list[tuple[float, int, int, int, int]] = []
@@ -124,6 +183,8 @@ class Fleet:
         self._client: list[MemoryLink] = []
         self._udp: list[UdpLink] = []
         self._peers: list[_Peers] = []
+        self._epoll: select.epoll | None = None
+        self._row_of_fd: dict[int, int] = {}
         if transport == "memory":
             self.clock = ManualClock(0.0)
             for spec in specs:
@@ -133,18 +194,24 @@ class Fleet:
                 self._client.append(client)
                 self._mem.append(vehicle_end)
         else:
-            for i, spec in enumerate(specs):
-                port = (vehicle_ports[i] if vehicle_ports is not None
-                        else default_vehicle_port(flavour, spec.sysid))
-                self._udp.append(UdpLink((bind_host, port)))
-                gcs = gcs_addrs[i] if gcs_addrs is not None else (
-                    "127.0.0.1", default_gcs_port(flavour, spec.sysid))
-                self._peers.append(_Peers(gcs))
-        for row, v in enumerate(self.vehicles):
-            for k, (mid, iv) in enumerate(sorted(v.intervals.items())):
-                # stagger first sends so N vehicles do not all burst on the same step
-                phase = ((row * 0.6180339887 + k * 0.1) % 1.0) * iv
-                self._push_stream(phase, row, mid)
+            self._epoll = select.epoll()
+            try:
+                for i, spec in enumerate(specs):
+                    port = (vehicle_ports[i] if vehicle_ports is not None
+                            else default_vehicle_port(flavour, spec.sysid))
+                    link = UdpLink((bind_host, port))
+                    self._udp.append(link)
+                    self._row_of_fd[link.fileno()] = i
+                    self._epoll.register(link.fileno(), select.EPOLLIN)
+                    gcs = gcs_addrs[i] if gcs_addrs is not None else (
+                        "127.0.0.1", default_gcs_port(flavour, spec.sysid))
+                    self._peers.append(_Peers(gcs))
+            except BaseException:
+                self.close()
+                raise
+        for v in self.vehicles:
+            for mid in sorted(v.intervals):
+                self._push_stream(self._first_due(v.row, v.intervals[mid]), v.row, mid)
         self._stop = threading.Event()
 
     # ------------------------------------------------------------------ info
@@ -185,6 +252,36 @@ class Fleet:
         return out
 
     # ------------------------------------------------------------------ I/O paths
+    def _queue(self, row: int, data: bytes) -> None:
+        """Coalescing flavours: hold a frame until :meth:`_flush`."""
+        box = self._outbox[row]
+        if not box:
+            self._dirty.append(row)
+        box.append(data)
+
+    def _flush(self) -> None:
+        """Send each vehicle's held frames as datagrams of whole frames."""
+        dirty = self._dirty
+        if not dirty:
+            return
+        outbox = self._outbox
+        for row in dirty:
+            box = outbox[row]
+            if len(box) == 1:
+                self._emit(row, box[0])
+            else:
+                chunk: list[bytes] = []
+                size = 0
+                for frame in box:
+                    if size + len(frame) > MAX_DATAGRAM_BYTES and chunk:
+                        self._emit(row, b"".join(chunk))
+                        chunk, size = [], 0
+                    chunk.append(frame)
+                    size += len(frame)
+                self._emit(row, b"".join(chunk))
+            box.clear()
+        dirty.clear()
+
     def _emit(self, row: int, data: bytes) -> None:
         if self._clean[row]:
             self._transmit(row, data)
@@ -233,7 +330,18 @@ class Fleet:
         if addr is not None and self.transport == "udp" and v.codec.stats.frames_received > before:
             self._peers[row].recent[addr] = self.t  # answer whoever speaks valid MAVLink to us
 
+    # ------------------------------------------------------------------ timers
+    def _call_at(self, t_s: float, fn: Callable[[float], None]) -> None:
+        """Run ``fn(now)`` at the first step at or after simulated time ``t_s``."""
+        self._tseq += 1
+        heapq.heappush(self._timers, (t_s, self._tseq, fn))
+
     # ------------------------------------------------------------------ streams
+    def _first_due(self, row: int, interval_s: float) -> float:
+        """This vehicle's phase for a stream of this interval, from now: rows spread over
+        the period, all streams of one vehicle and rate together."""
+        return self.t + ((row * _GOLDEN) % 1.0) * min(interval_s, 1.0)
+
     def _push_stream(self, due: float, row: int, msg_id: int) -> None:
         self._sseq += 1
         gen = self._gen.get((row, msg_id), 0)
@@ -242,120 +350,160 @@ class Fleet:
     def _interval_changed(self, v: SimVehicle, msg_id: int) -> None:
         key = (v.row, msg_id)
         self._gen[key] = self._gen.get(key, 0) + 1
-        if msg_id in v.intervals:
-            self._push_stream(self.t, v.row, msg_id)
+        iv = v.intervals.get(msg_id)
+        if iv is not None:
+            self._push_stream(self._first_due(v.row, iv), v.row, msg_id)
 
     def _run_streams(self) -> None:
         heap = self._streams
         t = self.t + 1e-9
+        gens = self._gen
+        vehicles = self.vehicles
         while heap and heap[0][0] <= t:
             due, _, row, mid, gen = heapq.heappop(heap)
-            if self._gen.get((row, mid), 0) != gen:
+            if gens.get((row, mid), 0) != gen:
                 continue  # interval changed since this entry was scheduled
-            v = self.vehicles[row]
+            v = vehicles[row]
             iv = v.intervals.get(mid)
             if iv is None:
                 continue
             if v.alive:
+                v.now = self.t  # telemetry is stamped with the time it describes
                 msg = v.build(mid)
                 if msg is not None:
                     v.send_msg(msg)
             nxt = due + iv
             if nxt <= self.t:
                 nxt = self.t + iv  # we fell behind: do not burst to catch up
-            self._push_stream(nxt, row, mid)
+            self._sseq += 1
+            heapq.heappush(heap, (nxt, self._sseq, row, mid, gen))
 
     # ------------------------------------------------------------------ stepping
     def _step_once(self) -> None:
-        self.stats.steps += 1
-        self.t = self.stats.steps * self.dt_s
+        stats = self.stats
+        stats.steps += 1
+        self.t = t = stats.steps * self.dt_s
         if self.clock is not None:
-            self.clock.set(self.t)
+            self.clock.set(t)
             for row, link in enumerate(self._mem):
                 for data, addr in link.recv(MAX_DATAGRAMS_PER_SOCKET * 8):
                     self._ingest(row, data, addr)
         delayed = self._delayed
-        while delayed and delayed[0][0] <= self.t + 1e-9:
+        while delayed and delayed[0][0] <= t + 1e-9:
             _, _, direction, row, data, addr = heapq.heappop(delayed)
             if direction == "up":
                 self._deliver(row, data, addr)
             else:
                 self._transmit(row, data)
-        for row, inj in enumerate(self.faults):
-            v = self.vehicles[row]
-            if v.alive and inj.dead(self.t):
-                v.kill()
+        deaths = self._deaths
+        while deaths and deaths[0][0] <= t + 1e-9:
+            self.vehicles[deaths.pop(0)[1]].kill()
+        timers = self._timers
+        while timers and timers[0][0] <= t + 1e-9:
+            heapq.heappop(timers)[2](t)
         self.phys.step(self.dt_s)
-        if self.stats.steps % self._tick_every == 0:
-            for v in self.vehicles:
-                v.tick(self.t)
+        vehicles = self.vehicles
+        for row in self._tick_rows[stats.steps % self._tick_every]:
+            vehicles[row].tick(t)
         self._run_streams()
+        self._flush()
 
     def advance(self, dt_s: float) -> None:
         """Memory or UDP transport without real time: run ``dt_s`` simulated seconds now."""
         n = max(1, round(dt_s / self.dt_s))
         for _ in range(n):
-            if self.transport == "udp":
-                self._poll_udp(0.0)
+            if self._epoll is not None:
+                self._read(0.0)
             self._step_once()
 
-    def _poll_udp(self, timeout_s: float, sel: selectors.BaseSelector | None = None) -> None:
-        if sel is None:
-            for row, link in enumerate(self._udp):
-                for data, addr in link.recv(MAX_DATAGRAMS_PER_SOCKET):
-                    self._ingest(row, data, addr)
+    def _read(self, timeout_s: float) -> None:
+        """UDP: wait up to ``timeout_s`` (epoll, ms resolution) and take in what arrived."""
+        assert self._epoll is not None
+        events = self._epoll.poll(timeout_s)
+        if not events:
             return
-        for key, _ in sel.select(timeout_s):
-            row = key.data
-            for data, addr in self._udp[row].recv(MAX_DATAGRAMS_PER_SOCKET):
+        udp = self._udp
+        rows = self._row_of_fd
+        for fd, _ in events:
+            row = rows[fd]
+            for data, addr in udp[row].recv(MAX_DATAGRAMS_PER_SOCKET):
                 self._ingest(row, data, addr)
+        self._flush()
+
+    def _wait(self, until: float, clock: Callable[[], float]) -> None:
+        """Sleep until wall time ``until``, taking in datagrams while it is far away."""
+        while True:
+            remaining = until - clock()
+            if remaining <= 1e-9:
+                return
+            whole_ms = int(remaining * 1000.0) - 1  # epoll rounds up to whole milliseconds
+            if whole_ms >= 1:
+                self._read(whole_ms / 1000.0 - 1e-6)
+            else:
+                time.sleep(remaining)  # sub-millisecond: clock_nanosleep
+                return
 
     def stop(self) -> None:
         """Ask :meth:`run` (possibly in another thread) to return."""
         self._stop.set()
 
     def run(self, duration_s: float | None = None, speedup: float = 1.0) -> FleetStats:
-        """Real time x ``speedup`` over UDP until :meth:`stop` or ``duration_s`` simulated s."""
+        """Real time x ``speedup`` over UDP until :meth:`stop` or ``duration_s`` simulated s.
+
+        The loop wakes every :attr:`steps_per_wake` steps (at least :attr:`min_wake_s` of
+        wall time apart) and runs the steps due, then sleeps (see the module docstring).
+        """
         if self.transport != "udp":
             raise RuntimeError("run() needs the udp transport; use advance() with memory links")
-        sel = selectors.DefaultSelector()
-        for row, link in enumerate(self._udp):
-            sel.register(link.fileno(), selectors.EVENT_READ, row)
+        gc.collect()
+        gc.freeze()  # everything built so far lives for the whole run: never scan it again
+        stats = self.stats
         clock = time.perf_counter
+        period = self.dt_s / speedup
+        per_wake = max(1, math.ceil(self.min_wake_s / period - 1e-9))
+        self.steps_per_wake = per_wake
+        late_after = self.late_after_steps * per_wake * period
+        steps0 = stats.steps
+        end_steps = None if duration_s is None else steps0 + round(duration_s / self.dt_s)
+        hist = stats.lag_steps
         wall0 = clock()
-        t0 = self.t
-        steps0 = self.stats.steps
-        dt = self.dt_s
-        period = dt / speedup
-        busy = 0.0
+        cpu0 = time.thread_time()
         try:
             while not self._stop.is_set():
-                if duration_s is not None and self.t - t0 >= duration_s - 1e-9:
-                    break
-                work0 = clock()
-                target = t0 + (work0 - wall0) * speedup
-                while self.t + dt <= target + 1e-12:
-                    due_wall = (self.stats.steps - steps0 + 1) * period
-                    lateness = (clock() - wall0) - due_wall
-                    if lateness > period:
-                        self.stats.late_steps += 1
-                    self.stats.max_lateness_s = max(self.stats.max_lateness_s, lateness)
-                    self._step_once()
-                    if duration_s is not None and self.t - t0 >= duration_s - 1e-9:
-                        break
-                next_wall = wall0 + (self.stats.steps - steps0 + 1) * period
+                self._read(0.0)
+                k = stats.steps - steps0  # steps done
                 now = clock()
-                busy += now - work0
-                self._poll_udp(max(0.0, next_wall - now), sel)
-                busy += clock() - max(now, next_wall) if clock() > next_wall else 0.0
+                ran = 0
+                while (k + 1) * period <= now - wall0 + 1e-9:
+                    lateness = now - wall0 - (k + 1) * period
+                    if lateness > late_after:
+                        stats.late_steps += 1
+                    if lateness > stats.max_lateness_s:
+                        stats.max_lateness_s = lateness
+                    bucket = _lag_bucket(int(lateness / period))
+                    hist[bucket] = hist.get(bucket, 0) + 1
+                    ran += 1
+                    if ran > per_wake:
+                        stats.catchup_steps += 1
+                    self._step_once()
+                    k += 1
+                    if end_steps is not None and stats.steps >= end_steps:
+                        break
+                    now = clock()
+                if end_steps is not None and stats.steps >= end_steps:
+                    break
+                # next wake: when the next batch of steps is all due
+                self._wait(wall0 + (k + per_wake) * period, clock)
         finally:
-            sel.close()
-        self.stats.wall_s += clock() - wall0
-        self.stats.busy_s += busy
-        return self.stats
+            gc.unfreeze()
+        stats.wall_s += clock() - wall0
+        stats.busy_s += time.thread_time() - cpu0
+        return stats
 
     def close(self) -> None:
         for link in self._udp:
             link.close()
         for link in self._mem + self._client:
             link.close()
+        if self._epoll is not None:
+            self._epoll.close()

@@ -2,8 +2,27 @@
 
 Units follow each autopilot: ArduPilot speeds are cm/s and RTL_ALT is cm (as in ArduCopter),
 PX4 speeds are m/s. The SIM_* parameters belong to the stub (the real SITLs have their own
-SIM_/SIH_ tables): velocity time constants [s], warm-up [s], position gain [1/s], wind and
-noise. Changing any of them over PARAM_SET changes behaviour at the next physics step.
+SIM_/SIH_ tables): velocity time constants [s], warm-up [s], position gain [1/s], the
+airframe's top speed [m/s], wind and noise. Changing any of them over PARAM_SET changes
+behaviour at the next physics step.
+
+Speed limits, as on the real autopilots (defaults and ranges are theirs):
+
+* ArduCopter: WPNAV_SPEED / WPNAV_SPEED_UP / WPNAV_SPEED_DN (1000 / 250 / 150 cm/s) bound
+  the *position* controller (position targets, takeoff, RTL, LAND above 10 m). GUIDED
+  *velocity* targets are not clamped by them: Copter 4.x feeds them to
+  ``AC_PosControl::input_vel_accel_NE/U`` with ``limit_output = false``, which only shapes
+  acceleration and jerk; what bounds the speed is the airframe (the lean-angle limit,
+  ANGLE_MAX / ATC_ANGLE_MAX = 30 deg by default, against drag), i.e. SIM_SPEED_MAX here.
+* PX4: MPC_XY_VEL_MAX / MPC_Z_VEL_MAX_UP / MPC_Z_VEL_MAX_DN (12 / 3 / 1.5 m/s) are the
+  absolute maxima of every velocity-controlled mode, offboard included: larger setpoints
+  are truncated. Auto modes fly at MPC_XY_CRUISE (5 m/s).
+* SIM_SPEED_MAX [m/s]: the airframe's top 3-D speed, 0 = none (only the physics' sanity
+  bound). ArduPilot default 11.5 m/s: SITL's default quad frame reaches 15.08 m/s at 45 deg
+  of lean (``SIM_Frame`` refSpd/refAngle), so with drag ~ v^2 about
+  15.08 * sqrt(tan 30 deg / tan 45 deg) = 11.5 m/s at ArduCopter's 30 deg lean limit.
+  PX4 default 0: MPC_* already bound every velocity it flies. ``--mission`` sets it per
+  vehicle from the mission (see ``sitl_stub.__main__``).
 """
 
 from __future__ import annotations
@@ -15,6 +34,9 @@ from dataclasses import dataclass
 # MAV_PARAM_TYPE
 INT32 = 6
 REAL32 = 9
+
+#: ArduPilot flavour's SIM_SPEED_MAX default [m/s] (see the module docstring).
+ARDUPILOT_SPEED_MAX_M_S = 11.5
 
 
 @dataclass
@@ -31,13 +53,15 @@ def _p(name: str, value: float, ptype: int = REAL32, lo: float = -math.inf,
     return Param(name, float(value), ptype, lo, hi)
 
 
-def _sim_params(tau_xy_s: float, tau_z_s: float, warmup_s: float, pos_kp: float) -> list[Param]:
+def _sim_params(tau_xy_s: float, tau_z_s: float, warmup_s: float, pos_kp: float,
+                speed_max_m_s: float) -> list[Param]:
     return [
         _p("SIM_TAU_N", tau_xy_s, lo=0.0, hi=30.0),     # velocity lag per NED axis [s]; 0 = perfect
         _p("SIM_TAU_E", tau_xy_s, lo=0.0, hi=30.0),
         _p("SIM_TAU_D", tau_z_s, lo=0.0, hi=30.0),
         _p("SIM_WARMUP", warmup_s, lo=0.0, hi=600.0),   # boot until EKF/GPS ready [s]
         _p("SIM_POS_KP", pos_kp, lo=0.01, hi=10.0),     # position-hold gain [1/s]
+        _p("SIM_SPEED_MAX", speed_max_m_s, lo=0.0, hi=1000.0),  # airframe top speed [m/s]; 0 = none
         _p("SIM_WIND_SPD", 0.0, lo=0.0, hi=50.0),       # constant wind [m/s]
         _p("SIM_WIND_DIR", 0.0, lo=-360.0, hi=360.0),   # direction the wind comes FROM [deg]
         _p("SIM_WIND_TURB", 0.0, lo=0.0, hi=20.0),      # gust std [m/s]
@@ -61,12 +85,13 @@ def ardupilot_params(sysid: int, tau_s: tuple[float, float, float] = (0.4, 0.4, 
         _p("ARMING_CHECK", 1, INT32, 0, 0x7FFFFFFF),    # 0 = skip pre-arm checks
         _p("FS_GCS_ENABLE", 0, INT32, 0, 7),
         _p("FS_GCS_TIMEOUT", 5.0, lo=2, hi=120),
-        *_sim_params_tau(tau_s, warmup_s, 0.4),
+        *_sim_params_tau(tau_s, warmup_s, 0.4, ARDUPILOT_SPEED_MAX_M_S),
     ]
 
 
-def _sim_params_tau(tau_s: tuple[float, float, float], warmup_s: float, kp: float) -> list[Param]:
-    out = _sim_params(tau_s[0], tau_s[2], warmup_s, kp)
+def _sim_params_tau(tau_s: tuple[float, float, float], warmup_s: float, kp: float,
+                    speed_max_m_s: float) -> list[Param]:
+    out = _sim_params(tau_s[0], tau_s[2], warmup_s, kp, speed_max_m_s)
     out[1].value = float(tau_s[1])
     return out
 
@@ -81,7 +106,8 @@ def px4_params(sysid: int, tau_s: tuple[float, float, float] = (2.5, 2.5, 1.0),
         # 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm
         _p("COM_OBL_RC_ACT", 0, INT32, 0, 7),
         _p("MIS_TAKEOFF_ALT", 2.5, lo=0.0, hi=1000.0),  # m above home
-        _p("MPC_XY_VEL_MAX", 12.0, lo=0.0, hi=20.0),    # m/s
+        _p("MPC_XY_VEL_MAX", 12.0, lo=0.0, hi=20.0),    # m/s, truncates every velocity setpoint
+        _p("MPC_XY_CRUISE", 5.0, lo=3.0, hi=20.0),      # m/s, horizontal speed of auto modes
         _p("MPC_Z_VEL_MAX_UP", 3.0, lo=0.5, hi=8.0),    # m/s
         _p("MPC_Z_VEL_MAX_DN", 1.5, lo=0.5, hi=4.0),    # m/s
         _p("MPC_TKO_SPEED", 1.5, lo=1.0, hi=5.0),       # m/s
@@ -90,7 +116,7 @@ def px4_params(sysid: int, tau_s: tuple[float, float, float] = (2.5, 2.5, 1.0),
         _p("RTL_MIN_DIST", 10.0, lo=0.5, hi=100.0),     # m: closer than this, return at current alt
         _p("COM_DISARM_LAND", 2.0, lo=-1.0, hi=20.0),   # s after landing
         _p("COM_DISARM_PRFLT", 10.0, lo=-1.0, hi=20.0),  # s armed without takeoff
-        *_sim_params_tau(tau_s, warmup_s, 0.3),
+        *_sim_params_tau(tau_s, warmup_s, 0.3, 0.0),
     ]
 
 

@@ -12,13 +12,25 @@ Per axis the guidance is one of:
 * ``ACC``: acceleration only: the velocity setpoint integrates ``acc_t``.
 
 The velocity setpoint is flown by :class:`gcs_formation.models.FirstOrderVelocityModel`
-(exact zero-order-hold integration, per-axis time constants, the vehicle's velocity limits).
-A time constant of 0 (perfect tracking) is represented by 1 ms, which is exact to < 1 mm.
+(exact zero-order-hold integration, per-axis time constants). A time constant of 0 (perfect
+tracking) is represented by 1 ms, which is exact to < 1 mm.
+
+Speed limits. The position loop is bounded by ``xy_max_m_s`` / ``up_max_m_s`` /
+``dn_max_m_s`` (the autopilot's position-control speeds). The *airframe* bounds the 3-D
+speed of whatever it flies at ``speed_max_m_s`` (the flavour's ``SIM_SPEED_MAX``; +inf = no
+airframe limit): the effective command ``setpoint + tau * feed-forward`` is scaled onto
+that ball, which is exactly the ``max_speed_m_s`` projection of the mission's model, so the
+velocity stays inside it too. On top, :data:`SANITY_SPEED_M_S` bounds any command (absurd
+but finite inputs are never flown as is).
 
 Wind: an autopilot's velocity loop rejects wind with its own lag, so a *change* of wind
 (onset, gust) shows as a ground-velocity disturbance ``e`` with ``de/dt = -e/tau + dw/dt``;
 a steady wind has no steady effect on ground velocity (as with a real integrator). Gusts
 are a first-order Gauss-Markov process, seeded.
+
+A step allocates little: the guidance arrays are updated in place, and work that is
+rarely needed (acceleration-only axes, wind, yaw, ground contact) is skipped when no row
+needs it. The last step's acceleration is computed only when asked (ATTITUDE).
 """
 
 from __future__ import annotations
@@ -32,17 +44,37 @@ from gcs_formation.models import FirstOrderVelocityModel, VelocityLimits
 IDLE, VEL, POS, ACC = 0, 1, 2, 3
 _MIN_TAU_S = 1e-3
 _FALL_SPEED_M_S = 10.0  # a disarmed vehicle in the air falls (no thrust)
+#: Bound on any commanded speed [m/s], whatever the airframe: far above what the paper
+#: scenarios command (~130 m/s transients), low enough that positions and MAVLink fields
+#: stay finite and representable under absurd inputs.
+SANITY_SPEED_M_S = 1000.0
+
+
+class _Unbounded(VelocityLimits):
+    """The shared model's constraint set, left open: the airframe's bound is applied by
+    :meth:`FleetPhysics.step` before the model (one norm per row instead of the general
+    box/cone/ball projection, which the stub does not need)."""
+
+    def project(self, vel_ned_m_s: np.ndarray) -> np.ndarray:
+        return vel_ned_m_s
 
 
 class FleetPhysics:
-    """State and guidance arrays of ``n`` vehicles. Rows are vehicle indices."""
+    """State and guidance arrays of ``n`` vehicles. Rows are vehicle indices.
 
-    def __init__(self, n: int, limits: VelocityLimits, tau_s: np.ndarray,
-                 pos_ned_m: np.ndarray | None = None, seed: int = 0) -> None:
+    ``vel_ned_m_s`` is the ground velocity (the model's velocity plus the wind disturbance)
+    after the last step; ``pos_ned_m`` the position.
+    """
+
+    def __init__(self, n: int, tau_s: np.ndarray, pos_ned_m: np.ndarray | None = None,
+                 seed: int = 0) -> None:
         self.n = n
         pos = np.zeros((n, 3)) if pos_ned_m is None else np.array(pos_ned_m, dtype=float)
+        # The airframe's speed bound is applied here (see the module docstring), so the
+        # shared model runs unbounded and does not project its state.
         self.model = FirstOrderVelocityModel(
-            pos, np.zeros((n, 3)), np.maximum(np.asarray(tau_s, dtype=float), _MIN_TAU_S), limits
+            pos, np.zeros((n, 3)), np.maximum(np.asarray(tau_s, dtype=float), _MIN_TAU_S),
+            _Unbounded(*vars(VelocityLimits.unbounded(n)).values()), project_state=False,
         )
         self.axis_mode = np.zeros((n, 3), dtype=np.int8)
         self.pos_t = pos.copy()
@@ -52,7 +84,8 @@ class FleetPhysics:
         self.xy_max_m_s = np.full(n, 10.0)
         self.up_max_m_s = np.full(n, 2.5)
         self.dn_max_m_s = np.full(n, 1.5)
-        self.vel_cmd_max_m_s = np.full(n, 50.0)  # absolute sanity bound on any velocity command
+        self.speed_max_m_s = np.full(n, SANITY_SPEED_M_S)  # airframe bound, <= the sanity bound
+        self._cap2 = self.speed_max_m_s**2
         self.armed = np.zeros(n, dtype=bool)
         self.hold_ground = np.ones(n, dtype=bool)  # autopilot keeps it on the ground (landed)
         self.on_ground = pos[:, 2] >= 0.0
@@ -61,8 +94,10 @@ class FleetPhysics:
         self.yaw_t_rad = np.zeros(n)
         self.yaw_rate_t = np.zeros(n)
         self.yaw_rate_max = np.full(n, math.radians(90.0))
-        self.accel_ned = np.zeros((n, 3))  # last step's ground acceleration [m/s^2]
         self.vel_sp = np.zeros((n, 3))
+        self.vel_ned_m_s = np.zeros((n, 3))
+        self._vel_prev = np.zeros((n, 3))
+        self._dt_s = 1.0
         # wind
         self.wind_mean = np.zeros((n, 3))
         self.gust_std = np.zeros(n)
@@ -70,6 +105,7 @@ class FleetPhysics:
         self._gust = np.zeros((n, 3))
         self._wind_prev = np.zeros((n, 3))
         self.dist = np.zeros((n, 3))
+        self._wind_on = False
         self._rng = np.random.default_rng(seed)
         self.steps = 0
 
@@ -79,12 +115,18 @@ class FleetPhysics:
         return self.model.pos_ned_m
 
     @property
-    def vel_ned_m_s(self) -> np.ndarray:
-        """Ground velocity: the model's velocity plus the wind disturbance."""
-        return self.model.vel_ned_m_s + self.dist
+    def accel_ned(self) -> np.ndarray:
+        """Ground acceleration over the last step [m/s^2] (n, 3)."""
+        return (self.vel_ned_m_s - self._vel_prev) / self._dt_s
 
     def set_tau(self, row: int, tau_s: tuple[float, float, float]) -> None:
         self.model.tau_s[row] = np.maximum(np.asarray(tau_s, dtype=float), _MIN_TAU_S)
+
+    def set_speed_max(self, row: int, speed_m_s: float) -> None:
+        """Airframe speed bound of ``row`` [m/s]; 0, inf or NaN: none (the sanity bound only)."""
+        ok = math.isfinite(speed_m_s) and speed_m_s > 0.0
+        self.speed_max_m_s[row] = min(speed_m_s, SANITY_SPEED_M_S) if ok else SANITY_SPEED_M_S
+        self._cap2[row] = self.speed_max_m_s[row] ** 2
 
     def set_wind(self, row: int, speed_m_s: float, from_deg: float, gust_std_m_s: float,
                  gust_tau_s: float) -> None:
@@ -92,46 +134,68 @@ class FleetPhysics:
         self.wind_mean[row] = (-speed_m_s * math.cos(d), -speed_m_s * math.sin(d), 0.0)
         self.gust_std[row] = gust_std_m_s
         self.gust_tau_s[row] = max(gust_tau_s, 1e-3)
+        self._wind_on = bool(self.gust_std.any() or self.wind_mean.any() or self.dist.any()
+                             or self._wind_prev.any())
 
     # ---------------------------------------------------------------- step
     def step(self, dt_s: float) -> None:
         """Advance every vehicle by ``dt_s`` [s] holding the current guidance."""
+        nz = np.count_nonzero  # (much cheaper than ndarray.any on small arrays)
         m = self.axis_mode
-        pos = self.model.pos_ned_m
-        vel_before = self.vel_ned_m_s.copy()
+        model = self.model
+        np.copyto(self._vel_prev, self.vel_ned_m_s)
+        self._dt_s = dt_s
         acc_axes = m == ACC
-        if acc_axes.any():
+        if nz(acc_axes):
             self.vel_t[acc_axes] += self.acc_t[acc_axes] * dt_s
-        pc = self.kp_1_s[:, None] * (self.pos_t - pos)
-        h = np.hypot(pc[:, 0], pc[:, 1])
-        scale = np.minimum(1.0, self.xy_max_m_s / np.maximum(h, 1e-9))
-        pc[:, :2] *= scale[:, None]
-        pc[:, 2] = np.clip(pc[:, 2], -self.up_max_m_s, self.dn_max_m_s)
-        sp = np.where(m == POS, pc + self.vel_t, np.where(m == IDLE, 0.0, self.vel_t))
-        ff = np.where((m == VEL) | (m == POS), self.acc_t, 0.0)
-        # sanity bound on any command (absurd but finite inputs)
-        speed = np.linalg.norm(sp, axis=1)
-        big = speed > self.vel_cmd_max_m_s
-        if big.any():
-            sp[big] *= (self.vel_cmd_max_m_s[big] / speed[big])[:, None]
         # no thrust when disarmed; an autopilot that holds the vehicle landed
-        falling = ~self.armed & ~self.on_ground
-        sp[~self.armed] = 0.0
-        sp[falling, 2] = _FALL_SPEED_M_S
-        held = self.hold_ground & self.on_ground
-        sp[held] = 0.0
-        ff[~self.armed | held] = 0.0
+        off = ~self.armed
+        falling = off & ~self.on_ground
+        off |= self.hold_ground & self.on_ground
+        n_off = nz(off)
+        if n_off == self.n and not nz(falling) and not self._wind_on and not nz(model.vel_ned_m_s):
+            # every vehicle at rest on the ground: the exact step is the identity
+            self.vel_sp = np.zeros((self.n, 3))
+            self.steps += 1
+            return
+        pos_axes = m == POS
+        if nz(pos_axes):
+            # position loop, limited to the position-control speeds, on POS axes only
+            sp = self.pos_t - model.pos_ned_m
+            sp *= self.kp_1_s[:, None]
+            h = np.hypot(sp[:, 0], sp[:, 1])
+            over = h > self.xy_max_m_s
+            if nz(over):
+                sp[over, :2] *= (self.xy_max_m_s[over] / h[over])[:, None]
+            np.clip(sp[:, 2], -self.up_max_m_s, self.dn_max_m_s, out=sp[:, 2])
+            sp *= pos_axes
+            sp += self.vel_t
+        else:
+            sp = self.vel_t.copy()
+        sp *= m != IDLE
+        # acceleration feed-forward (VEL and POS axes) flown as setpoint + tau * a_ff
+        if nz(self.acc_t):
+            sp += np.where(pos_axes | (m == VEL), self.acc_t, 0.0) * model.tau_s
+        if n_off:
+            sp[off] = 0.0
+            if nz(falling):
+                sp[falling, 2] = _FALL_SPEED_M_S
+        # the airframe's (and the sanity) speed bound on the effective command
+        speed2 = np.einsum("ij,ij->i", sp, sp)
+        big = speed2 > self._cap2
+        if nz(big):
+            sp[big] *= np.sqrt(self._cap2[big] / speed2[big])[:, None]
         self.vel_sp = sp
-        self.model.step(sp, dt_s, ff)
-        self._wind_step(dt_s)
-        self._yaw_step(dt_s)
+        model.step(sp, dt_s)
+        if self._wind_on:
+            self._wind_step(dt_s)
+        if nz(self.yaw_mode):
+            self._yaw_step(dt_s)
         self._ground()
-        self.accel_ned = (self.vel_ned_m_s - vel_before) / dt_s
+        np.add(model.vel_ned_m_s, self.dist, out=self.vel_ned_m_s)
         self.steps += 1
 
     def _wind_step(self, dt_s: float) -> None:
-        if not (self.gust_std.any() or self.wind_mean.any() or self.dist.any()):
-            return
         a = np.exp(-dt_s / self.gust_tau_s)[:, None]
         noise = self._rng.standard_normal((self.n, 3)) * np.array([1.0, 1.0, 0.3])
         self._gust = a * self._gust + np.sqrt(1.0 - a * a) * self.gust_std[:, None] * noise
@@ -140,11 +204,11 @@ class FleetPhysics:
         self.dist = self.dist * decay + (wind - self._wind_prev)
         self._wind_prev = wind
         self.model.pos_ned_m = self.model.pos_ned_m + self.dist * dt_s
+        self._wind_on = bool(self.gust_std.any() or self.wind_mean.any() or self.dist.any()
+                             or self._wind_prev.any())
 
     def _yaw_step(self, dt_s: float) -> None:
         ym = self.yaw_mode
-        if not ym.any():
-            return
         err = np.arctan2(np.sin(self.yaw_t_rad - self.yaw_rad), np.cos(self.yaw_t_rad - self.yaw_rad))
         step_t = np.clip(err, -self.yaw_rate_max * dt_s, self.yaw_rate_max * dt_s)
         rate = np.clip(self.yaw_rate_t, -self.yaw_rate_max, self.yaw_rate_max) * dt_s
@@ -156,7 +220,7 @@ class FleetPhysics:
     def _ground(self) -> None:
         pos = self.model.pos_ned_m
         below = pos[:, 2] >= 0.0
-        if below.any():
+        if np.count_nonzero(below):
             pos[below, 2] = 0.0
             v = self.model.vel_ned_m_s
             v[below, 2] = np.minimum(v[below, 2], 0.0)

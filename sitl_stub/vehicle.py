@@ -19,44 +19,55 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from gcs_formation.autopilots import MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
+from gcs_formation.autopilots import px4 as px4_adapter
+from gcs_formation.autopilots.ardupilot import COPTER_MODES, GUIDED, LAND, RTL
+from gcs_formation.autopilots.base import FORCE_ARM_MAGIC as FORCE_MAGIC
+from gcs_formation.autopilots.base import MAV_CMD_COMPONENT_ARM_DISARM as CMD_COMPONENT_ARM_DISARM
+from gcs_formation.autopilots.base import MAV_CMD_DO_SET_MODE as CMD_DO_SET_MODE
+from gcs_formation.autopilots.base import MAV_CMD_NAV_LAND as CMD_NAV_LAND
+from gcs_formation.autopilots.base import MAV_CMD_NAV_RETURN_TO_LAUNCH as CMD_NAV_RTL
+from gcs_formation.autopilots.base import MAV_CMD_NAV_TAKEOFF as CMD_NAV_TAKEOFF
+from gcs_formation.autopilots.base import MAV_CMD_REQUEST_MESSAGE as CMD_REQUEST_MESSAGE
+from gcs_formation.autopilots.base import MAV_CMD_SET_MESSAGE_INTERVAL as CMD_SET_MESSAGE_INTERVAL
+from gcs_formation.autopilots.base import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED as MAV_MODE_FLAG_CUSTOM
+from gcs_formation.autopilots.base import MAV_MODE_FLAG_SAFETY_ARMED
+from gcs_formation.autopilots.base import MSG_EXTENDED_SYS_STATE as ID_EXTENDED_SYS_STATE
+from gcs_formation.autopilots.base import MSG_GLOBAL_POSITION_INT as ID_GLOBAL_POSITION_INT
+from gcs_formation.autopilots.base import MSG_GPS_RAW_INT as ID_GPS_RAW_INT
+from gcs_formation.autopilots.base import MSG_HOME_POSITION as ID_HOME_POSITION
+from gcs_formation.autopilots.base import MSG_LOCAL_POSITION_NED as ID_LOCAL_POSITION_NED
+from gcs_formation.autopilots.base import MSG_SYS_STATUS as ID_SYS_STATUS
+from gcs_formation.geodesy import GeoPoint, geodetic_to_ned, ned_to_geodetic
 from gcs_formation.mavlink.codec import MavCodec, message_class
-from gcs_formation.models import VelocityLimits
+from gcs_formation.mavlink.messages import MASK_FORCE, MASK_YAW, MASK_YAW_RATE
 from sitl_stub import physics as ph
-from sitl_stub.geo import GeoPoint, geodetic_to_ned, ned_to_geodetic
-from sitl_stub.params import ParamTable, ardupilot_params, px4_params
+from sitl_stub.params import Param, ParamTable, ardupilot_params, px4_params
 
-# ---------------------------------------------------------------- MAVLink constants
+# ------------------------------------------------- MAVLink constants the adapters do not define
 MAV_TYPE_QUADROTOR = 2
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_PX4 = 12
 MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
-MAV_MODE_FLAG_CUSTOM = 1
 MAV_MODE_FLAG_AUTO = 4
 MAV_MODE_FLAG_GUIDED = 8
 MAV_MODE_FLAG_STABILIZE = 16
 MAV_MODE_FLAG_MANUAL_INPUT = 64
-MAV_MODE_FLAG_SAFETY_ARMED = 128
 RESULT_ACCEPTED, RESULT_TEMP_REJECTED, RESULT_DENIED, RESULT_UNSUPPORTED, RESULT_FAILED = 0, 1, 2, 3, 4
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
-FORCE_MAGIC = 21196
 
-CMD_NAV_RTL, CMD_NAV_LAND, CMD_NAV_TAKEOFF = 20, 21, 22
-CMD_DO_SET_MODE = 176
-CMD_COMPONENT_ARM_DISARM = 400
 CMD_GET_HOME_POSITION = 410
-CMD_GET_MESSAGE_INTERVAL, CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE = 510, 511, 512
+CMD_GET_MESSAGE_INTERVAL = 510
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 
-ID_HEARTBEAT, ID_SYS_STATUS, ID_SYSTEM_TIME = 0, 1, 2
-ID_GPS_RAW_INT, ID_ATTITUDE, ID_LOCAL_POSITION_NED, ID_GLOBAL_POSITION_INT = 24, 30, 32, 33
+ID_HEARTBEAT, ID_SYSTEM_TIME = 0, 2
+ID_ATTITUDE = 30
 ID_VFR_HUD, ID_AUTOPILOT_VERSION, ID_EKF_STATUS_REPORT = 74, 148, 193
-ID_HOME_POSITION, ID_EXTENDED_SYS_STATE = 242, 245
 
 # SYS_STATUS sensor bits: gyro, accel, mag, baro, GPS, rate/attitude/yaw/z/xy control,
 # motor outputs, AHRS, and the pre-arm-check bit whose *health* means "armable".
 _SENSORS = (1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | 0x200000)
 PREARM_BIT = 0x10000000
+MAX_HELD_MESSAGES = 10_000  # messages kept while the autopilot is busy; more are dropped
 _GPS_BIT = 32
 
 # EKF_STATUS_REPORT flags (ArduPilot): attitude, vel horiz/vert, pos horiz rel/abs, pos vert
@@ -82,13 +93,13 @@ class VehicleSpec:
 
     ``home`` is the vehicle's own home / EKF origin; it starts landed there. ``tau_s`` are the
     per-axis NED velocity time constants [s] (None: the flavour's default; 0: perfect).
-    ``params`` overrides parameter defaults by name.
+    ``params`` overrides parameter defaults by name (e.g. the airframe's top speed
+    ``SIM_SPEED_MAX``, see :mod:`sitl_stub.params`).
     """
 
     sysid: int
     home: GeoPoint
     tau_s: tuple[float, float, float] | None = None
-    limits: VelocityLimits | None = None
     params: dict[str, float] = field(default_factory=dict)
     warmup_s: float | None = None
     yaw_deg: float = 0.0
@@ -109,6 +120,7 @@ class VehicleCounters:
     cmd_bad_params: int = 0
     cmd_unsupported: int = 0
     param_unknown: int = 0
+    held_dropped: int = 0        # arrived while the autopilot was busy, beyond MAX_HELD_MESSAGES
 
     @property
     def invalid(self) -> int:
@@ -142,6 +154,9 @@ class SimVehicle:
     LOCAL_FRAMES: frozenset[int] = frozenset()
     GLOBAL_FRAMES: frozenset[int] = frozenset()
     DEFAULT_INTERVALS: dict[int, float] = {}  # noqa: RUF012 (class constant, never mutated)
+    #: the flavour's parameter table ``(sysid, tau_s=...) -> list[Param]`` and its encoding
+    PARAM_DEFAULTS: Callable[..., list[Param]]
+    PARAM_BYTEWISE = False
 
     def __init__(self, spec: VehicleSpec, phys: ph.FleetPhysics, row: int,
                  send: Callable[[bytes], None], *, seed: int = 0,
@@ -178,12 +193,20 @@ class SimVehicle:
         self.alive = True
         self.gcs_seen_at: float | None = None
         self._text_id = 0
+        self.busy = False
+        self._held: list[Any] = []
+        #: ``call_at(t_s, fn)``: run ``fn(now)`` at simulated time ``t_s`` (set by the fleet;
+        #: None: the vehicle runs alone and does everything at once).
+        self.call_at: Callable[[float, Callable[[float], None]], None] | None = None
         phys.yaw_rad[row] = math.radians(spec.yaw_deg)
         self.apply_params()
 
     # ------------------------------------------------------------ hooks
     def _make_params(self) -> ParamTable:
-        raise NotImplementedError
+        kw: dict[str, Any] = {}
+        if self.spec.tau_s is not None:
+            kw["tau_s"] = tuple(self.spec.tau_s)
+        return ParamTable(self.PARAM_DEFAULTS(self.spec.sysid, **kw), bytewise=self.PARAM_BYTEWISE)
 
     def custom_mode(self) -> int:
         raise NotImplementedError
@@ -201,22 +224,25 @@ class SimVehicle:
         r = self.row
         self.phys.set_tau(r, (p["SIM_TAU_N"], p["SIM_TAU_E"], p["SIM_TAU_D"]))
         self.phys.kp_1_s[r] = p["SIM_POS_KP"]
+        self.phys.set_speed_max(r, p["SIM_SPEED_MAX"])
+        self._warmup_s = p["SIM_WARMUP"]
+        self._pos_noise_m = p["SIM_POS_NOISE"]
         self.phys.set_wind(r, p["SIM_WIND_SPD"], p["SIM_WIND_DIR"], p["SIM_WIND_TURB"],
                            p["SIM_WIND_T"])
 
     @property
     def warmup_s(self) -> float:
-        return self.params["SIM_WARMUP"]
+        return self._warmup_s
 
     @property
     def gps_fix(self) -> bool:
         """GPS has a 3-D fix and the EKF origin / home is set (a quarter of the warm-up)."""
-        return self.now >= 0.25 * self.warmup_s
+        return self.now >= 0.25 * self._warmup_s
 
     @property
     def ready(self) -> bool:
         """EKF converged with absolute position: pre-arm checks pass."""
-        return self.now >= self.warmup_s
+        return self.now >= self._warmup_s
 
     # ------------------------------------------------------------ I/O
     def send_msg(self, msg: Any) -> None:
@@ -244,15 +270,40 @@ class SimVehicle:
                                         src.get_srcComponent()))
 
     def handle_datagram(self, data: bytes, now: float) -> None:
-        """Decode one datagram and act on every valid message in it. Never raises."""
+        """Decode one datagram and act on every valid message in it. Never raises.
+
+        While the autopilot is busy (ArduPilot arming, see :attr:`ArduPilotVehicle.ARM_DELAY_S`)
+        decoded messages wait, in order, until it is done.
+        """
         if not self.alive:
             return
         self.now = now
         for msg in self.codec.decode(data):
-            try:
-                self.handle(msg)
-            except Exception:  # a bug or an input we did not foresee must not kill the stub
-                self.counters.cmd_bad_params += 1
+            if self.busy:
+                if len(self._held) < MAX_HELD_MESSAGES:
+                    self._held.append(msg)
+                else:
+                    self.counters.held_dropped += 1
+                continue
+            self._dispatch(msg)
+
+    def _dispatch(self, msg: Any) -> None:
+        try:
+            self.handle(msg)
+        except Exception:  # a bug or an input we did not foresee must not kill the stub
+            self.counters.cmd_bad_params += 1
+
+    def _busy_done(self, now: float) -> None:
+        """The autopilot is free again: handle what arrived meanwhile, in order."""
+        self.now = now
+        self.busy = False
+        held, self._held = self._held, []
+        for i, msg in enumerate(held):
+            if self.busy:  # busy again (e.g. a held disarm then arm)
+                self._held = held[i:] + self._held
+                return
+            if self.alive:
+                self._dispatch(msg)
 
     def handle(self, msg: Any) -> None:
         kind = msg.get_type()
@@ -412,7 +463,12 @@ class SimVehicle:
                 self.ack(cmd, RESULT_DENIED, src)
                 return
             force = _finite(p[1]) and int(p[1]) == FORCE_MAGIC
-            result, text = self._arm(force) if p[0] == 1.0 else self._disarm(force)
+            if p[0] == 1.0:
+                result, text = self._arm(force, src)
+                if result is None:
+                    return  # accepted, answered when the arming completes
+            else:
+                result, text = self._disarm(force)
             self.ack(cmd, result, src, text)
         elif cmd == CMD_NAV_TAKEOFF:
             result, text = self._takeoff(p)
@@ -432,8 +488,8 @@ class SimVehicle:
 
     # ------------------------------------------------------------ guidance helpers
     def _pos(self) -> tuple[float, float, float]:
-        p = self.phys.pos_ned_m[self.row]
-        return float(p[0]), float(p[1]), float(p[2])
+        x, y, z = self.phys.pos_ned_m[self.row].tolist()
+        return x, y, z
 
     def _set_axes(self, modes: tuple[int, int, int], pos_t: Any = None, vel_t: Any = None,
                   acc_t: Any = None) -> None:
@@ -583,7 +639,8 @@ class SimVehicle:
 
     def _global_to_local(self, frame: int, lat: float, lon: float, alt: float) -> tuple[float, float, float]:
         amsl = alt if frame in (0, 5) else self.home.alt_m + alt  # 3/6 relative; 10/11 flat terrain
-        return geodetic_to_ned(self.home, lat, lon, amsl)
+        n, e, d = geodetic_to_ned(GeoPoint(lat, lon, amsl), self.home)
+        return float(n), float(e), float(d)
 
     def _parse_setpoint(self, msg: Any, is_global: bool) -> dict[str, Any] | None:
         """Validate a SET_POSITION_TARGET_* message. None (counted) when it must be ignored."""
@@ -592,7 +649,7 @@ class SimVehicle:
         if frame not in (self.GLOBAL_FRAMES if is_global else self.LOCAL_FRAMES):
             self.counters.sp_bad_frame += 1
             return None
-        if mask & 512:  # force setpoints: not supported by either copter
+        if mask & MASK_FORCE:  # force setpoints: not supported by either copter
             self.counters.sp_bad_mask += 1
             return None
         if is_global:
@@ -608,8 +665,8 @@ class SimVehicle:
                     self.counters.sp_nonfinite += 1
                     return None
                 groups[name] = (used, vals)  # type: ignore[assignment]
-        use_yaw = not mask & 1024
-        use_rate = not mask & 2048
+        use_yaw = not mask & MASK_YAW
+        use_rate = not mask & MASK_YAW_RATE
         if (use_yaw and not _finite(msg.yaw)) or (use_rate and not _finite(msg.yaw_rate)):
             self.counters.sp_nonfinite += 1
             return None
@@ -704,7 +761,7 @@ class SimVehicle:
 
     def _noisy_pos(self) -> tuple[float, float, float]:
         x, y, z = self._pos()
-        sigma = self.params["SIM_POS_NOISE"]
+        sigma = self._pos_noise_m
         if sigma > 0:
             g = self.rng.gauss
             return x + g(0, sigma), y + g(0, sigma), z + g(0, sigma)
@@ -726,65 +783,91 @@ class SimVehicle:
 
     def build(self, msg_id: int) -> Any | None:
         """The message ``msg_id`` as of now, or None if we do not produce it (yet)."""
+        builder = _BUILDERS.get(msg_id)
+        return None if builder is None else builder(self)
+
+    def _b_heartbeat(self) -> Any:
+        return _C["HEARTBEAT"](MAV_TYPE_QUADROTOR, self.AUTOPILOT, self.base_mode(),
+                               self.custom_mode(), self.system_status(), 3)
+
+    def _b_sys_status(self) -> Any:
+        health = _SENSORS & ~(0 if self.gps_fix else _GPS_BIT)
+        prearm = PREARM_BIT if self.ready else 0
+        return _C["SYS_STATUS"](_SENSORS | PREARM_BIT, _SENSORS | PREARM_BIT, health | prearm,
+                                150, 12600, 120, 95, 0, 0, 0, 0, 0, 0)
+
+    def _b_system_time(self) -> Any:
+        return _C["SYSTEM_TIME"](int((self.wall_epoch_s + self.now) * 1e6), self.time_boot_ms())
+
+    def _b_extended_sys_state(self) -> Any:
+        return _C["EXTENDED_SYS_STATE"](0, self.landed_state())
+
+    def _b_attitude(self) -> Any:
         r = self.row
-        tb = self.time_boot_ms()
-        if msg_id == ID_HEARTBEAT:
-            return _C["HEARTBEAT"](MAV_TYPE_QUADROTOR, self.AUTOPILOT, self.base_mode(),
-                                   self.custom_mode(), self.system_status(), 3)
-        if msg_id == ID_SYS_STATUS:
-            health = _SENSORS & ~(0 if self.gps_fix else _GPS_BIT)
-            prearm = PREARM_BIT if self.ready else 0
-            return _C["SYS_STATUS"](_SENSORS | PREARM_BIT, _SENSORS | PREARM_BIT, health | prearm,
-                                    150, 12600, 120, 95, 0, 0, 0, 0, 0, 0)
-        if msg_id == ID_SYSTEM_TIME:
-            return _C["SYSTEM_TIME"](int((self.wall_epoch_s + self.now) * 1e6), tb)
-        if msg_id == ID_EXTENDED_SYS_STATE:
-            return _C["EXTENDED_SYS_STATE"](0, self.landed_state())
-        if msg_id == ID_AUTOPILOT_VERSION:
-            return self._autopilot_version()
         yaw = float(self.phys.yaw_rad[r])
-        if msg_id == ID_ATTITUDE:
-            a = self.phys.accel_ned[r]
-            c, s = math.cos(yaw), math.sin(yaw)
-            fwd, right = c * a[0] + s * a[1], -s * a[0] + c * a[1]
-            rate = self.phys.yaw_rate_t[r] if self.phys.yaw_mode[r] == 2 else 0.0
-            return _C["ATTITUDE"](tb, math.atan2(right, 9.80665), -math.atan2(fwd, 9.80665), yaw,
-                                  0.0, 0.0, float(rate))
-        if msg_id == ID_EKF_STATUS_REPORT:
-            flags = EKF_READY_FLAGS if self.ready else (1 | EKF_CONST_POS_MODE)
-            var = 0.02 if self.ready else 0.8
-            return _C["EKF_STATUS_REPORT"](flags, var, var, var, var, 0.0)
-        if not self.gps_fix:
-            if msg_id == ID_GPS_RAW_INT:
-                return _C["GPS_RAW_INT"](int(self.now * 1e6), 1, 0, 0, 0, 9999, 9999, 0, 0, 0)
-            return None  # no origin yet: no position, no home
+        a = self.phys.accel_ned[r]
+        c, s = math.cos(yaw), math.sin(yaw)
+        fwd, right = c * a[0] + s * a[1], -s * a[0] + c * a[1]
+        rate = self.phys.yaw_rate_t[r] if self.phys.yaw_mode[r] == 2 else 0.0
+        return _C["ATTITUDE"](self.time_boot_ms(), math.atan2(right, 9.80665),
+                              -math.atan2(fwd, 9.80665), yaw, 0.0, 0.0, float(rate))
+
+    def _b_ekf_status_report(self) -> Any:
+        flags = EKF_READY_FLAGS if self.ready else (1 | EKF_CONST_POS_MODE)
+        var = 0.02 if self.ready else 0.8
+        return _C["EKF_STATUS_REPORT"](flags, var, var, var, var, 0.0)
+
+    def _estimate(self) -> tuple[float, float, float, float, float, float]:
+        """Position (noisy) and velocity as the EKF reports them, local NED."""
         x, y, z = self._noisy_pos()
-        v = self.phys.vel_ned_m_s[r]
-        vn, ve, vd = float(v[0]), float(v[1]), float(v[2])
-        if msg_id == ID_LOCAL_POSITION_NED:
-            return _C["LOCAL_POSITION_NED"](tb, x, y, z, vn, ve, vd)
-        g = ned_to_geodetic(self.home, x, y, z)
-        hdg_cdeg = round(math.degrees(yaw) * 100) % 36000
-        if msg_id == ID_GLOBAL_POSITION_INT:
-            return _C["GLOBAL_POSITION_INT"](
-                tb, round(g.lat_deg * 1e7), round(g.lon_deg * 1e7), round(g.alt_m * 1000),
-                round(-z * 1000), _cm(vn), _cm(ve), _cm(vd), hdg_cdeg)
-        if msg_id == ID_GPS_RAW_INT:
-            gs = math.hypot(vn, ve)
-            cog = round(math.degrees(math.atan2(ve, vn)) * 100) % 36000 if gs > 0.1 else 0
-            return _C["GPS_RAW_INT"](int(self.now * 1e6), 3, round(g.lat_deg * 1e7),
-                                     round(g.lon_deg * 1e7), round(g.alt_m * 1000), 121, 200,
-                                     round(gs * 100), cog, 10)
-        if msg_id == ID_VFR_HUD:
-            return _C["VFR_HUD"](math.hypot(vn, ve), math.hypot(vn, ve),
-                                 int(math.degrees(yaw)) % 360, 50 if self.armed else 0,
-                                 g.alt_m, -vd)
-        if msg_id == ID_HOME_POSITION:
-            h = self.home
-            return _C["HOME_POSITION"](round(h.lat_deg * 1e7), round(h.lon_deg * 1e7),
-                                       round(h.alt_m * 1000), 0.0, 0.0, 0.0, (1.0, 0.0, 0.0, 0.0),
-                                       0.0, 0.0, 0.0, int(self.now * 1e6))
-        return None
+        vn, ve, vd = self.phys.vel_ned_m_s[self.row].tolist()
+        return x, y, z, vn, ve, vd
+
+    def _b_local_position_ned(self) -> Any | None:
+        if not self.gps_fix:
+            return None  # no origin yet: no position
+        return _C["LOCAL_POSITION_NED"](self.time_boot_ms(), *self._estimate())
+
+    def _b_global_position_int(self) -> Any | None:
+        if not self.gps_fix:
+            return None
+        x, y, z, vn, ve, vd = self._estimate()
+        g = ned_to_geodetic((x, y, z), self.home)
+        hdg_cdeg = round(math.degrees(float(self.phys.yaw_rad[self.row])) * 100) % 36000
+        return _C["GLOBAL_POSITION_INT"](
+            self.time_boot_ms(), round(g.lat_deg * 1e7), round(g.lon_deg * 1e7),
+            round(g.alt_m * 1000), round(-z * 1000), _cm(vn), _cm(ve), _cm(vd), hdg_cdeg)
+
+    def _b_gps_raw_int(self) -> Any:
+        if not self.gps_fix:
+            return _C["GPS_RAW_INT"](int(self.now * 1e6), 1, 0, 0, 0, 9999, 9999, 0, 0, 0)
+        x, y, z, vn, ve, _ = self._estimate()
+        g = ned_to_geodetic((x, y, z), self.home)
+        gs = math.hypot(vn, ve)
+        cog = round(math.degrees(math.atan2(ve, vn)) * 100) % 36000 if gs > 0.1 else 0
+        return _C["GPS_RAW_INT"](int(self.now * 1e6), 3, round(g.lat_deg * 1e7),
+                                 round(g.lon_deg * 1e7), round(g.alt_m * 1000), 121, 200,
+                                 round(gs * 100), cog, 10)
+
+    def _b_vfr_hud(self) -> Any | None:
+        if not self.gps_fix:
+            return None
+        x, y, z, vn, ve, vd = self._estimate()
+        g = ned_to_geodetic((x, y, z), self.home)
+        yaw = float(self.phys.yaw_rad[self.row])
+        return _C["VFR_HUD"](math.hypot(vn, ve), math.hypot(vn, ve), int(math.degrees(yaw)) % 360,
+                             50 if self.armed else 0, g.alt_m, -vd)
+
+    def _b_home_position(self) -> Any | None:
+        if not self.gps_fix:
+            return None  # no origin yet: no home
+        h = self.home
+        return _C["HOME_POSITION"](round(h.lat_deg * 1e7), round(h.lon_deg * 1e7),
+                                   round(h.alt_m * 1000), 0.0, 0.0, 0.0, (1.0, 0.0, 0.0, 0.0),
+                                   0.0, 0.0, 0.0, int(self.now * 1e6))
+
+    def _b_autopilot_version(self) -> Any:
+        return self._autopilot_version()
 
     def _autopilot_version(self) -> Any:
         raise NotImplementedError
@@ -794,6 +877,22 @@ class SimVehicle:
 
 def _cm(v_m_s: float) -> int:
     return max(-32768, min(32767, round(v_m_s * 100)))
+
+
+_BUILDERS: dict[int, Callable[[SimVehicle], Any | None]] = {
+    ID_HEARTBEAT: SimVehicle._b_heartbeat,
+    ID_SYS_STATUS: SimVehicle._b_sys_status,
+    ID_SYSTEM_TIME: SimVehicle._b_system_time,
+    ID_GPS_RAW_INT: SimVehicle._b_gps_raw_int,
+    ID_ATTITUDE: SimVehicle._b_attitude,
+    ID_LOCAL_POSITION_NED: SimVehicle._b_local_position_ned,
+    ID_GLOBAL_POSITION_INT: SimVehicle._b_global_position_int,
+    ID_VFR_HUD: SimVehicle._b_vfr_hud,
+    ID_AUTOPILOT_VERSION: SimVehicle._b_autopilot_version,
+    ID_EKF_STATUS_REPORT: SimVehicle._b_ekf_status_report,
+    ID_HOME_POSITION: SimVehicle._b_home_position,
+    ID_EXTENDED_SYS_STATE: SimVehicle._b_extended_sys_state,
+}
 
 
 SimVehicle._HANDLERS = {
@@ -814,13 +913,11 @@ SimVehicle._HANDLERS = {
 
 # =============================================================================== ArduPilot
 
-COPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
-                6: "RTL", 7: "CIRCLE", 9: "LAND", 16: "POSHOLD", 17: "BRAKE", 21: "SMART_RTL"}
+# Mode numbers and names are the adapter's (gcs_formation.autopilots.ardupilot.COPTER_MODES).
 COPTER_SUPPORTED = frozenset({0, 1, 2, 4, 5, 6, 9, 16, 17})
 COPTER_NEEDS_POSITION = frozenset({3, 4, 5, 6, 7, 16, 17, 21})
 COPTER_NOT_ARMABLE = frozenset({3, 6, 7, 9, 17, 21})
 COPTER_GUIDED_FLAG = frozenset({3, 4, 5, 6, 7, 16, 17, 21})
-GUIDED, LAND, RTL = 4, 9, 6
 MSG_ID_SET_MODE = 11
 
 _CAP = (1 | 2 | 4 | 8 | 128 | 256 | 8192)  # mission float/int, param float, COMMAND_INT,
@@ -834,25 +931,24 @@ class ArduPilotVehicle(SimVehicle):
 
     Defaults: mode STABILIZE at boot, velocity time constants 0.4 s (ArduCopter tracks GUIDED
     velocity to ~0.02 m/s), warm-up 15 s (the real EKF/GPS wait is ~40 s; set SIM_WARMUP).
+    An accepted arming completes, and is ACKed, ARM_DELAY_S after the command (observed on
+    ArduCopter 4.7 SITL); messages that arrive meanwhile are handled after it, in order.
     """
+
+    ARM_DELAY_S = 0.4
 
     AUTOPILOT = MAV_AUTOPILOT_ARDUPILOTMEGA
     FLAVOUR = "ardupilot"
     LOCAL_FRAMES = frozenset({1, 7, 8, 9})
     GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
     DEFAULT_INTERVALS = ARDUPILOT_DEFAULT_INTERVALS
+    PARAM_DEFAULTS = staticmethod(ardupilot_params)
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         self.mode = 0
         self.last_vel_sp_t: float | None = None
         self.braking = False
         super().__init__(*args, **kwargs)
-
-    def _make_params(self) -> ParamTable:
-        kw: dict[str, Any] = {}
-        if self.spec.tau_s is not None:
-            kw["tau_s"] = tuple(self.spec.tau_s)
-        return ParamTable(ardupilot_params(self.spec.sysid, **kw), bytewise=False)
 
     def apply_params(self) -> None:
         super().apply_params()
@@ -920,7 +1016,7 @@ class ArduPilotVehicle(SimVehicle):
         return self.change_mode(RTL)
 
     # ---------------------------------------------------------------- arming
-    def _arm(self, force: bool) -> tuple[int, str | None]:
+    def _arm(self, force: bool, src: Any) -> tuple[int | None, str | None]:
         if self.armed:
             return RESULT_ACCEPTED, None
         if not force:
@@ -928,8 +1024,22 @@ class ArduPilotVehicle(SimVehicle):
                 return RESULT_FAILED, "Arm: Mode not armable"
             if self.params["ARMING_CHECK"] != 0 and not self.ready:
                 return RESULT_FAILED, "PreArm: Need Position Estimate"
-        self._do_arm()
-        return RESULT_ACCEPTED, None
+        if self.call_at is None:
+            self._do_arm()
+            return RESULT_ACCEPTED, None
+        # Arming takes ARM_DELAY_S: the vehicle arms and ACKs then; what arrives meanwhile
+        # waits (the real handler is busy; its refusals are not delayed).
+        self.busy = True
+
+        def done(now: float) -> None:
+            self.now = now
+            if self.alive:
+                self._do_arm()
+                self.ack(CMD_COMPONENT_ARM_DISARM, RESULT_ACCEPTED, src)
+            self._busy_done(now)
+
+        self.call_at(self.now + self.ARM_DELAY_S, done)
+        return None, None
 
     def _disarm(self, force: bool) -> tuple[int, str | None]:
         if not self.armed:
@@ -1011,12 +1121,21 @@ class ArduPilotVehicle(SimVehicle):
 
 # =============================================================================== PX4
 
-PX4_MANUAL, PX4_ALTCTL, PX4_POSCTL, PX4_AUTO, PX4_ACRO, PX4_OFFBOARD, PX4_STABILIZED = 1, 2, 3, 4, 5, 6, 7
-SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 2, 3, 4, 5, 6
-PX4_MODES = {(1, 0): "Manual", (2, 0): "Altitude", (3, 0): "Position", (5, 0): "Acro",
-             (7, 0): "Stabilized", (6, 0): "Offboard", (4, 2): "Takeoff", (4, 3): "Hold",
-             (4, 4): "Mission", (4, 5): "Return", (4, 6): "Land"}
-HOLD = (4, SUB_LOITER)
+# Mode numbers are the adapter's (gcs_formation.autopilots.px4); names here are the ones
+# PX4 prints in its STATUSTEXTs.
+_MAIN = {name: num for num, name in px4_adapter.MAIN_MODES.items()}
+_SUB = {name: num for num, name in px4_adapter.AUTO_SUB.items()}
+PX4_MANUAL, PX4_ALTCTL, PX4_POSCTL = _MAIN["MANUAL"], _MAIN["ALTCTL"], _MAIN["POSCTL"]
+PX4_AUTO, PX4_ACRO, PX4_OFFBOARD, PX4_STABILIZED = _MAIN["AUTO"], _MAIN["ACRO"], _MAIN["OFFBOARD"], \
+    _MAIN["STABILIZED"]
+SUB_TAKEOFF, SUB_LOITER, SUB_MISSION = _SUB["TAKEOFF"], _SUB["LOITER"], _SUB["MISSION"]
+SUB_RTL, SUB_LAND = _SUB["RTL"], _SUB["LAND"]
+PX4_MODES = {(PX4_MANUAL, 0): "Manual", (PX4_ALTCTL, 0): "Altitude", (PX4_POSCTL, 0): "Position",
+             (PX4_ACRO, 0): "Acro", (PX4_STABILIZED, 0): "Stabilized", (PX4_OFFBOARD, 0): "Offboard",
+             (PX4_AUTO, SUB_TAKEOFF): "Takeoff", (PX4_AUTO, SUB_LOITER): "Hold",
+             (PX4_AUTO, SUB_MISSION): "Mission", (PX4_AUTO, SUB_RTL): "Return",
+             (PX4_AUTO, SUB_LAND): "Land"}
+HOLD = px4_adapter.HOLD
 PX4_HEALTH_TEXT = "Arming denied: Resolve system health failures first"
 
 
@@ -1033,6 +1152,8 @@ class Px4Vehicle(SimVehicle):
     LOCAL_FRAMES = frozenset({1, 8})
     GLOBAL_FRAMES = frozenset({0, 3, 5, 6})
     DEFAULT_INTERVALS = PX4_DEFAULT_INTERVALS
+    PARAM_DEFAULTS = staticmethod(px4_params)
+    PARAM_BYTEWISE = True  # PX4 sends integer parameters' bits in the float field
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         self.main, self.sub = HOLD
@@ -1042,21 +1163,15 @@ class Px4Vehicle(SimVehicle):
         self.takeoff_alt_m = 2.5
         super().__init__(*args, **kwargs)
 
-    def _make_params(self) -> ParamTable:
-        kw: dict[str, Any] = {}
-        if self.spec.tau_s is not None:
-            kw["tau_s"] = tuple(self.spec.tau_s)
-        return ParamTable(px4_params(self.spec.sysid, **kw), bytewise=True)
-
     def apply_params(self) -> None:
         super().apply_params()
         p, r = self.params, self.row
-        self.phys.xy_max_m_s[r] = min(5.0, p["MPC_XY_VEL_MAX"])  # MPC_XY_CRUISE for auto modes
+        self.phys.xy_max_m_s[r] = min(p["MPC_XY_CRUISE"], p["MPC_XY_VEL_MAX"])  # auto modes
         self.phys.up_max_m_s[r] = p["MPC_TKO_SPEED"] if self.task == "takeoff" else p["MPC_Z_VEL_MAX_UP"]
         self.phys.dn_max_m_s[r] = p["MPC_Z_VEL_MAX_DN"]
 
     def custom_mode(self) -> int:
-        return (self.main << 16) | ((self.sub if self.main == PX4_AUTO else 0) << 24)
+        return px4_adapter.custom_mode(self.main, self.sub if self.main == PX4_AUTO else 0)
 
     def mode_name(self) -> str:
         return PX4_MODES.get((self.main, self.sub if self.main == PX4_AUTO else 0), "?")
@@ -1090,7 +1205,7 @@ class Px4Vehicle(SimVehicle):
         return self.change_mode(int(p[1]), sub)
 
     def _on_set_mode(self, msg: Any) -> None:
-        main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
+        main, sub = px4_adapter.split_mode(msg.custom_mode)
         result, text = self.change_mode(main, sub) if msg.base_mode & 1 else (RESULT_DENIED, None)
         self.ack(CMD_DO_SET_MODE, result, msg, text, SEV_WARNING)
 
@@ -1148,7 +1263,7 @@ class Px4Vehicle(SimVehicle):
         return self.change_mode(PX4_AUTO, SUB_RTL)
 
     # ---------------------------------------------------------------- arming
-    def _arm(self, force: bool) -> tuple[int, str | None]:
+    def _arm(self, force: bool, src: Any) -> tuple[int | None, str | None]:
         if self.armed:
             return RESULT_ACCEPTED, None
         if not force:

@@ -6,8 +6,11 @@ from pathlib import Path
 
 import pytest
 
+from gcs_formation.geodesy import GeoPoint, geodetic_to_ned
+from gcs_formation.mavlink.messages import Setpoint
 from sitl_stub.__main__ import build_parser, fleet_from_args, specs_from_args
-from sitl_stub.geo import geodetic_to_ned
+from sitl_stub.client import GcsClient
+from sitl_stub.fleet import Fleet
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -21,9 +24,9 @@ def test_vehicles_get_their_own_homes():
                                   "--offset", "3:20,-5"))
     assert [s.sysid for s in specs] == [1, 2, 3]
     home1 = specs[0].home
-    assert geodetic_to_ned(home1, specs[1].home.lat_deg, specs[1].home.lon_deg, 400) == \
+    assert tuple(geodetic_to_ned(GeoPoint(specs[1].home.lat_deg, specs[1].home.lon_deg, 400), home1)) == \
         pytest.approx((0.0, 10.0, 0.0), abs=1e-3)
-    assert geodetic_to_ned(home1, specs[2].home.lat_deg, specs[2].home.lon_deg, 400) == \
+    assert tuple(geodetic_to_ned(GeoPoint(specs[2].home.lat_deg, specs[2].home.lon_deg, 400), home1)) == \
         pytest.approx((20.0, -5.0, 0.0), abs=1e-3)
 
 
@@ -34,7 +37,7 @@ def test_mission_vehicles_models_and_homes():
     assert specs[0].tau_s == (0.0, 0.0, 0.0)  # 'perfect' model
     assert specs[1].tau_s == (0.2, 0.2, 0.2)
     assert specs[0].yaw_deg == 90 and specs[1].warmup_s == 3
-    n, e, _ = geodetic_to_ned(specs[0].home, specs[1].home.lat_deg, specs[1].home.lon_deg, 400)
+    n, e, _ = geodetic_to_ned(GeoPoint(specs[1].home.lat_deg, specs[1].home.lon_deg, 400), specs[0].home)
     assert (n, e) == pytest.approx((0.0, -25.0), abs=1e-3)
 
 
@@ -67,3 +70,63 @@ def test_fault_flags():
         assert fleet.vehicle(2).params["GUID_TIMEOUT"] == 2.0
     finally:
         fleet.close()
+
+
+# ------------------------------------------------------------------ airframe speed limits
+
+
+def _mission_with_limits(tmp_path, limits_by_id):
+    import yaml
+
+    data = yaml.safe_load((REPO / "missions" / "backstepping_3.yaml").read_text())
+    for v in data["vehicles"]:
+        if v["id"] in limits_by_id:
+            v["limits"] = limits_by_id[v["id"]]
+    path = tmp_path / "bs.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_mission_airframe_speed_comes_from_the_mission(tmp_path):
+    # back-stepping plants have no speed bound: neither has the airframe (only the sanity bound)
+    specs = specs_from_args(parse("--mission", str(REPO / "missions" / "backstepping_3.yaml")))
+    assert [s.params["SIM_SPEED_MAX"] for s in specs] == [0.0, 0.0, 0.0]
+    path = _mission_with_limits(tmp_path, {2: {"max_speed_m_s": 30.0,
+                                               "vel_min_ned_m_s": [None, 1.0, None]}})
+    specs = specs_from_args(parse("--mission", str(path)))
+    assert [s.params["SIM_SPEED_MAX"] for s in specs] == [0.0, 30.0, 0.0]
+    fleet = Fleet("ardupilot", specs, transport="memory")
+    assert fleet.phys.speed_max_m_s.tolist() == [1000.0, 30.0, 1000.0]
+    # per-axis bounds and the side-slip cone are the formation's, not the airframe's
+    pigeon = specs_from_args(parse("--mission", str(REPO / "missions" / "pigeon_v5.yaml")))
+    assert {s.params["SIM_SPEED_MAX"] for s in pigeon} == {0.0}
+    # --param wins over the mission
+    specs = specs_from_args(parse("--mission", str(path), "--param", "SIM_SPEED_MAX=20"))
+    assert [s.params["SIM_SPEED_MAX"] for s in specs] == [20.0, 20.0, 20.0]
+
+
+def test_vehicles_get_the_flavour_airframe_default():
+    a = specs_from_args(parse("--vehicles", "1"))
+    fleet = Fleet("ardupilot", a, transport="memory")
+    assert fleet.vehicle(1).params["SIM_SPEED_MAX"] == 11.5
+    assert fleet.phys.speed_max_m_s[0] == 11.5
+    fleet = Fleet("px4", a, transport="memory")
+    assert fleet.vehicle(1).params["SIM_SPEED_MAX"] == 0.0  # PX4: MPC_* bound its velocities
+
+
+def test_backstepping_vehicle_flies_the_paper_speeds_unclipped():
+    specs = specs_from_args(parse("--mission", str(REPO / "missions" / "backstepping_3.yaml"),
+                                  "--warmup", "1"))
+    fleet = Fleet("ardupilot", specs, transport="memory")
+    gcs = GcsClient(fleet.client_link(1), 1)
+    fleet.advance(1.1)
+    gcs.command(176, 1, 4)
+    gcs.command(400, 1)
+    gcs.command(22, 0, 0, 0, 0, 0, 0, 10.0)
+    fleet.advance(12.0)
+    v = fleet.vehicle(1)
+    assert v.armed and -v.phys.pos_ned_m[0, 2] > 9.5
+    for _ in range(10):  # 1 s at 10 Hz; the mission's model lag is 0.1 s
+        gcs.setpoint(Setpoint(vel_ned_m_s=(130.0, 20.0, 0.0)))
+        fleet.advance(0.1)
+    assert v.phys.vel_ned_m_s[0] == pytest.approx([130.0, 20.0, 0.0], abs=0.01)

@@ -8,10 +8,10 @@ import itertools
 import pytest
 
 from gcs_formation.errors import FormationError
+from gcs_formation.geodesy import GeoPoint
 from sitl_stub.client import GcsClient
 from sitl_stub.faults import BlackoutWindow, FaultInjector, LinkFaults
 from sitl_stub.fleet import Fleet
-from sitl_stub.geo import GeoPoint
 from sitl_stub.vehicle import VehicleSpec
 
 HOME = GeoPoint(-35.363262, 149.165237, 584.0)

@@ -10,10 +10,10 @@ import math
 
 import pytest
 
+from gcs_formation.geodesy import GeoPoint, geodetic_to_ned, ned_to_geodetic
 from gcs_formation.mavlink.messages import Setpoint
 from sitl_stub.client import NAN, GcsClient
 from sitl_stub.fleet import Fleet
-from sitl_stub.geo import GeoPoint, ned_to_geodetic
 from sitl_stub.vehicle import VehicleSpec
 
 HOME = GeoPoint(47.397742, 8.545594, 488.0)
@@ -22,7 +22,7 @@ VEL_ONLY = Setpoint
 
 
 def make(flavour="ardupilot", n=1, warmup=2.0, params=None, tau=None):
-    specs = [VehicleSpec(k, ned_to_geodetic(HOME, 0.0, 9.0 * (k - 1), 0.0), tau, None,
+    specs = [VehicleSpec(k, ned_to_geodetic((0.0, 9.0 * (k - 1), 0.0), HOME), tau,
                          dict(params or {}), warmup) for k in range(1, n + 1)]
     fleet = Fleet(flavour, specs, transport="memory", seed=1)
     gcs = GcsClient(fleet.client_link(1), 1)
@@ -86,9 +86,34 @@ def test_arming_refused_while_not_ready_then_accepted():
 def test_force_arm_bypasses_prearm():
     fleet, gcs = make(warmup=30.0)
     gcs.command(ARM, 1, 21196)
-    run(fleet, gcs, 0.2)
+    run(fleet, gcs, 0.5)
     assert gcs.acks(ARM) == [0]
     assert fleet.vehicle(1).armed
+
+
+def test_arming_completes_after_0_4_s_and_what_follows_waits_for_it():
+    fleet, gcs = make()
+    run(fleet, gcs, 2.1)
+    gcs.command(SET_MODE, 1, 4)
+    gcs.command(ARM, 1)
+    gcs.command(TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0)  # sent at once, handled after the arming
+    at = {}
+    for i in range(1, 31):  # 20 ms steps
+        run(fleet, gcs, 0.02)
+        for m in gcs.of_type("COMMAND_ACK"):
+            at.setdefault(m.command, i * 0.02)
+        if i * 0.02 < 0.38:
+            assert not fleet.vehicle(1).armed
+    assert [(m.command, m.result) for m in gcs.of_type("COMMAND_ACK")] == [(176, 0), (400, 0), (22, 0)]
+    assert at[176] == pytest.approx(0.02)
+    assert 0.38 <= at[400] <= 0.44  # ArduCopter 4.7 SITL: accepted ~0.4 s after the command
+    assert at[22] == at[400]
+    assert fleet.vehicle(1).armed and fleet.vehicle(1).task == "takeoff"
+    # refusals are not delayed
+    fleet2, gcs2 = make(warmup=30.0)
+    gcs2.command(ARM, 1)
+    run(fleet2, gcs2, 0.02)
+    assert gcs2.acks(ARM) == [4]
 
 
 def test_guided_needs_position_and_mode_not_armable():
@@ -189,7 +214,46 @@ def test_nan_and_infinite_setpoints_are_never_obeyed():
     assert fleet.vehicle(1).counters.sp_nonfinite == 30
     # an absurd but finite command is bounded, never flown as is
     stream(fleet, gcs, 1.0, Setpoint(vel_ned_m_s=(1e30, 0.0, 0.0)))
-    assert 0 < state(fleet)[1][0] <= 50.0 + 1e-9
+    assert 0 < state(fleet)[1][0] <= 11.5 + 1e-9  # the airframe's top speed (SIM_SPEED_MAX)
+    # with no airframe bound, the sanity bound still holds
+    fleet.vehicle(1).params.set("SIM_SPEED_MAX", 0.0)
+    fleet.vehicle(1).apply_params()
+    stream(fleet, gcs, 1.0, Setpoint(vel_ned_m_s=(1e30, 0.0, 0.0)))
+    assert 900.0 < state(fleet)[1][0] <= 1000.0 + 1e-9
+
+
+def test_ardupilot_speed_limits_guided_velocity_vs_position_control():
+    fleet, gcs = make()
+    guided_airborne(fleet, gcs)
+    # GUIDED velocity targets are not clamped by WPNAV_SPEED (10 m/s): the airframe's
+    # top speed bounds them (SIM_SPEED_MAX 11.5 m/s by default), as a 3-D norm
+    stream(fleet, gcs, 4.0, Setpoint(vel_ned_m_s=(20.0, 0.0, 0.0)))
+    assert state(fleet)[1] == pytest.approx([11.5, 0.0, 0.0], abs=0.01)
+    stream(fleet, gcs, 4.0, Setpoint(vel_ned_m_s=(-3.0, 4.0, -3.0)))  # 5.83 m/s: not bounded
+    assert state(fleet)[1] == pytest.approx([-3.0, 4.0, -3.0], abs=0.01)
+    # a position target is flown at WPNAV_SPEED horizontally and WPNAV_SPEED_UP/_DN vertically
+    x, y, z = state(fleet)[0]
+    gcs.setpoint(Setpoint(pos=(x + 300.0, y, z - 200.0)))
+    fleet.advance(8.0)
+    vel = state(fleet)[1]
+    assert (math.hypot(vel[0], vel[1]), vel[2]) == pytest.approx((10.0, -2.5), abs=0.01)
+    gcs.setpoint(Setpoint(pos=(x, y, -12.0)))
+    fleet.advance(4.0)
+    vel = state(fleet)[1]
+    assert (math.hypot(vel[0], vel[1]), vel[0], vel[2]) == pytest.approx((10.0, -10.0, 1.5), abs=0.02)
+    # parameters change it: a faster airframe flies the 20 m/s target
+    gcs.send("PARAM_SET", target_system=1, target_component=1, param_id=b"SIM_SPEED_MAX",
+             param_value=25.0, param_type=9)
+    stream(fleet, gcs, 4.0, Setpoint(vel_ned_m_s=(20.0, 0.0, 0.0)))
+    assert state(fleet)[1][0] == pytest.approx(20.0, abs=0.01)
+
+
+def test_speed_bound_covers_the_acceleration_feed_forward():
+    fleet, gcs = make(params={"SIM_SPEED_MAX": 8.0})
+    guided_airborne(fleet, gcs)
+    # setpoint + tau * a_ff = 6 + 0.4 * 10 = 10 m/s, beyond the airframe's 8 m/s
+    stream(fleet, gcs, 4.0, Setpoint(vel_ned_m_s=(6.0, 0.0, 0.0), accel_ff_ned_m_s2=(10.0, 0.0, 0.0)))
+    assert state(fleet)[1] == pytest.approx([8.0, 0.0, 0.0], abs=0.01)
 
 
 def test_type_masks_and_frames():
@@ -226,7 +290,7 @@ def test_type_masks_and_frames():
 def test_global_int_position_target():
     fleet, gcs = make()
     guided_airborne(fleet, gcs)
-    target = ned_to_geodetic(HOME, 20.0, -10.0, 0.0)
+    target = ned_to_geodetic((20.0, -10.0, 0.0), HOME)
     gcs.setpoint(Setpoint(pos=(target.lat_deg, target.lon_deg, 15.0), frame=6))  # relative alt
     fleet.advance(40.0)
     assert state(fleet)[0] == pytest.approx([20.0, -10.0, -15.0], abs=0.1)
@@ -281,9 +345,7 @@ def test_local_position_is_relative_to_each_home():
     a, b = gcs.last("LOCAL_POSITION_NED"), gcs2.last("LOCAL_POSITION_NED")
     assert (a.x, a.y, b.x, b.y) == pytest.approx((0, 0, 0, 0), abs=1e-6)
     ga, gb = gcs.last("GLOBAL_POSITION_INT"), gcs2.last("GLOBAL_POSITION_INT")
-    from sitl_stub.geo import geodetic_to_ned
-
-    n, e, _ = geodetic_to_ned(HOME, gb.lat / 1e7, gb.lon / 1e7, HOME.alt_m)
+    n, e, _ = geodetic_to_ned(GeoPoint(gb.lat / 1e7, gb.lon / 1e7, HOME.alt_m), HOME)
     assert (n, e) == pytest.approx((0.0, 9.0), abs=0.02)
     assert ga.lat == round(HOME.lat_deg * 1e7)
 
@@ -462,6 +524,26 @@ def test_px4_setpoint_frames_and_other_targets():
     gcs.command(SET_MODE, *PX4_OFFBOARD)
     stream(fleet, gcs, 0.5, Setpoint(vel_ned_m_s=(40.0, 0.0, 0.0)))
     assert v.phys.vel_t[0, 0] == pytest.approx(12.0)
+
+
+def test_px4_offboard_velocity_truncated_to_mpc_limits():
+    fleet, gcs = make("px4", warmup=1.0, tau=(0.2, 0.2, 0.2))
+    px4_airborne(fleet, gcs)
+    stream(fleet, gcs, 1.5, Setpoint(vel_ned_m_s=(0.0, 0.0, 0.0)))
+    gcs.command(SET_MODE, *PX4_OFFBOARD)
+    # MPC_XY_VEL_MAX 12 (the horizontal norm), MPC_Z_VEL_MAX_UP 3 m/s
+    stream(fleet, gcs, 3.0, Setpoint(vel_ned_m_s=(9.0, 12.0, -5.0)))
+    assert state(fleet)[1] == pytest.approx([7.2, 9.6, -3.0], abs=0.01)
+    stream(fleet, gcs, 3.0, Setpoint(vel_ned_m_s=(0.0, 0.0, 4.0)))  # MPC_Z_VEL_MAX_DN 1.5 m/s
+    assert state(fleet)[1] == pytest.approx([0.0, 0.0, 1.5], abs=0.01)
+    # auto modes' position control runs at MPC_XY_CRUISE (5 m/s), not MPC_XY_VEL_MAX
+    gcs.command(SET_MODE, 1, 4, 3)  # Hold
+    fleet.advance(1.0)
+    v = fleet.vehicle(1)
+    assert (v.main, v.sub) == (4, 3)
+    v.phys.pos_t[0, 0] -= 200.0  # a hold point far behind (white box)
+    fleet.advance(5.0)
+    assert state(fleet)[1][0] == pytest.approx(-5.0, abs=0.01)
 
 
 def test_px4_integer_params_are_bytewise():
