@@ -74,6 +74,8 @@ def _start_stub(mission_path: Path, mission: Mission, ports: list[int], speedup:
         "--autopilot", f.autopilot, "--speedup", f"{speedup:g}",
         f"--home={origin.lat_deg:.9f},{origin.lon_deg:.9f},{origin.alt_m:.3f}",  # '=': lat may be < 0
         "--gcs", ",".join(f"127.0.0.1:{p}" for p in ports), "--warmup", f"{f.stub_warmup_s:g}",
+        # the stub applies setpoints and emits streams once per physics step
+        "--physics-hz", f"{max(50.0, mission.timing.stream_rate_hz, f.telemetry_rate_hz):g}",
         *extra,
     ]
     log = log_path.open("wb")
