@@ -83,3 +83,10 @@ class ArduPilotCopter:
 
     def setup_params(self) -> dict[str, float]:
         return {}
+
+    def param_on_wire(self, name: str, value: float) -> tuple[float, int]:
+        """ArduPilot carries every parameter as a float value."""
+        return float(value), 9
+
+    def param_from_wire(self, wire_value: float, param_type: int) -> float:
+        return wire_value

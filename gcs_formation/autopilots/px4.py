@@ -9,6 +9,8 @@ set it to Hold (5) deliberately instead of relying on the default.
 
 from __future__ import annotations
 
+import struct
+
 from gcs_formation.autopilots.base import (
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_NAV_TAKEOFF,
@@ -31,6 +33,19 @@ TAKEOFF = (4, 2)
 LAND = (4, 6)
 RTL = (4, 5)
 COM_OBL_RC_ACT_HOLD = 5.0
+_INT32_PARAMS = {"COM_OBL_RC_ACT", "MAV_SYS_ID", "COM_RC_IN_MODE", "NAV_DLL_ACT", "NAV_RCL_ACT"}
+
+
+MAV_PARAM_TYPE_INT32 = 6
+
+
+def int_param_on_wire(value: int) -> float:
+    """PX4 carries an INT32 parameter bytewise in PARAM_SET's float field."""
+    return float(struct.unpack("<f", struct.pack("<i", int(value)))[0])
+
+
+def int_param_from_wire(wire_value: float) -> int:
+    return int(struct.unpack("<i", struct.pack("<f", wire_value))[0])
 
 
 def custom_mode(main: int, sub: int = 0) -> int:
@@ -94,3 +109,12 @@ class Px4:
 
     def setup_params(self) -> dict[str, float]:
         return {"COM_OBL_RC_ACT": COM_OBL_RC_ACT_HOLD}
+
+    def param_on_wire(self, name: str, value: float) -> tuple[float, int]:
+        """(wire value, MAV_PARAM_TYPE) for PARAM_SET; PX4's integer parameters are INT32."""
+        if name in _INT32_PARAMS:
+            return int_param_on_wire(int(value)), MAV_PARAM_TYPE_INT32
+        return float(value), 9
+
+    def param_from_wire(self, wire_value: float, param_type: int) -> float:
+        return float(int_param_from_wire(wire_value)) if param_type == MAV_PARAM_TYPE_INT32 else wire_value

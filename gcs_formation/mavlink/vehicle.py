@@ -33,6 +33,12 @@ from gcs_formation.mavlink.codec import MavCodec
 from gcs_formation.mavlink.fastpath import FrameTemplate, SetpointEncoder
 from gcs_formation.mavlink.link import Link
 from gcs_formation.mavlink.messages import (
+    MASK_ACCEL,
+    MASK_ALL,
+    MASK_POSITION,
+    MASK_VELOCITY,
+    MASK_YAW,
+    MASK_YAW_RATE,
     CommandAck,
     GlobalPosition,
     Heartbeat,
@@ -42,7 +48,6 @@ from gcs_formation.mavlink.messages import (
     StatusText,
     setpoint_fields,
     telemetry_from_msg,
-    type_mask_for,
 )
 
 Addr = tuple[str, int]
@@ -100,6 +105,7 @@ class VehicleSession:
         self.acks: dict[int, AckResult] = {}
         self.status_texts: deque[tuple[float, int, str]] = deque(maxlen=50)
         self.params: dict[str, float] = {}
+        self.param_types: dict[str, int] = {}
         self.messages_received = 0
         self.setpoints_sent = 0
         self._origin: GeoPoint | None = None
@@ -183,7 +189,8 @@ class VehicleSession:
             return None
         if kind == "PARAM_VALUE":
             name = msg.param_id.decode() if isinstance(msg.param_id, bytes) else msg.param_id
-            self.params[name.rstrip("\x00")] = float(msg.param_value)
+            self.params[name.rstrip("\x00")] = float(msg.param_value)  # as on the wire
+            self.param_types[name.rstrip("\x00")] = int(msg.param_type)
             return None
         rec = telemetry_from_msg(msg)
         if isinstance(rec, Heartbeat):
@@ -289,26 +296,45 @@ class VehicleSession:
     def send_setpoint(self, sp: Setpoint, time_boot_ms: int = 0) -> None:
         """``sp`` as SET_POSITION_TARGET_LOCAL_NED (or _GLOBAL_INT for a global frame).
 
-        Ignored groups are sent as 0.0, as :func:`~gcs_formation.mavlink.messages.setpoint_fields`.
+        The same frame as ``codec.encode(*setpoint_fields(sp, ...))``: ignored groups are
+        sent as 0.0 with their ``type_mask`` bits set (:func:`~gcs_formation.mavlink.
+        messages.type_mask_for`), packed by the vehicle's :class:`SetpointEncoder`.
         """
-        if sp.is_global or not self.fast_path:
+        if not self.fast_path or sp.is_global:
             name, fields = setpoint_fields(sp, self.system_id, self.component_id, time_boot_ms)
             self._send(name, fields)
+            self.setpoints_sent += 1
+            return
+        enc = self._sp_encoder
+        if (enc is None or enc.codec is not self.codec or enc.target_system != self.system_id
+                or enc.target_component != self.component_id):
+            enc = self._sp_encoder = SetpointEncoder(self.codec, self.system_id, self.component_id)
+        # type_mask_for(sp), inlined: a set bit means ignore
+        mask = MASK_ALL
+        if sp.pos is None:
+            x = y = z = 0.0
         else:
-            enc = self._sp_encoder
-            if (enc is None or enc.codec is not self.codec or enc.target_system != self.system_id
-                    or enc.target_component != self.component_id):
-                enc = self._sp_encoder = SetpointEncoder(self.codec, self.system_id, self.component_id)
-            pos = sp.pos or _ZERO3
-            vel = sp.vel_ned_m_s or _ZERO3
-            acc = sp.accel_ff_ned_m_s2 or _ZERO3
-            yaw = sp.yaw_rad
-            yaw_rate = sp.yaw_rate_rad_s
-            self.link.send(enc.encode(
-                int(time_boot_ms) & 0xFFFFFFFF, type_mask_for(sp), int(sp.frame),
-                float(pos[0]), float(pos[1]), float(pos[2]), float(vel[0]), float(vel[1]), float(vel[2]),
-                float(acc[0]), float(acc[1]), float(acc[2]), float(yaw or 0.0), float(yaw_rate or 0.0),
-            ), self.addr)
+            x, y, z = sp.pos
+            mask &= ~MASK_POSITION
+        if sp.vel_ned_m_s is None:
+            vx = vy = vz = 0.0
+        else:
+            vx, vy, vz = sp.vel_ned_m_s
+            mask &= ~MASK_VELOCITY
+        if sp.accel_ff_ned_m_s2 is None:
+            ax = ay = az = 0.0
+        else:
+            ax, ay, az = sp.accel_ff_ned_m_s2
+            mask &= ~MASK_ACCEL
+        if sp.yaw_rad is not None:
+            mask &= ~MASK_YAW
+        if sp.yaw_rate_rad_s is not None:
+            mask &= ~MASK_YAW_RATE
+        yaw = sp.yaw_rad or 0.0  # as setpoint_fields: None (and -0.0) -> 0.0
+        yaw_rate = sp.yaw_rate_rad_s or 0.0
+        # floats go to struct as they are: packing v as float32 is packing float(v)
+        self.link.send(enc.encode(int(time_boot_ms) & 0xFFFFFFFF, mask, int(sp.frame), x, y, z,
+                                  vx, vy, vz, ax, ay, az, yaw, yaw_rate), self.addr)
         self.setpoints_sent += 1
 
     def send_heartbeat(self) -> None:
@@ -321,16 +347,109 @@ class VehicleSession:
             tpl = self._hb_template = FrameTemplate(self.codec, "HEARTBEAT", _GCS_HEARTBEAT)
         self.link.send(tpl.encode(), self.addr)
 
-    def set_param(self, name: str, value: float) -> None:
+    def set_param(self, name: str, wire_value: float, param_type: int = 9) -> None:
+        """PARAM_SET with the value as the autopilot wants it on the wire (PX4 sends integers
+        bytewise in the float field; see the autopilot adapters). 9 = MAV_PARAM_TYPE_REAL32."""
         self._send("PARAM_SET", {"target_system": self.system_id,
                                  "target_component": self.component_id,
-                                 "param_id": name.encode(), "param_value": float(value),
-                                 "param_type": 9})  # MAV_PARAM_TYPE_REAL32
+                                 "param_id": name.encode(), "param_value": float(wire_value),
+                                 "param_type": int(param_type)})
 
 
-_ZERO3 = (0.0, 0.0, 0.0)
 _GCS_HEARTBEAT = {"type": MAV_TYPE_GCS, "autopilot": MAV_AUTOPILOT_INVALID, "base_mode": 0,
                   "custom_mode": 0, "system_status": 4, "mavlink_version": 3}
+
+
+def send_velocity_setpoints(
+    sessions: list[VehicleSession | None], vel_ned_m_s: np.ndarray,
+    accel_ff_ned_m_s2: np.ndarray | None = None, yaw_rad: np.ndarray | None = None,
+    time_boot_ms: int = 0,
+) -> None:
+    """Send row r of the arrays to ``sessions[r]`` (None rows are skipped), for a fleet tick.
+
+    The frames are those of ``sessions[r].send_setpoint(Setpoint(vel_ned_m_s=vel[r],
+    accel_ff_ned_m_s2=accel[r], yaw_rad=yaw[r]), time_boot_ms)`` (LOCAL_NED), where an
+    all-NaN ``accel_ff_ned_m_s2`` row and a non-finite ``yaw_rad`` mean "not sent" (None),
+    without building a Setpoint per vehicle. Arrays: (n, 3) NED [m/s], (n, 3) [m/s^2],
+    (n,) [rad].
+    """
+    vel = vel_ned_m_s.tolist()
+    acc = None if accel_ff_ned_m_s2 is None else accel_ff_ned_m_s2.tolist()
+    yaw = None if yaw_rad is None else yaw_rad.tolist()
+    t_ms = int(time_boot_ms) & 0xFFFFFFFF
+    for r, s in enumerate(sessions):
+        if s is None:
+            continue
+        vx, vy, vz = vel[r]
+        mask = _MASK_VEL
+        ax = ay = az = y = 0.0
+        if acc is not None:
+            ax, ay, az = acc[r]
+            if ax == ax or ay == ay or az == az:  # not all NaN
+                mask &= ~MASK_ACCEL
+            else:
+                ax = ay = az = 0.0
+        if yaw is not None:
+            y = yaw[r]
+            if math.isfinite(y):
+                mask &= ~MASK_YAW
+                y = y or 0.0  # as setpoint_fields: -0.0 -> 0.0
+            else:
+                y = 0.0
+        enc = s._sp_encoder
+        if (not s.fast_path or enc is None or enc.codec is not s.codec or enc.target_system != s.system_id
+                or enc.target_component != s.component_id):
+            s.send_setpoint(Setpoint(
+                vel_ned_m_s=(vx, vy, vz),
+                accel_ff_ned_m_s2=(ax, ay, az) if not mask & MASK_ACCEL else None,
+                yaw_rad=y if not mask & MASK_YAW else None), t_ms)
+            continue
+        s.link.send(enc.encode(t_ms, mask, 1, 0.0, 0.0, 0.0, vx, vy, vz, ax, ay, az, y, 0.0), s.addr)
+        s.setpoints_sent += 1
+
+
+_MASK_VEL = MASK_ALL & ~MASK_VELOCITY
+
+
+def mission_states(sessions: list[VehicleSession | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:meth:`VehicleSession.mission_state` of many vehicles at once, as arrays.
+
+    Returns position (n, 3) [m, mission frame], velocity (n, 3) [m/s] and the time each
+    was heard (n,) [s]: the same numbers, row by row, as calling ``mission_state()``, with
+    NaN rows and time ``-inf`` where it would return None (or the session is None).
+    Vehicles with LOCAL_POSITION_NED and a known home (the usual case) cost one numpy
+    conversion for the whole fleet instead of two small arrays each.
+    """
+    n = len(sessions)
+    fields: list[tuple[float, ...]] = []
+    offsets: list[tuple[float, float, float]] = []
+    heard: list[float] = []
+    rows: list[int] = []
+    pos = np.full((n, 3), np.nan)
+    vel = np.full((n, 3), np.nan)
+    at = np.full(n, -math.inf)
+    for r, s in enumerate(sessions):
+        if s is None:
+            continue
+        f = s._local_fields
+        off = s._offset_xyz
+        if f is not None and off is None and s.local_origin_in_mission_ned() is not None:
+            off = s._offset_xyz
+        if f is not None and off is not None:
+            fields.append(f)
+            offsets.append(off)
+            heard.append(s.local_at_s)
+            rows.append(r)
+            continue
+        state = s.mission_state()
+        if state is not None:
+            pos[r], vel[r], at[r] = state
+    if rows:
+        f_arr = np.array(fields, dtype=float)
+        pos[rows] = f_arr[:, 1:4] + np.array(offsets, dtype=float)
+        vel[rows] = f_arr[:, 4:7]
+        at[rows] = heard
+    return pos, vel, at
 
 
 def local_position_record(system_id: int, fields: tuple[float, ...]) -> LocalPosition:

@@ -382,10 +382,13 @@ class FlightRunner:
                 for spec in adapter.stream_requests(self.flight.telemetry_rate_hz)
             ]
             for name, value in adapter.setup_params().items():
+                wire, ptype = adapter.param_on_wire(name, value)
                 steps.append(ActionStep(f"set {name}={value:g}",
-                                        lambda v, n=name, x=value: v.set_param(n, x)))
-                steps.append(WaitStep(f"{name} = {value:g}",
-                                      lambda v, n=name, x=value: v.params.get(n) == x, 10.0))
+                                        lambda v, n=name, w=wire, t=ptype: v.set_param(n, w, t)))
+                steps.append(WaitStep(
+                    f"{name} = {value:g}",
+                    lambda v, n=name, x=value, a=adapter: n in v.params and a.param_from_wire(
+                        v.params[n], v.param_types.get(n, 9)) == x, 10.0))
             steps.append(CommandStep(
                 command(MAV_CMD_REQUEST_MESSAGE, "request HOME_POSITION", MSG_HOME_POSITION),
                 lambda v: v.home is not None, self.flight.setup_timeout_s,
