@@ -49,8 +49,9 @@ class SeparationFilter:
     gamma_1_s: float = 1.0
     sweeps: int = 6
 
-    def apply(self, pos_ned_m: np.ndarray, vel_sp_ned_m_s: np.ndarray,
-              active: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+    def apply(
+        self, pos_ned_m: np.ndarray, vel_sp_ned_m_s: np.ndarray, active: np.ndarray | None = None
+    ) -> tuple[np.ndarray, int]:
         """Filtered setpoints (n, 3) and the number of pair corrections made.
 
         ``active`` (n,) marks rows we command; inactive rows (an external leader, a lost
@@ -81,10 +82,17 @@ class SeparationFilter:
         total = share_i + share_j
         keep = total > 0
         i, j, rel, h, share_i, share_j, total = (
-            i[keep], j[keep], rel[keep], h[keep], share_i[keep], share_j[keep], total[keep])
+            i[keep],
+            j[keep],
+            rel[keep],
+            h[keep],
+            share_i[keep],
+            share_j[keep],
+            total[keep],
+        )
         if i.size == 0:
             return v, 0
-        a = 2.0 * rel                              # constraint a . (v_i - v_j) >= b
+        a = 2.0 * rel  # constraint a . (v_i - v_j) >= b
         b = -self.gamma_1_s * h
         aa = np.einsum("ij,ij->i", a, a)
         corrections = 0
@@ -126,7 +134,9 @@ class CylinderFence:
         """(n,) True where a vehicle is outside the fence."""
         ne = pos_ned_m[:, :2] - np.asarray(self.center_ne_m)
         alt = -pos_ned_m[:, 2]
-        return (np.hypot(ne[:, 0], ne[:, 1]) > self.radius_m) | (alt < self.min_alt_m) | (alt > self.max_alt_m)
+        return (
+            (np.hypot(ne[:, 0], ne[:, 1]) > self.radius_m) | (alt < self.min_alt_m) | (alt > self.max_alt_m)
+        )
 
     def apply(self, pos_ned_m: np.ndarray, vel_sp_ned_m_s: np.ndarray) -> np.ndarray:
         """Setpoints (n, 3) that keep every vehicle inside within the horizon."""
@@ -161,11 +171,17 @@ class SetpointShaper:
     def __init__(self, mission: Mission) -> None:
         self.limits = VelocityLimits.stack([limits_from_config(v.limits) for v in mission.vehicles])
         cfg = mission.safety
-        self.separation = (SeparationFilter(cfg.min_separation_m, cfg.separation_gamma_1_s)
-                           if cfg.min_separation_m is not None else None)
+        self.separation = (
+            SeparationFilter(cfg.min_separation_m, cfg.separation_gamma_1_s)
+            if cfg.min_separation_m is not None
+            else None
+        )
         g = cfg.geofence
-        self.fence = (CylinderFence(g.center_ne_m, g.radius_m, g.min_alt_m, g.max_alt_m, g.horizon_s)
-                      if g is not None else None)
+        self.fence = (
+            CylinderFence(g.center_ne_m, g.radius_m, g.min_alt_m, g.max_alt_m, g.horizon_s)
+            if g is not None
+            else None
+        )
         self.separation_corrections = 0
         self.fence_clamps = 0
 

@@ -54,7 +54,9 @@ def check_mission(m: Mission) -> list[tuple[str, str]]:
     seen: dict[int, int] = {}
     for k, vid in enumerate(ids):
         if vid in seen:
-            problems.append((f"vehicles[{k}].id", f"a unique system id; {vid} is also vehicles[{seen[vid]}].id"))
+            problems.append(
+                (f"vehicles[{k}].id", f"a unique system id; {vid} is also vehicles[{seen[vid]}].id")
+            )
         seen.setdefault(vid, k)
     known = set(ids)
     leader_id = m.leader.vehicle_id
@@ -87,12 +89,14 @@ def check_mission(m: Mission) -> list[tuple[str, str]]:
             missing = [vid for vid in followers if vid not in f.setpoints_body_m]
             extra = [vid for vid in f.setpoints_body_m if vid not in followers]
             if missing:
-                problems.append(("formation.setpoints_body_m", f"a setpoint for every follower; missing {missing}"))
+                problems.append(
+                    ("formation.setpoints_body_m", f"a setpoint for every follower; missing {missing}")
+                )
             if extra:
                 problems.append(("formation.setpoints_body_m", f"follower ids only; not followers: {extra}"))
         if f.shape is not None and f.shape.name == "diamond" and len(followers) != 3:
             problems.append(("formation.shape.name", f"diamond needs 3 followers, got {len(followers)}"))
-        for vid in (f.yaw_deg or {}):
+        for vid in f.yaw_deg or {}:
             if vid not in known:
                 problems.append((f"formation.yaw_deg.{vid}", "a vehicle id of the fleet"))
     elif isinstance(f, BacksteppingFormation):
@@ -102,7 +106,9 @@ def check_mission(m: Mission) -> list[tuple[str, str]]:
             missing = [vid for vid in ids if vid not in f.offsets_ned_m]
             extra = [vid for vid in f.offsets_ned_m if vid not in known]
             if missing:
-                problems.append(("formation.offsets_ned_m", f"an offset for every vehicle; missing {missing}"))
+                problems.append(
+                    ("formation.offsets_ned_m", f"an offset for every vehicle; missing {missing}")
+                )
             if extra:
                 problems.append(("formation.offsets_ned_m", f"fleet vehicle ids only; unknown {extra}"))
         if f.shape is not None and f.shape.name == "diamond" and len(ids) != 3:
@@ -110,7 +116,9 @@ def check_mission(m: Mission) -> list[tuple[str, str]]:
         g = f.graph
         for k, (i_id, j_id) in enumerate(g.edges or []):
             if i_id not in known or j_id not in known:
-                problems.append((f"formation.graph.edges[{k}]", f"ids of fleet vehicles, got [{i_id}, {j_id}]"))
+                problems.append(
+                    (f"formation.graph.edges[{k}]", f"ids of fleet vehicles, got [{i_id}, {j_id}]")
+                )
             elif i_id == j_id:
                 problems.append((f"formation.graph.edges[{k}]", "two different vehicles (no self-loop)"))
         bad_pins = [p for p in g.pinned if p not in known]
@@ -121,14 +129,18 @@ def check_mission(m: Mission) -> list[tuple[str, str]]:
             unreached = unreachable_from_pinned(adjacency, [ids.index(p) for p in g.pinned])
             if unreached:
                 names = [ids[r] for r in unreached]
-                problems.append((
-                    "formation.graph",
-                    "a spanning tree rooted at a pinned vehicle (L+B must be nonsingular); "
-                    f"no information path from {list(g.pinned)} reaches vehicles {names}",
-                ))
+                problems.append(
+                    (
+                        "formation.graph",
+                        "a spanning tree rooted at a pinned vehicle (L+B must be nonsingular); "
+                        f"no information path from {list(g.pinned)} reaches vehicles {names}",
+                    )
+                )
     for k, w in enumerate(m.faults.comm_loss):
         if w.source != "leader" and w.source not in known:
-            problems.append((f"faults.comm_loss[{k}].source", f"'leader' or a fleet vehicle id, got {w.source}"))
+            problems.append(
+                (f"faults.comm_loss[{k}].source", f"'leader' or a fleet vehicle id, got {w.source}")
+            )
         if w.to != "all":
             unknown = [t for t in w.to if t not in known]
             if unknown:
@@ -136,5 +148,7 @@ def check_mission(m: Mission) -> list[tuple[str, str]]:
     snaps = m.outputs.snapshot_times_s or []
     late = [t for t in snaps if t > m.timing.duration_s]
     if late:
-        problems.append(("outputs.snapshot_times_s", f"times within the mission (<= {m.timing.duration_s} s), got {late}"))
+        problems.append(
+            ("outputs.snapshot_times_s", f"times within the mission (<= {m.timing.duration_s} s), got {late}")
+        )
     return problems

@@ -10,6 +10,7 @@ live in :mod:`gcs_formation.mission.checks`, which reports each with its key pat
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Annotated, Literal
 
@@ -164,7 +165,8 @@ class LeaderStage(StrictModel):
     @model_validator(mode="after")
     def _exactly_one(self) -> LeaderStage:
         given = [
-            k for k in ("accel_ned_m_s2", "velocity_ned_m_s", "accel_sine", "velocity_sine")
+            k
+            for k in ("accel_ned_m_s2", "velocity_ned_m_s", "accel_sine", "velocity_sine")
             if getattr(self, k) is not None
         ]
         if len(given) != 1:
@@ -187,7 +189,7 @@ class StagesProfile(StrictModel):
         if any(e is None for e in ends[:-1]):
             raise ValueError("only the last stage may have until_s: null")
         finite = [e for e in ends if e is not None]
-        if any(b <= a for a, b in zip(finite, finite[1:], strict=False)):
+        if any(b <= a for a, b in itertools.pairwise(finite)):
             raise ValueError("stage until_s values must increase")
         return self
 
@@ -218,9 +220,7 @@ class StraightLinesProfile(StrictModel):
     acceptance_radius_m: PositiveFloat = Field(0.5, description="Waypoint reached radius [m].")
 
 
-LeaderProfile = Annotated[
-    StagesProfile | CircleProfile | StraightLinesProfile, Field(discriminator="kind")
-]
+LeaderProfile = Annotated[StagesProfile | CircleProfile | StraightLinesProfile, Field(discriminator="kind")]
 
 
 class VirtualLeaderConfig(StrictModel):
@@ -233,9 +233,7 @@ class VirtualLeaderConfig(StrictModel):
     flight_path_rad: FiniteFloat = Field(0.0, description="gamma_r(0) [rad].")
     tangential_accel_m_s2: FiniteFloat = Field(0.0, description="dv_r/dt [m/s^2].")
     flight_path_accel_m_s2: FiniteFloat = Field(0.0, description="a_gamma = v_r dgamma_r/dt [m/s^2].")
-    course_accel_m_s2: FiniteFloat = Field(
-        0.0, description="a_chi = v_r cos(gamma_r) dchi_r/dt [m/s^2]."
-    )
+    course_accel_m_s2: FiniteFloat = Field(0.0, description="a_chi = v_r cos(gamma_r) dchi_r/dt [m/s^2].")
 
 
 class LeaderConfig(StrictModel):
@@ -244,8 +242,9 @@ class LeaderConfig(StrictModel):
     vehicle_id: SystemId | None = Field(None, description="Fleet vehicle that leads.")
     profile: LeaderProfile | None = Field(None, description="Scripted profile of that vehicle.")
     external: bool = Field(
-        False, description="The fleet leader is flown by someone else (a pilot, another GCS); "
-        "fly only observes it. Offline runs need a profile to stand in for the pilot."
+        False,
+        description="The fleet leader is flown by someone else (a pilot, another GCS); "
+        "fly only observes it. Offline runs need a profile to stand in for the pilot.",
     )
     virtual: VirtualLeaderConfig | None = Field(None, description="Virtual leader (Z2).")
 
@@ -270,7 +269,8 @@ class NamedShape(StrictModel):
     """A named formation; followers sit behind the leader, offsets FRD in the leader frame.
 
     ``diamond`` (3 followers): (-2s, 0), (-s, +s), (-s, -s); ``triangle``: (-s, 0),
-    (-s, +s), (-s, -s) (these are the BAST setpoints with s = 10 m); ``v``: pairs along two rays behind the leader at rank * s;
+    (-s, +s), (-s, -s) (these are the BAST setpoints with s = 10 m); ``v``: pairs along two
+    rays behind the leader at rank * s;
     ``line_abreast``: alternating right/left at rank * s; ``column``: behind at rank * s.
     """
 
@@ -385,9 +385,7 @@ class GraphConfig(StrictModel):
     edges: list[tuple[SystemId, SystemId]] | None = Field(
         None, description="For kind 'edges': [i, j] pairs, i receives from j."
     )
-    pinned: list[SystemId] = Field(
-        min_length=1, description="Vehicles that receive the leader (b_i = 1)."
-    )
+    pinned: list[SystemId] = Field(min_length=1, description="Vehicles that receive the leader (b_i = 1).")
 
     @model_validator(mode="after")
     def _edges_for_edges(self) -> GraphConfig:
@@ -528,9 +526,10 @@ class SafetyConfig(StrictModel):
     """The safety layer applied to every setpoint after the law, before the limits."""
 
     min_separation_m: PositiveFloat | None = Field(
-        None, description="Minimum 3-D distance kept between any two vehicles [m]; null = off. "
+        None,
+        description="Minimum 3-D distance kept between any two vehicles [m]; null = off. "
         "Off by default for now: laws whose setpoint is relative to the measured velocity "
-        "(pigeon D5, back-stepping Z9) wind up against the filter's corrections."
+        "(pigeon D5, back-stepping Z9) wind up against the filter's corrections.",
     )
     separation_gamma_1_s: PositiveFloat = Field(
         1.0, description="Barrier rate of the separation filter (how fast pairs may close) [1/s]."
@@ -564,13 +563,15 @@ class FlightConfig(StrictModel):
         None, description="Connection string per vehicle id (udpin:H:P, udpout:H:P, tcp:H:P, DEV,BAUD)."
     )
     origin: GeoOrigin | None = Field(
-        None, description="Geodetic origin; null = ArduPilot SITL's default home (embedded) or "
-        "the first vehicle's home (real vehicles)."
+        None,
+        description="Geodetic origin; null = ArduPilot SITL's default home (embedded) or "
+        "the first vehicle's home (real vehicles).",
     )
     frame_height_m: NonNegativeFloat = Field(0.0, description="Height of the mission frame [m].")
     entry_run_up_s: NonNegativeFloat = Field(
-        5.0, description="Run-up before mission time 0 that brings each vehicle to its initial "
-        "position and velocity together [s]; 0 = start from hover at the initial positions."
+        5.0,
+        description="Run-up before mission time 0 that brings each vehicle to its initial "
+        "position and velocity together [s]; 0 = start from hover at the initial positions.",
     )
     entry_speed_max_m_s: PositiveFloat = Field(
         5.0, description="Speed limit while flying to the entry points [m/s]."

@@ -43,8 +43,7 @@ class FleetObservation:
         up to 0.12 m."""
         if dt_s == 0.0:
             return self
-        return FleetObservation(self.pos_ned_m + self.vel_ned_m_s * dt_s, self.vel_ned_m_s,
-                                self.age_s - dt_s)
+        return FleetObservation(self.pos_ned_m + self.vel_ned_m_s * dt_s, self.vel_ned_m_s, self.age_s - dt_s)
 
 
 @dataclass(frozen=True)
@@ -72,7 +71,11 @@ class FormationController:
     """
 
     def __init__(
-        self, mission: Mission, *, law: FormationLaw | None = None, link_timeout_s: float = 1.0,
+        self,
+        mission: Mission,
+        *,
+        law: FormationLaw | None = None,
+        link_timeout_s: float = 1.0,
         max_catchup_s: float = 1.0,
     ) -> None:
         self.mission = mission
@@ -140,14 +143,27 @@ class FormationController:
         neighbor_up = neighbor_up & heard[None, :]
         if self.leader_row is not None:
             leader_up = leader_up & bool(heard[self.leader_row])
-        out = self.law.step(LawInput(
-            t_s=t_s, pos_ned_m=fleet.pos_ned_m, vel_ned_m_s=fleet.vel_ned_m_s, leader=leader,
-            leader_link_up=leader_up, neighbor_link_up=neighbor_up,
-            relative_measurement=self.law.relative_measurement(fleet.pos_ned_m, leader.pos_ned_m),
-        ))
+        out = self.law.step(
+            LawInput(
+                t_s=t_s,
+                pos_ned_m=fleet.pos_ned_m,
+                vel_ned_m_s=fleet.vel_ned_m_s,
+                leader=leader,
+                leader_link_up=leader_up,
+                neighbor_link_up=neighbor_up,
+                relative_measurement=self.law.relative_measurement(fleet.pos_ned_m, leader.pos_ned_m),
+            )
+        )
         command = self._with_leader(t_s, out.vel_sp_ned_m_s, fleet)
-        self.recorder.append(t_s, fleet.pos_ned_m, fleet.vel_ned_m_s, command, leader.pos_ned_m,
-                             leader.vel_ned_m_s, out.diagnostics)
+        self.recorder.append(
+            t_s,
+            fleet.pos_ned_m,
+            fleet.vel_ned_m_s,
+            command,
+            leader.pos_ned_m,
+            leader.vel_ned_m_s,
+            out.diagnostics,
+        )
         if self.virtual is not None:
             self.virtual.advance(self.period_s)
         return out, command
@@ -169,7 +185,7 @@ class FormationController:
         ran = 0
         while self.next_sample * self.period_s <= t + 1e-9 and not self.finished:
             if ran == self.max_catchup_samples:
-                behind = int(math.floor(t / self.period_s + 1e-9)) + 1 - self.next_sample
+                behind = math.floor(t / self.period_s + 1e-9) + 1 - self.next_sample
                 if behind > 0:
                     self.skipped_law_samples += behind
                     self.next_sample += behind
@@ -189,8 +205,11 @@ class FormationController:
         for r in self.commanded_rows:
             ff = None if accel is None or r == self.leader_row else tuple(float(x) for x in accel[r])
             y = None if yaw is None or not np.isfinite(yaw[r]) else float(yaw[r])
-            out.append(VelocitySetpoint(self.ids[r], (float(command[r, 0]), float(command[r, 1]),
-                                                      float(command[r, 2])), ff, y))
+            out.append(
+                VelocitySetpoint(
+                    self.ids[r], (float(command[r, 0]), float(command[r, 1]), float(command[r, 2])), ff, y
+                )
+            )
         return out
 
     def recording(self) -> Recording:

@@ -33,8 +33,15 @@ from gcs_formation.mission.schema import Mission
 from gcs_formation.orchestrator.core import FleetObservation, FormationController, VelocitySetpoint
 
 MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
-                    4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
+MAV_RESULT_NAMES = {
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+    6: "CANCELLED",
+}
 MAV_CMD_REQUEST_MESSAGE = 512
 MSG_HOME_POSITION = 242
 ARDUPILOT_SITL_HOME = GeoPoint(-35.363261, 149.165230, 584.0)
@@ -60,8 +67,14 @@ class Step:
 class CommandStep(Step):
     """Send a command until ``verify(vehicle)`` holds, retrying with backoff (0.5 -> 4 s)."""
 
-    def __init__(self, spec: CommandSpec, verify: Callable[[VehicleSession], bool], timeout_s: float,
-                 accept_ack: bool = False, hint: Callable[[VehicleSession], str | None] | None = None) -> None:
+    def __init__(
+        self,
+        spec: CommandSpec,
+        verify: Callable[[VehicleSession], bool],
+        timeout_s: float,
+        accept_ack: bool = False,
+        hint: Callable[[VehicleSession], str | None] | None = None,
+    ) -> None:
         self.spec = spec
         self.hint = hint  # explains a failure the vehicle itself does not explain
         self.verify = verify
@@ -85,13 +98,17 @@ class CommandStep(Step):
         if self.verify(v):
             return DONE
         if now_s - self.started_s > self.timeout_s:
-            result = MAV_RESULT_NAMES.get(self.last_result, "no acknowledgement") if self.last_result \
-                is not None else "no acknowledgement"
+            result = (
+                MAV_RESULT_NAMES.get(self.last_result, "no acknowledgement")
+                if self.last_result is not None
+                else "no acknowledgement"
+            )
             why = self.hint(v) if self.hint is not None else None
             raise VehicleCommandError(
                 f"vehicle {v.system_id}: '{self.spec.purpose}' not done after {self.timeout_s:g} s "
                 f"({self.sent} tries, last result {result})" + (f": {why}" if why else ""),
-                command=self.spec.command, result=self.last_result,
+                command=self.spec.command,
+                result=self.last_result,
                 status_text=v.last_status_text(self.started_s),
             )
         if now_s >= self.next_send_s:
@@ -208,8 +225,14 @@ class FlightRunner:
     """
 
     def __init__(
-        self, mission: Mission, router: FleetRouter, link_of: dict[int, int], *,
-        clock: Callable[[], float], idle: Callable[[float], None], events: EventLog,
+        self,
+        mission: Mission,
+        router: FleetRouter,
+        link_of: dict[int, int],
+        *,
+        clock: Callable[[], float],
+        idle: Callable[[float], None],
+        events: EventLog,
         on_tick: Callable[[FlightRunner], None] | None = None,
     ) -> None:
         self.mission = mission
@@ -298,8 +321,14 @@ class FlightRunner:
                     finished = plan.advance(now)
                 except VehicleCommandError as exc:
                     self.reports[vid].error = str(exc)
-                    self.events.write("vehicle_failed", self._t(now), vehicle=vid, phase=phase,
-                                      error=str(exc), status_text=exc.status_text)
+                    self.events.write(
+                        "vehicle_failed",
+                        self._t(now),
+                        vehicle=vid,
+                        phase=phase,
+                        error=str(exc),
+                        status_text=exc.status_text,
+                    )
                     self.events.flush()
                     raise
                 if finished is not None:
@@ -317,14 +346,22 @@ class FlightRunner:
         vid = s.system_id
         if vid not in self.sessions and isinstance(rec, Heartbeat) and rec.component_id == 1:
             self.sessions[vid] = s
-            adapter = adapter_for(rec.autopilot) if rec.autopilot in (3, 12) else adapter_for(
-                self.flight.autopilot)
+            adapter = (
+                adapter_for(rec.autopilot) if rec.autopilot in (3, 12) else adapter_for(self.flight.autopilot)
+            )
             self.adapters[vid] = adapter
             self.reports[vid].autopilot = adapter.name
             self.reports[vid].phase = "discovered"
-            self.events.write("discovered", self._t(now_s), vehicle=vid, autopilot=adapter.name,
-                              mode=adapter.mode_name(rec.custom_mode), armed=rec.armed,
-                              link=self.link_of[vid], addr=str(s.addr))
+            self.events.write(
+                "discovered",
+                self._t(now_s),
+                vehicle=vid,
+                autopilot=adapter.name,
+                mode=adapter.mode_name(rec.custom_mode),
+                armed=rec.armed,
+                link=self.link_of[vid],
+                addr=str(s.addr),
+            )
             if self.origin is not None:
                 s.set_origin(self.origin)
             return
@@ -333,14 +370,23 @@ class FlightRunner:
             state = (rec.custom_mode, rec.armed)
             if previous != state:
                 s._logged_mode = state  # type: ignore[attr-defined]
-                self.events.write("mode", self._t(now_s), vehicle=vid,
-                                  mode=self.adapters[vid].mode_name(rec.custom_mode), armed=rec.armed)
+                self.events.write(
+                    "mode",
+                    self._t(now_s),
+                    vehicle=vid,
+                    mode=self.adapters[vid].mode_name(rec.custom_mode),
+                    armed=rec.armed,
+                )
         elif isinstance(rec, CommandAck):
-            self.events.write("ack", self._t(now_s), vehicle=vid, command=rec.command,
-                              result=MAV_RESULT_NAMES.get(rec.result, rec.result))
+            self.events.write(
+                "ack",
+                self._t(now_s),
+                vehicle=vid,
+                command=rec.command,
+                result=MAV_RESULT_NAMES.get(rec.result, rec.result),
+            )
         elif isinstance(rec, StatusText):
-            self.events.write("statustext", self._t(now_s), vehicle=vid, severity=rec.severity,
-                              text=rec.text)
+            self.events.write("statustext", self._t(now_s), vehicle=vid, severity=rec.severity, text=rec.text)
 
     def observe(self, now_s: float) -> FleetObservation:
         """The fleet in the mission frame (rows in mission order), predicted to ``now_s``.
@@ -366,8 +412,11 @@ class FlightRunner:
 
     def discover(self) -> None:
         self.phase = "discovery"
-        self.pump_until(lambda: all(v in self.sessions for v in self.ids), self.flight.setup_timeout_s,
-                        f"discovery of vehicles {list(self.ids)} (heard: {sorted(self.sessions)})")
+        self.pump_until(
+            lambda: all(v in self.sessions for v in self.ids),
+            self.flight.setup_timeout_s,
+            f"discovery of vehicles {list(self.ids)} (heard: {sorted(self.sessions)})",
+        )
 
     def prepare(self) -> None:
         """Streams, parameters, home, the shared origin, readiness."""
@@ -383,19 +432,36 @@ class FlightRunner:
             ]
             for name, value in adapter.setup_params().items():
                 wire, ptype = adapter.param_on_wire(name, value)
-                steps.append(ActionStep(f"set {name}={value:g}",
-                                        lambda v, n=name, w=wire, t=ptype: v.set_param(n, w, t)))
-                steps.append(WaitStep(
-                    f"{name} = {value:g}",
-                    lambda v, n=name, x=value, a=adapter: n in v.params and a.param_from_wire(
-                        v.params[n], v.param_types.get(n, 9)) == x, 10.0))
-            steps.append(CommandStep(
-                command(MAV_CMD_REQUEST_MESSAGE, "request HOME_POSITION", MSG_HOME_POSITION),
-                lambda v: v.home is not None, self.flight.setup_timeout_s,
-                hint=lambda v: "the vehicle has no home yet (no GPS fix / EKF origin" + (
-                    "; its pre-arm checks are failing)" if v.prearm_ok is False else ")")))
-            steps.append(WaitStep("position telemetry", lambda v: v.local is not None
-                                  or v.global_pos is not None, 20.0))
+                steps.append(
+                    ActionStep(
+                        f"set {name}={value:g}", lambda v, n=name, w=wire, t=ptype: v.set_param(n, w, t)
+                    )
+                )
+                steps.append(
+                    WaitStep(
+                        f"{name} = {value:g}",
+                        lambda v, n=name, x=value, a=adapter: (
+                            n in v.params and a.param_from_wire(v.params[n], v.param_types.get(n, 9)) == x
+                        ),
+                        10.0,
+                    )
+                )
+            steps.append(
+                CommandStep(
+                    command(MAV_CMD_REQUEST_MESSAGE, "request HOME_POSITION", MSG_HOME_POSITION),
+                    lambda v: v.home is not None,
+                    self.flight.setup_timeout_s,
+                    hint=lambda v: (
+                        "the vehicle has no home yet (no GPS fix / EKF origin"
+                        + ("; its pre-arm checks are failing)" if v.prearm_ok is False else ")")
+                    ),
+                )
+            )
+            steps.append(
+                WaitStep(
+                    "position telemetry", lambda v: v.local is not None or v.global_pos is not None, 20.0
+                )
+            )
             plans[vid] = VehiclePlan(s, steps)
         self.run_plans(plans, "prepare")
         if self.origin is None:
@@ -404,8 +470,14 @@ class FlightRunner:
             self.origin = GeoPoint(home.lat_deg, home.lon_deg, home.alt_amsl_m)
         for s in self.sessions.values():
             s.set_origin(self.origin)
-        self.events.write("origin", 0.0, lat_deg=self.origin.lat_deg, lon_deg=self.origin.lon_deg,
-                          alt_m=self.origin.alt_m, frame_height_m=self.frame_height_m)
+        self.events.write(
+            "origin",
+            0.0,
+            lat_deg=self.origin.lat_deg,
+            lon_deg=self.origin.lon_deg,
+            alt_m=self.origin.alt_m,
+            frame_height_m=self.frame_height_m,
+        )
 
     def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Mission initial positions (n, 3) and velocities (n, 3), mission frame."""
@@ -426,9 +498,16 @@ class FlightRunner:
         for r, vid in enumerate(self.ids):
             s, ad = self.sessions[vid], self.adapters[vid]
             if vid in self.observed_only:
-                plans[vid] = VehiclePlan(s, [WaitStep(
-                    "external leader airborne (flown by its pilot)",
-                    lambda v: v.armed and (v.altitude_above_home_m() or 0.0) > 1.0, timeout)])
+                plans[vid] = VehiclePlan(
+                    s,
+                    [
+                        WaitStep(
+                            "external leader airborne (flown by its pilot)",
+                            lambda v: v.armed and (v.altitude_above_home_m() or 0.0) > 1.0,
+                            timeout,
+                        )
+                    ],
+                )
                 continue
             alt = max(2.0, -(entry[r, 2] - self.frame_height_m) - self._home_height(s))
             home_amsl = s.home.alt_amsl_m if s.home is not None else 0.0
@@ -436,20 +515,30 @@ class FlightRunner:
             # ~40 s of EKF/GPS warm-up and refuses both until then, saying why in a STATUSTEXT
             # that the error quotes if it never comes good.
             steps: list[Step] = [
-                CommandStep(ad.takeoff_mode(), lambda v, a=ad: a.in_takeoff_mode(v.custom_mode or 0),
-                            timeout),
+                CommandStep(
+                    ad.takeoff_mode(), lambda v, a=ad: a.in_takeoff_mode(v.custom_mode or 0), timeout
+                ),
                 CommandStep(command(400, "arm", 1.0), lambda v: v.armed, timeout),
-                CommandStep(ad.takeoff(alt, home_amsl), lambda v: (v.altitude_above_home_m() or 0) > 0.5,
-                            15.0, accept_ack=True),
-                WaitStep(f"takeoff altitude {alt:.1f} m",
-                         lambda v, a=alt: (v.altitude_above_home_m() or 0.0) >= a - max(0.5, 0.05 * a),
-                         max(60.0, 3 * alt)),
+                CommandStep(
+                    ad.takeoff(alt, home_amsl),
+                    lambda v: (v.altitude_above_home_m() or 0) > 0.5,
+                    15.0,
+                    accept_ack=True,
+                ),
+                WaitStep(
+                    f"takeoff altitude {alt:.1f} m",
+                    lambda v, a=alt: (v.altitude_above_home_m() or 0.0) >= a - max(0.5, 0.05 * a),
+                    max(60.0, 3 * alt),
+                ),
                 ActionStep("hover under our setpoints", lambda v: self._hold(v)),
             ]
             if ad.needs_setpoints_before_formation_mode:
                 steps.append(DelayStep("stream setpoints before OFFBOARD", 1.5))
-            steps.append(CommandStep(ad.formation_mode(), lambda v, a=ad: a.in_formation_mode(
-                v.custom_mode or 0), 15.0))
+            steps.append(
+                CommandStep(
+                    ad.formation_mode(), lambda v, a=ad: a.in_formation_mode(v.custom_mode or 0), 15.0
+                )
+            )
             plans[vid] = VehiclePlan(s, steps)
         self.run_plans(plans, "launch")
 
@@ -508,15 +597,17 @@ class FlightRunner:
             still = np.linalg.norm(obs.vel_ned_m_s, axis=1) < 0.5
             return bool(((gap < 1.0) & still)[commanded].all())
 
-        self.pump_until(arrived, max(120.0, float(np.linalg.norm(entry, axis=1).max() / vmax * 3)),
-                        "flying to the entry points")
+        self.pump_until(
+            arrived,
+            max(120.0, float(np.linalg.norm(entry, axis=1).max() / vmax * 3)),
+            "flying to the entry points",
+        )
         self.events.write("entry_reached", self.clock())
         if run_up > 0:
             state["t_start"] = self.clock()
             self._entry_command = run
             end = self.clock() + run_up
-            self.pump_until(lambda: self.clock() >= end - 0.5 * self.stream_period_s, run_up + 5.0,
-                            "run-up")
+            self.pump_until(lambda: self.clock() >= end - 0.5 * self.stream_period_s, run_up + 5.0, "run-up")
 
     def formation(self) -> None:
         """Run the law until the mission's duration is flown."""
@@ -529,10 +620,14 @@ class FlightRunner:
             self.reports[vid].phase = "formation"
         self.events.write("formation_start", 0.0, law=self.mission.formation.law)
         self.next_stream_s = now
-        self.pump_until(lambda: self.controller is not None and self.controller.finished,
-                        self.mission.timing.duration_s + 30.0, "formation")
-        self.events.write("formation_end", self._t(self.clock()),
-                          skipped_law_samples=self.controller.skipped_law_samples)
+        self.pump_until(
+            lambda: self.controller is not None and self.controller.finished,
+            self.mission.timing.duration_s + 30.0,
+            "formation",
+        )
+        self.events.write(
+            "formation_end", self._t(self.clock()), skipped_law_samples=self.controller.skipped_law_samples
+        )
 
     def finish(self, action: str | None = None) -> None:
         """Stop streaming; land / RTL / hold every airborne vehicle; wait for the ground."""
@@ -548,8 +643,13 @@ class FlightRunner:
             spec = {"land": ad.land(), "rtl": ad.rtl(), "hold": ad.hold()}[action]
             steps: list[Step] = [CommandStep(spec, lambda v, a=ad, c=spec: _in_mode(v, a, c), 15.0)]
             if action != "hold":
-                steps.append(WaitStep("landed and disarmed", lambda v: not v.armed or
-                                      v.landed_state == MAV_LANDED_STATE_ON_GROUND, 300.0))
+                steps.append(
+                    WaitStep(
+                        "landed and disarmed",
+                        lambda v: not v.armed or v.landed_state == MAV_LANDED_STATE_ON_GROUND,
+                        300.0,
+                    )
+                )
             plans[vid] = VehiclePlan(s, steps)
         try:
             self.run_plans(plans, f"end:{action}")
@@ -591,7 +691,9 @@ class FlightRunner:
         counters = {
             "late_stream_ticks": self.late_stream_ticks,
             "invalid_datagrams": self.router.invalid_datagrams(),
-            "unexpected_systems": {f"link{k[0]}:sys{k[1]}": c for k, c in self.router.unexpected_systems.items()},
+            "unexpected_systems": {
+                f"link{k[0]}:sys{k[1]}": c for k, c in self.router.unexpected_systems.items()
+            },
             "setpoints_sent": {str(v): s.setpoints_sent for v, s in self.sessions.items()},
             "skipped_law_samples": self.controller.skipped_law_samples if self.controller else None,
         }
@@ -615,8 +717,7 @@ def _saturate(v: np.ndarray, vmax: float) -> np.ndarray:
 
 def _to_wire(sp: VelocitySetpoint) -> Setpoint:
     """Core setpoint -> MAVLink setpoint, LOCAL_NED (velocity is frame-origin independent)."""
-    return Setpoint(vel_ned_m_s=sp.vel_ned_m_s, accel_ff_ned_m_s2=sp.accel_ff_ned_m_s2,
-                    yaw_rad=sp.yaw_rad)
+    return Setpoint(vel_ned_m_s=sp.vel_ned_m_s, accel_ff_ned_m_s2=sp.accel_ff_ned_m_s2, yaw_rad=sp.yaw_rad)
 
 
 def wall_clock(speedup: float) -> Callable[[], float]:

@@ -40,14 +40,23 @@ class LiveView:
             bar = "█" * round(30 * done) + "·" * (30 - round(30 * done))
             t = f"  {bar} {100 * done:3.0f} %  t = {now - ctrl.t0_s:6.1f} / {duration:g} s"
         table = Table(title=f"{runner.mission.name}: {runner.phase}{t}")
-        for col in ("vehicle", "autopilot", "mode", "armed", "link age (s)", "alt (m)", "formation error (m)"):
+        for col in (
+            "vehicle",
+            "autopilot",
+            "mode",
+            "armed",
+            "link age (s)",
+            "alt (m)",
+            "formation error (m)",
+        ):
             table.add_column(col, justify="right")
         errors: dict[int, float] = {}
         if ctrl is not None and len(ctrl.recorder) > 0 and runner.phase == "formation":
             obs = runner.observe(now)
             lead_pos, lead_vel = ctrl.recorder.latest_leader()
             last = ctrl.law.formation_error_m(
-                np.array([0.0]), obs.pos_ned_m[None], obs.vel_ned_m_s[None], lead_pos[None], lead_vel[None])
+                np.array([0.0]), obs.pos_ned_m[None], obs.vel_ned_m_s[None], lead_pos[None], lead_vel[None]
+            )
             errors = {vid: float(last[0, r]) for r, vid in enumerate(runner.ids)}
         for vid in runner.ids:
             s = runner.sessions.get(vid)
@@ -59,9 +68,12 @@ class LiveView:
             alt = s.altitude_above_home_m()
             err = errors.get(vid)
             table.add_row(
-                str(vid), rep.autopilot,
+                str(vid),
+                rep.autopilot,
                 runner.adapters[vid].mode_name(s.custom_mode or 0) if vid in runner.adapters else "?",
-                "yes" if s.armed else "no", f"{age:.2f}" if math.isfinite(age) else "-",
-                f"{alt:.1f}" if alt is not None else "-", f"{err:.3f}" if err is not None else "-",
+                "yes" if s.armed else "no",
+                f"{age:.2f}" if math.isfinite(age) else "-",
+                f"{alt:.1f}" if alt is not None else "-",
+                f"{err:.3f}" if err is not None else "-",
             )
         return table

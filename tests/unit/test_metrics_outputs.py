@@ -26,9 +26,16 @@ def _recording(k: int = 101, n: int = 3) -> Recording:
     err = np.zeros((k, n))
     err[:, 1:] = np.exp(-t)[:, None] * np.array([1.0, 2.0])
     return Recording(
-        vehicle_ids=tuple(range(1, n + 1)), follower_rows=np.arange(1, n), t_s=t, pos_ned_m=pos,
-        vel_ned_m_s=vel, vel_sp_ned_m_s=vel.copy(), leader_pos_ned_m=pos[:, 0], leader_vel_ned_m_s=vel[:, 0],
-        formation_error_m=err, diagnostics={},
+        vehicle_ids=tuple(range(1, n + 1)),
+        follower_rows=np.arange(1, n),
+        t_s=t,
+        pos_ned_m=pos,
+        vel_ned_m_s=vel,
+        vel_sp_ned_m_s=vel.copy(),
+        leader_pos_ned_m=pos[:, 0],
+        leader_vel_ned_m_s=vel[:, 0],
+        formation_error_m=err,
+        diagnostics={},
     )
 
 
@@ -70,8 +77,20 @@ def test_timeseries_csv_columns_rows_and_decimation(tmp_path: Path) -> None:
     with f.open() as fh:
         rows = list(csv.reader(fh))
     assert tuple(rows[0]) == TIMESERIES_COLUMNS
-    assert rows[0] == ("t_s,vehicle_id,north_m,east_m,down_m,vn_m_s,ve_m_s,vd_m_s,"
-                       "sp_vn_m_s,sp_ve_m_s,sp_vd_m_s,formation_error_m").split(",")
+    assert rows[0] == [
+        "t_s",
+        "vehicle_id",
+        "north_m",
+        "east_m",
+        "down_m",
+        "vn_m_s",
+        "ve_m_s",
+        "vd_m_s",
+        "sp_vn_m_s",
+        "sp_ve_m_s",
+        "sp_vd_m_s",
+        "formation_error_m",
+    ]
     assert len(rows) == 1 + 303
     last = rows[-1]
     assert float(last[0]) == pytest.approx(10.0) and last[1] == "3"

@@ -27,6 +27,7 @@ def _set(path: list[Any], value: Any) -> Callable[[dict[str, Any]], None]:
         for key in path[:-1]:
             node = node[key]
         node[path[-1]] = value
+
     return mutate
 
 
@@ -36,6 +37,7 @@ def _delete(path: list[Any]) -> Callable[[dict[str, Any]], None]:
         for key in path[:-1]:
             node = node[key]
         del node[path[-1]]
+
     return mutate
 
 
@@ -49,35 +51,92 @@ BROKEN = [
     ("id-zero", "diamond", _set(["vehicles", 3, "id"], 0), "vehicles[3].id", "greater than or equal to 1"),
     ("missing-leader", "diamond", _delete(["leader"]), "leader", "missing required key"),
     ("leader-not-in-fleet", "diamond", _set(["leader", "vehicle_id"], 9), "leader.vehicle_id", "got 9"),
-    ("negative-tau", "diamond", _set(["vehicles", 1, "model", "tau_s"], [-0.2, 0.2, 0.2]),
-     "vehicles[1].model.tau_s[0]", "greater than 0"),
-    ("unknown-model", "diamond", _set(["vehicles", 0, "model", "kind"], "quantum"),
-     "vehicles[0].model", "first_order"),
+    (
+        "negative-tau",
+        "diamond",
+        _set(["vehicles", 1, "model", "tau_s"], [-0.2, 0.2, 0.2]),
+        "vehicles[1].model.tau_s[0]",
+        "greater than 0",
+    ),
+    (
+        "unknown-model",
+        "diamond",
+        _set(["vehicles", 0, "model", "kind"], "quantum"),
+        "vehicles[0].model",
+        "first_order",
+    ),
     ("nan-value", "diamond", _set(["timing", "duration_s"], float("nan")), "timing.duration_s", "finite"),
     ("schema-version", "diamond", _set(["schema_version"], 2), "schema_version", "1"),
-    ("stage-two-inputs", "pigeon", _set(["leader", "profile", "stages", 0, "velocity_ned_m_s"], [1, 0, 0]),
-     "leader.profile.stages[0]", "exactly one"),
-    ("step-not-dividing", "diamond", _set(["timing", "integration_step_s"], 0.003),
-     "timing", "divide"),
-    ("comm-loss-backwards", "diamond",
-     _set(["faults"], {"comm_loss": [{"source": "leader", "start_s": 50, "end_s": 40}]}),
-     "faults.comm_loss[0]", "after start_s"),
-    ("des-missing-setpoint", "diamond",
-     lambda d: (d["formation"].pop("shape"), d["formation"].update(setpoints_body_m={2: [20, 0], 3: [10, -10]})),
-     "formation.setpoints_body_m", "missing [4]"),
-    ("pigeon-two-vehicles", "pigeon", lambda d: d.update(vehicles=d["vehicles"][:2]), "vehicles", "at least 3"),
-    ("no-spanning-tree", "backstepping",
-     _set(["formation", "graph"], {"kind": "edges", "edges": [[2, 1], [1, 2]], "pinned": [1]}),
-     "formation.graph", "spanning tree"),
-    ("pinned-unknown", "backstepping", _set(["formation", "graph", "pinned"], [7]),
-     "formation.graph.pinned", "unknown [7]"),
-    ("backstepping-fleet-leader", "backstepping",
-     _set(["leader"], {"vehicle_id": 1, "profile": {"kind": "stages", "stages": [{"accel_ned_m_s2": [0, 0, 0]}]}}),
-     "leader", "virtual leader"),
-    ("negative-tolerance", "pigeon", _set(["timing", "formation_tolerance_m"], -1), "timing.formation_tolerance_m",
-     "greater than 0"),
-    ("vector-too-short", "diamond", _set(["vehicles", 0, "initial", "position_ned_m"], [1.0, 2.0]),
-     "vehicles[0].initial.position_ned_m", "3"),
+    (
+        "stage-two-inputs",
+        "pigeon",
+        _set(["leader", "profile", "stages", 0, "velocity_ned_m_s"], [1, 0, 0]),
+        "leader.profile.stages[0]",
+        "exactly one",
+    ),
+    ("step-not-dividing", "diamond", _set(["timing", "integration_step_s"], 0.003), "timing", "divide"),
+    (
+        "comm-loss-backwards",
+        "diamond",
+        _set(["faults"], {"comm_loss": [{"source": "leader", "start_s": 50, "end_s": 40}]}),
+        "faults.comm_loss[0]",
+        "after start_s",
+    ),
+    (
+        "des-missing-setpoint",
+        "diamond",
+        lambda d: (
+            d["formation"].pop("shape"),
+            d["formation"].update(setpoints_body_m={2: [20, 0], 3: [10, -10]}),
+        ),
+        "formation.setpoints_body_m",
+        "missing [4]",
+    ),
+    (
+        "pigeon-two-vehicles",
+        "pigeon",
+        lambda d: d.update(vehicles=d["vehicles"][:2]),
+        "vehicles",
+        "at least 3",
+    ),
+    (
+        "no-spanning-tree",
+        "backstepping",
+        _set(["formation", "graph"], {"kind": "edges", "edges": [[2, 1], [1, 2]], "pinned": [1]}),
+        "formation.graph",
+        "spanning tree",
+    ),
+    (
+        "pinned-unknown",
+        "backstepping",
+        _set(["formation", "graph", "pinned"], [7]),
+        "formation.graph.pinned",
+        "unknown [7]",
+    ),
+    (
+        "backstepping-fleet-leader",
+        "backstepping",
+        _set(
+            ["leader"],
+            {"vehicle_id": 1, "profile": {"kind": "stages", "stages": [{"accel_ned_m_s2": [0, 0, 0]}]}},
+        ),
+        "leader",
+        "virtual leader",
+    ),
+    (
+        "negative-tolerance",
+        "pigeon",
+        _set(["timing", "formation_tolerance_m"], -1),
+        "timing.formation_tolerance_m",
+        "greater than 0",
+    ),
+    (
+        "vector-too-short",
+        "diamond",
+        _set(["vehicles", 0, "initial", "position_ned_m"], [1.0, 2.0]),
+        "vehicles[0].initial.position_ned_m",
+        "3",
+    ),
 ]
 
 BASES = {"diamond": None, "pigeon": small_pigeon, "backstepping": small_backstepping}
@@ -85,7 +144,11 @@ BASES = {"diamond": None, "pigeon": small_pigeon, "backstepping": small_backstep
 
 @pytest.mark.parametrize(("case", "base", "mutate", "key_path", "words"), BROKEN, ids=[b[0] for b in BROKEN])
 def test_broken_mission_names_file_key_and_expectation(
-    case: str, base: str, mutate: Callable[[dict[str, Any]], None], key_path: str, words: str,
+    case: str,
+    base: str,
+    mutate: Callable[[dict[str, Any]], None],
+    key_path: str,
+    words: str,
     diamond_data: dict[str, Any],
 ) -> None:
     data = diamond_data if base == "diamond" else BASES[base]()  # type: ignore[misc]
@@ -147,8 +210,13 @@ def test_every_shipped_mission_validates() -> None:
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "gcs_formation.cli", *args],
-                          capture_output=True, text=True, timeout=60, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "gcs_formation.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
 
 
 def test_cli_validate_good_file_exits_0() -> None:
@@ -165,5 +233,7 @@ def test_cli_validate_bad_file_exits_2_with_one_line(tmp_path: Path, diamond_dat
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert lines == [f"error: {f}: vehicles[1].model.tau_s[1]: expected a valid number, "
-                     "unable to parse string as a number, got 'fast'"]
+    assert lines == [
+        f"error: {f}: vehicles[1].model.tau_s[1]: expected a valid number, "
+        "unable to parse string as a number, got 'fast'"
+    ]
