@@ -11,10 +11,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # headless; we only write files
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from gcs_formation.laws.base import Recording  # noqa: E402
+from gcs_formation.laws.base import Recording
 
 
 def _labels(rec: Recording) -> list[str]:
