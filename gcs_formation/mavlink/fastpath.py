@@ -32,8 +32,9 @@ with ``struct`` and the compiled X.25 CRC, and leaves every other byte to the pe
   pymavlink, patching only the sequence number and the CRC per send.
 
 Field layouts and CRC extras are read from pymavlink's generated classes, not copied.
-Without the ``fastcrc`` package (which pymavlink itself uses when present)
-:data:`FAST_PATH_AVAILABLE` is False and callers should use the codec alone.
+The CRC is pymavlink's own ``fastcrc`` function: without that package
+(:func:`~gcs_formation.mavlink.codec.fast_crc_active` is False, and ``fly`` warns)
+:data:`FAST_PATH_AVAILABLE` is False and every class here defers to the codec.
 """
 
 from __future__ import annotations
@@ -41,12 +42,11 @@ from __future__ import annotations
 import struct
 from typing import Any
 
-from gcs_formation.mavlink.codec import MavCodec, dialect, message_class
+from gcs_formation.mavlink.codec import MavCodec, dialect, fast_crc_active, message_class
 
-try:  # pymavlink imports it the same way; without it both paths are pure Python
-    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
-except ImportError:  # pragma: no cover - fastcrc is a dependency of pymavlink >= 2.4.41
-    _mcrf4xx = None
+# pymavlink's own handle on fastcrc's CRC-16/MCRF4XX (None without fastcrc), so that the
+# fast path is on exactly when codec.fast_crc_active() says so: one check, one warning (fly)
+_mcrf4xx = getattr(dialect, "mcrf4xx", None)
 
 __all__ = [
     "FAST_PATH_AVAILABLE",
@@ -73,7 +73,10 @@ _MIN_FRAME = _HEADER_LEN + 2  # header + CRC, empty payload
 _IFLAG_SIGNED = dialect.MAVLINK_IFLAG_SIGNED
 _SIGNATURE_LEN = dialect.MAVLINK_SIGNATURE_BLOCK_LEN
 
-FAST_PATH_AVAILABLE: bool = _mcrf4xx is not None and float(dialect.WIRE_PROTOCOL_VERSION) == 2.0
+_HEADER = struct.Struct("<BBBBBBBHB")  # stx, len, incompat, compat, seq, sysid, compid, msgid
+_ZEROS = tuple(bytes(k) for k in range(256))
+
+FAST_PATH_AVAILABLE: bool = fast_crc_active() and float(dialect.WIRE_PROTOCOL_VERSION) == 2.0
 
 # A hot frame as decoded here: (msg_id, src_system, src_component, fields, start, end).
 # ``fields`` is the payload in *wire* order (pymavlink's ``ordered_fieldnames``), and
@@ -95,13 +98,33 @@ HOT_MESSAGE_IDS: dict[int, tuple[bytes, struct.Struct, int]] = {
     MSG_LOCAL_POSITION_NED: _wire_spec("LOCAL_POSITION_NED"),
     MSG_GLOBAL_POSITION_INT: _wire_spec("GLOBAL_POSITION_INT"),
 }
-# The wire orders the session relies on (fields as unpacked here):
-assert message_class("HEARTBEAT").ordered_fieldnames == [
-    "custom_mode", "type", "autopilot", "base_mode", "system_status", "mavlink_version"]
-assert message_class("LOCAL_POSITION_NED").ordered_fieldnames == [
-    "time_boot_ms", "x", "y", "z", "vx", "vy", "vz"]
-assert message_class("GLOBAL_POSITION_INT").ordered_fieldnames == [
-    "time_boot_ms", "lat", "lon", "alt", "relative_alt", "vx", "vy", "vz", "hdg"]
+# The wire orders the session and the encoder rely on; a dialect that differs must fail
+# loudly at import, not mis-assign fields.
+for _name, _order in {
+    "HEARTBEAT": ["custom_mode", "type", "autopilot", "base_mode", "system_status", "mavlink_version"],
+    "LOCAL_POSITION_NED": ["time_boot_ms", "x", "y", "z", "vx", "vy", "vz"],
+    "GLOBAL_POSITION_INT": ["time_boot_ms", "lat", "lon", "alt", "relative_alt", "vx", "vy", "vz", "hdg"],
+    "SET_POSITION_TARGET_LOCAL_NED": [
+        "time_boot_ms",
+        "x",
+        "y",
+        "z",
+        "vx",
+        "vy",
+        "vz",
+        "afx",
+        "afy",
+        "afz",
+        "yaw",
+        "yaw_rate",
+        "type_mask",
+        "target_system",
+        "target_component",
+        "coordinate_frame",
+    ],
+}.items():
+    if message_class(_name).ordered_fieldnames != _order:  # pragma: no cover - dialect change
+        raise ImportError(f"pymavlink's {_name} wire order is {message_class(_name).ordered_fieldnames}")
 
 
 def x25_crc(data: bytes, crc_extra: int | None = None) -> int:
@@ -138,21 +161,23 @@ class PeerDecoder:
             return codec.decode(data)
         crc16 = _mcrf4xx
         hot = HOT_MESSAGE_IDS
+        header = _HEADER.unpack_from
         out: list[Any] = []
         n = len(data)
         off = 0
         good = 0
         used = 0  # bytes handled here (the codec counts what it is given)
         bad_crc = 0
-        while n - off >= _MIN_FRAME and data[off] == _STX_V2:
-            mlen = data[off + 1]
-            flags = data[off + 2]
+        while n - off >= _MIN_FRAME:
+            stx, mlen, flags, _, _, sysid, compid, msg_id, msg_id_high = header(data, off)
+            if stx != _STX_V2:
+                break
             end = off + _MIN_FRAME + mlen
             if flags & _IFLAG_SIGNED:
                 end += _SIGNATURE_LEN
             if end > n:
                 break  # truncated: the codec counts it
-            spec = hot.get(data[off + 7] | data[off + 8] << 8 | data[off + 9] << 16) if flags == 0 else None
+            spec = None if flags or msg_id_high else hot.get(msg_id)
             if spec is None:
                 # another message, a signed frame (the codec knows the signing setup) or
                 # unknown incompatibility flags (the codec rejects them): that one frame.
@@ -161,16 +186,18 @@ class PeerDecoder:
                 continue
             extra, unpacker, size = spec
             used += end - off
-            crc = data[end - 2] | data[end - 1] << 8
-            if crc16(extra, crc16(data[off + 1:end - 2])) != crc and not dialect.MAVLINK_IGNORE_CRC:
+            if (
+                crc16(extra, crc16(data[off + 1 : end - 2])) != data[end - 2] | data[end - 1] << 8
+                and not dialect.MAVLINK_IGNORE_CRC
+            ):
                 bad_crc += 1
                 off = end
                 continue
             if mlen >= size:
                 fields = unpacker.unpack_from(data, off + _HEADER_LEN)
             else:  # MAVLink 2 strips trailing zero bytes of the payload: put them back
-                fields = unpacker.unpack(data[off + _HEADER_LEN:end - 2] + bytes(size - mlen))
-            out.append((data[off + 7], data[off + 5], data[off + 6], fields, off, end))
+                fields = unpacker.unpack(data[off + _HEADER_LEN : end - 2] + _ZEROS[size - mlen])
+            out.append((msg_id, sysid, compid, fields, off, end))
             good += 1
             off = end
         if off < n:
@@ -198,39 +225,94 @@ class SetpointEncoder:
     _PAYLOAD_LEN = message_class("SET_POSITION_TARGET_LOCAL_NED").unpacker.size  # 53
     _CRC_EXTRA = message_class("SET_POSITION_TARGET_LOCAL_NED").crc_extra
     _FRAME_LEN = _MIN_FRAME + _PAYLOAD_LEN
+    _STRUCT = struct.Struct(_FORMAT)
 
     def __init__(self, codec: MavCodec, target_system: int, target_component: int = 1) -> None:
         self.codec = codec
         self.target_system = int(target_system)
         self.target_component = int(target_component)
         self.enabled = FAST_PATH_AVAILABLE
-        self._pack = struct.Struct(self._FORMAT).pack_into
+        self._pack = self._STRUCT.pack_into
         self._buf = bytearray(self._FRAME_LEN)
         # header and payload without the STX, then the CRC-extra byte where the CRC goes
-        self._crc_view = memoryview(self._buf)[1:self._FRAME_LEN - 1]
+        self._crc_view = memoryview(self._buf)[1 : self._FRAME_LEN - 1]
 
-    def encode(self, time_boot_ms: int, type_mask: int, coordinate_frame: int,
-               x: float, y: float, z: float, vx: float, vy: float, vz: float,
-               afx: float, afy: float, afz: float, yaw: float, yaw_rate: float) -> bytes:
+    def encode(
+        self,
+        time_boot_ms: int,
+        type_mask: int,
+        coordinate_frame: int,
+        x: float,
+        y: float,
+        z: float,
+        vx: float,
+        vy: float,
+        vz: float,
+        afx: float,
+        afy: float,
+        afz: float,
+        yaw: float,
+        yaw_rate: float,
+    ) -> bytes:
         """One frame; advances the codec's sequence number. Values as in the MAVLink XML
         (floats are packed as float32, so the caller's doubles are rounded as pymavlink does)."""
         codec = self.codec
         mav = codec._mav
         if not self.enabled or coordinate_frame == 0 or mav.signing.sign_outgoing:
             # MAVLink 2 would strip the zero last byte, or the frame needs a signature
-            return codec.encode("SET_POSITION_TARGET_LOCAL_NED", {
-                "time_boot_ms": time_boot_ms, "target_system": self.target_system,
-                "target_component": self.target_component, "coordinate_frame": coordinate_frame,
-                "type_mask": type_mask, "x": x, "y": y, "z": z, "vx": vx, "vy": vy, "vz": vz,
-                "afx": afx, "afy": afy, "afz": afz, "yaw": yaw, "yaw_rate": yaw_rate,
-            })
+            return codec.encode(
+                "SET_POSITION_TARGET_LOCAL_NED",
+                {
+                    "time_boot_ms": time_boot_ms,
+                    "target_system": self.target_system,
+                    "target_component": self.target_component,
+                    "coordinate_frame": coordinate_frame,
+                    "type_mask": type_mask,
+                    "x": x,
+                    "y": y,
+                    "z": z,
+                    "vx": vx,
+                    "vy": vy,
+                    "vz": vz,
+                    "afx": afx,
+                    "afy": afy,
+                    "afz": afz,
+                    "yaw": yaw,
+                    "yaw_rate": yaw_rate,
+                },
+            )
         buf = self._buf
         seq = mav.seq
-        self._pack(buf, 0, _STX_V2, self._PAYLOAD_LEN, 0, 0, seq, mav.srcSystem, mav.srcComponent,
-                   MSG_SET_POSITION_TARGET_LOCAL_NED, 0,
-                   time_boot_ms, x, y, z, vx, vy, vz, afx, afy, afz, yaw, yaw_rate,
-                   type_mask, self.target_system, self.target_component, coordinate_frame,
-                   self._CRC_EXTRA)
+        self._pack(
+            buf,
+            0,
+            _STX_V2,
+            self._PAYLOAD_LEN,
+            0,
+            0,
+            seq,
+            mav.srcSystem,
+            mav.srcComponent,
+            MSG_SET_POSITION_TARGET_LOCAL_NED,
+            0,
+            time_boot_ms,
+            x,
+            y,
+            z,
+            vx,
+            vy,
+            vz,
+            afx,
+            afy,
+            afz,
+            yaw,
+            yaw_rate,
+            type_mask,
+            self.target_system,
+            self.target_component,
+            coordinate_frame,
+            self._CRC_EXTRA,
+        )
         crc = _mcrf4xx(self._crc_view, 0xFFFF)  # type: ignore[misc]
         buf[-2] = crc & 0xFF
         buf[-1] = crc >> 8
@@ -244,9 +326,9 @@ class SetpointEncoder:
 class FrameTemplate:
     """One constant message (fixed fields) re-sent through ``codec``'s sequence numbers.
 
-    pymavlink encodes it once; each :meth:`encode` patches the sequence number and the
-    source ids in and recomputes the CRC, which gives the bytes ``codec.encode(name,
-    fields)`` would.
+    pymavlink encodes it once (again if the codec's source ids change); each
+    :meth:`encode` patches the sequence number in and recomputes the CRC, which gives the
+    bytes ``codec.encode(name, fields)`` would.
     """
 
     __slots__ = ("_buf", "_crc_view", "_src", "codec", "enabled", "fields", "name")
@@ -268,7 +350,7 @@ class FrameTemplate:
         # the CRC-extra byte goes where the CRC sits, so one CRC call covers both
         frame[-2] = message_class(self.name).crc_extra
         self._buf = frame
-        self._crc_view = memoryview(frame)[1:len(frame) - 1]
+        self._crc_view = memoryview(frame)[1 : len(frame) - 1]
         self._src = src
 
     def encode(self) -> bytes:

@@ -82,12 +82,19 @@ class FleetRouter:
             from :meth:`poll` (they are in the sessions either way).
     """
 
-    def __init__(self, *, on_raw: Callable[[int, bytes, Addr, float], None] | None = None,
-                 on_frame: Callable[[bytes, float], None] | None = None,
-                 max_datagrams_per_link: int = 256, max_datagrams_per_poll: int = 4096,
-                 fast_path: bool | None = None, position_records: bool = False) -> None:
+    def __init__(
+        self,
+        *,
+        on_raw: Callable[[int, bytes, Addr, float], None] | None = None,
+        on_frame: Callable[[bytes, float], None] | None = None,
+        max_datagrams_per_link: int = 256,
+        max_datagrams_per_poll: int = 4096,
+        fast_path: bool | None = None,
+        position_records: bool = False,
+    ) -> None:
         self.links: list[Link] = []
         self.vehicles: dict[tuple[int, int], VehicleSession] = {}
+        self._by_link: list[dict[int, VehicleSession]] = []  # the same sessions, by sysid per link
         self._expected: dict[int, set[int]] = {}
         self._codecs: dict[tuple[int, Addr], MavCodec] = {}
         self._decoders: dict[tuple[int, Addr], PeerDecoder] = {}
@@ -109,6 +116,7 @@ class FleetRouter:
         self.links.append(link)
         index = len(self.links) - 1
         self._expected[index] = set()
+        self._by_link.append({})
         self._stream.append(is_stream_link(link))
         if link.fileno() >= 0:
             self._selector.register(link.fileno(), selectors.EVENT_READ, index)
@@ -178,12 +186,13 @@ class FleetRouter:
             self._dispatch(index, batch, now_s, out)
         return out
 
-    def _dispatch(self, index: int, batch: list[tuple[bytes, Addr]], now_s: float,
-                  out: list[tuple[VehicleSession, Any]]) -> None:
+    def _dispatch(
+        self, index: int, batch: list[tuple[bytes, Addr]], now_s: float, out: list[tuple[VehicleSession, Any]]
+    ) -> None:
         self.datagrams_received += len(batch)
         on_raw, on_frame = self.on_raw, self.on_frame
         expected = self._expected[index]
-        vehicles = self.vehicles
+        by_sysid = self._by_link[index]
         decoders = self._decoders
         positions = self.position_records
         for data, addr in batch:
@@ -200,7 +209,7 @@ class FleetRouter:
                     if sysid not in expected:
                         self.unexpected_systems[(index, sysid)] += 1
                         continue
-                    session = vehicles.get((index, sysid))
+                    session = by_sysid.get(sysid)
                     if session is None:
                         session = self._new_session(index, sysid, addr)
                     if msg_id == MSG_LOCAL_POSITION_NED:
@@ -223,7 +232,7 @@ class FleetRouter:
                 if sysid not in expected:
                     self.unexpected_systems[(index, sysid)] += 1
                     continue
-                session = vehicles.get((index, sysid))
+                session = by_sysid.get(sysid)
                 if session is None:
                     session = self._new_session(index, sysid, addr)
                 elif session.addr != addr and msg.get_type() == "HEARTBEAT":
@@ -237,6 +246,7 @@ class FleetRouter:
         session = VehicleSession(sysid, self.links[index], addr, self.codec_for(index, addr))
         session.fast_path = self.fast_path
         self.vehicles[(index, sysid)] = session
+        self._by_link[index][sysid] = session
         return session
 
     def _moved(self, session: VehicleSession, index: int, addr: Addr) -> None:

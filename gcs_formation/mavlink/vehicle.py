@@ -128,8 +128,9 @@ class VehicleSession:
     @local.setter
     def local(self, rec: LocalPosition | None) -> None:
         self._local_rec = rec
-        self._local_fields = None if rec is None else (
-            rec.time_boot_s * 1e3, *rec.pos_ned_m, *rec.vel_ned_m_s)
+        self._local_fields = (
+            None if rec is None else (rec.time_boot_s * 1e3, *rec.pos_ned_m, *rec.vel_ned_m_s)
+        )
 
     @property
     def global_pos(self) -> GlobalPosition | None:
@@ -170,8 +171,9 @@ class VehicleSession:
         system_status, mavlink_version); returns its record."""
         self.messages_received += 1
         custom_mode, mav_type, autopilot, base_mode, system_status, _ = fields
-        rec = Heartbeat(self.system_id, component_id, mav_type, autopilot, base_mode, custom_mode,
-                        system_status)
+        rec = Heartbeat(
+            self.system_id, component_id, mav_type, autopilot, base_mode, custom_mode, system_status
+        )
         if component_id == self.component_id or self.heartbeat is None:
             self.heartbeat, self.heartbeat_at_s = rec, now_s
         return rec
@@ -202,8 +204,17 @@ class VehicleSession:
                 self._local_rec = rec
                 self.local_at_s = now_s
         elif isinstance(rec, GlobalPosition):
-            self._global_fields = (msg.time_boot_ms, msg.lat, msg.lon, msg.alt, msg.relative_alt,
-                                   msg.vx, msg.vy, msg.vz, msg.hdg)
+            self._global_fields = (
+                msg.time_boot_ms,
+                msg.lat,
+                msg.lon,
+                msg.alt,
+                msg.relative_alt,
+                msg.vx,
+                msg.vy,
+                msg.vz,
+                msg.hdg,
+            )
             self._global_rec = rec
             self.global_at_s = now_s
         elif isinstance(rec, HomePosition):
@@ -261,8 +272,11 @@ class VehicleSession:
                 off = self._offset_xyz
             if off is not None:
                 _, x, y, z, vx, vy, vz = fields
-                return (np.array((x + off[0], y + off[1], z + off[2])), np.array((vx, vy, vz)),
-                        self.local_at_s)
+                return (
+                    np.array((x + off[0], y + off[1], z + off[2])),
+                    np.array((vx, vy, vz)),
+                    self.local_at_s,
+                )
         g = self.global_pos
         if g is not None and self._origin is not None:
             pos = geodetic_to_ned(GeoPoint(g.lat_deg, g.lon_deg, g.alt_amsl_m), self._origin)
@@ -286,12 +300,22 @@ class VehicleSession:
         """COMMAND_LONG to this vehicle; forget any older ack of the same command."""
         self.acks.pop(spec.command, None)
         p = spec.params
-        self._send("COMMAND_LONG", {
-            "target_system": self.system_id, "target_component": self.component_id,
-            "command": spec.command, "confirmation": confirmation,
-            "param1": p[0], "param2": p[1], "param3": p[2], "param4": p[3], "param5": p[4],
-            "param6": p[5], "param7": p[6],
-        })
+        self._send(
+            "COMMAND_LONG",
+            {
+                "target_system": self.system_id,
+                "target_component": self.component_id,
+                "command": spec.command,
+                "confirmation": confirmation,
+                "param1": p[0],
+                "param2": p[1],
+                "param3": p[2],
+                "param4": p[3],
+                "param5": p[4],
+                "param6": p[5],
+                "param7": p[6],
+            },
+        )
 
     def send_setpoint(self, sp: Setpoint, time_boot_ms: int = 0) -> None:
         """``sp`` as SET_POSITION_TARGET_LOCAL_NED (or _GLOBAL_INT for a global frame).
@@ -306,8 +330,12 @@ class VehicleSession:
             self.setpoints_sent += 1
             return
         enc = self._sp_encoder
-        if (enc is None or enc.codec is not self.codec or enc.target_system != self.system_id
-                or enc.target_component != self.component_id):
+        if (
+            enc is None
+            or enc.codec is not self.codec
+            or enc.target_system != self.system_id
+            or enc.target_component != self.component_id
+        ):
             enc = self._sp_encoder = SetpointEncoder(self.codec, self.system_id, self.component_id)
         # type_mask_for(sp), inlined: a set bit means ignore
         mask = MASK_ALL
@@ -333,8 +361,25 @@ class VehicleSession:
         yaw = sp.yaw_rad or 0.0  # as setpoint_fields: None (and -0.0) -> 0.0
         yaw_rate = sp.yaw_rate_rad_s or 0.0
         # floats go to struct as they are: packing v as float32 is packing float(v)
-        self.link.send(enc.encode(int(time_boot_ms) & 0xFFFFFFFF, mask, int(sp.frame), x, y, z,
-                                  vx, vy, vz, ax, ay, az, yaw, yaw_rate), self.addr)
+        self.link.send(
+            enc.encode(
+                int(time_boot_ms) & 0xFFFFFFFF,
+                mask,
+                int(sp.frame),
+                x,
+                y,
+                z,
+                vx,
+                vy,
+                vz,
+                ax,
+                ay,
+                az,
+                yaw,
+                yaw_rate,
+            ),
+            self.addr,
+        )
         self.setpoints_sent += 1
 
     def send_heartbeat(self) -> None:
@@ -350,19 +395,33 @@ class VehicleSession:
     def set_param(self, name: str, wire_value: float, param_type: int = 9) -> None:
         """PARAM_SET with the value as the autopilot wants it on the wire (PX4 sends integers
         bytewise in the float field; see the autopilot adapters). 9 = MAV_PARAM_TYPE_REAL32."""
-        self._send("PARAM_SET", {"target_system": self.system_id,
-                                 "target_component": self.component_id,
-                                 "param_id": name.encode(), "param_value": float(wire_value),
-                                 "param_type": int(param_type)})
+        self._send(
+            "PARAM_SET",
+            {
+                "target_system": self.system_id,
+                "target_component": self.component_id,
+                "param_id": name.encode(),
+                "param_value": float(wire_value),
+                "param_type": int(param_type),
+            },
+        )
 
 
-_GCS_HEARTBEAT = {"type": MAV_TYPE_GCS, "autopilot": MAV_AUTOPILOT_INVALID, "base_mode": 0,
-                  "custom_mode": 0, "system_status": 4, "mavlink_version": 3}
+_GCS_HEARTBEAT = {
+    "type": MAV_TYPE_GCS,
+    "autopilot": MAV_AUTOPILOT_INVALID,
+    "base_mode": 0,
+    "custom_mode": 0,
+    "system_status": 4,
+    "mavlink_version": 3,
+}
 
 
 def send_velocity_setpoints(
-    sessions: list[VehicleSession | None], vel_ned_m_s: np.ndarray,
-    accel_ff_ned_m_s2: np.ndarray | None = None, yaw_rad: np.ndarray | None = None,
+    sessions: list[VehicleSession | None],
+    vel_ned_m_s: np.ndarray,
+    accel_ff_ned_m_s2: np.ndarray | None = None,
+    yaw_rad: np.ndarray | None = None,
     time_boot_ms: int = 0,
 ) -> None:
     """Send row r of the arrays to ``sessions[r]`` (None rows are skipped), for a fleet tick.
@@ -397,12 +456,21 @@ def send_velocity_setpoints(
             else:
                 y = 0.0
         enc = s._sp_encoder
-        if (not s.fast_path or enc is None or enc.codec is not s.codec or enc.target_system != s.system_id
-                or enc.target_component != s.component_id):
-            s.send_setpoint(Setpoint(
-                vel_ned_m_s=(vx, vy, vz),
-                accel_ff_ned_m_s2=(ax, ay, az) if not mask & MASK_ACCEL else None,
-                yaw_rad=y if not mask & MASK_YAW else None), t_ms)
+        if (
+            not s.fast_path
+            or enc is None
+            or enc.codec is not s.codec
+            or enc.target_system != s.system_id
+            or enc.target_component != s.component_id
+        ):
+            s.send_setpoint(
+                Setpoint(
+                    vel_ned_m_s=(vx, vy, vz),
+                    accel_ff_ned_m_s2=(ax, ay, az) if not mask & MASK_ACCEL else None,
+                    yaw_rad=y if not mask & MASK_YAW else None,
+                ),
+                t_ms,
+            )
             continue
         s.link.send(enc.encode(t_ms, mask, 1, 0.0, 0.0, 0.0, vx, vy, vz, ax, ay, az, y, 0.0), s.addr)
         s.setpoints_sent += 1
@@ -461,9 +529,16 @@ def local_position_record(system_id: int, fields: tuple[float, ...]) -> LocalPos
 def global_position_record(system_id: int, fields: tuple[int, ...]) -> GlobalPosition:
     """The record of a GLOBAL_POSITION_INT payload in wire order (as ``telemetry_from_msg``)."""
     t, lat, lon, alt, rel, vx, vy, vz, hdg = fields
-    return GlobalPosition(system_id, t / 1e3, lat / 1e7, lon / 1e7, alt / 1e3, rel / 1e3,
-                          (vx / 100.0, vy / 100.0, vz / 100.0),
-                          None if hdg == 65535 else math.radians(hdg / 100.0))
+    return GlobalPosition(
+        system_id,
+        t / 1e3,
+        lat / 1e7,
+        lon / 1e7,
+        alt / 1e3,
+        rel / 1e3,
+        (vx / 100.0, vy / 100.0, vz / 100.0),
+        None if hdg == 65535 else math.radians(hdg / 100.0),
+    )
 
 
 def _finite(*values: float) -> bool:
