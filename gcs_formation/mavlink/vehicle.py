@@ -59,6 +59,47 @@ PREARM_CHECK_BIT = 0x10000000
 MAV_LANDED_STATE_ON_GROUND = 1
 
 
+class BootClock:
+    """Maps a vehicle's ``time_boot_ms`` stamps onto our clock [s].
+
+    ``offset = our receive time - vehicle time`` is smallest for the report that met the
+    least delay, so a running minimum of it (allowed to creep up by ``relax_s_per_s`` to
+    follow clock drift) turns each stamp into the time the sample was taken, free of the
+    receive jitter (a 10 ms scheduler stall at 1 m/s is a 1 cm error the law would see).
+    Never later than the receive time. A clock that jumps back by more than ``reset_s``
+    (a reboot, a wrap) restarts the estimate; a clock that does not advance while reports
+    keep coming (a device that leaves the field at 0) falls back to receive times.
+    """
+
+    def __init__(self, relax_s_per_s: float = 2e-3, reset_s: float = 1.0, frozen_s: float = 0.5) -> None:
+        self.relax_s_per_s = relax_s_per_s
+        self.reset_s = reset_s
+        self.frozen_s = frozen_s
+        self.offset_s: float | None = None
+        self._at_s = 0.0
+        self._last_stamp_ms = -1
+        self._stamp_changed_at_s = 0.0
+
+    def sampled_at(self, time_boot_ms: float, now_s: float) -> float:
+        """Our-clock time [s] at which a report stamped ``time_boot_ms`` was taken."""
+        if time_boot_ms != self._last_stamp_ms:
+            self._last_stamp_ms = time_boot_ms
+            self._stamp_changed_at_s = now_s
+        elif now_s - self._stamp_changed_at_s > self.frozen_s:
+            self.offset_s = None
+            return now_s
+        vehicle_s = time_boot_ms * 1e-3
+        sample = now_s - vehicle_s
+        est = self.offset_s
+        if est is None or sample - est > self.reset_s:
+            est = sample
+        else:
+            est = min(sample, est + self.relax_s_per_s * (now_s - self._at_s))
+        self.offset_s = est
+        self._at_s = now_s
+        return vehicle_s + est
+
+
 @dataclass(frozen=True)
 class AckResult:
     """A COMMAND_ACK as received: MAV_RESULT and when [s, our clock]."""
@@ -81,6 +122,8 @@ class VehicleSession:
     and ``local_at_s``; :attr:`global_pos` and ``global_at_s``; ``home``; ``acks``
     (command -> :class:`AckResult`); ``status_texts`` ((time, severity, text), newest
     last). Times are the caller's clock [s]. Non-finite positions are ignored.
+    ``*_at_s`` are receive times (link age); ``local_sampled_s`` / ``global_sampled_s``
+    are when the position was taken, from its ``time_boot_ms`` (:class:`BootClock`).
     """
 
     def __init__(self, system_id: int, link: Link, addr: Addr | None, codec: MavCodec) -> None:
@@ -95,10 +138,13 @@ class VehicleSession:
         self._local_fields: tuple[float, ...] | None = None
         self._local_rec: LocalPosition | None = None
         self.local_at_s = -math.inf
+        self.local_sampled_s = -math.inf
+        self.boot_clock = BootClock()
         # GLOBAL_POSITION_INT (time_boot_ms, lat, lon, alt, relative_alt, vx, vy, vz, hdg)
         self._global_fields: tuple[int, ...] | None = None
         self._global_rec: GlobalPosition | None = None
         self.global_at_s = -math.inf
+        self.global_sampled_s = -math.inf
         self.home: HomePosition | None = None
         self.prearm_ok: bool | None = None
         self.landed_state: int | None = None
@@ -157,6 +203,7 @@ class VehicleSession:
             self._local_fields = fields
             self._local_rec = None
             self.local_at_s = now_s
+            self.local_sampled_s = self.boot_clock.sampled_at(fields[0], now_s)
 
     def on_global_position_int(self, fields: tuple[int, ...], now_s: float) -> None:
         """GLOBAL_POSITION_INT payload in wire order (time_boot_ms, lat, lon, alt,
@@ -165,6 +212,7 @@ class VehicleSession:
         self._global_fields = fields
         self._global_rec = None
         self.global_at_s = now_s
+        self.global_sampled_s = self.boot_clock.sampled_at(fields[0], now_s)
 
     def on_heartbeat(self, component_id: int, fields: tuple[int, ...], now_s: float) -> Heartbeat:
         """HEARTBEAT payload in wire order (custom_mode, type, autopilot, base_mode,
@@ -203,6 +251,7 @@ class VehicleSession:
                 self._local_fields = (msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
                 self._local_rec = rec
                 self.local_at_s = now_s
+                self.local_sampled_s = self.boot_clock.sampled_at(msg.time_boot_ms, now_s)
         elif isinstance(rec, GlobalPosition):
             self._global_fields = (
                 msg.time_boot_ms,
@@ -217,6 +266,7 @@ class VehicleSession:
             )
             self._global_rec = rec
             self.global_at_s = now_s
+            self.global_sampled_s = self.boot_clock.sampled_at(msg.time_boot_ms, now_s)
         elif isinstance(rec, HomePosition):
             if _finite(rec.lat_deg, rec.lon_deg, rec.alt_amsl_m, *rec.pos_ned_m):
                 self.home = rec
@@ -259,7 +309,9 @@ class VehicleSession:
         return self._local_offset
 
     def mission_state(self) -> tuple[np.ndarray, np.ndarray, float] | None:
-        """(position NED [m] in the mission frame, velocity NED [m/s], time heard [s]).
+        """(position NED [m] in the mission frame, velocity NED [m/s], time sampled [s]).
+
+        The time is when the vehicle took the position, on our clock (:class:`BootClock`).
 
         Prefers LOCAL_POSITION_NED (float precision) shifted by the home offset; falls back
         to GLOBAL_POSITION_INT (1e-7 deg, mm, cm/s). None until we know enough. The arrays
@@ -275,12 +327,12 @@ class VehicleSession:
                 return (
                     np.array((x + off[0], y + off[1], z + off[2])),
                     np.array((vx, vy, vz)),
-                    self.local_at_s,
+                    self.local_sampled_s,
                 )
         g = self.global_pos
         if g is not None and self._origin is not None:
             pos = geodetic_to_ned(GeoPoint(g.lat_deg, g.lon_deg, g.alt_amsl_m), self._origin)
-            return pos, np.asarray(g.vel_ned_m_s, dtype=float), self.global_at_s
+            return pos, np.asarray(g.vel_ned_m_s, dtype=float), self.global_sampled_s
         return None
 
     def altitude_above_home_m(self) -> float | None:
@@ -483,7 +535,7 @@ def mission_states(sessions: list[VehicleSession | None]) -> tuple[np.ndarray, n
     """:meth:`VehicleSession.mission_state` of many vehicles at once, as arrays.
 
     Returns position (n, 3) [m, mission frame], velocity (n, 3) [m/s] and the time each
-    was heard (n,) [s]: the same numbers, row by row, as calling ``mission_state()``, with
+    was sampled (n,) [s]: the same numbers, row by row, as calling ``mission_state()``, with
     NaN rows and time ``-inf`` where it would return None (or the session is None).
     Vehicles with LOCAL_POSITION_NED and a known home (the usual case) cost one numpy
     conversion for the whole fleet instead of two small arrays each.
@@ -506,7 +558,7 @@ def mission_states(sessions: list[VehicleSession | None]) -> tuple[np.ndarray, n
         if f is not None and off is not None:
             fields.append(f)
             offsets.append(off)
-            heard.append(s.local_at_s)
+            heard.append(s.local_sampled_s)
             rows.append(r)
             continue
         state = s.mission_state()

@@ -164,11 +164,10 @@ def test_triangle_b_t1_flown(triangle: Flown) -> None:
     # B-T1: <= 0.05 m for t >= 30 s, <= 0.01 m for t >= 60 s; widened 2x, times +20 %.
     assert window_max(triangle.rec, 30.0 * 1.2) <= 2 * 0.05
     assert_flight_hygiene(triangle)
-    steady = window_max(triangle.rec, 60.0 * 1.2)
-    if steady > 2 * 0.01:
-        # Finding (reported, not a band to move): the 1 cm steady state is at the level of
-        # the telemetry-age jitter scaled by the speed-up (0.01-0.04 m seen with busy cores).
-        pytest.xfail(f"B-T1 steady state flown: {steady:.4f} m > 0.02 m (2x band)")
+    # The 1 cm steady state holds only because telemetry age comes from the vehicles'
+    # time_boot_ms (BootClock): with receive times, the scheduler jitter scaled by the
+    # speed-up put 0.01-0.04 m here on busy cores.
+    assert window_max(triangle.rec, 60.0 * 1.2) <= 2 * 0.01
 
 
 @pytest.fixture(scope="module")
@@ -197,13 +196,10 @@ def test_commloss_b_t3_rides_through_the_lost_link(commloss: Flown) -> None:
     assert np.nanmax(c_n[(t >= 401) & (t < 799)]) == 0.0
     assert np.nanmin(c_n[(t >= 10) & (t < 399)]) == 1.0
     assert_flight_hygiene(commloss)
-    # (a) steady windows and (c) recovery within 0.01 m, both widened 2x: a finding when the
-    # telemetry-age jitter (scaled by the speed-up) exceeds them, as it can on busy cores.
+    # (a) steady windows and (c) recovery within 0.01 m, both widened 2x
     worst = {"(a) 150-200 s": peak(150, 200), "(a) 350-400 s": peak(350, 400),
              "(c) 424-600 s": peak(424, 600), "(c) 624-800 s": peak(624, 800)}
-    over = {k: round(v, 4) for k, v in worst.items() if v > 0.02}
-    if over:
-        pytest.xfail(f"B-T3 flown above the 2x band (0.02 m): {over}")
+    assert max(worst.values()) <= 2 * 0.01, worst
 
 
 # --------------------------------------------------------------------------- pigeon
@@ -280,12 +276,9 @@ def test_backstepping_z_t1_flown(backstepping: Flown) -> None:
     assert err[int(np.argmin(np.abs(rec.t_s - 10.0)))] <= 2 * 0.2                  # (b)
     assert abs(lm["log_slope_5_15_1_s"] / lm["expected_rate_1_s"] - 1.0) <= 0.2    # (c)
     assert_flight_hygiene(backstepping)
-    if err[-1] > 2 * 0.01:                                                         # (b) at 20 s
-        # Finding, not a band to move: the floor behind the 12 m/s turning, climbing leader
-        # depends on timing jitter (0.007 m on a quiet machine, 0.05 m with both cores busy)
-        # and on the stub flying the Z1 model as a per-axis lag. Fix: vehicle timestamps for
-        # telemetry age, and the Z1 model in the stub.
-        pytest.xfail(f"Z-T1 (b) floor at 20 s flown: {err[-1]:.4f} m > 0.02 m (2x band)")
+    # (b) floor at 20 s, widened 2x. Flown 0.009 m vs 5e-4 offline: the stub flies the Z1
+    # model as a per-axis lag and the setpoints are held for a stream period (10 ms).
+    assert err[-1] <= 2 * 0.01
 
 
 @pytest.fixture(scope="module")
