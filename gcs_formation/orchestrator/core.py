@@ -47,6 +47,21 @@ class FleetObservation:
 
 
 @dataclass(frozen=True)
+class FleetSetpoints:
+    """One tick's setpoints as arrays, for the batch send path.
+
+    ``rows`` (m,) are mission rows commanded; ``vel_ned_m_s`` (m, 3) [m/s];
+    ``accel_ff_ned_m_s2`` (m, 3) [m/s^2] with NaN rows where none is sent (or None);
+    ``yaw_rad`` (m,) [rad], NaN = not sent (or None).
+    """
+
+    rows: np.ndarray
+    vel_ned_m_s: np.ndarray
+    accel_ff_ned_m_s2: np.ndarray | None
+    yaw_rad: np.ndarray | None
+
+
+@dataclass(frozen=True)
 class VelocitySetpoint:
     """A NED velocity setpoint [m/s] with optional acceleration feed-forward [m/s^2] and
     yaw [rad from North toward East] for one vehicle."""
@@ -181,6 +196,22 @@ class FormationController:
         The setpoints repeat the last law sample's output between law samples (zero-order
         hold, as in ``simulate``; the autopilots need >= 10 Hz).
         """
+        arrays = self.tick_arrays(now_s, fleet)
+        if arrays is None:
+            return []
+        out = []
+        accel, yaw = arrays.accel_ff_ned_m_s2, arrays.yaw_rad
+        for k, r in enumerate(arrays.rows.tolist()):
+            has_ff = accel is not None and bool(np.isfinite(accel[k]).any())
+            ff = tuple(float(x) for x in accel[k]) if has_ff else None
+            y = None if yaw is None or not np.isfinite(yaw[k]) else float(yaw[k])
+            v = arrays.vel_ned_m_s[k]
+            out.append(VelocitySetpoint(self.ids[r], (float(v[0]), float(v[1]), float(v[2])), ff, y))
+        return out
+
+    def tick_arrays(self, now_s: float, fleet: FleetObservation) -> FleetSetpoints | None:
+        """:meth:`tick` as arrays (no per-vehicle objects: the hot path of ``fly``); None
+        before the first law sample."""
         t = self.mission_time_s(now_s)
         ran = 0
         while self.next_sample * self.period_s <= t + 1e-9 and not self.finished:
@@ -197,20 +228,17 @@ class FormationController:
             self.next_sample += 1
             ran += 1
         if self._last is None:
-            return []
-        command = self._command
+            return None
+        rows = self.commanded_rows
         accel = self._last.accel_ff_ned_m_s2
+        if accel is not None:
+            accel = np.array(accel[rows], dtype=float)
+            if self.leader_row is not None:
+                accel[rows == self.leader_row] = np.nan  # the scripted leader flies no law ff
         yaw = self._last.yaw_rad
-        out = []
-        for r in self.commanded_rows:
-            ff = None if accel is None or r == self.leader_row else tuple(float(x) for x in accel[r])
-            y = None if yaw is None or not np.isfinite(yaw[r]) else float(yaw[r])
-            out.append(
-                VelocitySetpoint(
-                    self.ids[r], (float(command[r, 0]), float(command[r, 1]), float(command[r, 2])), ff, y
-                )
-            )
-        return out
+        if yaw is not None:
+            yaw = np.asarray(yaw, dtype=float)[rows]
+        return FleetSetpoints(rows, self._command[rows], accel, yaw)
 
     def recording(self) -> Recording:
         """What the law saw and sent, one row per law sample run."""

@@ -14,6 +14,7 @@ in those seconds, exactly as real SITL scales them.
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,9 +29,14 @@ from gcs_formation.geodesy import GeoPoint
 from gcs_formation.logs import EventLog
 from gcs_formation.mavlink.messages import CommandAck, Heartbeat, Setpoint, StatusText
 from gcs_formation.mavlink.router import FleetRouter
-from gcs_formation.mavlink.vehicle import MAV_LANDED_STATE_ON_GROUND, VehicleSession
+from gcs_formation.mavlink.vehicle import (
+    MAV_LANDED_STATE_ON_GROUND,
+    VehicleSession,
+    mission_states,
+    send_velocity_setpoints,
+)
 from gcs_formation.mission.schema import Mission
-from gcs_formation.orchestrator.core import FleetObservation, FormationController, VelocitySetpoint
+from gcs_formation.orchestrator.core import FleetObservation, FormationController
 
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_NAMES = {
@@ -289,10 +295,19 @@ class FlightRunner:
     def _stream_tick(self, now_s: float) -> None:
         """Called at the stream rate: the formation tick, or the entry/hold setpoints."""
         if self.controller is not None and self.controller.t0_s is not None and self.phase == "formation":
-            obs = self.observe(now_s)
-            for sp in self.controller.tick(now_s, obs):
-                self.stream[sp.vehicle_id] = _to_wire(sp)
-        elif self._entry_command is not None:
+            # hot path: fleet arrays in, one templated frame per vehicle out, no per-vehicle objects
+            out = self.controller.tick_arrays(now_s, self.observe(now_s))
+            if out is not None:
+                row_sessions = self._row_sessions()
+                send_velocity_setpoints(
+                    [row_sessions[r] for r in out.rows.tolist()],
+                    out.vel_ned_m_s,
+                    out.accel_ff_ned_m_s2,
+                    out.yaw_rad,
+                    int(now_s * 1000),
+                )
+            return
+        if self._entry_command is not None:
             for vid, sp in self._entry_command(now_s).items():
                 self.stream[vid] = sp
         for vid, sp in self.stream.items():
@@ -388,24 +403,36 @@ class FlightRunner:
         elif isinstance(rec, StatusText):
             self.events.write("statustext", self._t(now_s), vehicle=vid, severity=rec.severity, text=rec.text)
 
+    def _row_sessions(self) -> list[VehicleSession | None]:
+        """Sessions in mission row order (None: not discovered); cached once all are known."""
+        cached = self._row_sessions_cache
+        if cached is None or len(self.sessions) != self._row_sessions_count:
+            cached = [self.sessions.get(vid) for vid in self.ids]
+            if all(s is not None for s in cached):
+                self._row_sessions_cache, self._row_sessions_count = cached, len(self.sessions)
+        return cached
+
+    _row_sessions_cache: list[VehicleSession | None] | None = None
+    _row_sessions_count = -1
+
     def observe(self, now_s: float) -> FleetObservation:
         """The fleet in the mission frame (rows in mission order), predicted to ``now_s``.
 
         Each report is up to one telemetry period old (50 ms at 20 Hz); at 12 m/s that
         staleness alone biases a tracking law by 0.3 m, so positions are extrapolated with
-        the reported velocity over their age (bounded by the link timeout).
+        the reported velocity over their age (bounded by the link timeout). The age is from
+        the vehicle's own sample time (``time_boot_ms``), not from when we read it. Rows
+        never heard are zeros with age inf.
         """
-        n = len(self.ids)
-        pos, vel, age = np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, np.inf)
-        for r, vid in enumerate(self.ids):
-            s = self.sessions.get(vid)
-            state = s.mission_state() if s is not None else None
-            if state is not None:
-                p, v, heard = state
-                age[r] = now_s - heard
-                lead_s = min(max(age[r], 0.0), self.flight.link_timeout_s)
-                pos[r] = p + v * lead_s + (0.0, 0.0, self.frame_height_m)
-                vel[r] = v
+        pos, vel, sampled = mission_states(self._row_sessions())
+        age = now_s - sampled
+        known = np.isfinite(age)
+        lead_s = np.clip(age, 0.0, self.flight.link_timeout_s)
+        pos = pos + vel * lead_s[:, None]
+        pos[:, 2] += self.frame_height_m
+        if not known.all():
+            pos[~known] = 0.0
+            vel[~known] = 0.0
         return FleetObservation(pos, vel, age)
 
     # ------------------------------------------------------------------ phases
@@ -613,6 +640,11 @@ class FlightRunner:
         """Run the law until the mission's duration is flown."""
         self.controller = FormationController(self.mission, link_timeout_s=self.flight.link_timeout_s)
         self._entry_command = None
+        self.stream.clear()
+        # why: a full collection walking the set-up objects mid-formation is a multi-ms stall
+        # of the control tick; freeze them out of the collector for the formation phase.
+        gc.collect()
+        gc.freeze()
         now = self.clock()
         self.controller.start(now)
         self.phase = "formation"
@@ -620,11 +652,14 @@ class FlightRunner:
             self.reports[vid].phase = "formation"
         self.events.write("formation_start", 0.0, law=self.mission.formation.law)
         self.next_stream_s = now
-        self.pump_until(
-            lambda: self.controller is not None and self.controller.finished,
-            self.mission.timing.duration_s + 30.0,
-            "formation",
-        )
+        try:
+            self.pump_until(
+                lambda: self.controller is not None and self.controller.finished,
+                self.mission.timing.duration_s + 30.0,
+                "formation",
+            )
+        finally:
+            gc.unfreeze()
         self.events.write(
             "formation_end", self._t(self.clock()), skipped_law_samples=self.controller.skipped_law_samples
         )
@@ -713,11 +748,6 @@ def _in_mode(v: VehicleSession, adapter: AutopilotAdapter, spec: CommandSpec) ->
 def _saturate(v: np.ndarray, vmax: float) -> np.ndarray:
     speed = float(np.linalg.norm(v))
     return v if speed <= vmax else v * (vmax / speed)
-
-
-def _to_wire(sp: VelocitySetpoint) -> Setpoint:
-    """Core setpoint -> MAVLink setpoint, LOCAL_NED (velocity is frame-origin independent)."""
-    return Setpoint(vel_ned_m_s=sp.vel_ned_m_s, accel_ff_ned_m_s2=sp.accel_ff_ned_m_s2, yaw_rad=sp.yaw_rad)
 
 
 def wall_clock(speedup: float) -> Callable[[], float]:
