@@ -5,8 +5,7 @@ What runs is the real flight loop: :class:`~gcs_formation.orchestrator.runner.Fl
 :class:`~gcs_formation.orchestrator.core.FormationController` tick with a real law for N
 vehicles, one SET_POSITION_TARGET_LOCAL_NED encoded and ``sendto`` per vehicle and tick)
 over :class:`~gcs_formation.mavlink.router.FleetRouter` and its sessions, on UDP sockets.
-The only bench-specific piece is the mapping of mission rows to (link, system id):
-mission ids stop at 254, so vehicle row r is system id ``r % 250 + 1`` on GCS port
+Mission row r (id r + 1) has MAVLink ``system_id`` ``r % 250 + 1`` on GCS port
 ``r // 250`` (``--layout shared``, as vehicles multiplexed per radio or network) or on
 its own GCS port (``--layout per-vehicle``, as SITL instances on 14550, 14560, ...).
 
@@ -70,7 +69,6 @@ from gcs_formation.geodesy import GeoPoint
 from gcs_formation.logs import EventLog, TlogWriter
 from gcs_formation.mavlink.codec import MavCodec, fast_crc_active
 from gcs_formation.mavlink.link import UdpLink
-from gcs_formation.mavlink.messages import Heartbeat
 from gcs_formation.mavlink.router import FleetRouter
 from gcs_formation.mission.schema import Mission, TimingConfig, VehicleConfig
 from gcs_formation.orchestrator.fly import _TeeLink
@@ -396,29 +394,17 @@ class StampedLink:
         self.inner.close()
 
 
-class BenchRunner(FlightRunner):
-    """FlightRunner whose vehicles are keyed by (link, system id) instead of the id alone.
-
-    The stock runner keys sessions by mission id == system id (<= 254 vehicles); this
-    subclass only changes discovery so that mission row r maps to its (link, system id).
-    """
-
-    def __init__(self, mission: Mission, router: FleetRouter, keys: list[tuple[int, int]], **kw: Any) -> None:
-        link_of = {vid: keys[r][0] for r, vid in enumerate(mission.vehicle_ids)}
-        super().__init__(mission, router, link_of, **kw)
-        self._vid_of = {key: mission.vehicle_ids[r] for r, key in enumerate(keys)}
-        self._link_index = {id(link): i for i, link in enumerate(router.links)}
-        for key in keys:
-            router.expect(*key)
-
-    def _on_record(self, s: Any, rec: Any, now_s: float) -> None:
-        if isinstance(rec, Heartbeat) and rec.component_id == 1:
-            vid = self._vid_of.get((self._link_index[id(s.link)], s.system_id))
-            if vid is not None and vid not in self.sessions:
-                self.sessions[vid] = s
-                self.reports[vid].phase = "discovered"
-                if self.origin is not None:
-                    s.set_origin(self.origin)
+def keyed_runner(
+    mission: Mission, router: FleetRouter, keys: list[tuple[int, int]], **kw: Any
+) -> FlightRunner:
+    """The stock FlightRunner with mission row r on link ``keys[r][0]`` as system id
+    ``keys[r][1]`` (the mission's ``system_id``): more than 254 vehicles across links."""
+    vehicles = [
+        v.model_construct(**{**dict(v), "system_id": keys[r][1]}) for r, v in enumerate(mission.vehicles)
+    ]
+    mission = mission.model_copy(update={"vehicles": vehicles})
+    link_of = {vid: keys[r][0] for r, vid in enumerate(mission.vehicle_ids)}
+    return FlightRunner(mission, router, link_of, **kw)
 
 
 def _udp_drops(ports: set[int]) -> tuple[int, int]:
@@ -568,7 +554,7 @@ def trial(n: int, args: argparse.Namespace, *, stamped: bool, fast: bool, trial_
         kind, _ = q.get(timeout=120)
         assert kind == "started"
         clock = time.monotonic
-        runner = BenchRunner(
+        runner = keyed_runner(
             mission,
             router,
             keys,

@@ -114,12 +114,22 @@ def simulate(mission_file: Path, out_dir: Path | None, no_plots: bool, quiet: bo
               help="Forward all telemetry to a GCS, e.g. udpout:127.0.0.1:14550.")
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
 @click.option("--quiet", "-q", is_flag=True, help="No live view or summary.")
+@click.option("--signing-key-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Sign MAVLink 2 with the key in this file (32 raw bytes, 64 hex digits or a "
+                   "passphrase line); overrides flight.signing.")
+@click.option("--signing-key-env", default=None, metavar="NAME",
+              help="Sign MAVLink 2 with the key in environment variable NAME (same formats).")
 def fly(mission_file: Path, speedup: float | None, out_dir: Path | None, connect: tuple[str, ...],
-        gcs_forward: str | None, no_plots: bool, quiet: bool) -> None:
+        gcs_forward: str | None, no_plots: bool, quiet: bool, signing_key_file: Path | None,
+        signing_key_env: str | None) -> None:
     """Fly MISSION_FILE on MAVLink vehicles (the embedded SITL stub by default).
 
     Exit 0 only if the mission completed and every vehicle ended as planned.
     """
+    from pydantic import ValidationError
+
+    from gcs_formation.mavlink.signing import SigningKeyError
+    from gcs_formation.mission.schema import SigningConfig
     from gcs_formation.orchestrator.fly import FlyOptions, fly_mission
 
     try:
@@ -135,9 +145,22 @@ def fly(mission_file: Path, speedup: float | None, out_dir: Path | None, connect
         connections[int(vid)] = url.strip()
     if speedup is not None and speedup <= 0:
         _fail("--speedup must be > 0", EXIT_BAD_INPUT)
+    signing = None
+    if signing_key_file is not None and signing_key_env is not None:
+        _fail("give --signing-key-file or --signing-key-env, not both", EXIT_BAD_INPUT)
+    if signing_key_file is not None or signing_key_env is not None:
+        base = mission.flight.signing
+        try:  # the mission's link id and telemetry policy stay; only the key source changes
+            signing = SigningConfig(
+                key_file=None if signing_key_file is None else str(signing_key_file.resolve()),
+                key_env=signing_key_env, link_id=base.link_id if base else 0,
+                accept_unsigned_telemetry=base.accept_unsigned_telemetry if base else False)
+        except ValidationError:
+            _fail(f"--signing-key-env {signing_key_env!r}: expected an environment variable name",
+                  EXIT_BAD_INPUT)
     opts = FlyOptions(out_dir=out_dir or Path("out") / f"{mission.name}-fly", speedup=speedup,
                       connections=connections or None, gcs_forward=gcs_forward, quiet=quiet,
-                      plots=not no_plots)
+                      plots=not no_plots, signing=signing)
     try:
         if quiet:
             result, metrics = fly_mission(mission, mission_file, opts)
@@ -146,6 +169,8 @@ def fly(mission_file: Path, speedup: float | None, out_dir: Path | None, connect
 
             with LiveView() as view:
                 result, metrics = fly_mission(mission, mission_file, opts, on_tick=view)
+    except SigningKeyError as exc:  # bad input, found before anything started
+        _fail(str(exc), EXIT_BAD_INPUT)
     except FormationError as exc:
         _fail(str(exc), EXIT_RUN_FAILED)
     if not quiet:

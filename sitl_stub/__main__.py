@@ -21,6 +21,12 @@ transients command ~130 m/s, unsaturated in the paper). The mission's per-axis b
 side-slip cone are the *formation's* constraint set, applied by the orchestrator to its
 setpoints, not physics: an airframe can hover and climb outside it (a pigeon mission
 demands vE >= 1 m/s). ``--param SIM_SPEED_MAX=...`` overrides both.
+
+MAVLink 2 signing: ``--signing-key-file F`` or ``--signing-key-env NAME`` (formats in
+:mod:`gcs_formation.mavlink.signing`; never the key itself on the command line, which
+``ps`` shows) makes every vehicle sign its telemetry and refuse frames with a bad or
+replayed signature; ``--require-signing`` refuses unsigned frames too. Refusals are
+counted (``rejected_*`` in the final STATS line) and answered with a STATUSTEXT.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from collections.abc import Sequence
 from gcs_formation.errors import FormationError
 from gcs_formation.geodesy import GeoPoint, ned_to_geodetic
 from gcs_formation.mavlink.codec import fast_crc_active
+from gcs_formation.mavlink.signing import SigningSetup, load_signing_key
 from sitl_stub.faults import BlackoutWindow, LinkFaults
 from sitl_stub.fleet import Fleet, default_gcs_port
 from sitl_stub.vehicle import VehicleSpec
@@ -103,7 +110,29 @@ def build_parser() -> argparse.ArgumentParser:
                    help="drop traffic in DIR (up/down/both) during [START, END) s, for vehicle K or all")
     f.add_argument("--die", action="append", default=[], metavar="K:T",
                    help="vehicle K stops answering at T simulated seconds")
+    s = p.add_argument_group("MAVLink 2 signing (the key never goes on the command line)")
+    key = s.add_mutually_exclusive_group()
+    key.add_argument("--signing-key-file", metavar="FILE",
+                     help="key file: 32 raw bytes, 64 hex digits or a passphrase line")
+    key.add_argument("--signing-key-env", metavar="NAME",
+                     help="environment variable holding the key (same formats)")
+    s.add_argument("--require-signing", action="store_true",
+                   help="refuse unsigned frames (needs a key); bad signatures are always refused")
+    s.add_argument("--signing-link-id", type=int, default=0, metavar="ID",
+                   help="link id of the vehicles' signatures (0..255)")
     return p
+
+
+def signing_from_args(args: argparse.Namespace) -> SigningSetup | None:
+    """The fleet's signing setup from the ``--signing-*`` options; None when off."""
+    if args.signing_key_file is None and args.signing_key_env is None:
+        if args.require_signing:
+            raise FormationError("--require-signing needs --signing-key-file or --signing-key-env")
+        return None
+    if not 0 <= args.signing_link_id <= 255:
+        raise FormationError("--signing-link-id must be 0..255")
+    key = load_signing_key(file=args.signing_key_file, env=args.signing_key_env)
+    return SigningSetup(key, link_id=args.signing_link_id, require_signed=args.require_signing)
 
 
 def specs_from_args(args: argparse.Namespace) -> list[VehicleSpec]:
@@ -140,7 +169,7 @@ def specs_from_args(args: argparse.Namespace) -> list[VehicleSpec]:
                 tau = (0.0, 0.0, 0.0)
             # the airframe flies what the mission's plant flies (module docstring)
             vparams = {"SIM_SPEED_MAX": v.limits.max_speed_m_s or 0.0, **params}
-            specs.append(VehicleSpec(v.id, ned_to_geodetic((n, e, 0.0), origin), tau, vparams,
+            specs.append(VehicleSpec(v.mavlink_system_id, ned_to_geodetic((n, e, 0.0), origin), tau, vparams,
                                      args.warmup, v.initial.yaw_deg))
     else:
         if args.vehicles < 1 or args.vehicles > 254:
@@ -196,7 +225,8 @@ def fleet_from_args(args: argparse.Namespace) -> Fleet:
         ports = [0 if args.vehicle_port == 0 else args.vehicle_port + i for i in range(len(specs))]
     return Fleet(args.autopilot, specs, physics_hz=args.physics_hz, seed=args.seed,
                  bind_host=args.bind, gcs_addrs=gcs_addrs, vehicle_ports=ports,
-                 faults=faults_from_args(args, [s.sysid for s in specs]))
+                 faults=faults_from_args(args, [s.sysid for s in specs]),
+                 signing=signing_from_args(args))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -209,6 +239,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows = fleet.port_map()
     print(f"sitl-stub: {len(rows)} {args.autopilot} vehicle(s), speedup {args.speedup:g}, "
           f"seed {args.seed}, fast CRC {'on' if fast_crc_active() else 'OFF'}")
+    if fleet.signing is not None:
+        print(f"sitl-stub: signing on: {fleet.signing.describe()}")
     for r in rows:
         print(f"  sysid {r['sysid']:>3}  socket {r['vehicle']:<21}  streams to {r['gcs']}")
     print("PORTMAP " + json.dumps(rows), flush=True)

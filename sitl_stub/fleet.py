@@ -51,6 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gcs_formation.mavlink.link import Addr, ManualClock, MemoryLink, UdpLink, memory_link_pair
+from gcs_formation.mavlink.signing import SigningSetup
 from sitl_stub.faults import FaultInjector, LinkFaults
 from sitl_stub.physics import FleetPhysics
 from sitl_stub.vehicle import SimVehicle, VehicleSpec, make_vehicle
@@ -121,6 +122,8 @@ class Fleet:
             repeat ids, each vehicle still on its own socket.
         late_after_steps: real time: a step is counted late when it runs more than this
             many wake periods after it was due (see the module docstring).
+        signing: MAVLink 2 signing of every vehicle (one key and clock for the fleet;
+            see :mod:`sitl_stub.vehicle`); None = off.
     """
 
     def __init__(
@@ -129,7 +132,7 @@ class Fleet:
         gcs_addrs: Sequence[Addr] | None = None, vehicle_ports: Sequence[int] | None = None,
         faults: LinkFaults | dict[int, LinkFaults] | None = None,
         memory_latency_s: float = 0.0, allow_duplicate_ids: bool = False,
-        late_after_steps: float = 1.0,
+        late_after_steps: float = 1.0, signing: SigningSetup | None = None,
     ) -> None:
         ids = [s.sysid for s in specs]
         if not allow_duplicate_ids and len(set(ids)) != len(ids):
@@ -145,6 +148,7 @@ class Fleet:
         self.min_wake_s = MIN_WAKE_S
         self.t = 0.0
         self.seed = seed
+        self.signing = signing
         self.stats = FleetStats()
         n = len(specs)
         self.phys = FleetPhysics(n, np.ones((n, 3)), seed=seed)
@@ -158,7 +162,8 @@ class Fleet:
         for row, spec in enumerate(specs):
             send = (lambda data, row=row: self._queue(row, data)) if self._coalesce else \
                 (lambda data, row=row: self._emit(row, data))
-            v = make_vehicle(flavour, spec, self.phys, row, send, seed=seed, wall_epoch_s=wall_epoch)
+            v = make_vehicle(flavour, spec, self.phys, row, send, seed=seed, wall_epoch_s=wall_epoch,
+                             signing=signing)
             v.on_interval_change = self._interval_changed
             v.call_at = self._call_at
             self.vehicles.append(v)
@@ -224,6 +229,17 @@ class Fleet:
     def client_link(self, sysid: int) -> MemoryLink:
         """Memory transport: the GCS-side endpoint joined to vehicle ``sysid``."""
         return self._client[self.vehicles.index(self.vehicle(sysid))]
+
+    def inject_faults(self, row: int, faults: LinkFaults, seed: int = 0) -> None:
+        """Replace vehicle row ``row``'s link faults from now on (times stay absolute)."""
+        self.faults[row] = FaultInjector(faults, seed, self.vehicles[row].sysid)
+        self._clean[row] = faults.is_clean
+        if faults.die_at_s is not None:
+            self._deaths = sorted([*self._deaths, (faults.die_at_s, row)])
+
+    def client_link_of_row(self, row: int) -> MemoryLink:
+        """Memory transport: the GCS-side endpoint of vehicle row ``row`` (system ids may repeat)."""
+        return self._client[row]
 
     def port_map(self) -> list[dict[str, object]]:
         """One row per vehicle: system id, local socket, GCS address."""

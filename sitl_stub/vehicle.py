@@ -9,6 +9,13 @@ The behaviour follows ``shared/design/autopilot_facts.md`` (observed ArduCopter 
 PX4 SITL); where a detail was not observed the code says so. Everything that is not a
 valid message for us (bad bytes, wrong target, unknown ids, non-finite values, frames or
 masks the autopilot would not take) is counted in :class:`VehicleCounters` and ignored.
+
+Signing (``signing=`` a :class:`~gcs_formation.mavlink.signing.SigningSetup`): the vehicle
+signs everything it sends; frames with a bad signature or a replayed/stale timestamp, and
+unsigned frames when the setup requires signatures, never reach a handler (so they change
+no state, heartbeats included). Each is counted (``rejected_unsigned``,
+``rejected_bad_signature``, ``rejected_replay``) and, except for heartbeats, answered with
+a STATUSTEXT at most once per :data:`SIGNING_TEXT_PERIOD_S`.
 """
 
 from __future__ import annotations
@@ -39,8 +46,9 @@ from gcs_formation.autopilots.base import MSG_HOME_POSITION as ID_HOME_POSITION
 from gcs_formation.autopilots.base import MSG_LOCAL_POSITION_NED as ID_LOCAL_POSITION_NED
 from gcs_formation.autopilots.base import MSG_SYS_STATUS as ID_SYS_STATUS
 from gcs_formation.geodesy import GeoPoint, geodetic_to_ned, ned_to_geodetic
-from gcs_formation.mavlink.codec import MavCodec, message_class
+from gcs_formation.mavlink.codec import MavCodec, dialect, message_class
 from gcs_formation.mavlink.messages import MASK_FORCE, MASK_YAW, MASK_YAW_RATE
+from gcs_formation.mavlink.signing import REJECT_BAD_SIGNATURE, REJECT_UNSIGNED, SigningSetup
 from sitl_stub import physics as ph
 from sitl_stub.params import Param, ParamTable, ardupilot_params, px4_params
 
@@ -69,6 +77,7 @@ _SENSORS = (1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | 0x2
 PREARM_BIT = 0x10000000
 MAX_HELD_MESSAGES = 10_000  # messages kept while the autopilot is busy; more are dropped
 _GPS_BIT = 32
+SIGNING_TEXT_PERIOD_S = 1.0  # at most one "refused" STATUSTEXT per this [s, simulated]
 
 # EKF_STATUS_REPORT flags (ArduPilot): attitude, vel horiz/vert, pos horiz rel/abs, pos vert
 # abs, predicted pos horiz rel/abs.
@@ -121,6 +130,10 @@ class VehicleCounters:
     cmd_unsupported: int = 0
     param_unknown: int = 0
     held_dropped: int = 0        # arrived while the autopilot was busy, beyond MAX_HELD_MESSAGES
+    # signing on (the codec also counts these in codec.bad_signature, so not in `invalid`)
+    rejected_unsigned: int = 0       # unsigned frame while signatures are required
+    rejected_bad_signature: int = 0  # signed with another key, or altered
+    rejected_replay: int = 0         # genuine signature, replayed or stale timestamp
 
     @property
     def invalid(self) -> int:
@@ -160,7 +173,7 @@ class SimVehicle:
 
     def __init__(self, spec: VehicleSpec, phys: ph.FleetPhysics, row: int,
                  send: Callable[[bytes], None], *, seed: int = 0,
-                 wall_epoch_s: float = 0.0) -> None:
+                 wall_epoch_s: float = 0.0, signing: SigningSetup | None = None) -> None:
         self.spec = spec
         self.sysid = spec.sysid
         self.home = spec.home
@@ -169,6 +182,12 @@ class SimVehicle:
         self._send = send
         self.codec = MavCodec(spec.sysid, 1)
         self.counters = VehicleCounters()
+        # signing: refusals seen while decoding, reported after it (rate-limited)
+        self._sig_last: tuple[str, int] | None = None
+        self._sig_unreported = 0
+        self._sig_text_at = -math.inf
+        if signing is not None:
+            signing.apply(self.codec, on_reject=self._signing_rejected)
         self.rng = random.Random(seed * 1_000_003 + spec.sysid)
         self.wall_epoch_s = wall_epoch_s
         self.params = self._make_params()
@@ -286,6 +305,34 @@ class SimVehicle:
                     self.counters.held_dropped += 1
                 continue
             self._dispatch(msg)
+        if self._sig_last is not None:
+            self._report_signing()
+
+    def _signing_rejected(self, reason: str, msg_id: int) -> None:
+        """The codec refused a frame on its signature (called while decoding: record only)."""
+        c = self.counters
+        if reason == REJECT_UNSIGNED:
+            c.rejected_unsigned += 1
+        elif reason == REJECT_BAD_SIGNATURE:
+            c.rejected_bad_signature += 1
+        else:
+            c.rejected_replay += 1
+        if msg_id != ID_HEARTBEAT:  # a listener's heartbeat is no attempt to command us
+            self._sig_last = (reason, msg_id)
+            self._sig_unreported += 1
+
+    def _report_signing(self) -> None:
+        """One STATUSTEXT per SIGNING_TEXT_PERIOD_S about refused frames (why: a flood of
+        forged commands must not become a flood of our own traffic)."""
+        if self._sig_last is None or self.now - self._sig_text_at < SIGNING_TEXT_PERIOD_S:
+            return
+        reason, msg_id = self._sig_last
+        cls = dialect.mavlink_map.get(msg_id)
+        name = cls.msgname if cls is not None else f"msg {msg_id}"
+        what = {REJECT_UNSIGNED: "unsigned", REJECT_BAD_SIGNATURE: "bad-signature"}.get(reason, "replayed")
+        more = self._sig_unreported - 1
+        self._sig_last, self._sig_unreported, self._sig_text_at = None, 0, self.now
+        self.statustext(SEV_WARNING, f"Signing: refused {what} {name}" + (f" (+{more})" if more else ""))
 
     def _dispatch(self, msg: Any) -> None:
         try:
@@ -542,6 +589,8 @@ class SimVehicle:
         if not self.alive:
             return
         self.now = now
+        if self._sig_last is not None:  # refusals held back by the rate limit
+            self._report_signing()
         r = self.row
         on_ground = bool(self.phys.on_ground[r])
         z = float(self.phys.pos_ned_m[r, 2])

@@ -84,6 +84,10 @@ class ArduPilotCopter:
     def setup_params(self) -> dict[str, float]:
         return {}
 
+    def rtl_altitude_params(self, alt_above_home_m: float) -> dict[str, float]:
+        """RTL_ALT is in centimetres above home."""
+        return {"RTL_ALT": round(alt_above_home_m * 100.0)}
+
     def param_on_wire(self, name: str, value: float) -> tuple[float, int]:
         """ArduPilot carries every parameter as a float value."""
         return float(value), 9

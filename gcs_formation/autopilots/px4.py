@@ -110,6 +110,10 @@ class Px4:
     def setup_params(self) -> dict[str, float]:
         return {"COM_OBL_RC_ACT": COM_OBL_RC_ACT_HOLD}
 
+    def rtl_altitude_params(self, alt_above_home_m: float) -> dict[str, float]:
+        """RTL_RETURN_ALT is in metres above home."""
+        return {"RTL_RETURN_ALT": float(alt_above_home_m)}
+
     def param_on_wire(self, name: str, value: float) -> tuple[float, int]:
         """(wire value, MAV_PARAM_TYPE) for PARAM_SET; PX4's integer parameters are INT32."""
         if name in _INT32_PARAMS:

@@ -12,14 +12,23 @@ and dropped, and it cannot swallow the first frame of the next datagram. Stream 
 
 Decoding never raises: random bytes, bad CRC, truncated frames and unknown message ids are
 counted in :class:`CodecStats` and skipped.
+
+Signing (:meth:`MavCodec.enable_signing`, see :mod:`~gcs_formation.mavlink.signing`):
+every frame we encode is signed by pymavlink with a timestamp from the shared
+:class:`~gcs_formation.mavlink.signing.SigningClock`, and every frame we decode is checked
+by our :class:`~gcs_formation.mavlink.signing.SignatureVerifier` (installed in place of
+pymavlink's check); refused frames are counted in ``bad_signature``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as dialect
+
+from gcs_formation.mavlink.signing import FrameSigner, SignatureVerifier, SigningClock, SigningKey
 
 __all__ = ["CodecStats", "MavCodec", "dialect", "fast_crc_active", "message_class"]
 
@@ -57,12 +66,13 @@ class CodecStats:
     truncated: int = 0        # datagram ended inside a frame
     unknown_id: int = 0       # valid frame of a message id the dialect does not know
     decode_errors: int = 0    # anything else pymavlink raised
+    bad_signature: int = 0    # signing on: unsigned (if required), wrongly signed or replayed
 
     @property
     def invalid(self) -> int:
         """Total invalid inputs seen."""
         return (self.bad_crc + self.bad_frame + self.garbage_bytes_runs + self.truncated
-                + self.unknown_id + self.decode_errors)
+                + self.unknown_id + self.decode_errors + self.bad_signature)
 
 
 class MavCodec:
@@ -79,6 +89,56 @@ class MavCodec:
         self._mav.robust_parsing = True  # return bad-data objects instead of raising
         self.datagram_mode = datagram_mode
         self.stats = CodecStats()
+        #: signs our frames when signing is on (the fast path uses it too), else None
+        self.signer: FrameSigner | None = None
+        #: checks incoming signatures when signing is on, else None
+        self.verifier: SignatureVerifier | None = None
+
+    # ------------------------------------------------------------------ signing
+    def enable_signing(
+        self,
+        key: SigningKey,
+        *,
+        link_id: int = 0,
+        clock: SigningClock | None = None,
+        require_signed: bool = True,
+        on_reject: Callable[[str, int], None] | None = None,
+    ) -> None:
+        """Sign every frame we encode; verify every signed frame we decode.
+
+        Args:
+            key: the 32-byte secret key.
+            link_id: our link id in the signatures (0..255).
+            clock: timestamp source; share one between the codecs of a process.
+            require_signed: refuse unsigned incoming frames (counted in ``bad_signature``).
+            on_reject: ``(reason, msg_id)`` for each refused frame (see
+                :class:`~gcs_formation.mavlink.signing.SignatureVerifier`).
+        """
+        clock = clock if clock is not None else SigningClock()
+        self.signer = FrameSigner(key, link_id, clock)
+        self.verifier = SignatureVerifier(key, clock, require_signed=require_signed, on_reject=on_reject)
+        sig = self._mav.signing
+        sig.secret_key = key.secret_bytes()
+        sig.link_id = self.signer.link_id
+        sig.sign_outgoing = True
+        sig.timestamp = clock.current()
+        self.verifier.attach(self._mav)
+
+    def disable_signing(self) -> None:
+        """Back to unsigned frames, and signed input accepted unverified."""
+        self.signer = self.verifier = None
+        sig = self._mav.signing
+        sig.secret_key = None
+        sig.sign_outgoing = False
+        sig.allow_unsigned_callback = None
+        sig.link_id = 0
+        sig.timestamp = 0
+        self._mav.__dict__.pop("check_signature", None)
+
+    @property
+    def signing(self) -> bool:
+        """True when our frames are signed."""
+        return self.signer is not None
 
     @property
     def src_system(self) -> int:
@@ -100,6 +160,9 @@ class MavCodec:
     # ------------------------------------------------------------------ encode
     def pack(self, msg: Any) -> bytes:
         """Encode a pymavlink message object as one MAVLink 2 frame; advances ``seq``."""
+        if self.signer is not None:
+            # pymavlink signs with mav.signing.timestamp: take it from the shared clock
+            self._mav.signing.timestamp = self.signer.clock.next()
         buf = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         self.stats.frames_sent += 1
@@ -130,6 +193,8 @@ class MavCodec:
                     self.stats.garbage_bytes_runs += 1
                 elif "CRC" in reason:
                     self.stats.bad_crc += 1
+                elif reason == "Invalid signature":
+                    self.stats.bad_signature += 1
                 else:
                     self.stats.bad_frame += 1
             elif kind == "MAVLink_unknown":

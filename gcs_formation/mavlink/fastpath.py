@@ -26,10 +26,13 @@ with ``struct`` and the compiled X.25 CRC, and leaves every other byte to the pe
 * :class:`SetpointEncoder` packs SET_POSITION_TARGET_LOCAL_NED for one target into a
   preallocated frame with the codec's own sequence number, system and component ids and
   CRC; it yields exactly the bytes of ``codec.encode`` (golden-tested), and defers to it
-  for what it does not reproduce (outgoing signing, a zero last payload byte that
-  MAVLink 2 would truncate).
+  for what it does not reproduce (a zero last payload byte that MAVLink 2 would
+  truncate). When the codec signs (:meth:`MavCodec.enable_signing`) it packs the frame
+  with the signed flag and appends the codec signer's signature: the bytes of pymavlink's
+  ``sign_packet`` for the same timestamp (golden-tested); the unsigned path is unchanged.
 * :class:`FrameTemplate` repeats one constant message (the GCS HEARTBEAT) encoded once by
-  pymavlink, patching only the sequence number and the CRC per send.
+  pymavlink, patching only the sequence number and the CRC per send (signed, 1 Hz: it
+  defers to the codec).
 
 Field layouts and CRC extras are read from pymavlink's generated classes, not copied.
 The CRC is pymavlink's own ``fastcrc`` function: without that package
@@ -219,7 +222,17 @@ class SetpointEncoder:
     number and source ids), payload in wire order, CRC over both plus the CRC extra.
     """
 
-    __slots__ = ("_buf", "_crc_view", "_pack", "codec", "enabled", "target_component", "target_system")
+    __slots__ = (
+        "_buf",
+        "_crc_view",
+        "_pack",
+        "_sbuf",
+        "_scrc_view",
+        "codec",
+        "enabled",
+        "target_component",
+        "target_system",
+    )
 
     _FORMAT = "<BBBBBBBHB" + message_class("SET_POSITION_TARGET_LOCAL_NED").unpacker.format[1:] + "B"
     _PAYLOAD_LEN = message_class("SET_POSITION_TARGET_LOCAL_NED").unpacker.size  # 53
@@ -236,6 +249,9 @@ class SetpointEncoder:
         self._buf = bytearray(self._FRAME_LEN)
         # header and payload without the STX, then the CRC-extra byte where the CRC goes
         self._crc_view = memoryview(self._buf)[1 : self._FRAME_LEN - 1]
+        # the signed frame's buffer (flag 0x01 in the header), made on first use
+        self._sbuf: bytearray | None = None
+        self._scrc_view: memoryview | None = None
 
     def encode(
         self,
@@ -259,7 +275,13 @@ class SetpointEncoder:
         codec = self.codec
         mav = codec._mav
         if not self.enabled or coordinate_frame == 0 or mav.signing.sign_outgoing:
-            # MAVLink 2 would strip the zero last byte, or the frame needs a signature
+            # MAVLink 2 would strip the zero last byte, or the frame needs a signature:
+            # ours when the codec has a signer, else pymavlink's (set up by hand)
+            if self.enabled and coordinate_frame != 0 and codec.signer is not None:
+                return self._encode_signed(
+                    time_boot_ms, type_mask, coordinate_frame, x, y, z, vx, vy, vz, afx, afy, afz, yaw,
+                    yaw_rate,
+                )
             return codec.encode(
                 "SET_POSITION_TARGET_LOCAL_NED",
                 {
@@ -321,6 +343,74 @@ class SetpointEncoder:
         stats.frames_sent += 1
         stats.bytes_sent += self._FRAME_LEN
         return bytes(buf)
+
+    def _encode_signed(
+        self,
+        time_boot_ms: int,
+        type_mask: int,
+        coordinate_frame: int,
+        x: float,
+        y: float,
+        z: float,
+        vx: float,
+        vy: float,
+        vz: float,
+        afx: float,
+        afy: float,
+        afz: float,
+        yaw: float,
+        yaw_rate: float,
+    ) -> bytes:
+        """:meth:`encode` with the signed flag and the codec signer's signature appended:
+        pymavlink's ``_pack`` + ``sign_packet`` byte for byte (timestamp from the shared clock)."""
+        codec = self.codec
+        signer = codec.signer
+        assert signer is not None
+        mav = codec._mav
+        buf = self._sbuf
+        if buf is None:
+            buf = self._sbuf = bytearray(self._FRAME_LEN)
+            self._scrc_view = memoryview(buf)[1 : self._FRAME_LEN - 1]
+        seq = mav.seq
+        self._pack(
+            buf,
+            0,
+            _STX_V2,
+            self._PAYLOAD_LEN,
+            _IFLAG_SIGNED,  # the flag is covered by the CRC and the signature
+            0,
+            seq,
+            mav.srcSystem,
+            mav.srcComponent,
+            MSG_SET_POSITION_TARGET_LOCAL_NED,
+            0,
+            time_boot_ms,
+            x,
+            y,
+            z,
+            vx,
+            vy,
+            vz,
+            afx,
+            afy,
+            afz,
+            yaw,
+            yaw_rate,
+            type_mask,
+            self.target_system,
+            self.target_component,
+            coordinate_frame,
+            self._CRC_EXTRA,
+        )
+        crc = _mcrf4xx(self._scrc_view, 0xFFFF)  # type: ignore[misc]
+        buf[-2] = crc & 0xFF
+        buf[-1] = crc >> 8
+        frame = signer.sign(buf)
+        mav.seq = (seq + 1) % 256
+        stats = codec.stats
+        stats.frames_sent += 1
+        stats.bytes_sent += len(frame)
+        return frame
 
 
 class FrameTemplate:

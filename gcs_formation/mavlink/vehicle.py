@@ -128,6 +128,8 @@ class VehicleSession:
 
     def __init__(self, system_id: int, link: Link, addr: Addr | None, codec: MavCodec) -> None:
         self.system_id = system_id
+        #: the mission's id of this vehicle (the runner sets it; the system id until then)
+        self.vehicle_id = system_id
         self.component_id = 1
         self.link = link
         self.addr = addr

@@ -58,11 +58,30 @@ def check_mission(m: Mission) -> list[tuple[str, str]]:
                 (f"vehicles[{k}].id", f"a unique system id; {vid} is also vehicles[{seen[vid]}].id")
             )
         seen.setdefault(vid, k)
+        if vid > 254 and m.vehicles[k].system_id is None:
+            problems.append(
+                (f"vehicles[{k}].system_id", f"a MAVLink system id 1..254 (required: id {vid} is above 254)")
+            )
     known = set(ids)
     leader_id = m.leader.vehicle_id
     if leader_id is not None and leader_id not in known:
         problems.append(("leader.vehicle_id", f"the id of a vehicle in vehicles, got {leader_id}"))
     followers = [vid for vid in ids if vid != leader_id]
+    for vid in m.failsafe.per_vehicle:
+        if vid not in known:
+            problems.append((f"failsafe.per_vehicle.{vid}", f"the id of a vehicle in vehicles, got {vid}"))
+    for where, ladder in [("failsafe.ladder", m.failsafe.ladder)] + [
+        (f"failsafe.per_vehicle.{vid}", lad) for vid, lad in m.failsafe.per_vehicle.items()
+    ]:
+        if ladder.hold_after_s <= m.flight.link_timeout_s:
+            problems.append(
+                (
+                    f"{where}.hold_after_s",
+                    f"a time after flight.link_timeout_s ({m.flight.link_timeout_s:g} s)",
+                )
+            )
+    if m.failsafe.leader_loss == "virtual" and (leader_id is None or m.leader.external):
+        problems.append(("failsafe.leader_loss", "'virtual' needs a scripted fleet leader"))
 
     f = m.formation
     if isinstance(f, PigeonFormation):

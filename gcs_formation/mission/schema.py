@@ -21,7 +21,11 @@ Vec2 = tuple[float, float]
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegativeFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
-SystemId = Annotated[int, Field(ge=1, le=254, description="MAVLink system id, 1..254")]
+#: A vehicle's id in the mission (references between sections use it). Ids up to 254 are
+#: also the MAVLink system id; larger fleets spread over several links give each vehicle a
+#: ``system_id`` (unique per link), so state is keyed by (link, system id), never id alone.
+SystemId = Annotated[int, Field(ge=1, le=65535, description="Vehicle id in the mission, 1..65535")]
+MavSystemId = Annotated[int, Field(ge=1, le=254, description="MAVLink system id, 1..254")]
 
 
 class StrictModel(BaseModel):
@@ -122,11 +126,21 @@ class VehicleConfig(StrictModel):
     """One vehicle of the fleet."""
 
     id: SystemId
+    system_id: MavSystemId | None = Field(
+        None,
+        description="MAVLink system id on its link; null = the id (then at most 254). Vehicles "
+        "on different links (radios, networks, SITL ports) may share a system id.",
+    )
     initial: InitialState
     model: VehicleModelConfig
     limits: VelocityLimitsConfig = Field(
         default_factory=VelocityLimitsConfig, description="Velocity limits (D3) [m/s]."
     )
+
+    @property
+    def mavlink_system_id(self) -> int:
+        """The MAVLink system id this vehicle answers to (``system_id``, else ``id``)."""
+        return self.system_id if self.system_id is not None else self.id
 
 
 # --------------------------------------------------------------------------- leader
@@ -537,12 +551,102 @@ class SafetyConfig(StrictModel):
     geofence: GeofenceConfig | None = Field(None, description="Geofence; null = none.")
 
 
+class FailsafeLadder(StrictModel):
+    """What happens to one vehicle whose link goes quiet, by time since its last report.
+
+    Up to ``flight.link_timeout_s`` nothing; then *predict*: the law carries on with the
+    vehicle's state extrapolated (DES followers run their leader estimator); after
+    ``hold_after_s`` the vehicle leaves the formation and is told to hold (ArduPilot BRAKE,
+    PX4 Hold) and no longer gets setpoints; after ``final_after_s`` it is told to land or
+    return. Commands are repeated each second (the link may be one-way)."""
+
+    hold_after_s: PositiveFloat = Field(3.0, description="Silence before hold [s].")
+    final_after_s: PositiveFloat = Field(10.0, description="Silence before land/RTL [s].")
+    final_action: Literal["land", "rtl"] = Field("land", description="Last rung of the ladder.")
+
+    @model_validator(mode="after")
+    def _order(self) -> FailsafeLadder:
+        if self.final_after_s <= self.hold_after_s:
+            raise ValueError("final_after_s must be after hold_after_s")
+        return self
+
+
+class FailsafeConfig(StrictModel):
+    """Watchdogs and failsafe policies of ``fly`` (times in simulated seconds)."""
+
+    heartbeat_timeout_s: PositiveFloat = Field(
+        3.0, description="A vehicle whose HEARTBEAT is older than this is lost [s]."
+    )
+    ladder: FailsafeLadder = Field(default_factory=FailsafeLadder, description="Default ladder.")
+    per_vehicle: dict[SystemId, FailsafeLadder] = Field(
+        default_factory=dict, description="Ladder overrides by vehicle id."
+    )
+    leader_loss: Literal["hold", "land", "virtual"] = Field(
+        "hold",
+        description="When the fleet leader reaches 'hold': every vehicle holds, every vehicle "
+        "lands, or the followers carry on behind a virtual leader computed here from the "
+        "leader's last state and its scripted profile. Never silent: each is an event.",
+    )
+    graph_split: Literal["hold", "land", "continue"] = Field(
+        "hold",
+        description="Back-stepping: when lost vehicles leave a survivor without an information "
+        "path from a pinned vehicle.",
+    )
+    stall_margin_s: PositiveFloat = Field(
+        0.5,
+        description="A setpoint tick this late means our loop stalled: we stop streaming for good "
+        "so the autopilots' own timeouts (GUID_TIMEOUT, COM_OF_LOSS_T) act, then land [s].",
+    )
+    rtl_altitude_base_m: PositiveFloat = Field(15.0, description="RTL altitude of the first vehicle [m].")
+    rtl_altitude_step_m: NonNegativeFloat = Field(
+        3.0, description="Extra RTL altitude per vehicle in mission order, so returns do not meet [m]."
+    )
+
+    def ladder_for(self, vehicle_id: int) -> FailsafeLadder:
+        return self.per_vehicle.get(vehicle_id, self.ladder)
+
+
 class GeoOrigin(StrictModel):
     """Geodetic origin of the mission's NED frame."""
 
     lat_deg: Annotated[float, Field(ge=-90, le=90)] = Field(description="Latitude [deg].")
     lon_deg: Annotated[float, Field(ge=-180, le=180)] = Field(description="Longitude [deg].")
     alt_amsl_m: FiniteFloat = Field(description="Ground altitude AMSL at the origin [m].")
+
+
+class SigningConfig(StrictModel):
+    """MAVLink 2 message signing of ``fly`` (``flight.signing``; null = unsigned).
+
+    The mission names where the 32-byte secret key is, never the key: a file or an
+    environment variable holding 32 raw bytes, 64 hex digits or a passphrase line (key =
+    SHA-256 of it, as ArduPilot/MAVProxy ``signing setup``). Everything we send is signed;
+    telemetry with a bad or replayed signature is refused, unsigned telemetry too unless
+    ``accept_unsigned_telemetry``. The embedded stub gets the same key source and requires
+    signatures.
+    """
+
+    key_file: str | None = Field(
+        None, min_length=1,
+        description="Key file path (no unit); relative paths are relative to the mission file.",
+    )
+    key_env: str | None = Field(
+        None, pattern=r"^[A-Za-z_][A-Za-z0-9_]*$",
+        description="Name of the environment variable holding the key (no unit).",
+    )
+    link_id: int = Field(
+        0, ge=0, le=255, description="Link id written into our signatures, 0..255 (no unit)."
+    )
+    accept_unsigned_telemetry: bool = Field(
+        False,
+        description="Accept unsigned frames from vehicles that do not sign (badly signed or "
+        "replayed frames are refused regardless).",
+    )
+
+    @model_validator(mode="after")
+    def _one_source(self) -> SigningConfig:
+        if (self.key_file is None) == (self.key_env is None):
+            raise ValueError("give the key as key_file or key_env, exactly one")
+        return self
 
 
 class FlightConfig(StrictModel):
@@ -590,6 +694,9 @@ class FlightConfig(StrictModel):
     stub_warmup_s: NonNegativeFloat = Field(
         5.0, description="Embedded stub: simulated EKF/GPS warm-up before arming is allowed [s]."
     )
+    signing: SigningConfig | None = Field(
+        None, description="MAVLink 2 signing (key file or variable, link id); null = unsigned."
+    )
 
 
 class Mission(StrictModel):
@@ -606,6 +713,7 @@ class Mission(StrictModel):
     outputs: OutputsConfig = Field(default_factory=OutputsConfig)
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
     flight: FlightConfig = Field(default_factory=FlightConfig)
+    failsafe: FailsafeConfig = Field(default_factory=FailsafeConfig)
 
     @property
     def vehicle_ids(self) -> tuple[int, ...]:

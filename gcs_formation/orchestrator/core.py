@@ -123,6 +123,8 @@ class FormationController:
         self.skipped_law_samples = 0
         self._last: LawOutput | None = None
         self._command = np.zeros((self.n, 3))
+        #: (position, velocity) of a virtual stand-in for a lost fleet leader, mission frame
+        self._stand_in: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ time
 
@@ -151,7 +153,31 @@ class FormationController:
         accel = self.scripted.input_accel_ned_m_s2(t_s) if self.scripted else np.zeros(3)
         return LeaderSample(fleet.pos_ned_m[r], fleet.vel_ned_m_s[r], accel)
 
+    def carry_on_with_virtual_leader(self, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray) -> None:
+        """Replace the (lost) fleet leader by a virtual one computed here: it starts from
+        the leader's last known state and flies the leader's scripted profile as a perfect
+        vehicle; the followers see it as the leader, always heard."""
+        if self.scripted is None or self.leader_row is None:
+            raise ValueError("a virtual stand-in needs a scripted fleet leader")
+        self._stand_in = (np.array(pos_ned_m, dtype=float), np.array(vel_ned_m_s, dtype=float))
+
+    @property
+    def leader_is_virtual_stand_in(self) -> bool:
+        return self._stand_in is not None
+
+    def _with_stand_in(self, t_s: float, fleet: FleetObservation) -> FleetObservation:
+        assert self._stand_in is not None and self.scripted is not None and self.leader_row is not None
+        p, v = self._stand_in
+        r = self.leader_row
+        pos, vel, age = fleet.pos_ned_m.copy(), fleet.vel_ned_m_s.copy(), fleet.age_s.copy()
+        pos[r], vel[r], age[r] = p, v, 0.0
+        command = self.scripted.command(t_s, p, v)
+        self._stand_in = (p + command * self.period_s, command)
+        return FleetObservation(pos, vel, age)
+
     def _law_sample(self, t_s: float, fleet: FleetObservation) -> tuple[LawOutput, np.ndarray]:
+        if self._stand_in is not None:
+            fleet = self._with_stand_in(t_s, fleet)
         leader = self._leader_sample(t_s, fleet)
         heard = fleet.age_s <= self.link_timeout_s
         leader_up, neighbor_up = link_status(self.mission, t_s)

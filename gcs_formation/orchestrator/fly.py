@@ -5,6 +5,12 @@ on 127.0.0.1, start ``python -m sitl_stub`` as a child process streaming to thos
 fly, and stop it. Otherwise each vehicle's connection string (``--connect ID=URL`` or the
 mission's ``flight.connections``) names its link; vehicles that share a string share a
 link and are told apart by system id.
+
+Signing (``flight.signing`` or ``FlyOptions.signing``): the key is loaded before anything
+starts (a bad key fails fast, without showing it); every peer codec signs and verifies
+with it (one timestamp clock for all). The embedded stub is told where the key is (the
+file's path or the variable's name, which it inherits), never the key, since command lines
+are public in ``ps``, and is made to require signatures.
 """
 
 from __future__ import annotations
@@ -23,10 +29,11 @@ from typing import Any
 from gcs_formation.errors import FormationError, LinkError
 from gcs_formation.geodesy import GeoPoint
 from gcs_formation.logs import EventLog, TlogWriter
-from gcs_formation.mavlink.codec import fast_crc_active
+from gcs_formation.mavlink.codec import MavCodec, fast_crc_active
 from gcs_formation.mavlink.link import Link, UdpLink, open_link
 from gcs_formation.mavlink.router import FleetRouter
-from gcs_formation.mission.schema import Mission
+from gcs_formation.mavlink.signing import SigningSetup, load_signing_key
+from gcs_formation.mission.schema import Mission, SigningConfig
 from gcs_formation.orchestrator.runner import ARDUPILOT_SITL_HOME, FlightResult, FlightRunner, wall_clock
 from gcs_formation.outputs import write_metrics_json, write_timeseries_csv
 from gcs_formation.recording import run_metrics
@@ -43,6 +50,7 @@ class FlyOptions:
     quiet: bool = False
     plots: bool = True
     stub_args: tuple[str, ...] = ()
+    signing: SigningConfig | None = None  # overrides the mission's flight.signing
 
 
 class _TeeLink:
@@ -64,6 +72,40 @@ class _TeeLink:
 
     def fileno(self) -> int:
         return self.inner.fileno()
+
+
+class _SigningRouter(FleetRouter):
+    """A :class:`FleetRouter` whose peer codecs all sign and verify with one setup."""
+
+    def __init__(self, signing: SigningSetup, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.signing = signing
+
+    def codec_for(self, link_index: int, addr: tuple[str, int] | None) -> MavCodec:
+        codec = super().codec_for(link_index, addr)
+        if codec.signer is None:  # new peer: set up before its first frame either way
+            self.signing.apply(codec)
+        return codec
+
+
+def _signing(cfg: SigningConfig, mission_path: Path) -> tuple[SigningSetup, tuple[str, ...]]:
+    """The setup of ``cfg`` (key loaded now) and the embedded stub's options for it.
+
+    Raises:
+        SigningKeyError: the key cannot be loaded (the message never shows key material).
+    """
+    if cfg.key_file is not None:
+        path = Path(cfg.key_file).expanduser()
+        if not path.is_absolute():
+            path = mission_path.resolve().parent / path
+        key = load_signing_key(file=path)
+        where: tuple[str, ...] = ("--signing-key-file", str(path))
+    else:
+        assert cfg.key_env is not None
+        key = load_signing_key(env=cfg.key_env)
+        where = ("--signing-key-env", cfg.key_env)  # the child inherits our environment
+    setup = SigningSetup(key, link_id=cfg.link_id, require_signed=not cfg.accept_unsigned_telemetry)
+    return setup, (*where, "--require-signing")
 
 
 def _start_stub(mission_path: Path, mission: Mission, ports: list[int], speedup: float,
@@ -107,6 +149,7 @@ def fly_mission(
 
     Raises:
         LinkError: a connection string is bad or a port cannot be bound.
+        SigningKeyError: signing is on and its key cannot be loaded (before anything starts).
         FormationError: the embedded simulator could not be started.
     """
     started = time.monotonic()
@@ -120,9 +163,16 @@ def fly_mission(
         if missing:
             raise LinkError(f"no connection for vehicles {missing}: give --connect ID=URL "
                             "or flight.connections")
+    if embedded:
+        sysids = [v.mavlink_system_id for v in mission.vehicles]
+        if len(set(sysids)) != len(sysids):
+            raise LinkError("the embedded simulator needs distinct system ids (vehicles[].system_id); "
+                            "vehicles sharing one are flown on separate links with --connect")
     # A SITL run with its own speed-up (ArduPilot --speedup, our stub) is flown at that rate;
     # real vehicles run at 1.
     speedup = opts.speedup or (f.speedup if embedded else 1.0)
+    signing_cfg = opts.signing or f.signing
+    signing, stub_signing = _signing(signing_cfg, mission_path) if signing_cfg else (None, ())
     events = EventLog(out / "events.jsonl")
     tlog = TlogWriter(out / "flight.tlog")
     forward = open_link(opts.gcs_forward) if opts.gcs_forward else None
@@ -131,12 +181,14 @@ def fly_mission(
         if forward is not None:
             forward.send(data)
 
-    router = FleetRouter(on_raw=on_raw if forward else None, on_frame=lambda fr, _t: tlog.write(fr))
+    router_kw: dict[str, Any] = {"on_raw": on_raw if forward else None,
+                                 "on_frame": lambda fr, _t: tlog.write(fr)}
+    router = FleetRouter(**router_kw) if signing is None else _SigningRouter(signing, **router_kw)
     link_of: dict[int, int] = {}
     stub: subprocess.Popen[bytes] | None = None
     origin = GeoPoint(f.origin.lat_deg, f.origin.lon_deg, f.origin.alt_amsl_m) if f.origin else None
     events.write("start", 0.0, mission=mission.name, embedded=embedded, speedup=speedup,
-                 fast_crc=fast_crc_active())
+                 fast_crc=fast_crc_active(), signing=signing.describe() if signing else None)
     if not fast_crc_active():
         print("warning: pymavlink's fast CRC (fastcrc) is not active: MAVLink encode/decode "
               "is several times slower; `pip install fastcrc`", file=sys.stderr)
@@ -149,7 +201,7 @@ def fly_mission(
                 link_of[vid] = router.add_link(_TeeLink(link, tlog))
             origin = origin or ARDUPILOT_SITL_HOME
             stub = _start_stub(mission_path, mission, ports, speedup, origin, out / "stub.log",
-                               opts.stub_args)
+                               (*stub_signing, *opts.stub_args))
             events.write("simulator_started", 0.0, pid=stub.pid, ports=ports)
         else:
             by_url: dict[str, int] = {}
@@ -167,7 +219,7 @@ def fly_mission(
             router.wait(max(0.0, (deadline_s - clock()) / speedup))
 
         runner = FlightRunner(mission, router, link_of, clock=clock, idle=idle, events=events,
-                              on_tick=on_tick)
+                              on_tick=on_tick, speedup=speedup)
         if origin is not None:
             runner.origin = origin
         result = runner.fly()

@@ -15,6 +15,7 @@ in those seconds, exactly as real SITL scales them.
 from __future__ import annotations
 
 import gc
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -35,7 +36,8 @@ from gcs_formation.mavlink.vehicle import (
     mission_states,
     send_velocity_setpoints,
 )
-from gcs_formation.mission.schema import Mission
+from gcs_formation.mission.checks import graph_adjacency, unreachable_from_pinned
+from gcs_formation.mission.schema import BacksteppingFormation, Mission
 from gcs_formation.orchestrator.core import FleetObservation, FormationController
 
 MAV_RESULT_ACCEPTED = 0
@@ -111,7 +113,7 @@ class CommandStep(Step):
             )
             why = self.hint(v) if self.hint is not None else None
             raise VehicleCommandError(
-                f"vehicle {v.system_id}: '{self.spec.purpose}' not done after {self.timeout_s:g} s "
+                f"vehicle {v.vehicle_id}: '{self.spec.purpose}' not done after {self.timeout_s:g} s "
                 f"({self.sent} tries, last result {result})" + (f": {why}" if why else ""),
                 command=self.spec.command,
                 result=self.last_result,
@@ -138,7 +140,7 @@ class WaitStep(Step):
             return DONE
         if now_s - self.started_s > self.timeout_s:
             raise VehicleCommandError(
-                f"vehicle {v.system_id}: {self.describe} not reached after {self.timeout_s:g} s",
+                f"vehicle {v.vehicle_id}: {self.describe} not reached after {self.timeout_s:g} s",
                 status_text=v.last_status_text(self.started_s),
             )
         return RUNNING
@@ -205,6 +207,15 @@ class VehicleReport:
     final_mode: str | None = None
     final_armed: bool | None = None
     final_landed: bool | None = None
+    failsafe: str = "ok"  # ladder rung reached: ok, predict, hold, land, rtl
+
+
+class FailsafeAbort(Exception):
+    """A failsafe policy ends the formation: ``action`` ('hold' or 'land') for every vehicle."""
+
+    def __init__(self, reason: str, action: str) -> None:
+        super().__init__(reason)
+        self.action = action
 
 
 @dataclass
@@ -240,8 +251,12 @@ class FlightRunner:
         idle: Callable[[float], None],
         events: EventLog,
         on_tick: Callable[[FlightRunner], None] | None = None,
+        speedup: float = 1.0,
     ) -> None:
         self.mission = mission
+        # why the floor: at speed-up K an OS scheduling hiccup of 0.1 s wall (busy machine)
+        # is a K times longer simulated stall; never call less than 0.25 s wall a stall.
+        self.stall_margin_s = max(mission.failsafe.stall_margin_s, 0.25 * speedup)
         self.flight = mission.flight
         self.router = router
         self.link_of = link_of
@@ -265,8 +280,24 @@ class FlightRunner:
         #: vehicles we observe but never command (an external leader)
         self.observed_only = {mission.leader.vehicle_id} if mission.leader.external else set()
         self._last_view = 0.0
-        for vid in self.ids:
-            router.expect(link_of[vid], vid)
+        #: (link index, MAVLink system id) -> mission vehicle id: vehicles on different links
+        #: may share a system id, so nothing is keyed by the system id alone
+        self.vehicle_of: dict[tuple[int, int], int] = {}
+        for v in mission.vehicles:
+            key = (link_of[v.id], v.mavlink_system_id)
+            if key in self.vehicle_of:
+                raise ValueError(
+                    f"vehicles {self.vehicle_of[key]} and {v.id} are both system id {key[1]} on link {key[0]}"
+                )
+            self.vehicle_of[key] = v.id
+            router.expect(*key)
+        self._link_index = {id(link): i for i, link in enumerate(router.links)}
+        # failsafe state (see _watchdog)
+        self.rung: dict[int, str] = {vid: "ok" for vid in self.ids}
+        self.out_of_formation: set[int] = set()
+        self._rung_command_at: dict[int, float] = {}
+        self._next_watchdog_s = 0.0
+        self.fail_silent = False
 
     # ------------------------------------------------------------------ loop
 
@@ -279,9 +310,15 @@ class FlightRunner:
             for s in self.sessions.values():
                 s.send_heartbeat()
             self.next_heartbeat_s = now + 1.0
+        if self.phase == "formation" and now >= self._next_watchdog_s:
+            self._next_watchdog_s = now + 0.1
+            self._watchdog(now)
         if now >= self.next_stream_s:
-            if now - self.next_stream_s > 2 * self.stream_period_s and self.next_stream_s > 0:
+            late_s = now - self.next_stream_s
+            if late_s > 2 * self.stream_period_s and self.next_stream_s > 0:
                 self.late_stream_ticks += 1
+            if self.phase == "formation" and late_s > self.stall_margin_s:
+                self._go_silent(now, late_s)
             self._stream_tick(now)
             self.next_stream_s = max(self.next_stream_s + self.stream_period_s, now)
         if self.on_tick is not None and time.monotonic() - self._last_view > 0.5:
@@ -298,7 +335,7 @@ class FlightRunner:
             # hot path: fleet arrays in, one templated frame per vehicle out, no per-vehicle objects
             out = self.controller.tick_arrays(now_s, self.observe(now_s))
             if out is not None:
-                row_sessions = self._row_sessions()
+                row_sessions = self._streamed_sessions()
                 send_velocity_setpoints(
                     [row_sessions[r] for r in out.rows.tolist()],
                     out.vel_ned_m_s,
@@ -324,17 +361,29 @@ class FlightRunner:
                 raise LinkTimeout(f"{what}: not done after {timeout_s:g} s")
             self._cycle(min(deadline, self.clock() + 0.05))
 
-    def run_plans(self, plans: dict[int, VehiclePlan], phase: str) -> None:
-        """Advance every vehicle's plan until all are done; any failure raises."""
+    def run_plans(self, plans: dict[int, VehiclePlan], phase: str, *, keep_going: bool = False) -> None:
+        """Advance every vehicle's plan until all are done; any failure raises (with
+        ``keep_going``, after the other vehicles' plans have finished: landing one vehicle
+        must not wait on another)."""
         self.phase = phase
         for vid in plans:
             self.reports[vid].phase = phase
+        failed: VehicleCommandError | None = None
+        plans = dict(plans)
         while not all(p.done for p in plans.values()):
             now = self.clock()
-            for vid, plan in plans.items():
+            for vid, plan in list(plans.items()):
                 try:
                     finished = plan.advance(now)
                 except VehicleCommandError as exc:
+                    if keep_going:
+                        self.reports[vid].error = str(exc)
+                        self.events.write("vehicle_failed", self._t(now), vehicle=vid, phase=phase,
+                                          error=str(exc), status_text=exc.status_text)
+                        self.events.flush()
+                        failed = failed or exc
+                        del plans[vid]
+                        continue
                     self.reports[vid].error = str(exc)
                     self.events.write(
                         "vehicle_failed",
@@ -349,6 +398,8 @@ class FlightRunner:
                 if finished is not None:
                     self.events.write("step_done", self._t(now), vehicle=vid, step=finished.describe)
             self._cycle(now + 0.02)
+        if failed is not None:
+            raise failed
 
     def _t(self, now_s: float) -> float:
         if self.controller is not None and self.controller.t0_s is not None:
@@ -358,8 +409,15 @@ class FlightRunner:
     # ------------------------------------------------------------------ records
 
     def _on_record(self, s: VehicleSession, rec: Any, now_s: float) -> None:
-        vid = s.system_id
+        link_index = self._link_index.get(id(s.link))
+        if link_index is None:  # a link added after we started
+            self._link_index = {id(link): i for i, link in enumerate(self.router.links)}
+            link_index = self._link_index[id(s.link)]
+        vid = self.vehicle_of.get((link_index, s.system_id))
+        if vid is None:
+            return
         if vid not in self.sessions and isinstance(rec, Heartbeat) and rec.component_id == 1:
+            s.vehicle_id = vid
             self.sessions[vid] = s
             adapter = (
                 adapter_for(rec.autopilot) if rec.autopilot in (3, 12) else adapter_for(self.flight.autopilot)
@@ -375,6 +433,7 @@ class FlightRunner:
                 mode=adapter.mode_name(rec.custom_mode),
                 armed=rec.armed,
                 link=self.link_of[vid],
+                system_id=s.system_id,
                 addr=str(s.addr),
             )
             if self.origin is not None:
@@ -412,6 +471,120 @@ class FlightRunner:
                 self._row_sessions_cache, self._row_sessions_count = cached, len(self.sessions)
         return cached
 
+    def _streamed_sessions(self) -> list[VehicleSession | None]:
+        """:meth:`_row_sessions` without the vehicles the failsafe took out of the formation."""
+        rows = self._row_sessions()
+        if not self.out_of_formation:
+            return rows
+        return [None if vid in self.out_of_formation else s for vid, s in zip(self.ids, rows, strict=True)]
+
+    # ------------------------------------------------------------------ failsafes
+
+    def _go_silent(self, now_s: float, late_s: float) -> None:
+        """Our loop stalled: never send a setpoint again (the autopilots' own timeouts act)."""
+        self.fail_silent = True
+        self.events.write(
+            "fail_silent", self._t(now_s), late_s=round(late_s, 3), margin_s=self.stall_margin_s
+        )
+        self.events.flush()
+        raise FailsafeAbort(f"control loop stalled {late_s:.2f} s (margin "
+                            f"{self.stall_margin_s:g} s): stopped streaming", "land")
+
+    def _silence_s(self, s: VehicleSession, now_s: float) -> float:
+        """How long the vehicle has been quiet [s], on the ladder's scale: the age of its
+        position, or, if later, its HEARTBEAT's age counted so that a heartbeat older than
+        the heartbeat timeout is a lost link (positions without heartbeats are not trusted)."""
+        quiet = now_s - max(s.local_sampled_s, s.global_sampled_s)
+        hb_timeout_s = self.mission.failsafe.heartbeat_timeout_s
+        hb_quiet = now_s - s.heartbeat_at_s - hb_timeout_s + self.flight.link_timeout_s
+        return max(quiet, hb_quiet)
+
+    def _watchdog(self, now_s: float) -> None:
+        """Per-vehicle ladder: ok -> predict -> hold -> land/RTL (mission.failsafe)."""
+        fs = self.mission.failsafe
+        leader = self.mission.leader.vehicle_id
+        for vid in self.ids:
+            s = self.sessions.get(vid)
+            if s is None:
+                continue
+            ladder = fs.ladder_for(vid)
+            quiet = self._silence_s(s, now_s)
+            rung = self.rung[vid]
+            if quiet > ladder.final_after_s:
+                want = ladder.final_action
+            elif quiet > ladder.hold_after_s or rung in ("hold", "land", "rtl"):
+                want = "hold" if rung in ("ok", "predict", "hold") else rung  # latched from hold on
+            elif quiet > self.flight.link_timeout_s:
+                want = "predict"
+            else:
+                want = "ok"
+            if want != rung:
+                self._set_rung(vid, rung, want, quiet, now_s)
+                if want == "hold" and rung in ("ok", "predict"):
+                    if vid == leader:
+                        self._on_leader_lost(now_s)
+                    else:
+                        self._on_follower_lost(vid, now_s)
+            if want in ("hold", "land", "rtl") and vid not in self.observed_only:
+                self._repeat_failsafe_command(s, want, now_s)
+
+    def _set_rung(self, vid: int, old: str, new: str, quiet_s: float, now_s: float) -> None:
+        self.rung[vid] = new
+        self.reports[vid].failsafe = new
+        name = {"ok": "link_restored", "predict": "link_lost"}.get(new, f"failsafe_{new}")
+        self.events.write(name, self._t(now_s), vehicle=vid, previous=old, silent_s=round(quiet_s, 3))
+        if new in ("hold", "land", "rtl"):
+            self.out_of_formation.add(vid)
+            self.events.flush()  # a failsafe is never lost with a crash
+
+    def _repeat_failsafe_command(self, s: VehicleSession, rung: str, now_s: float) -> None:
+        """Send the rung's mode command once a second until the vehicle reports that mode."""
+        ad = self.adapters[s.vehicle_id]
+        spec = {"hold": ad.hold(), "land": ad.land(), "rtl": ad.rtl()}[rung]
+        if _in_mode(s, ad, spec) or not s.armed:
+            return
+        if now_s - self._rung_command_at.get(s.vehicle_id, -math.inf) >= 1.0:
+            self._rung_command_at[s.vehicle_id] = now_s
+            s.send_command(spec)
+
+    def _on_leader_lost(self, now_s: float) -> None:
+        policy = self.mission.failsafe.leader_loss
+        leader = self.mission.leader.vehicle_id
+        if policy == "virtual" and self.controller is not None:
+            r = self.ids.index(leader)
+            obs = self.observe(now_s)
+            self.controller.carry_on_with_virtual_leader(obs.pos_ned_m[r], obs.vel_ned_m_s[r])
+            self.events.write("leader_virtual", self._t(now_s), lost=leader,
+                              pos_ned_m=[round(float(x), 3) for x in obs.pos_ned_m[r]])
+            self.events.flush()
+            return
+        self.events.write("leader_lost", self._t(now_s), vehicle=leader, policy=policy)
+        self.events.flush()
+        raise FailsafeAbort(f"leader {leader} lost: policy '{policy}'", policy)
+
+    def _on_follower_lost(self, vid: int, now_s: float) -> None:
+        """The formation goes on without ``vid`` (the law sees it as never heard); for a
+        communication graph, check the survivors still hear a pinned vehicle."""
+        self.events.write("formation_without", self._t(now_s), vehicle=vid,
+                          survivors=[v for v in self.ids if v not in self.out_of_formation])
+        f = self.mission.formation
+        if not isinstance(f, BacksteppingFormation):
+            return
+        survivors = [v for v in self.ids if v not in self.out_of_formation]
+        adjacency = graph_adjacency(f.graph, list(self.ids))
+        rows = [self.ids.index(v) for v in survivors]
+        sub = [[adjacency[i][j] for j in rows] for i in rows]
+        pinned = [k for k, v in enumerate(survivors) if v in f.graph.pinned]
+        cut_off = [survivors[k] for k in unreachable_from_pinned(sub, pinned)]
+        if not cut_off:
+            return
+        policy = self.mission.failsafe.graph_split
+        self.events.write("graph_split", self._t(now_s), lost=vid, cut_off=cut_off, policy=policy)
+        self.events.flush()
+        if policy != "continue":
+            raise FailsafeAbort(f"vehicle {vid} lost: {cut_off} no longer hear a pinned vehicle; "
+                                f"policy '{policy}'", policy)
+
     _row_sessions_cache: list[VehicleSession | None] | None = None
     _row_sessions_count = -1
 
@@ -433,6 +606,8 @@ class FlightRunner:
         if not known.all():
             pos[~known] = 0.0
             vel[~known] = 0.0
+        if self.out_of_formation:  # the law re-forms without them (hierarchy / graph links)
+            age[[self.ids.index(v) for v in self.out_of_formation]] = np.inf
         return FleetObservation(pos, vel, age)
 
     # ------------------------------------------------------------------ phases
@@ -451,13 +626,18 @@ class FlightRunner:
             o = self.flight.origin
             self.origin = GeoPoint(o.lat_deg, o.lon_deg, o.alt_amsl_m)
         plans = {}
-        for vid in self.ids:
+        fs = self.mission.failsafe
+        for row, vid in enumerate(self.ids):
             s, adapter = self.sessions[vid], self.adapters[vid]
             steps: list[Step] = [
                 CommandStep(spec, lambda _v: False, 10.0, accept_ack=True)
                 for spec in adapter.stream_requests(self.flight.telemetry_rate_hz)
             ]
-            for name, value in adapter.setup_params().items():
+            # staggered RTL altitudes, so vehicles returning together do not meet
+            rtl_alt_m = fs.rtl_altitude_base_m + row * fs.rtl_altitude_step_m
+            params = {} if vid in self.observed_only else {
+                **adapter.setup_params(), **adapter.rtl_altitude_params(rtl_alt_m)}
+            for name, value in params.items():
                 wire, ptype = adapter.param_on_wire(name, value)
                 steps.append(
                     ActionStep(
@@ -578,7 +758,7 @@ class FlightRunner:
 
     def _hold(self, v: VehicleSession) -> None:
         """Hover: zero velocity, altitude held by the autopilot's own zero vz."""
-        self.stream[v.system_id] = Setpoint(vel_ned_m_s=(0.0, 0.0, 0.0))
+        self.stream[v.vehicle_id] = Setpoint(vel_ned_m_s=(0.0, 0.0, 0.0))
 
     def enter(self) -> None:
         """Fly to the entry points, then run up so mission time 0 starts at (p0, v0)."""
@@ -675,6 +855,11 @@ class FlightRunner:
             ad = self.adapters[vid]
             if not s.armed or vid in self.observed_only:
                 continue
+            if self._silence_s(s, self.clock()) > self.flight.link_timeout_s:
+                # unreachable: its ladder already told it to hold/land and its own failsafe acts
+                self.events.write("end_unreachable", self._t(self.clock()), vehicle=vid,
+                                  failsafe=self.rung.get(vid))
+                continue
             spec = {"land": ad.land(), "rtl": ad.rtl(), "hold": ad.hold()}[action]
             steps: list[Step] = [CommandStep(spec, lambda v, a=ad, c=spec: _in_mode(v, a, c), 15.0)]
             if action != "hold":
@@ -687,7 +872,7 @@ class FlightRunner:
                 )
             plans[vid] = VehiclePlan(s, steps)
         try:
-            self.run_plans(plans, f"end:{action}")
+            self.run_plans(plans, f"end:{action}", keep_going=True)
         finally:
             for vid, s in self.sessions.items():
                 rep = self.reports[vid]
@@ -699,6 +884,7 @@ class FlightRunner:
         """The whole flight. Never raises for a vehicle problem: the result says what failed."""
         error: str | None = None
         ok = False
+        end_action: str | None = None
         try:
             self.discover()
             self.prepare()
@@ -709,6 +895,11 @@ class FlightRunner:
         except (VehicleCommandError, LinkTimeout) as exc:
             error = str(exc)
             self.events.write("abort", self._t(self.clock()), phase=self.phase, error=error)
+        except FailsafeAbort as exc:
+            error = str(exc)
+            self.events.write("failsafe_abort", self._t(self.clock()), error=error, action=exc.action)
+            self.events.flush()
+            end_action = exc.action
         except KeyboardInterrupt:
             error = "interrupted by the operator (Ctrl-C): holding, then landing"
             self.events.write("interrupt", self._t(self.clock()), phase=self.phase)
@@ -717,11 +908,16 @@ class FlightRunner:
             except (VehicleCommandError, LinkTimeout) as exc:
                 self.events.write("end_failed", self._t(self.clock()), error=str(exc))
         try:
-            self.finish(None if ok else "land")
+            self.finish(None if ok else end_action or "land")
         except (VehicleCommandError, LinkTimeout) as exc:
             ok = False
             error = error or str(exc)
             self.events.write("end_failed", self._t(self.clock()), error=str(exc))
+        lost = [v for v, r in self.rung.items() if r in ("hold", "land", "rtl")]
+        if ok and lost:  # the formation flew on, but a lost vehicle is never a clean mission
+            ok = False
+            error = f"vehicle {', '.join(map(str, lost))} lost during the formation (failsafe: " + ", ".join(
+                self.rung[v] for v in lost) + ")"
         self.events.flush()
         counters = {
             "late_stream_ticks": self.late_stream_ticks,
@@ -731,6 +927,8 @@ class FlightRunner:
             },
             "setpoints_sent": {str(v): s.setpoints_sent for v, s in self.sessions.items()},
             "skipped_law_samples": self.controller.skipped_law_samples if self.controller else None,
+            "failsafe_rungs": {str(v): r for v, r in self.rung.items() if r != "ok"},
+            "fail_silent": self.fail_silent,
         }
         return FlightResult(ok, self.controller, self.reports, counters, error)
 

@@ -1,0 +1,155 @@
+"""Failsafe ladder, leader loss and fail-silent streaming, flown in memory against the stub.
+
+Times: the stub's clock is the runner's (simulated seconds); faults are injected when the
+formation starts, at mission time t = 0.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import yaml
+from helpers import MISSIONS
+from memflight import fly_in_memory
+
+from gcs_formation.geodesy import geodetic_to_ned
+from sitl_stub.faults import BlackoutWindow, LinkFaults
+
+
+def _mission(tmp: Path, name: str = "diamond", **sections) -> Path:
+    doc = yaml.safe_load((MISSIONS / f"{name}.yaml").read_text())
+    for key, value in sections.items():
+        doc[key] = {**doc.get(key, {}), **value}
+    path = tmp / f"{name}_fs.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def _events(flight, name: str) -> list[dict]:
+    return [e for e in flight.events if e["event"] == name]
+
+
+def test_a_dying_follower_climbs_the_ladder_and_the_others_fly_on(tmp_path: Path) -> None:
+    path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]})
+
+    def kill_follower(runner, fleet, t0: float) -> None:
+        fleet.inject_faults(2, LinkFaults(die_at_s=t0 + 20.0))  # vehicle 3
+
+    f = fly_in_memory(path, tmp_path, at_formation_start=kill_follower)
+    lost = _events(f, "link_lost")
+    hold = _events(f, "failsafe_hold")
+    land = _events(f, "failsafe_land")
+    assert [e["vehicle"] for e in lost] == [3] and [e["vehicle"] for e in hold] == [3]
+    assert [e["vehicle"] for e in land] == [3]
+    # rungs at the mission's times after the last report: link 1 s, hold 3 s, land 10 s
+    assert 20.9 <= lost[0]["t_s"] <= 21.3 and 22.9 <= hold[0]["t_s"] <= 23.3
+    assert 29.9 <= land[0]["t_s"] <= 30.3
+    assert _events(f, "formation_without")[0]["survivors"] == [1, 2, 4]
+    assert not f.result.ok and "vehicle 3" in (f.result.error or "")
+    rec = f.result.controller.recording()
+    others = [rec.vehicle_ids.index(v) for v in (2, 4)]
+    assert rec.formation_error_m[rec.t_s >= 48.0][:, others].max() <= 0.04  # B-T2 band (2x) holds
+    assert all(f.result.reports[v].final_landed for v in (1, 2, 4))
+
+
+def test_a_10_s_leader_blackout_rides_on_the_des_estimator(tmp_path: Path) -> None:
+    path = _mission(
+        tmp_path, timing={"duration_s": 90.0}, outputs={"snapshot_times_s": [0.0, 90.0]},
+        failsafe={"per_vehicle": {1: {"hold_after_s": 15.0, "final_after_s": 30.0}}},
+    )
+
+    truth: list[tuple[float, np.ndarray]] = []
+
+    def blackout(runner, fleet, t0: float) -> None:
+        fleet.inject_faults(0, LinkFaults(blackouts=(BlackoutWindow(t0 + 50.0, t0 + 60.0, "both"),)))
+        offsets = np.array([geodetic_to_ned(v.home, runner.origin) for v in fleet.vehicles])
+        idle = runner.idle
+
+        def recording_idle(deadline_s: float) -> None:  # the stub's true positions, mission frame
+            idle(deadline_s)
+            truth.append((runner.clock() - t0, fleet.phys.pos_ned_m.copy() + offsets))
+
+        runner.idle = recording_idle
+
+    f = fly_in_memory(path, tmp_path, at_formation_start=blackout)
+    assert f.result.ok, f.result.error
+    assert [e["vehicle"] for e in _events(f, "link_lost")] == [1]
+    assert [e["vehicle"] for e in _events(f, "link_restored")] == [1]
+    assert not _events(f, "failsafe_hold")
+    rec = f.result.controller.recording()
+    assert np.nanmax(rec.diagnostics["c_n"][(rec.t_s > 51.5) & (rec.t_s < 59.5)][:, rec.follower_rows]) == 0.0
+    # What the vehicles really did (the recording holds what we saw, and we saw nothing):
+    t = np.array([k for k, _ in truth])
+    pos = np.array([p for _, p in truth])
+    err = f.result.controller.law.formation_error_m(t, pos, pos * 0, pos[:, 0], pos[:, 0] * 0)[:, 1:]
+    # Known gap (see the closing note): with the link cut both ways the leader itself stops
+    # by GUID_TIMEOUT while the followers' estimator flies on, so the true error grows to
+    # ~2 m; dead reckoning lost vehicles by the setpoints we send is the fix. What holds:
+    # before the blackout the diamond is tight, and it re-forms after it.
+    assert err[(t >= 40.0) & (t < 50.0)].max() <= 0.05
+    assert err[(t >= 80.0) & (t <= 90.0)].max() <= 0.1
+
+
+def test_leader_lost_for_good_policy_virtual_carries_on_and_says_so(tmp_path: Path) -> None:
+    path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]},
+                    failsafe={"leader_loss": "virtual"})
+
+    def kill_leader(runner, fleet, t0: float) -> None:
+        fleet.inject_faults(0, LinkFaults(die_at_s=t0 + 30.0))
+
+    f = fly_in_memory(path, tmp_path, at_formation_start=kill_leader)
+    (switch,) = _events(f, "leader_virtual")
+    assert switch["lost"] == 1 and 32.9 <= switch["t_s"] <= 33.3
+    assert f.result.controller.leader_is_virtual_stand_in
+    rec = f.result.controller.recording()
+    after = rec.t_s >= 40.0
+    # the followers keep the diamond about the stand-in (the recording's leader row)
+    assert rec.formation_error_m[after][:, rec.follower_rows].max() <= 0.1
+    assert not f.result.ok  # a lost vehicle is never a clean mission
+
+
+def test_leader_lost_policy_hold_stops_everyone(tmp_path: Path) -> None:
+    path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]},
+                    failsafe={"leader_loss": "hold"})
+
+    def kill_leader(runner, fleet, t0: float) -> None:
+        fleet.inject_faults(0, LinkFaults(die_at_s=t0 + 30.0))
+
+    f = fly_in_memory(path, tmp_path, at_formation_start=kill_leader)
+    assert _events(f, "leader_lost")[0]["policy"] == "hold"
+    assert not f.result.ok and "leader 1 lost" in f.result.error
+    for vid in (2, 3, 4):
+        assert f.result.reports[vid].final_mode == "BRAKE"
+        v = f.fleet.vehicles[vid - 1]
+        assert np.linalg.norm(v.phys.vel_ned_m_s[v.row]) < 0.05
+
+
+def test_a_stalled_loop_goes_silent_and_the_autopilots_stop_by_themselves(tmp_path: Path) -> None:
+    path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]})
+    seen = {}
+
+    def stall_at_30(runner, fleet, t0: float) -> None:
+        idle = runner.idle
+
+        def stalling_idle(deadline_s: float) -> None:
+            if "stalled" not in seen and runner.clock() - t0 >= 30.0:
+                seen["stalled"] = True
+                fleet.advance(5.0)  # the process hangs 5 s: nothing of ours runs
+                seen["applied_before"] = [v.counters.sp_applied for v in fleet.vehicles]
+                seen["speed_after_stall"] = [
+                    float(np.linalg.norm(v.phys.vel_ned_m_s[v.row])) for v in fleet.vehicles
+                ]
+            idle(deadline_s)
+
+        runner.idle = stalling_idle
+
+    f = fly_in_memory(path, tmp_path, at_formation_start=stall_at_30)
+    (silent,) = _events(f, "fail_silent")
+    assert silent["late_s"] >= 4.9
+    # GUID_TIMEOUT (3 s) stopped every vehicle during the 5 s hang, on its own
+    assert max(seen["speed_after_stall"]) < 0.05
+    applied_after = [v.counters.sp_applied for v in f.fleet.vehicles]
+    assert applied_after == seen["applied_before"]  # not one setpoint after the stall
+    assert not f.result.ok and "stalled" in f.result.error
+    assert all(r.final_landed for r in f.result.reports.values())
