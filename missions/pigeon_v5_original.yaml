@@ -80,7 +80,7 @@ timing:
   duration_s: 300.0
   formation_tolerance_m: 0.75
 
-# fly: the paper frame is about z = 0; fly it 20 m above the ground.
+# fly: the paper frame is about z = 0; fly it 30 m above the ground (its leader descends ~20 m).
 flight:
-  frame_height_m: 20.0
+  frame_height_m: 30.0
   speedup: 10.0
