@@ -274,43 +274,49 @@ class SetpointEncoder:
         (floats are packed as float32, so the caller's doubles are rounded as pymavlink does)."""
         codec = self.codec
         mav = codec._mav
+        signer = None
         if not self.enabled or coordinate_frame == 0 or mav.signing.sign_outgoing:
             # MAVLink 2 would strip the zero last byte, or the frame needs a signature:
-            # ours when the codec has a signer, else pymavlink's (set up by hand)
+            # ours when the codec has a signer (pymavlink's _pack + sign_packet byte for
+            # byte), else pymavlink's (set up by hand)
             if self.enabled and coordinate_frame != 0 and codec.signer is not None:
-                return self._encode_signed(
-                    time_boot_ms, type_mask, coordinate_frame, x, y, z, vx, vy, vz, afx, afy, afz, yaw,
-                    yaw_rate,
+                signer = codec.signer
+            else:
+                return codec.encode(
+                    "SET_POSITION_TARGET_LOCAL_NED",
+                    {
+                        "time_boot_ms": time_boot_ms,
+                        "target_system": self.target_system,
+                        "target_component": self.target_component,
+                        "coordinate_frame": coordinate_frame,
+                        "type_mask": type_mask,
+                        "x": x,
+                        "y": y,
+                        "z": z,
+                        "vx": vx,
+                        "vy": vy,
+                        "vz": vz,
+                        "afx": afx,
+                        "afy": afy,
+                        "afz": afz,
+                        "yaw": yaw,
+                        "yaw_rate": yaw_rate,
+                    },
                 )
-            return codec.encode(
-                "SET_POSITION_TARGET_LOCAL_NED",
-                {
-                    "time_boot_ms": time_boot_ms,
-                    "target_system": self.target_system,
-                    "target_component": self.target_component,
-                    "coordinate_frame": coordinate_frame,
-                    "type_mask": type_mask,
-                    "x": x,
-                    "y": y,
-                    "z": z,
-                    "vx": vx,
-                    "vy": vy,
-                    "vz": vz,
-                    "afx": afx,
-                    "afy": afy,
-                    "afz": afz,
-                    "yaw": yaw,
-                    "yaw_rate": yaw_rate,
-                },
-            )
-        buf = self._buf
+        if signer is None:
+            buf, crc_view, flags = self._buf, self._crc_view, 0
+        else:
+            if self._sbuf is None:
+                self._sbuf = bytearray(self._FRAME_LEN)
+                self._scrc_view = memoryview(self._sbuf)[1 : self._FRAME_LEN - 1]
+            buf, crc_view, flags = self._sbuf, self._scrc_view, _IFLAG_SIGNED  # flag is under the CRC
         seq = mav.seq
         self._pack(
             buf,
             0,
             _STX_V2,
             self._PAYLOAD_LEN,
-            0,
+            flags,
             0,
             seq,
             mav.srcSystem,
@@ -335,77 +341,10 @@ class SetpointEncoder:
             coordinate_frame,
             self._CRC_EXTRA,
         )
-        crc = _mcrf4xx(self._crc_view, 0xFFFF)  # type: ignore[misc]
+        crc = _mcrf4xx(crc_view, 0xFFFF)  # type: ignore[misc]
         buf[-2] = crc & 0xFF
         buf[-1] = crc >> 8
-        mav.seq = (seq + 1) % 256
-        stats = codec.stats
-        stats.frames_sent += 1
-        stats.bytes_sent += self._FRAME_LEN
-        return bytes(buf)
-
-    def _encode_signed(
-        self,
-        time_boot_ms: int,
-        type_mask: int,
-        coordinate_frame: int,
-        x: float,
-        y: float,
-        z: float,
-        vx: float,
-        vy: float,
-        vz: float,
-        afx: float,
-        afy: float,
-        afz: float,
-        yaw: float,
-        yaw_rate: float,
-    ) -> bytes:
-        """:meth:`encode` with the signed flag and the codec signer's signature appended:
-        pymavlink's ``_pack`` + ``sign_packet`` byte for byte (timestamp from the shared clock)."""
-        codec = self.codec
-        signer = codec.signer
-        assert signer is not None
-        mav = codec._mav
-        buf = self._sbuf
-        if buf is None:
-            buf = self._sbuf = bytearray(self._FRAME_LEN)
-            self._scrc_view = memoryview(buf)[1 : self._FRAME_LEN - 1]
-        seq = mav.seq
-        self._pack(
-            buf,
-            0,
-            _STX_V2,
-            self._PAYLOAD_LEN,
-            _IFLAG_SIGNED,  # the flag is covered by the CRC and the signature
-            0,
-            seq,
-            mav.srcSystem,
-            mav.srcComponent,
-            MSG_SET_POSITION_TARGET_LOCAL_NED,
-            0,
-            time_boot_ms,
-            x,
-            y,
-            z,
-            vx,
-            vy,
-            vz,
-            afx,
-            afy,
-            afz,
-            yaw,
-            yaw_rate,
-            type_mask,
-            self.target_system,
-            self.target_component,
-            coordinate_frame,
-            self._CRC_EXTRA,
-        )
-        crc = _mcrf4xx(self._scrc_view, 0xFFFF)  # type: ignore[misc]
-        buf[-2] = crc & 0xFF
-        buf[-1] = crc >> 8
-        frame = signer.sign(buf)
+        frame = bytes(buf) if signer is None else signer.sign(buf)
         mav.seq = (seq + 1) % 256
         stats = codec.stats
         stats.frames_sent += 1

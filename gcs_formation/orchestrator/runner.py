@@ -298,6 +298,10 @@ class FlightRunner:
         self._rung_command_at: dict[int, float] = {}
         self._next_watchdog_s = 0.0
         self.fail_silent = False
+        self._row_sessions_cache: list[VehicleSession | None] | None = None
+        #: setpoints of the entry phases (fly to the entry points, run-up), by vehicle id
+        self._entry_command: Callable[[float], dict[int, Setpoint]] | None = None
+        self._row_sessions_count = -1
 
     # ------------------------------------------------------------------ loop
 
@@ -351,8 +355,6 @@ class FlightRunner:
             s = self.sessions.get(vid)
             if s is not None:
                 s.send_setpoint(sp, int(now_s * 1000))
-
-    _entry_command: Callable[[float], dict[int, Setpoint]] | None = None
 
     def pump_until(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
         deadline = self.clock() + timeout_s
@@ -490,23 +492,32 @@ class FlightRunner:
         raise FailsafeAbort(f"control loop stalled {late_s:.2f} s (margin "
                             f"{self.stall_margin_s:g} s): stopped streaming", "land")
 
+    def _heard_s(self, s: VehicleSession) -> float:
+        """When the vehicle was last heard, on the ladder's scale [s]: when its newest
+        position was taken or, if earlier, when its HEARTBEAT went stale (older than the
+        heartbeat timeout counts as a lost link: positions without heartbeats are not trusted)."""
+        hb_slack_s = self.mission.failsafe.heartbeat_timeout_s - self.flight.link_timeout_s
+        return min(max(s.local_sampled_s, s.global_sampled_s), s.heartbeat_at_s + hb_slack_s)
+
     def _silence_s(self, s: VehicleSession, now_s: float) -> float:
-        """How long the vehicle has been quiet [s], on the ladder's scale: the age of its
-        position, or, if later, its HEARTBEAT's age counted so that a heartbeat older than
-        the heartbeat timeout is a lost link (positions without heartbeats are not trusted)."""
-        quiet = now_s - max(s.local_sampled_s, s.global_sampled_s)
-        hb_timeout_s = self.mission.failsafe.heartbeat_timeout_s
-        hb_quiet = now_s - s.heartbeat_at_s - hb_timeout_s + self.flight.link_timeout_s
-        return max(quiet, hb_quiet)
+        """How long the vehicle has been quiet [s] (see :meth:`_heard_s`)."""
+        return now_s - self._heard_s(s)
 
     def _watchdog(self, now_s: float) -> None:
-        """Per-vehicle ladder: ok -> predict -> hold -> land/RTL (mission.failsafe)."""
+        """Per-vehicle ladder: ok -> predict -> hold -> land/RTL (mission.failsafe).
+
+        Runs on the control loop, so the fleet-wide pass is one list of times; only the
+        vehicles that are quiet or already on the ladder are looked at one by one."""
         fs = self.mission.failsafe
         leader = self.mission.leader.vehicle_id
-        for vid in self.ids:
-            s = self.sessions.get(vid)
-            if s is None:
-                continue
+        rows = self._row_sessions()
+        heard = [self._heard_s(s) for s in rows if s is not None]
+        if len(heard) != len(rows):
+            return  # formation runs only once every vehicle is discovered
+        quiet_rows = np.flatnonzero(now_s - np.array(heard) > self.flight.link_timeout_s).tolist()
+        candidates = {self.ids[r] for r in quiet_rows} | {v for v, r in self.rung.items() if r != "ok"}
+        for vid in sorted(candidates, key=self.ids.index):  # mission order, for the event log
+            s = self.sessions[vid]
             ladder = fs.ladder_for(vid)
             quiet = self._silence_s(s, now_s)
             rung = self.rung[vid]
@@ -584,9 +595,6 @@ class FlightRunner:
         if policy != "continue":
             raise FailsafeAbort(f"vehicle {vid} lost: {cut_off} no longer hear a pinned vehicle; "
                                 f"policy '{policy}'", policy)
-
-    _row_sessions_cache: list[VehicleSession | None] | None = None
-    _row_sessions_count = -1
 
     def observe(self, now_s: float) -> FleetObservation:
         """The fleet in the mission frame (rows in mission order), predicted to ``now_s``.
