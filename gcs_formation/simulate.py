@@ -1,9 +1,11 @@
 """Offline run of a mission: vehicle models + leader + law, no MAVLink (fast, for sweeps).
 
 Time base: law samples at t_k = k * T_s, k = 0..K with K = duration / T_s. At each sample
-the law sees the (noisy) measured state, its setpoints are saturated to the vehicles'
-limits (Pi of D3) and held (zero-order hold) while the models integrate over T_s in
-``integration_step_s`` sub-steps.
+the law sees the (noisy) measured state, its setpoints go through the safety layer
+(:class:`~gcs_formation.safety.SetpointShaper`: geofence, the vehicles' speed limits (Pi of
+D3) and setpoint acceleration limits, the separation shield, which is told the measured
+positions and velocities) and are held (zero-order hold) while the models integrate over
+T_s in ``integration_step_s`` sub-steps.
 """
 
 from __future__ import annotations
@@ -111,7 +113,9 @@ def simulate(
             command[leader_row] = scripted.command(t, true_pos[leader_row], true_vel[leader_row])
         if not np.isfinite(command).all():
             raise SimulationError(f"{mission.name}: law produced a non-finite setpoint at t = {t:.3f} s")
-        command = shaper.shape(meas_pos, command, all_rows)
+        command = shaper.shape(meas_pos, command, all_rows, meas_vel, out.accel_ff_ned_m_s2)
+        # With the shield or an acceleration limit on, the feed-forward is in the setpoint.
+        accel_ff = None if shaper.folds_feedforward else out.accel_ff_ned_m_s2
 
         recorder.append(t, true_pos, true_vel, command, true_leader.pos_ned_m,
                         true_leader.vel_ned_m_s, out.diagnostics)
@@ -120,7 +124,7 @@ def simulate(
         if k == n_samples - 1:
             break
         for _ in range(n_sub):
-            fleet.step(command, step, out.accel_ff_ned_m_s2)
+            fleet.step(command, step, accel_ff)
             if virtual is not None:
                 virtual.advance(step)
     if progress is not None:
@@ -129,5 +133,6 @@ def simulate(
     rec = recorder.build(law)
     metrics = run_metrics(rec, mission, law)
     metrics["separation_corrections"] = shaper.separation_corrections
+    metrics["separation_uncertified_samples"] = shaper.separation_uncertified
     metrics["geofence_clamps"] = shaper.fence_clamps
     return SimulationResult(mission=mission, recording=rec, metrics=metrics)

@@ -38,7 +38,9 @@ class StrictModel(BaseModel):
 
 
 class VelocityLimitsConfig(StrictModel):
-    """Velocity constraint set Pi of laws.md (D3), applied to every setpoint and state."""
+    """Velocity constraint set Pi of laws.md (D3), applied to every setpoint and state, and
+    the setpoint acceleration limit (setpoints only; applied last with Pi, after the
+    separation shield, which respects both)."""
 
     vel_min_ned_m_s: tuple[float | None, float | None, float | None] = Field(
         (None, None, None), description="Lower bound per NED axis [m/s]; null = unbounded."
@@ -52,6 +54,11 @@ class VelocityLimitsConfig(StrictModel):
     )
     forward_axis: Literal["north", "east"] = Field(
         "north", description="Fixed forward axis of the side-slip cone."
+    )
+    max_accel_m_s2: PositiveFloat | None = Field(
+        None,
+        description="Bound on how fast the velocity setpoint may change, 3-D norm [m/s^2]: "
+        "|v_sp(k) - v_sp(k-1)| <= max_accel_m_s2 * law_period_s; null = unbounded.",
     )
 
     @model_validator(mode="after")
@@ -537,16 +544,15 @@ class GeofenceConfig(StrictModel):
 
 
 class SafetyConfig(StrictModel):
-    """The safety layer applied to every setpoint after the law, before the limits."""
+    """The safety layer applied to every setpoint after the law (gcs_formation.safety)."""
 
     min_separation_m: PositiveFloat | None = Field(
         None,
-        description="Minimum 3-D distance kept between any two vehicles [m]; null = off. "
-        "Off by default for now: laws whose setpoint is relative to the measured velocity "
-        "(pigeon D5, back-stepping Z9) wind up against the filter's corrections.",
-    )
-    separation_gamma_1_s: PositiveFloat = Field(
-        1.0, description="Barrier rate of the separation filter (how fast pairs may close) [1/s]."
+        description="Minimum 3-D distance kept between any two vehicles [m], in continuous "
+        "time, by the braking-backup shield (accounts for the vehicles' velocity lag and "
+        "their speed and acceleration limits); null = off. Off by default for now: it leaves "
+        "every paper mission's run unchanged when on, but its pair search costs 0.1-1 s per "
+        "law sample at 250 vehicles (fine for small fleets; see safety.py).",
     )
     geofence: GeofenceConfig | None = Field(None, description="Geofence; null = none.")
 

@@ -62,6 +62,9 @@ class VelocityLimits:
         """Return a copy of ``vel_ned_m_s`` (k, 3) moved into the constraint set."""
         v = self._box_and_cone(vel_ned_m_s)
         if np.isfinite(self.max_speed_m_s).any():
+            over = np.einsum("ij,ij->i", v, v) > self.max_speed_m_s**2
+            if not over.any():  # the common case: already slow enough (same result, cheaper)
+                return v
             # Pull v toward c, the slowest point of the box (inside the cone too, when the
             # forward bound is >= 0), along the segment c->v, which stays in box and cone by
             # convexity: largest s in [0, 1] with |c + s (v - c)| <= max_speed.
@@ -70,11 +73,10 @@ class VelocityLimits:
             a = np.einsum("ij,ij->i", d, d)
             b = 2.0 * np.einsum("ij,ij->i", c, d)
             cc = np.einsum("ij,ij->i", c, c) - self.max_speed_m_s**2
-            over = np.einsum("ij,ij->i", v, v) > self.max_speed_m_s**2
             with np.errstate(invalid="ignore", divide="ignore"):
                 root = (-b + np.sqrt(np.maximum(b * b - 4 * a * cc, 0.0))) / (2 * a)
-            s = np.where(over, np.clip(np.nan_to_num(root, nan=0.0), 0.0, 1.0), 1.0)
-            v = c + s[:, None] * d
+            s = np.clip(np.nan_to_num(root, nan=0.0), 0.0, 1.0)
+            v = np.where(over[:, None], c + s[:, None] * d, v)
         return v
 
     def _box_and_cone(self, vel_ned_m_s: np.ndarray) -> np.ndarray:
@@ -90,3 +92,23 @@ class VelocityLimits:
     def violation(self, vel_ned_m_s: np.ndarray, tol: float = 1e-9) -> np.ndarray:
         """Per-vehicle boolean: is ``vel_ned_m_s`` (k, 3) outside the set by more than ``tol``?"""
         return np.linalg.norm(self.project(vel_ned_m_s) - vel_ned_m_s, axis=-1) > tol
+
+
+def limit_rate(previous: np.ndarray, target: np.ndarray, max_step: np.ndarray | float) -> np.ndarray:
+    """``target`` (k, 3) moved back toward ``previous`` (k, 3) so that each row changes by at
+    most ``max_step`` (k,) (3-D norm; inf = unbounded), along the straight segment.
+
+    For a velocity setpoint held for T, ``max_step = a_max T`` is the acceleration limit of
+    the setpoint [m/s]. The result lies on the segment previous -> target, so it is inside
+    any convex set (Pi) that holds both.
+    """
+    previous = np.asarray(previous, dtype=float)
+    target = np.asarray(target, dtype=float)
+    step = np.broadcast_to(np.asarray(max_step, dtype=float), target.shape[:1])
+    if not np.isfinite(step).any():
+        return target.copy()
+    change = target - previous
+    size = np.linalg.norm(change, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(size > step, step / size, 1.0)
+    return previous + np.nan_to_num(scale, nan=1.0)[:, None] * change

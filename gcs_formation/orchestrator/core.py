@@ -195,7 +195,7 @@ class FormationController:
                 relative_measurement=self.law.relative_measurement(fleet.pos_ned_m, leader.pos_ned_m),
             )
         )
-        command = self._with_leader(t_s, out.vel_sp_ned_m_s, fleet)
+        command = self._with_leader(t_s, out.vel_sp_ned_m_s, fleet, out.accel_ff_ned_m_s2)
         self.recorder.append(
             t_s,
             fleet.pos_ned_m,
@@ -209,12 +209,14 @@ class FormationController:
             self.virtual.advance(self.period_s)
         return out, command
 
-    def _with_leader(self, t_s: float, vel_sp: np.ndarray, fleet: FleetObservation) -> np.ndarray:
+    def _with_leader(
+        self, t_s: float, vel_sp: np.ndarray, fleet: FleetObservation, accel_ff: np.ndarray | None = None
+    ) -> np.ndarray:
         command = np.array(vel_sp, dtype=float)
         if self.scripted is not None and self.leader_row is not None:
             r = self.leader_row
             command[r] = self.scripted.command(t_s, fleet.pos_ned_m[r], fleet.vel_ned_m_s[r])
-        return self.shaper.shape(fleet.pos_ned_m, command, self.commanded_rows)
+        return self.shaper.shape(fleet.pos_ned_m, command, self.commanded_rows, fleet.vel_ned_m_s, accel_ff)
 
     def tick(self, now_s: float, fleet: FleetObservation) -> list[VelocitySetpoint]:
         """Run every law sample due by ``now_s`` and return the setpoints to stream now.
@@ -256,7 +258,8 @@ class FormationController:
         if self._last is None:
             return None
         rows = self.commanded_rows
-        accel = self._last.accel_ff_ned_m_s2
+        # folded into the velocity setpoint by the shaper (as in simulate), or sent separately
+        accel = None if self.shaper.folds_feedforward else self._last.accel_ff_ned_m_s2
         if accel is not None:
             accel = np.array(accel[rows], dtype=float)
             if self.leader_row is not None:
