@@ -299,6 +299,12 @@ class FlightRunner:
         self._next_watchdog_s = 0.0
         self.fail_silent = False
         self._row_sessions_cache: list[VehicleSession | None] | None = None
+        # dead reckoning of stale vehicles (see _dead_reckon): what we last commanded each
+        # row in formation (NaN: nothing) and the displacement integrated since it went stale
+        n = len(self.ids)
+        self._last_command = np.full((n, 3), np.nan)
+        self._dr_extra = np.zeros((n, 3))
+        self._dr_at_s = 0.0
         #: setpoints of the entry phases (fly to the entry points, run-up), by vehicle id
         self._entry_command: Callable[[float], dict[int, Setpoint]] | None = None
         self._row_sessions_count = -1
@@ -339,6 +345,7 @@ class FlightRunner:
             # hot path: fleet arrays in, one templated frame per vehicle out, no per-vehicle objects
             out = self.controller.tick_arrays(now_s, self.observe(now_s))
             if out is not None:
+                self._last_command[out.rows] = out.vel_ned_m_s
                 row_sessions = self._streamed_sessions()
                 send_velocity_setpoints(
                     [row_sessions[r] for r in out.rows.tolist()],
@@ -614,9 +621,30 @@ class FlightRunner:
         if not known.all():
             pos[~known] = 0.0
             vel[~known] = 0.0
+        self._dead_reckon(now_s, pos, vel, known & (age > self.flight.link_timeout_s))
         if self.out_of_formation:  # the law re-forms without them (hierarchy / graph links)
             age[[self.ids.index(v) for v in self.out_of_formation]] = np.inf
         return FleetObservation(pos, vel, age)
+
+    def _dead_reckon(self, now_s: float, pos: np.ndarray, vel: np.ndarray, stale: np.ndarray) -> None:
+        """Predict vehicles whose reports stopped (older than the link timeout), in place.
+
+        Beyond the link timeout a vehicle we command is carried on with the velocity
+        setpoints we keep sending it (a scripted leader on a circle goes round, not off on
+        its last tangent); one we do not command keeps its last velocity. Assumes our
+        setpoints still reach it (the leader's *data* is lost, as in the papers): a vehicle
+        cut off both ways stops by its own GUID_TIMEOUT / COM_OF_LOSS_T instead.
+        """
+        dt_s = max(now_s - self._dr_at_s, 0.0)
+        self._dr_at_s = now_s
+        extra = self._dr_extra
+        extra[~stale] = 0.0
+        if not stale.any():
+            return
+        commanded = stale & np.isfinite(self._last_command[:, 0])
+        extra[commanded] += self._last_command[commanded] * dt_s
+        pos[commanded] += extra[commanded]
+        vel[commanded] = self._last_command[commanded]
 
     # ------------------------------------------------------------------ phases
 
