@@ -153,3 +153,20 @@ def test_a_stalled_loop_goes_silent_and_the_autopilots_stop_by_themselves(tmp_pa
     assert applied_after == seen["applied_before"]  # not one setpoint after the stall
     assert not f.result.ok and "stalled" in f.result.error
     assert all(r.final_landed for r in f.result.reports.values())
+
+
+def test_losing_the_pinned_vehicle_splits_the_graph_and_the_policy_fires(tmp_path: Path) -> None:
+    # Z-T1's complete graph is pinned at vehicle 1 only: without it, 2 and 3 no longer
+    # receive the virtual leader, so the configured graph_split policy ('land') fires.
+    path = _mission(tmp_path, "backstepping_3", failsafe={"graph_split": "land"})
+
+    def kill_pinned(runner, fleet, t0: float) -> None:
+        fleet.inject_faults(0, LinkFaults(die_at_s=t0 + 8.0))
+
+    f = fly_in_memory(path, tmp_path, at_formation_start=kill_pinned)
+    (split,) = _events(f, "graph_split")
+    assert split["lost"] == 1 and split["cut_off"] == [2, 3] and split["policy"] == "land"
+    assert 10.9 <= split["t_s"] <= 11.3  # the hold rung, 3 s after the last report
+    assert not f.result.ok and "no longer hear a pinned vehicle" in f.result.error
+    assert all(f.result.reports[v].final_landed for v in (2, 3))
+    assert f.result.reports[1].failsafe in ("hold", "land")
