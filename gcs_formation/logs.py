@@ -1,9 +1,16 @@
 """Flight logs that survive a crash: events.jsonl and a MAVLink .tlog.
 
 Both are flushed at least once per second (and on demand, e.g. on every failsafe), so a
-``kill -9`` loses at most the last second. The .tlog format is the one MAVProxy and
-QGroundControl write and pymavlink's ``mavlogdump.py`` reads: for every frame an 8-byte
-big-endian timestamp in microseconds since the Unix epoch, then the raw MAVLink bytes.
+``kill -9`` loses at most the last second. Every write is one whole record (a JSON line,
+a timestamped frame), and a buffered file empties its buffer before a write that does
+not fit, so it hands the kernel whole records only: what a crash leaves on disk ends at
+a record boundary (short of a kill landing inside a multi-page ``write()`` call). ``fly``
+hangs its other live files (the tlog, timeseries.csv) on the event log's flush
+(:attr:`flush_hooks`), so the periodic flush and every failsafe's flush cover them too.
+
+The .tlog format is the one MAVProxy and QGroundControl write and pymavlink's
+``mavlogdump.py`` reads: for every frame an 8-byte big-endian timestamp in microseconds
+since the Unix epoch, then the raw MAVLink bytes.
 """
 
 from __future__ import annotations
@@ -11,6 +18,7 @@ from __future__ import annotations
 import json
 import struct
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
@@ -18,22 +26,30 @@ _TLOG_STAMP = struct.Struct(">Q")
 
 
 class _PeriodicallyFlushed:
-    """A file flushed at most ``flush_period_s`` after any write, and on :meth:`flush`."""
+    """A file flushed on :meth:`flush` and by :meth:`maybe_flush` once ``flush_period_s``
+    [s, wall] have passed since the last flush (each write calls it; so should a loop
+    that may go quiet, or the last writes wait for the next one)."""
 
     def __init__(self, fh: IO[Any], flush_period_s: float) -> None:
         self._fh = fh
         self._flush_period_s = flush_period_s
         self._last_flush = time.monotonic()
+        #: called by every :meth:`flush`, before the file's own flush (other live files)
+        self.flush_hooks: list[Callable[[], None]] = []
 
     def maybe_flush(self) -> None:
         if time.monotonic() - self._last_flush >= self._flush_period_s:
             self.flush()
 
     def flush(self) -> None:
-        self._fh.flush()
-        self._last_flush = time.monotonic()
+        self._last_flush = time.monotonic()  # first: a hook that writes here must not recurse
+        for hook in self.flush_hooks:
+            hook()
+        if not self._fh.closed:  # a hook's owner may flush after we closed (end of a run)
+            self._fh.flush()
 
     def close(self) -> None:
+        """Flush and close the file (the hooks are not run: their files close on their own)."""
         if not self._fh.closed:
             self._fh.flush()
             self._fh.close()

@@ -22,6 +22,11 @@ side-slip cone are the *formation's* constraint set, applied by the orchestrator
 setpoints, not physics: an airframe can hover and climb outside it (a pigeon mission
 demands vE >= 1 m/s). ``--param SIM_SPEED_MAX=...`` overrides both.
 
+Wind: ``--wind SPEED[,FROM_DEG[,GUST_STD[,GUST_TAU]]][@K]`` (m/s, deg the wind blows from,
+m/s, s; repeatable, ``@K`` for vehicle K only, which overrides the fleet-wide one), e.g.
+``--wind 5,270,1.5`` (5 m/s from the West, 1.5 m/s gusts). It sets the vehicles'
+``SIM_WIND_*`` parameters; the gusts are drawn from ``--seed`` (model: :mod:`sitl_stub.physics`).
+
 MAVLink 2 signing: ``--signing-key-file F`` or ``--signing-key-env NAME`` (formats in
 :mod:`gcs_formation.mavlink.signing`; never the key itself on the command line, which
 ``ps`` shows) makes every vehicle sign its telemetry and refuse frames with a bad or
@@ -41,7 +46,7 @@ from gcs_formation.errors import FormationError
 from gcs_formation.geodesy import GeoPoint, ned_to_geodetic
 from gcs_formation.mavlink.codec import fast_crc_active
 from gcs_formation.mavlink.signing import SigningSetup, load_signing_key
-from sitl_stub.faults import BlackoutWindow, LinkFaults
+from sitl_stub.faults import BlackoutWindow, LinkFaults, Wind
 from sitl_stub.fleet import Fleet, default_gcs_port
 from sitl_stub.vehicle import VehicleSpec
 
@@ -110,6 +115,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="drop traffic in DIR (up/down/both) during [START, END) s, for vehicle K or all")
     f.add_argument("--die", action="append", default=[], metavar="K:T",
                    help="vehicle K stops answering at T simulated seconds")
+    w = p.add_argument_group("wind (gusts deterministic under --seed)")
+    w.add_argument("--wind", action="append", default=[], metavar="SPEED[,FROM[,GUST[,TAU]]][@K]",
+                   help="mean wind [m/s] from FROM [deg], gust std [m/s] and correlation time [s], "
+                        "for vehicle K or all (repeatable)")
     s = p.add_argument_group("MAVLink 2 signing (the key never goes on the command line)")
     key = s.add_mutually_exclusive_group()
     key.add_argument("--signing-key-file", metavar="FILE",
@@ -207,6 +216,27 @@ def faults_from_args(args: argparse.Namespace, ids: Sequence[int]) -> dict[int, 
     return out
 
 
+def wind_from_args(args: argparse.Namespace, ids: Sequence[int]) -> dict[int, Wind]:
+    """Each vehicle's wind from ``--wind`` (a ``@K`` entry overrides the fleet-wide one)."""
+    every: Wind | None = None
+    by_id: dict[int, Wind] = {}
+    for item in args.wind:
+        spec, _, who = item.partition("@")
+        if who and not who.isdigit():
+            raise FormationError(f"--wind {item!r}: expected SPEED[,FROM[,GUST[,TAU]]][@K]")
+        wind = Wind.parse(spec)
+        if who:
+            by_id[int(who)] = wind
+        else:
+            every = wind
+    out: dict[int, Wind] = {}
+    for k in ids:
+        wind = by_id.get(k, every)
+        if wind is not None:
+            out[k] = wind
+    return out
+
+
 def fleet_from_args(args: argparse.Namespace) -> Fleet:
     specs = specs_from_args(args)
     gcs_addrs = None
@@ -226,6 +256,7 @@ def fleet_from_args(args: argparse.Namespace) -> Fleet:
     return Fleet(args.autopilot, specs, physics_hz=args.physics_hz, seed=args.seed,
                  bind_host=args.bind, gcs_addrs=gcs_addrs, vehicle_ports=ports,
                  faults=faults_from_args(args, [s.sysid for s in specs]),
+                 wind=wind_from_args(args, [s.sysid for s in specs]) or None,
                  signing=signing_from_args(args))
 
 

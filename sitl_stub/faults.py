@@ -4,11 +4,18 @@ Directions: ``up`` is GCS -> vehicle, ``down`` is vehicle -> GCS. For each datag
 :class:`FaultInjector` returns the list of delivery delays [s, simulated time]: empty =
 lost, two entries = duplicated; a reordered datagram gets an extra delay so that later
 ones overtake it. A blackout window drops everything in its direction(s) during
-``[start_s, end_s)``; ``die_at_s`` makes the vehicle stop answering and streaming for good.
+``[start_s, end_s)``; ``die_at_s`` makes the vehicle stop answering and streaming for good:
+its link dies (radio, companion computer), both ways, and what was in flight on it is lost.
+The autopilot itself flies on alone and its own timeouts act (GUID_TIMEOUT, COM_OF_LOSS_T):
+a vehicle flying its last velocity setpoint for ever is what no real autopilot does.
+
+:class:`Wind` is the other disturbance a fleet can be given per vehicle (not a link fault,
+but configured the same way and as deterministic: its gusts come from the fleet's seed).
 """
 
 from __future__ import annotations
 
+import math
 import random
 from dataclasses import dataclass, field
 
@@ -97,3 +104,47 @@ class FaultInjector:
                 self.reordered[direction] += 1
             out.append(d)
         return out
+
+
+@dataclass(frozen=True)
+class Wind:
+    """Wind at one vehicle: a mean wind plus gusts (the physics is in :mod:`sitl_stub.physics`).
+
+    ``speed_m_s`` [m/s] blowing *from* ``from_deg`` [deg, 0 = North, 90 = East, as a weather
+    report]; gusts: a Gauss-Markov process of standard deviation ``gust_std_m_s`` [m/s]
+    (horizontal; 30 % vertically) and correlation time ``gust_tau_s`` [s], drawn from the
+    fleet's seeded RNG. It is the vehicle's ``SIM_WIND_SPD`` / ``SIM_WIND_DIR`` /
+    ``SIM_WIND_TURB`` / ``SIM_WIND_T`` parameters (ranges as theirs), so a GCS sees it there.
+    """
+
+    speed_m_s: float = 0.0
+    from_deg: float = 0.0
+    gust_std_m_s: float = 0.0
+    gust_tau_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (("speed_m_s", 0.0, 50.0), ("from_deg", -360.0, 360.0),
+                             ("gust_std_m_s", 0.0, 20.0), ("gust_tau_s", 0.1, 600.0)):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and lo <= v <= hi):
+                raise FormationError(f"wind {name} must be in [{lo:g}, {hi:g}], got {v}")
+
+    @classmethod
+    def parse(cls, text: str) -> Wind:
+        """``SPEED[,FROM_DEG[,GUST_STD[,GUST_TAU]]]`` (m/s, deg, m/s, s), e.g. ``5,270,1.5``."""
+        try:
+            vals = [float(x) for x in text.split(",")]
+        except ValueError:
+            vals = []
+        if not 1 <= len(vals) <= 4:
+            raise FormationError(f"wind {text!r}: expected SPEED[,FROM_DEG[,GUST_STD[,GUST_TAU]]]")
+        return cls(*vals)
+
+    def params(self) -> dict[str, float]:
+        """The stub parameters that carry this wind."""
+        return {"SIM_WIND_SPD": self.speed_m_s, "SIM_WIND_DIR": self.from_deg,
+                "SIM_WIND_TURB": self.gust_std_m_s, "SIM_WIND_T": self.gust_tau_s}
+
+    @property
+    def is_calm(self) -> bool:
+        return self.speed_m_s == 0.0 and self.gust_std_m_s == 0.0

@@ -52,7 +52,7 @@ import numpy as np
 
 from gcs_formation.mavlink.link import Addr, ManualClock, MemoryLink, UdpLink, memory_link_pair
 from gcs_formation.mavlink.signing import SigningSetup
-from sitl_stub.faults import FaultInjector, LinkFaults
+from sitl_stub.faults import FaultInjector, LinkFaults, Wind
 from sitl_stub.physics import FleetPhysics
 from sitl_stub.vehicle import SimVehicle, VehicleSpec, make_vehicle
 
@@ -116,7 +116,10 @@ class Fleet:
             :meth:`client_link`; time only moves with :meth:`advance`).
         gcs_addrs: per-vehicle GCS address (udp); None = the flavour's default ports.
         vehicle_ports: per-vehicle local port (udp); 0 = ephemeral; None = flavour default.
-        faults: one :class:`LinkFaults` for all vehicles, or a dict by system id.
+        faults: one :class:`LinkFaults` for all vehicles, or a dict by system id. A link
+            that dies (``die_at_s``) carries nothing more, either way; the vehicle's autopilot
+            flies on alone, so its own timeouts act (ArduPilot GUID_TIMEOUT brakes, PX4
+            COM_OF_LOSS_T runs COM_OBL_RC_ACT), as a real one's do when its radio dies.
         memory_latency_s: base latency of the in-memory links (faults come on top).
         allow_duplicate_ids: MAVLink ids stop at 255; fleets larger than that (benchmarks)
             repeat ids, each vehicle still on its own socket.
@@ -124,6 +127,11 @@ class Fleet:
             many wake periods after it was due (see the module docstring).
         signing: MAVLink 2 signing of every vehicle (one key and clock for the fleet;
             see :mod:`sitl_stub.vehicle`); None = off.
+        wind: one :class:`Wind` for all vehicles, or a dict by system id (others calm); it
+            sets the vehicles' ``SIM_WIND_*`` parameters. Gusts come from ``seed``.
+
+    ``on_step``: None, or called with the fleet after every physics step (e.g. to record the
+    true states; one attribute test per step when unset).
     """
 
     def __init__(
@@ -133,6 +141,7 @@ class Fleet:
         faults: LinkFaults | dict[int, LinkFaults] | None = None,
         memory_latency_s: float = 0.0, allow_duplicate_ids: bool = False,
         late_after_steps: float = 1.0, signing: SigningSetup | None = None,
+        wind: Wind | dict[int, Wind] | None = None,
     ) -> None:
         ids = [s.sysid for s in specs]
         if not allow_duplicate_ids and len(set(ids)) != len(ids):
@@ -167,6 +176,12 @@ class Fleet:
             v.on_interval_change = self._interval_changed
             v.call_at = self._call_at
             self.vehicles.append(v)
+        if wind is not None:
+            for row, spec in enumerate(specs):
+                w = wind if isinstance(wind, Wind) else wind.get(spec.sysid)
+                if w is not None:
+                    self.set_wind(row, w)
+        self.on_step: Callable[[Fleet], None] | None = None
         # vehicle rows ticking on each step of a tick period
         self._tick_rows = [list(range(k, n, self._tick_every)) for k in range(self._tick_every)]
         if isinstance(faults, LinkFaults) or faults is None:
@@ -175,8 +190,6 @@ class Fleet:
             fmap = {s.sysid: faults.get(s.sysid, LinkFaults()) for s in specs}
         self.faults = [FaultInjector(fmap[s.sysid], seed, s.sysid) for s in specs]
         self._clean = [fmap[s.sysid].is_clean for s in specs]
-        self._deaths = sorted((fmap[s.sysid].die_at_s, row) for row, s in enumerate(specs)
-                              if fmap[s.sysid].die_at_s is not None)
         self._delayed: list[tuple[float, int, str, int, bytes, Addr | None]] = []
         self._dseq = 0
         self._streams: list[tuple[float, int, int, int, int]] = []
@@ -234,8 +247,14 @@ class Fleet:
         """Replace vehicle row ``row``'s link faults from now on (times stay absolute)."""
         self.faults[row] = FaultInjector(faults, seed, self.vehicles[row].sysid)
         self._clean[row] = faults.is_clean
-        if faults.die_at_s is not None:
-            self._deaths = sorted([*self._deaths, (faults.die_at_s, row)])
+
+    def set_wind(self, row: int, wind: Wind) -> None:
+        """Vehicle row ``row``'s wind from now on (its ``SIM_WIND_*`` parameters). A change
+        in flight is a gust front: the vehicle is pushed by it (see :mod:`sitl_stub.physics`)."""
+        v = self.vehicles[row]
+        for name, value in wind.params().items():
+            v.params.set(name, value)
+        v.apply_params()
 
     def client_link_of_row(self, row: int) -> MemoryLink:
         """Memory transport: the GCS-side endpoint of vehicle row ``row`` (system ids may repeat)."""
@@ -407,13 +426,12 @@ class Fleet:
         delayed = self._delayed
         while delayed and delayed[0][0] <= t + 1e-9:
             _, _, direction, row, data, addr = heapq.heappop(delayed)
+            if self.faults[row].dead(t):
+                continue  # in flight when the link died: lost with it
             if direction == "up":
                 self._deliver(row, data, addr)
             else:
                 self._transmit(row, data)
-        deaths = self._deaths
-        while deaths and deaths[0][0] <= t + 1e-9:
-            self.vehicles[deaths.pop(0)[1]].kill()
         timers = self._timers
         while timers and timers[0][0] <= t + 1e-9:
             heapq.heappop(timers)[2](t)
@@ -423,6 +441,8 @@ class Fleet:
             vehicles[row].tick(t)
         self._run_streams()
         self._flush()
+        if self.on_step is not None:
+            self.on_step(self)
 
     def advance(self, dt_s: float) -> None:
         """Memory or UDP transport without real time: run ``dt_s`` simulated seconds now."""

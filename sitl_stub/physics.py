@@ -23,10 +23,30 @@ that ball, which is exactly the ``max_speed_m_s`` projection of the mission's mo
 velocity stays inside it too. On top, :data:`SANITY_SPEED_M_S` bounds any command (absurd
 but finite inputs are never flown as is).
 
-Wind: an autopilot's velocity loop rejects wind with its own lag, so a *change* of wind
-(onset, gust) shows as a ground-velocity disturbance ``e`` with ``de/dt = -e/tau + dw/dt``;
-a steady wind has no steady effect on ground velocity (as with a real integrator). Gusts
-are a first-order Gauss-Markov process, seeded.
+Wind (``SIM_WIND_*`` parameters, or :class:`sitl_stub.faults.Wind` per vehicle): a mean
+wind ``w_mean`` [m/s] (a speed and the direction it blows *from*) plus gusts ``g``, a
+first-order Gauss-Markov process per vehicle and axis: standard deviation ``gust_std``
+[m/s] horizontally (30 % of it vertically: turbulence near the ground is weaker vertically),
+correlation time ``gust_tau`` [s], exact discretisation ``g' = a g + sqrt(1 - a^2) std n``
+with ``a = exp(-dt / gust_tau)`` and ``n`` standard normal from the fleet's seeded RNG.
+Gusts are independent between vehicles: the worst case for a formation (real gusts are
+correlated over tens of metres).
+
+How the wind ``w = w_mean + g`` moves a vehicle. The stub flies *ground-velocity*
+setpoints through a closed velocity loop, as the autopilots do; that loop has integral
+action, so a steady wind leaves no steady ground-velocity error, and a *change* of wind
+shows as a ground-velocity disturbance ``e`` that the loop rejects with its own lag:
+``de/dt = -e / tau + dw/dt``, the same first-order lag ``tau`` that tracks commands. We do
+not add the wind to the velocity (a vehicle drifting with the wind, which no position- or
+velocity-controlled multicopter does), nor feed it as a force through the lag (a
+proportional loop: a steady-state ground-speed error equal to the wind). Consequences:
+a wind change ``dw`` displaces a vehicle by ``tau * dw`` in total (a 5 m/s gust front moves
+a tau = 0.2 s vehicle 1 m, then its position loop or the formation law brings it back); a
+``perfect`` vehicle (tau -> 0) is not moved. Within a step the change of wind is applied at
+its start and ``e`` decays exactly (``(e + dw) exp(-dt / tau)``, displacement
+``(e + dw) tau (1 - exp(-dt / tau))``). A vehicle on the ground does not drift (friction),
+and the loop starts from no disturbance when it lifts off. Wind off (the default) costs
+nothing: the wind step runs only while a row has wind, gusts or a decaying disturbance.
 
 A step allocates little: the guidance arrays are updated in place, and work that is
 rarely needed (acceleration-only axes, wind, yaw, ground contact) is skipped when no row
@@ -48,6 +68,8 @@ _FALL_SPEED_M_S = 10.0  # a disarmed vehicle in the air falls (no thrust)
 #: scenarios command (~130 m/s transients), low enough that positions and MAVLink fields
 #: stay finite and representable under absurd inputs.
 SANITY_SPEED_M_S = 1000.0
+#: Gusts per NED axis, relative to the horizontal standard deviation.
+_GUST_AXES = np.array([1.0, 1.0, 0.3])
 
 
 class _Unbounded(VelocityLimits):
@@ -130,10 +152,15 @@ class FleetPhysics:
 
     def set_wind(self, row: int, speed_m_s: float, from_deg: float, gust_std_m_s: float,
                  gust_tau_s: float) -> None:
+        """Wind of ``row`` from now on: mean ``speed_m_s`` [m/s] blowing *from* ``from_deg``
+        [deg, 0 = North, 90 = East], gusts of std ``gust_std_m_s`` [m/s] and correlation time
+        ``gust_tau_s`` [s] (see the module docstring). The change itself is a disturbance."""
         d = math.radians(from_deg)
         self.wind_mean[row] = (-speed_m_s * math.cos(d), -speed_m_s * math.sin(d), 0.0)
         self.gust_std[row] = gust_std_m_s
         self.gust_tau_s[row] = max(gust_tau_s, 1e-3)
+        if gust_std_m_s == 0.0:
+            self._gust[row] = 0.0  # gusts off now, not after a slow exponential fade
         self._wind_on = bool(self.gust_std.any() or self.wind_mean.any() or self.dist.any()
                              or self._wind_prev.any())
 
@@ -196,16 +223,23 @@ class FleetPhysics:
         self.steps += 1
 
     def _wind_step(self, dt_s: float) -> None:
+        """Advance the gusts and the wind disturbance ``dist``; move positions by it (see the
+        module docstring)."""
         a = np.exp(-dt_s / self.gust_tau_s)[:, None]
-        noise = self._rng.standard_normal((self.n, 3)) * np.array([1.0, 1.0, 0.3])
+        noise = self._rng.standard_normal((self.n, 3)) * _GUST_AXES
         self._gust = a * self._gust + np.sqrt(1.0 - a * a) * self.gust_std[:, None] * noise
         wind = self.wind_mean + self._gust
-        decay = np.exp(-dt_s / self.model.tau_s)
-        self.dist = self.dist * decay + (wind - self._wind_prev)
+        tau = self.model.tau_s
+        e = self.dist + (wind - self._wind_prev)
+        e[self.on_ground] = 0.0  # on its legs: friction, no drift (and no disturbance at lift-off)
         self._wind_prev = wind
-        self.model.pos_ned_m = self.model.pos_ned_m + self.dist * dt_s
-        self._wind_on = bool(self.gust_std.any() or self.wind_mean.any() or self.dist.any()
-                             or self._wind_prev.any())
+        decay = np.exp(-dt_s / tau)
+        self.model.pos_ned_m += e * tau * (1.0 - decay)
+        e *= decay
+        e[np.abs(e) < 1e-12] = 0.0  # let a disturbance die out, so the wind step can stop
+        self.dist = e
+        self._wind_on = bool(self.gust_std.any() or self.wind_mean.any() or e.any()
+                             or wind.any())
 
     def _yaw_step(self, dt_s: float) -> None:
         ym = self.yaw_mode

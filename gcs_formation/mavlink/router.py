@@ -80,6 +80,12 @@ class FleetRouter:
             pymavlink (same results, several times slower).
         position_records: also return LOCAL_POSITION_NED / GLOBAL_POSITION_INT records
             from :meth:`poll` (they are in the sessions either way).
+        move_after_s: a vehicle is answered at a new address (reconnect, new port) only
+            when an autopilot HEARTBEAT comes from there after its current address has been
+            silent this long [s]; until then frames of an expected system id from any other
+            address are dropped and counted in :attr:`foreign_address_frames` (otherwise one
+            forged or replayed HEARTBEAT would redirect its setpoints, and any sender could
+            feed the law positions).
     """
 
     def __init__(
@@ -91,6 +97,7 @@ class FleetRouter:
         max_datagrams_per_poll: int = 4096,
         fast_path: bool | None = None,
         position_records: bool = False,
+        move_after_s: float = 2.0,
     ) -> None:
         self.links: list[Link] = []
         self.vehicles: dict[tuple[int, int], VehicleSession] = {}
@@ -109,6 +116,8 @@ class FleetRouter:
         self.fast_path = FAST_PATH_AVAILABLE if fast_path is None else bool(fast_path and FAST_PATH_AVAILABLE)
         self.position_records = position_records
         self.unexpected_systems: Counter[tuple[int, int]] = Counter()
+        self.foreign_address_frames: Counter[tuple[int, int]] = Counter()
+        self.move_after_s = move_after_s
         self.datagrams_received = 0
 
     def add_link(self, link: Link) -> int:
@@ -212,6 +221,13 @@ class FleetRouter:
                     session = by_sysid.get(sysid)
                     if session is None:
                         session = self._new_session(index, sysid, addr)
+                    elif session.addr != addr and not (
+                        msg_id == MSG_HEARTBEAT
+                        and compid == 1
+                        and self._may_move(session, index, addr, now_s)
+                    ):
+                        self.foreign_address_frames[(index, sysid)] += 1
+                        continue
                     if msg_id == MSG_LOCAL_POSITION_NED:
                         session.on_local_position_ned(fields, now_s)
                         if positions:
@@ -221,8 +237,6 @@ class FleetRouter:
                         if positions:
                             out.append((session, global_position_record(sysid, fields)))
                     elif msg_id == MSG_HEARTBEAT:
-                        if session.addr != addr:
-                            self._moved(session, index, addr)
                         out.append((session, session.on_heartbeat(compid, fields, now_s)))
                     continue
                 msg = item
@@ -235,8 +249,13 @@ class FleetRouter:
                 session = by_sysid.get(sysid)
                 if session is None:
                     session = self._new_session(index, sysid, addr)
-                elif session.addr != addr and msg.get_type() == "HEARTBEAT":
-                    self._moved(session, index, addr)
+                elif session.addr != addr and not (
+                    msg.get_type() == "HEARTBEAT"
+                    and msg.get_srcComponent() == 1
+                    and self._may_move(session, index, addr, now_s)
+                ):
+                    self.foreign_address_frames[(index, sysid)] += 1
+                    continue
                 rec = session.on_message(msg, now_s)
                 if rec is not None and (positions or msg.get_type() not in _POSITION_TYPES):
                     out.append((session, rec))
@@ -249,10 +268,16 @@ class FleetRouter:
         self._by_link[index][sysid] = session
         return session
 
-    def _moved(self, session: VehicleSession, index: int, addr: Addr) -> None:
-        """The vehicle's heartbeat comes from a new address (reconnect, new port)."""
+    def _may_move(self, session: VehicleSession, index: int, addr: Addr, now_s: float) -> bool:
+        """An autopilot HEARTBEAT from ``addr``: move the session there if its current
+        address has been silent for ``move_after_s`` (every frame the session has taken
+        came from that address, so its newest receive time says when it last spoke)."""
+        last_s = max(session.heartbeat_at_s, session.local_at_s, session.global_at_s)
+        if now_s - last_s < self.move_after_s:
+            return False
         session.addr = addr
         session.codec = self.codec_for(index, addr)
+        return True
 
     def close(self) -> None:
         for link in self.links:

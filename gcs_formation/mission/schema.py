@@ -581,7 +581,9 @@ class FailsafeConfig(StrictModel):
     """Watchdogs and failsafe policies of ``fly`` (times in simulated seconds)."""
 
     heartbeat_timeout_s: PositiveFloat = Field(
-        3.0, description="A vehicle whose HEARTBEAT is older than this is lost [s]."
+        3.0,
+        description="A HEARTBEAT older than this is reported (event heartbeat_lost) [s]; the "
+        "ladder itself runs on the age of the vehicle's positions.",
     )
     ladder: FailsafeLadder = Field(default_factory=FailsafeLadder, description="Default ladder.")
     per_vehicle: dict[SystemId, FailsafeLadder] = Field(

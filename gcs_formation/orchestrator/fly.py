@@ -11,6 +11,14 @@ starts (a bad key fails fast, without showing it); every peer codec signs and ve
 with it (one timestamp clock for all). The embedded stub is told where the key is (the
 file's path or the variable's name, which it inherits), never the key, since command lines
 are public in ``ps``, and is made to require signatures.
+
+Nothing lost in a crash: events.jsonl, flight.tlog and timeseries.csv (the rows of the
+recording so far, see :class:`_LiveTimeseries`) are flushed together every
+:data:`FLUSH_PERIOD_S` wall seconds and on every failsafe (both hang on the event log's
+flush), so after a ``kill -9`` each file is readable up to about half a second before
+it. The embedded stub runs in its own session and outlives us: its vehicles stop by
+their own GUID_TIMEOUT / COM_OF_LOSS_T once our setpoints stop. At the end the files are
+written whole from the full recording, as before.
 """
 
 from __future__ import annotations
@@ -26,6 +34,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from gcs_formation.errors import FormationError, LinkError
 from gcs_formation.geodesy import GeoPoint
 from gcs_formation.logs import EventLog, TlogWriter
@@ -34,9 +44,14 @@ from gcs_formation.mavlink.link import Link, UdpLink, open_link
 from gcs_formation.mavlink.router import FleetRouter
 from gcs_formation.mavlink.signing import SigningSetup, load_signing_key
 from gcs_formation.mission.schema import Mission, SigningConfig
+from gcs_formation.orchestrator.core import FormationController
 from gcs_formation.orchestrator.runner import ARDUPILOT_SITL_HOME, FlightResult, FlightRunner, wall_clock
-from gcs_formation.outputs import write_metrics_json, write_timeseries_csv
+from gcs_formation.outputs import TimeseriesAppender, write_metrics_json, write_timeseries_csv
 from gcs_formation.recording import run_metrics
+
+#: wall seconds between flushes of the live files (the issue asks for >= 1 per second;
+#: half that keeps the promise through a slow loop iteration)
+FLUSH_PERIOD_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -72,6 +87,51 @@ class _TeeLink:
 
     def fileno(self) -> int:
         return self.inner.fileno()
+
+
+class _LiveTimeseries:
+    """timeseries.csv while the formation flies: the controller's new recording samples,
+    appended on every flush of the event log (see :class:`~gcs_formation.outputs.TimeseriesAppender`).
+
+    Only the samples that go into the file are stacked (one in ``sample_step``), so a flush
+    costs the control loop well under a millisecond. A write error disables it with a warning:
+    the flight must not fail for its log (the final write still tries at the end).
+    """
+
+    def __init__(self, path: Path, period_s: float | None) -> None:
+        self.path = path
+        self.period_s = period_s
+        self.appender: TimeseriesAppender | None = None
+        self.closed = False
+
+    def update(self, controller: FormationController | None) -> None:
+        """Append what ``controller`` recorded since the last call, and flush."""
+        if self.closed or controller is None:
+            return
+        rec = controller.recorder
+        try:
+            if self.appender is None:
+                self.appender = TimeseriesAppender(self.path, rec.vehicle_ids, self.period_s)
+            # the builder's row lists (append-only): slicing them copies references, not arrays
+            t_all = rec._t
+            due = self.appender.due(len(t_all), t_all[:2])
+            if len(due):
+                sl = slice(due.start, due.stop, due.step)
+                t = np.asarray(t_all[sl])
+                pos, vel = np.stack(rec._pos[sl]), np.stack(rec._vel[sl])
+                lead_pos, lead_vel = np.stack(rec._lead_pos[sl]), np.stack(rec._lead_vel[sl])
+                # per-sample (vectorised over samples): the same numbers as on the whole recording
+                err = controller.law.formation_error_m(t, pos, vel, lead_pos, lead_vel)
+                self.appender.append(due, t, pos, vel, np.stack(rec._sp[sl]), err)
+            self.appender.flush()
+        except (OSError, ValueError) as exc:
+            print(f"warning: live {self.path.name} stopped: {exc}", file=sys.stderr)
+            self.close()
+
+    def close(self) -> None:
+        self.closed = True
+        if self.appender is not None:
+            self.appender.close()
 
 
 class _SigningRouter(FleetRouter):
@@ -173,8 +233,11 @@ def fly_mission(
     speedup = opts.speedup or (f.speedup if embedded else 1.0)
     signing_cfg = opts.signing or f.signing
     signing, stub_signing = _signing(signing_cfg, mission_path) if signing_cfg else (None, ())
-    events = EventLog(out / "events.jsonl")
-    tlog = TlogWriter(out / "flight.tlog")
+    events = EventLog(out / "events.jsonl", flush_period_s=FLUSH_PERIOD_S)
+    tlog = TlogWriter(out / "flight.tlog", flush_period_s=FLUSH_PERIOD_S)
+    live = _LiveTimeseries(out / "timeseries.csv", mission.outputs.timeseries_period_s)
+    # one flush for all live files: periodic, and forced by every failsafe event
+    events.flush_hooks.append(tlog.flush)
     forward = open_link(opts.gcs_forward) if opts.gcs_forward else None
 
     def on_raw(index: int, data: bytes, addr: tuple[str, int], now_s: float) -> None:
@@ -218,12 +281,21 @@ def fly_mission(
                                      f"(see {out / 'stub.log'})")
             router.wait(max(0.0, (deadline_s - clock()) / speedup))
 
+        def tick(r: FlightRunner) -> None:
+            # the loop's own events.maybe_flush() drives the live files; this is a second
+            # driver at the view's ~2 Hz, should the loop ever stop calling it
+            if on_tick is not None:
+                on_tick(r)
+            events.maybe_flush()
+
         runner = FlightRunner(mission, router, link_of, clock=clock, idle=idle, events=events,
-                              on_tick=on_tick, speedup=speedup)
+                              on_tick=tick, speedup=speedup)
+        events.flush_hooks.append(lambda: live.update(runner.controller))
         if origin is not None:
             runner.origin = origin
         result = runner.fly()
     finally:
+        live.close()
         _stop(stub)
         router.close()
         if forward is not None:

@@ -298,6 +298,7 @@ class FlightRunner:
         self._rung_command_at: dict[int, float] = {}
         self._next_watchdog_s = 0.0
         self.fail_silent = False
+        self._heartbeat_stale: set[int] = set()
         self._row_sessions_cache: list[VehicleSession | None] | None = None
         # dead reckoning of stale vehicles (see _dead_reckon): what we last commanded each
         # row in formation (NaN: nothing) and the displacement integrated since it went stale
@@ -500,15 +501,26 @@ class FlightRunner:
                             f"{self.stall_margin_s:g} s): stopped streaming", "land")
 
     def _heard_s(self, s: VehicleSession) -> float:
-        """When the vehicle was last heard, on the ladder's scale [s]: when its newest
-        position was taken or, if earlier, when its HEARTBEAT went stale (older than the
-        heartbeat timeout counts as a lost link: positions without heartbeats are not trusted)."""
-        hb_slack_s = self.mission.failsafe.heartbeat_timeout_s - self.flight.link_timeout_s
-        return min(max(s.local_sampled_s, s.global_sampled_s), s.heartbeat_at_s + hb_slack_s)
+        """When the vehicle's newest position was taken [s]: the ladder's clock. (A fresh
+        position proves the vehicle alive; 1 Hz HEARTBEATs are too sparse to drive the
+        ladder: at 30 % loss five in a row go missing 0.24 % of seconds.)"""
+        return max(s.local_sampled_s, s.global_sampled_s)
 
     def _silence_s(self, s: VehicleSession, now_s: float) -> float:
         """How long the vehicle has been quiet [s] (see :meth:`_heard_s`)."""
         return now_s - self._heard_s(s)
+
+    def _heartbeat_watch(self, now_s: float) -> None:
+        """HEARTBEAT watchdog: a vehicle whose positions arrive but whose HEARTBEAT is older
+        than ``failsafe.heartbeat_timeout_s`` is reported (its autopilot state is unknown),
+        once per loss; position silence itself is the ladder's business."""
+        timeout_s = self.mission.failsafe.heartbeat_timeout_s
+        for vid, s in self.sessions.items():
+            stale = now_s - s.heartbeat_at_s > timeout_s
+            if stale != (vid in self._heartbeat_stale):
+                (self._heartbeat_stale.add if stale else self._heartbeat_stale.discard)(vid)
+                self.events.write("heartbeat_lost" if stale else "heartbeat_restored", self._t(now_s),
+                                  vehicle=vid, age_s=round(now_s - s.heartbeat_at_s, 3))
 
     def _watchdog(self, now_s: float) -> None:
         """Per-vehicle ladder: ok -> predict -> hold -> land/RTL (mission.failsafe).
@@ -517,6 +529,7 @@ class FlightRunner:
         vehicles that are quiet or already on the ladder are looked at one by one."""
         fs = self.mission.failsafe
         leader = self.mission.leader.vehicle_id
+        self._heartbeat_watch(now_s)
         rows = self._row_sessions()
         heard = [self._heard_s(s) for s in rows if s is not None]
         if len(heard) != len(rows):
@@ -960,6 +973,9 @@ class FlightRunner:
             "invalid_datagrams": self.router.invalid_datagrams(),
             "unexpected_systems": {
                 f"link{k[0]}:sys{k[1]}": c for k, c in self.router.unexpected_systems.items()
+            },
+            "foreign_address_frames": {
+                f"link{k[0]}:sys{k[1]}": c for k, c in self.router.foreign_address_frames.items()
             },
             "setpoints_sent": {str(v): s.setpoints_sent for v, s in self.sessions.items()},
             "skipped_law_samples": self.controller.skipped_law_samples if self.controller else None,

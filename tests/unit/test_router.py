@@ -463,11 +463,15 @@ def test_a_vehicle_that_moves_is_answered_at_its_new_address():
     link.inbox.append((v.hb(), ("10.0.0.1", 5000)))
     router.poll(0.0)
     s = router.vehicles[(index, 2)]
-    link.inbox.append((v.lpn(), ("10.0.0.1", 6000)))  # not a heartbeat: no move
+    link.inbox.append((v.lpn(), ("10.0.0.1", 6000)))  # not a heartbeat: no move, dropped
     router.poll(0.1)
-    assert s.addr == ("10.0.0.1", 5000)
-    link.inbox.append((v.hb(), ("10.0.0.1", 6000)))
+    assert s.addr == ("10.0.0.1", 5000) and s.local is None
+    link.inbox.append((v.hb(), ("10.0.0.1", 6000)))  # the old address spoke 0.2 s ago: no move
     router.poll(0.2)
+    assert s.addr == ("10.0.0.1", 5000)
+    assert router.foreign_address_frames[(index, 2)] == 2
+    link.inbox.append((v.hb(), ("10.0.0.1", 6000)))  # silent for move_after_s (2 s): moved
+    router.poll(2.1)
     assert s.addr == ("10.0.0.1", 6000) and s.codec is router.codec_for(index, ("10.0.0.1", 6000))
     s.send_setpoint(Setpoint(vel_ned_m_s=(1.0, 0.0, 0.0)))
     assert link.sent[-1][1] == ("10.0.0.1", 6000)
