@@ -32,6 +32,17 @@ class RecordingBuilder:
     def __len__(self) -> int:
         return len(self._t)
 
+    def times(self) -> list[float]:
+        """The sample times recorded so far [s] (the builder's own list: do not modify)."""
+        return self._t
+
+    def rows(self, sl: slice) -> tuple[np.ndarray, ...]:
+        """Samples ``sl`` stacked: t (k,), pos, vel, setpoints (k, n, 3), leader pos, vel (k, 3)."""
+        return (
+            np.asarray(self._t[sl]), np.stack(self._pos[sl]), np.stack(self._vel[sl]),
+            np.stack(self._sp[sl]), np.stack(self._lead_pos[sl]), np.stack(self._lead_vel[sl]),
+        )
+
     def latest_leader(self) -> tuple[np.ndarray, np.ndarray]:
         """The leader's (position, velocity) of the newest sample."""
         return self._lead_pos[-1], self._lead_vel[-1]

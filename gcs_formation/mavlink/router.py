@@ -86,6 +86,8 @@ class FleetRouter:
             address are dropped and counted in :attr:`foreign_address_frames` (otherwise one
             forged or replayed HEARTBEAT would redirect its setpoints, and any sender could
             feed the law positions).
+        max_peers: senders whose codec/decoder state is kept; past it, the state of every
+            sender that is no vehicle's address is dropped (:attr:`peer_resets`).
     """
 
     def __init__(
@@ -98,6 +100,7 @@ class FleetRouter:
         fast_path: bool | None = None,
         position_records: bool = False,
         move_after_s: float = 2.0,
+        max_peers: int = 4096,
     ) -> None:
         self.links: list[Link] = []
         self.vehicles: dict[tuple[int, int], VehicleSession] = {}
@@ -118,6 +121,10 @@ class FleetRouter:
         self.unexpected_systems: Counter[tuple[int, int]] = Counter()
         self.foreign_address_frames: Counter[tuple[int, int]] = Counter()
         self.move_after_s = move_after_s
+        #: per-address state kept at most for this many senders before strangers are forgotten
+        self.max_peers = max_peers
+        self.peer_resets = 0
+        self._forgotten_invalid = 0
         self.datagrams_received = 0
 
     def add_link(self, link: Link) -> int:
@@ -150,13 +157,25 @@ class FleetRouter:
         key = (link_index, addr or ("", 0))
         dec = self._decoders.get(key)
         if dec is None:
+            if len(self._codecs) >= self.max_peers:
+                self._forget_strangers()
             dec = self._decoders[key] = PeerDecoder(self.codec_for(link_index, addr))
             dec.enabled = self.fast_path
         return dec
 
+    def _forget_strangers(self) -> None:
+        """Drop the per-address state of every sender that is not a vehicle's address (a
+        flood from spoofed source ports would otherwise grow it without bound; ~4 KB each),
+        keeping their invalid-input counts."""
+        keep = {(i, s.addr or ("", 0)) for (i, _), s in self.vehicles.items()}
+        for key in [k for k in self._codecs if k not in keep]:
+            self._forgotten_invalid += self._codecs.pop(key).stats.invalid
+            self._decoders.pop(key, None)
+        self.peer_resets += 1
+
     def invalid_datagrams(self) -> int:
-        """Invalid frames/bytes counted by every codec."""
-        return sum(c.stats.invalid for c in self._codecs.values())
+        """Invalid frames/bytes counted by every codec (also those of forgotten senders)."""
+        return self._forgotten_invalid + sum(c.stats.invalid for c in self._codecs.values())
 
     def wait(self, timeout_s: float) -> None:
         """Block until a socket is readable or ``timeout_s`` passes (no-op for memory links)."""

@@ -34,8 +34,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from gcs_formation.errors import FormationError, LinkError
 from gcs_formation.geodesy import GeoPoint
 from gcs_formation.logs import EventLog, TlogWriter
@@ -112,17 +110,13 @@ class _LiveTimeseries:
         try:
             if self.appender is None:
                 self.appender = TimeseriesAppender(self.path, rec.vehicle_ids, self.period_s)
-            # the builder's row lists (append-only): slicing them copies references, not arrays
-            t_all = rec._t
+            t_all = rec.times()
             due = self.appender.due(len(t_all), t_all[:2])
             if len(due):
-                sl = slice(due.start, due.stop, due.step)
-                t = np.asarray(t_all[sl])
-                pos, vel = np.stack(rec._pos[sl]), np.stack(rec._vel[sl])
-                lead_pos, lead_vel = np.stack(rec._lead_pos[sl]), np.stack(rec._lead_vel[sl])
+                t, pos, vel, sp, lead_pos, lead_vel = rec.rows(slice(due.start, due.stop, due.step))
                 # per-sample (vectorised over samples): the same numbers as on the whole recording
                 err = controller.law.formation_error_m(t, pos, vel, lead_pos, lead_vel)
-                self.appender.append(due, t, pos, vel, np.stack(rec._sp[sl]), err)
+                self.appender.append(due, t, pos, vel, sp, err)
             self.appender.flush()
         except (OSError, ValueError) as exc:
             print(f"warning: live {self.path.name} stopped: {exc}", file=sys.stderr)

@@ -35,14 +35,11 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import random
-import shutil
 import signal
 import socket
 import subprocess
-import sys
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -51,6 +48,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from flyproc import fly_command, last_csv_time_s, read_events, stop_stub, wait_for
 from helpers import MISSIONS, ROOT
 from pymavlink.dialects.v10 import ardupilotmega as v1
 from pymavlink.dialects.v20 import ardupilotmega as v2
@@ -72,65 +70,6 @@ BAND_FROM_S, BAND_M = 48.0, 0.04  # B-T2: <= 0.02 m from 40 s, widened 2x and +2
 
 # --------------------------------------------------------------------------- process helpers
 # (as in test_fly_kill9.py; test modules do not import each other)
-
-
-def fly_command(*args: str) -> list[str]:
-    """``gcs-formation ARGS`` from this venv (the console script, else the module)."""
-    script = shutil.which("gcs-formation", path=str(Path(sys.executable).parent))
-    return [script, *args] if script else [sys.executable, "-m", "gcs_formation.cli", *args]
-
-
-def read_events(path: Path) -> list[dict[str, Any]]:
-    """Every whole line of events.jsonl, parsed (a line being written is left out)."""
-    if not path.exists():
-        return []
-    text = path.read_text(encoding="utf-8")
-    return [json.loads(line) for line in text[: text.rfind("\n") + 1].splitlines()]
-
-
-def last_csv_time_s(path: Path) -> float:
-    """Mission time of the newest whole row of timeseries.csv [s] (-inf: none yet)."""
-    if not path.exists():
-        return -math.inf
-    text = path.read_text(encoding="utf-8")
-    lines = text[: text.rfind("\n") + 1].splitlines()
-    return float(lines[-1].split(",")[0]) if len(lines) > 1 else -math.inf
-
-
-def wait_for(what: str, predicate: Any, timeout_s: float, proc: subprocess.Popen[bytes]) -> Any:
-    """Poll ``predicate()`` until it is truthy (returned) or ``timeout_s`` passes (fail)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        if proc.poll() is not None:
-            pytest.fail(f"fly exited with {proc.returncode} while waiting for {what}")
-        time.sleep(0.05)
-    pytest.fail(f"{what}: not seen within {timeout_s:g} s")
-
-
-def stop_stub(started: dict[str, Any] | None) -> None:
-    """Kill the stub of a ``simulator_started`` event if it is still running (and still
-    that stub: its command line streams to the event's ports)."""
-    if started is None:
-        return
-    pid, gcs = int(started["pid"]), ",".join(f"127.0.0.1:{p}" for p in started["ports"])
-    for sig in (signal.SIGTERM, signal.SIGKILL):
-        try:
-            args = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
-            state = Path(f"/proc/{pid}/status").read_text()
-        except (FileNotFoundError, ProcessLookupError):
-            return
-        if "sitl_stub" not in args or gcs not in args or "\nState:\tZ" in state:
-            return
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(pid, sig)  # its own session: its group id is its pid
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and Path(f"/proc/{pid}").exists():
-            if "\nState:\tZ" in Path(f"/proc/{pid}/status").read_text():
-                return
-            time.sleep(0.05)
 
 
 # --------------------------------------------------------------------------- frames

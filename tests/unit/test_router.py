@@ -552,3 +552,38 @@ def test_send_velocity_setpoints_equals_send_setpoint_per_vehicle(with_accel, wi
             )
     assert [d for d, _ in got_link.recv(1000)] == [d for d, _ in want_link.recv(1000)]
     assert [s.setpoints_sent for s in got_sessions if s] == [3] * (n - 1)
+
+
+def test_a_flood_from_many_source_addresses_keeps_bounded_state_and_its_counts():
+    class Inbox:
+        def __init__(self) -> None:
+            self.inbox: list[tuple[bytes, tuple[str, int]]] = []
+
+        def recv(self, n: int = 64):
+            out, self.inbox = self.inbox[:n], self.inbox[n:]
+            return out
+
+        def send(self, data, addr=None):
+            pass
+
+        def fileno(self):
+            return -1
+
+        def close(self):
+            pass
+
+    router = FleetRouter(max_peers=64)
+    link = Inbox()
+    index = router.add_link(link)
+    router.expect(index, 1)
+    link.inbox.append((FakeVehicle(1).hb(), ("10.0.0.1", 5000)))
+    router.poll(0.0)
+    vehicle_session = router.vehicles[(index, 1)]
+    for port in range(1000):  # garbage from 1,000 spoofed senders
+        link.inbox.append((b"\xfd\x09garbage" + bytes([port % 256]), ("10.9.9.9", 20000 + port)))
+    while link.inbox:
+        router.poll(0.1)
+    assert len(router._codecs) <= 64 and router.peer_resets >= 15
+    assert router.invalid_datagrams() >= 1000  # nothing forgotten from the counts
+    assert router.vehicles[(index, 1)] is vehicle_session
+    assert (index, ("10.0.0.1", 5000)) in router._codecs
