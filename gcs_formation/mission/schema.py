@@ -528,18 +528,39 @@ class OutputsConfig(StrictModel):
 
 
 class GeofenceConfig(StrictModel):
-    """Vertical cylinder plus altitude band in the mission frame."""
+    """Vertical cylinder (``radius_m``) or convex polygon (``polygon_ne_m``), plus an
+    altitude band, in the mission frame. Setpoints that would leave it are clamped; a
+    vehicle found outside triggers ``breach_action`` (``fly``)."""
 
-    center_ne_m: Vec2 = Field((0.0, 0.0), description="Axis (North, East) [m].")
-    radius_m: PositiveFloat = Field(description="Horizontal radius [m].")
+    center_ne_m: Vec2 = Field((0.0, 0.0), description="Cylinder axis (North, East) [m].")
+    radius_m: PositiveFloat | None = Field(None, description="Cylinder radius [m].")
+    polygon_ne_m: list[Vec2] | None = Field(
+        None, min_length=3, description="Convex polygon vertices (North, East) [m], in order."
+    )
     min_alt_m: FiniteFloat = Field(description="Floor, height above the mission origin [m].")
     max_alt_m: FiniteFloat = Field(description="Ceiling, height above the mission origin [m].")
     horizon_s: PositiveFloat = Field(2.0, description="Look-ahead of the clamp [s].")
+    breach_action: Literal["report", "hold", "land", "rtl"] = Field(
+        "hold",
+        description="fly: a vehicle outside the fence is reported and, unless 'report', leaves "
+        "the formation and is told to hold, land or return (the leader: failsafe.leader_loss).",
+    )
 
     @model_validator(mode="after")
-    def _band(self) -> GeofenceConfig:
+    def _shape(self) -> GeofenceConfig:
         if self.max_alt_m <= self.min_alt_m:
             raise ValueError("max_alt_m must be above min_alt_m")
+        if (self.radius_m is None) == (self.polygon_ne_m is None):
+            raise ValueError("give exactly one of radius_m (cylinder) and polygon_ne_m (polygon)")
+        if self.polygon_ne_m is not None:
+            p = self.polygon_ne_m
+            cross = [
+                (p[(k + 1) % len(p)][0] - p[k][0]) * (p[(k + 2) % len(p)][1] - p[(k + 1) % len(p)][1])
+                - (p[(k + 1) % len(p)][1] - p[k][1]) * (p[(k + 2) % len(p)][0] - p[(k + 1) % len(p)][0])
+                for k in range(len(p))
+            ]
+            if not (all(c > 0 for c in cross) or all(c < 0 for c in cross)):
+                raise ValueError("polygon_ne_m must be a convex polygon with its vertices in order")
         return self
 
 

@@ -39,6 +39,7 @@ from gcs_formation.mavlink.vehicle import (
 from gcs_formation.mission.checks import graph_adjacency, unreachable_from_pinned
 from gcs_formation.mission.schema import BacksteppingFormation, Mission
 from gcs_formation.orchestrator.core import FleetObservation, FormationController
+from gcs_formation.safety import fence_from_config
 
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_NAMES = {
@@ -299,6 +300,8 @@ class FlightRunner:
         self._next_watchdog_s = 0.0
         self.fail_silent = False
         self._heartbeat_stale: set[int] = set()
+        self._fence = fence_from_config(mission.safety.geofence)
+        self._breached: set[int] = set()
         self._row_sessions_cache: list[VehicleSession | None] | None = None
         # dead reckoning of stale vehicles (see _dead_reckon): what we last commanded each
         # row in formation (NaN: nothing) and the displacement integrated since it went stale
@@ -530,6 +533,7 @@ class FlightRunner:
         fs = self.mission.failsafe
         leader = self.mission.leader.vehicle_id
         self._heartbeat_watch(now_s)
+        self._fence_watch(now_s)
         rows = self._row_sessions()
         heard = [self._heard_s(s) for s in rows if s is not None]
         if len(heard) != len(rows):
@@ -558,6 +562,29 @@ class FlightRunner:
                         self._on_follower_lost(vid, now_s)
             if want in ("hold", "land", "rtl") and vid not in self.observed_only:
                 self._repeat_failsafe_command(s, want, now_s)
+
+    def _fence_watch(self, now_s: float) -> None:
+        """A vehicle found outside the geofence: reported, then ``breach_action``."""
+        if self._fence is None:
+            return
+        obs = self.observe(now_s)
+        outside = self._fence.breached(obs.pos_ned_m) & np.isfinite(obs.age_s)
+        action = self.mission.safety.geofence.breach_action  # type: ignore[union-attr]
+        for r in np.flatnonzero(outside).tolist():
+            vid = self.ids[r]
+            if vid in self._breached or vid in self.out_of_formation:
+                continue
+            self._breached.add(vid)
+            self.events.write("geofence_breach", self._t(now_s), vehicle=vid, action=action,
+                              pos_ned_m=[round(float(x), 3) for x in obs.pos_ned_m[r]])
+            self.events.flush()
+            if action == "report" or vid in self.observed_only:
+                continue
+            self._set_rung(vid, self.rung[vid], action, 0.0, now_s)
+            if vid == self.mission.leader.vehicle_id:
+                self._on_leader_lost(now_s)
+            else:
+                self._on_follower_lost(vid, now_s)
 
     def _set_rung(self, vid: int, old: str, new: str, quiet_s: float, now_s: float) -> None:
         self.rung[vid] = new

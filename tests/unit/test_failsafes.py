@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 from helpers import MISSIONS
 from memflight import fly_in_memory
@@ -170,3 +171,30 @@ def test_losing_the_pinned_vehicle_splits_the_graph_and_the_policy_fires(tmp_pat
     assert not f.result.ok and "no longer hear a pinned vehicle" in f.result.error
     assert all(f.result.reports[v].final_landed for v in (2, 3))
     assert f.result.reports[1].failsafe in ("hold", "land")
+
+
+def test_a_vehicle_outside_the_geofence_is_reported_and_held_the_others_fly_on(tmp_path: Path) -> None:
+    # Vehicle 3 starts 106 m from the circle's centre: outside a 100 m cylinder.
+    path = _mission(
+        tmp_path, timing={"duration_s": 30.0}, outputs={"snapshot_times_s": [0.0, 30.0]},
+        safety={"geofence": {"center_ne_m": [-5.0, 0.0], "radius_m": 100.0, "min_alt_m": 0.0,
+                             "max_alt_m": 100.0, "breach_action": "hold"}},
+    )
+    f = fly_in_memory(path, tmp_path)
+    (breach,) = _events(f, "geofence_breach")
+    assert breach["vehicle"] == 3 and breach["action"] == "hold" and breach["t_s"] <= 0.2
+    assert [e["vehicle"] for e in _events(f, "failsafe_hold")] == [3]
+    assert f.result.reports[3].failsafe == "hold" and not f.result.ok
+    assert all(f.result.reports[v].final_landed for v in (1, 2, 4, 3))
+
+
+def test_a_convex_polygon_fence_clamps_setpoints_and_detects_breaches() -> None:
+    from gcs_formation.safety import PolygonFence
+
+    fence = PolygonFence(((0.0, 0.0), (0.0, 10.0), (10.0, 10.0), (10.0, 0.0)), 0.0, 50.0, horizon_s=1.0)
+    pos = np.array([[5.0, 9.0, -10.0], [5.0, 5.0, -10.0], [12.0, 5.0, -10.0]])
+    assert fence.breached(pos).tolist() == [False, False, True]
+    v = fence.apply(pos, np.array([[0.0, 5.0, 0.0], [0.0, 5.0, 0.0], [1.0, 0.0, 0.0]]))
+    assert v[0, 1] == pytest.approx(1.0)  # 1 m from the east edge, 1 s horizon: 1 m/s east
+    assert v[1, 1] == pytest.approx(5.0)  # 5 m from it: untouched
+    assert v[2, 0] == pytest.approx(-1.0)  # outside the north edge: back in at 1 m/s
