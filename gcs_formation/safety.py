@@ -710,10 +710,14 @@ class SetpointShaper:
     flown; the caller then sends no feed-forward.
     """
 
-    def __init__(self, mission: Mission) -> None:
+    def __init__(self, mission: Mission, *, hold_s: float | None = None) -> None:
+        """``hold_s``: how long a shaped setpoint is really held before the next one reaches
+        the vehicle [s] (``fly`` streams at 1/stream_rate, so it can be longer than the law
+        period called here); the shield certifies that hold. Default: the law period."""
         n = len(mission.vehicles)
         self.limits = VelocityLimits.stack([limits_from_config(v.limits) for v in mission.vehicles])
         self.period_s = mission.timing.law_period_s
+        shield_hold_s = max(self.period_s, hold_s or 0.0)
         self.max_accel_m_s2 = np.array(
             [np.inf if v.limits.max_accel_m_s2 is None else v.limits.max_accel_m_s2
              for v in mission.vehicles], dtype=float)
@@ -721,7 +725,7 @@ class SetpointShaper:
         cfg = mission.safety
         self.separation = (
             SeparationShield(
-                cfg.min_separation_m, self.period_s,
+                cfg.min_separation_m, shield_hold_s,
                 np.array([shield_lag_s(v) for v in mission.vehicles]).reshape(n, 3),
                 self.max_accel_m_s2, self.limits,
                 np.array([isinstance(v.model, PointMass3DOFModelConfig) for v in mission.vehicles]),

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from collections import deque
 
+from numpy import array as np_array
+
 from gcs_formation.mission.schema import (
     BacksteppingFormation,
     DesFormation,
@@ -80,6 +82,18 @@ def check_mission(m: Mission) -> list[tuple[str, str]]:
                     f"a time after flight.link_timeout_s ({m.flight.link_timeout_s:g} s)",
                 )
             )
+    if m.safety.geofence is not None:
+        from gcs_formation.safety import fence_from_config  # safety imports the schema
+
+        fence = fence_from_config(m.safety.geofence)
+        assert fence is not None
+        run_up = m.flight.entry_run_up_s
+        for k, v in enumerate(m.vehicles):
+            p0 = v.initial.position_ned_m
+            entry = [p - u * run_up for p, u in zip(p0, v.initial.velocity(), strict=True)]
+            if fence.breached(np_array([p0, entry])).any():
+                problems.append((f"vehicles[{k}].initial.position_ned_m",
+                                 "a start (and run-up entry point) inside safety.geofence"))
     if m.failsafe.leader_loss == "virtual" and (leader_id is None or m.leader.external):
         problems.append(("failsafe.leader_loss", "'virtual' needs a scripted fleet leader"))
 

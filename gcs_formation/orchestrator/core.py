@@ -83,6 +83,8 @@ class FormationController:
             (each sees the fleet predicted to its own time, so a short hiccup of the loop is
             smoothed over, not a jump in the law's input); beyond that the law time jumps
             ahead and :attr:`skipped_law_samples` counts what was dropped.
+        setpoint_hold_s: how long each setpoint is held on the wire (the stream period
+            when it exceeds the law period): what the separation shield certifies.
     """
 
     def __init__(
@@ -92,6 +94,7 @@ class FormationController:
         law: FormationLaw | None = None,
         link_timeout_s: float = 1.0,
         max_catchup_s: float = 1.0,
+        setpoint_hold_s: float | None = None,
     ) -> None:
         self.mission = mission
         self.law = law or build_law(mission)
@@ -100,7 +103,7 @@ class FormationController:
         self.period_s = mission.timing.law_period_s
         self.link_timeout_s = link_timeout_s
         self.max_catchup_samples = max(1, round(max_catchup_s / self.period_s))
-        self.shaper = SetpointShaper(mission)
+        self.shaper = SetpointShaper(mission, hold_s=setpoint_hold_s)
         self.leader_row: int | None = None
         self.scripted: ScriptedLeader | None = None
         self.virtual: VirtualLeader | None = None

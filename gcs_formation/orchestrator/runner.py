@@ -39,7 +39,7 @@ from gcs_formation.mavlink.vehicle import (
 from gcs_formation.mission.checks import graph_adjacency, unreachable_from_pinned
 from gcs_formation.mission.schema import BacksteppingFormation, Mission
 from gcs_formation.orchestrator.core import FleetObservation, FormationController
-from gcs_formation.safety import fence_from_config
+from gcs_formation.safety import SetpointShaper, fence_from_config
 
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_NAMES = {
@@ -271,6 +271,9 @@ class FlightRunner:
         self.adapters: dict[int, AutopilotAdapter] = {}
         self.stream: dict[int, Setpoint] = {}
         self.stream_period_s = 1.0 / mission.timing.stream_rate_hz
+        # what the separation shield must certify: a setpoint is held for a stream period,
+        # and acts on a state it saw up to a telemetry period late (extrapolated)
+        self.setpoint_hold_s = self.stream_period_s + 1.0 / self.flight.telemetry_rate_hz
         self.next_stream_s = 0.0
         self.next_heartbeat_s = 0.0
         self.phase = "discovery"
@@ -846,39 +849,40 @@ class FlightRunner:
         k_goto, k_run = 0.6, 1.0
         state = {"t_start": None}
 
+        # the safety layer also shapes the flight to the entry points (separation, fence, limits)
+        safety = self.mission.safety
+        shaper = (
+            SetpointShaper(self.mission, hold_s=self.setpoint_hold_s)
+            if safety.min_separation_m or safety.geofence
+            else None
+        )
+        flown = np.array([vid not in self.observed_only for vid in self.ids])
+
+        def entry_setpoints(obs: FleetObservation, vel: np.ndarray) -> dict[int, Setpoint]:
+            rows = np.flatnonzero(flown & np.isfinite(obs.age_s))
+            if shaper is not None and rows.size:
+                vel = shaper.shape(obs.pos_ned_m, vel.copy(), rows, obs.vel_ned_m_s)
+            return {self.ids[r]: Setpoint(vel_ned_m_s=tuple(float(x) for x in vel[r])) for r in rows.tolist()}
+
         def goto(now_s: float) -> dict[int, Setpoint]:
             obs = self.observe(now_s)
-            out = {}
-            for r, vid in enumerate(self.ids):
-                if not np.isfinite(obs.age_s[r]) or vid in self.observed_only:
-                    continue
-                gap = entry[r] - obs.pos_ned_m[r]
-                v = _saturate(k_goto * gap, vmax)
-                out[vid] = Setpoint(vel_ned_m_s=tuple(float(x) for x in v))
-            return out
+            return entry_setpoints(obs, _saturate_rows(k_goto * (entry - obs.pos_ned_m), vmax))
 
         def run(now_s: float) -> dict[int, Setpoint]:
             t = now_s - state["t_start"] - run_up  # -run_up .. 0
             obs = self.observe(now_s)
-            out = {}
-            for r, vid in enumerate(self.ids):
-                if vid in self.observed_only:
-                    continue
-                ref = p0[r] + v0[r] * t
-                v = v0[r] + _saturate(k_run * (ref - obs.pos_ned_m[r]), vmax)
-                out[vid] = Setpoint(vel_ned_m_s=tuple(float(x) for x in v))
-            return out
+            ref = p0 + v0 * t
+            return entry_setpoints(obs, v0 + _saturate_rows(k_run * (ref - obs.pos_ned_m), vmax))
 
         self.phase = "entry"
         self._entry_command = goto
 
-        commanded = np.array([vid not in self.observed_only for vid in self.ids])
 
         def arrived() -> bool:
             obs = self.observe(self.clock())
             gap = np.linalg.norm(obs.pos_ned_m - entry, axis=1)
             still = np.linalg.norm(obs.vel_ned_m_s, axis=1) < 0.5
-            return bool(((gap < 1.0) & still)[commanded].all())
+            return bool(((gap < 1.0) & still)[flown].all())
 
         self.pump_until(
             arrived,
@@ -886,21 +890,33 @@ class FlightRunner:
             "flying to the entry points",
         )
         self.events.write("entry_reached", self.clock())
+        self._build_controller()
         if run_up > 0:
             state["t_start"] = self.clock()
             self._entry_command = run
             end = self.clock() + run_up
             self.pump_until(lambda: self.clock() >= end - 0.5 * self.stream_period_s, run_up + 5.0, "run-up")
 
-    def formation(self) -> None:
-        """Run the law until the mission's duration is flown."""
-        self.controller = FormationController(self.mission, link_timeout_s=self.flight.link_timeout_s)
-        self._entry_command = None
-        self.stream.clear()
+    def _build_controller(self) -> None:
+        """The law and its controller, built while the vehicles still hover at their entry
+        points (not between the run-up and mission time 0: at speed-up 15 the build and the
+        collection below took 3.7 simulated seconds without setpoints, and GUID_TIMEOUT
+        stopped the vehicles the run-up had just brought up to speed)."""
+        self.controller = FormationController(
+            self.mission, link_timeout_s=self.flight.link_timeout_s, setpoint_hold_s=self.setpoint_hold_s
+        )
         # why: a full collection walking the set-up objects mid-formation is a multi-ms stall
         # of the control tick; freeze them out of the collector for the formation phase.
         gc.collect()
         gc.freeze()
+
+    def formation(self) -> None:
+        """Run the law until the mission's duration is flown."""
+        if self.controller is None:
+            self._build_controller()
+        assert self.controller is not None
+        self._entry_command = None
+        self.stream.clear()
         now = self.clock()
         self.controller.start(now)
         self.phase = "formation"
@@ -1022,9 +1038,10 @@ def _in_mode(v: VehicleSession, adapter: AutopilotAdapter, spec: CommandSpec) ->
     return v.custom_mode == int(spec.params[1])
 
 
-def _saturate(v: np.ndarray, vmax: float) -> np.ndarray:
-    speed = float(np.linalg.norm(v))
-    return v if speed <= vmax else v * (vmax / speed)
+def _saturate_rows(v: np.ndarray, vmax: float) -> np.ndarray:
+    """Each row (n, 3) scaled down to at most ``vmax`` in norm."""
+    speed = np.linalg.norm(v, axis=1)
+    return v * np.minimum(1.0, vmax / np.maximum(speed, 1e-12))[:, None]
 
 
 def wall_clock(speedup: float) -> Callable[[], float]:

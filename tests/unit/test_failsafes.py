@@ -174,15 +174,28 @@ def test_losing_the_pinned_vehicle_splits_the_graph_and_the_policy_fires(tmp_pat
 
 
 def test_a_vehicle_outside_the_geofence_is_reported_and_held_the_others_fly_on(tmp_path: Path) -> None:
-    # Vehicle 3 starts 106 m from the circle's centre: outside a 100 m cylinder.
+    # A 130 m cylinder holds the whole diamond; at t = 10 s vehicle 3 is thrown 60 m
+    # outward (a position jump: GPS glitch, gust), outside the fence.
     path = _mission(
         tmp_path, timing={"duration_s": 30.0}, outputs={"snapshot_times_s": [0.0, 30.0]},
-        safety={"geofence": {"center_ne_m": [-5.0, 0.0], "radius_m": 100.0, "min_alt_m": 0.0,
+        safety={"geofence": {"center_ne_m": [-5.0, 0.0], "radius_m": 130.0, "min_alt_m": 0.0,
                              "max_alt_m": 100.0, "breach_action": "hold"}},
     )
-    f = fly_in_memory(path, tmp_path)
+
+    def jump_at_10(runner, fleet, t0: float) -> None:
+        idle = runner.idle
+
+        def jumping_idle(deadline_s: float) -> None:
+            if not getattr(runner, "_jumped", False) and runner.clock() - t0 >= 10.0:
+                runner._jumped = True
+                fleet.phys.pos_ned_m[2, 0] -= 60.0  # vehicle 3, 60 m further from the centre
+            idle(deadline_s)
+
+        runner.idle = jumping_idle
+
+    f = fly_in_memory(path, tmp_path, at_formation_start=jump_at_10)
     (breach,) = _events(f, "geofence_breach")
-    assert breach["vehicle"] == 3 and breach["action"] == "hold" and breach["t_s"] <= 0.2
+    assert breach["vehicle"] == 3 and breach["action"] == "hold" and 10.0 <= breach["t_s"] <= 10.3
     assert [e["vehicle"] for e in _events(f, "failsafe_hold")] == [3]
     assert f.result.reports[3].failsafe == "hold" and not f.result.ok
     assert all(f.result.reports[v].final_landed for v in (1, 2, 4, 3))

@@ -45,3 +45,27 @@ def test_more_than_254_vehicles_are_keyed_by_link_and_system_id(tmp_path: Path) 
     assert _window_max(rec, 48.0) <= 2 * 0.02
     sent = f.result.counters["setpoints_sent"]
     assert min(sent.values()) > 0.9 * max(sent.values())  # each vehicle got its own stream
+
+
+def _entry_crossing(tmp_path: Path, separation_m: float | None):
+    # Vehicles 3 and 4 take off from each other's side: their flights to the entry points
+    # cross at the same time (an X at 10 m height, 30 m legs at the entry speed).
+    doc = yaml.safe_load((MISSIONS / "diamond.yaml").read_text())
+    doc["timing"]["duration_s"] = 10.0
+    doc["outputs"]["snapshot_times_s"] = [0.0, 10.0]
+    doc["safety"] = {"min_separation_m": separation_m}
+    path = tmp_path / f"cross_{separation_m}.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    f = fly_in_memory(path, tmp_path, stub_args=("--offset", "3:-80,-16", "--offset", "4:-110,-14"),
+                      record_truth=True)
+    distances, _ = f.truth.pair_distances_m()
+    airborne = f.truth.pos_ned_m[:, :, 2].max(axis=1) < -1.0  # every vehicle off the ground
+    return f, float(distances[airborne].min())
+
+
+def test_separation_also_holds_on_the_way_to_the_entry_points(tmp_path: Path) -> None:
+    _, closest_off = _entry_crossing(tmp_path, None)
+    assert closest_off < 2.0  # the crossing is real
+    f, closest = _entry_crossing(tmp_path, 2.0)
+    assert f.result.ok, f.result.error
+    assert closest >= 2.0 - 0.05  # the stub flies the shield's first-order model per axis
