@@ -33,6 +33,11 @@ class ScriptedLeader:
         self.tau_ap_s = np.asarray(tau_ap_s, dtype=float)
         self._waypoint = 0
 
+    @property
+    def next_waypoint(self) -> int:
+        """Straight lines: index of the waypoint flown to now (0 for other profiles)."""
+        return self._waypoint
+
     def stage_at(self, t_s: float) -> LeaderStage:
         assert isinstance(self.profile, StagesProfile)
         for stage in self.profile.stages:

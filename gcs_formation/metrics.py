@@ -35,8 +35,10 @@ def min_pairwise_separation_m(pos_ned_m: np.ndarray) -> float:
 
 
 def core_metrics(rec: Recording, tolerance_m: float) -> dict[str, Any]:
-    """The metrics every mission reports."""
+    """The metrics every mission reports. A NaN formation error (a vehicle outside the
+    formation flown after a leader promotion) counts as no error: the epochs report it."""
     err = rec.formation_error_m[:, rec.follower_rows]
+    err = np.where(np.isnan(err), 0.0, err)
     t_form = formation_time_s(rec.t_s, err, tolerance_m)
     worst = err.max(axis=1)
     after = worst[rec.t_s >= t_form] if t_form is not None else np.array([])

@@ -6,6 +6,7 @@ both record through this, so timeseries.csv and metrics.json mean the same in bo
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -61,8 +62,13 @@ class RecordingBuilder:
         self._lead_vel.append(np.array(leader_vel_ned_m_s, dtype=float))
         self._diag.append(diagnostics)
 
-    def build(self, law: FormationLaw) -> Recording:
-        """Stack the samples and compute every vehicle's formation error with ``law``."""
+    def build(
+        self, law: FormationLaw,
+        formation_error: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+        | None = None,
+    ) -> Recording:
+        """Stack the samples and compute every vehicle's formation error with ``law`` (or
+        ``formation_error(t, pos, vel, leader_pos, leader_vel)``: several laws in turn)."""
         if not self._t:
             raise ValueError("no samples recorded")
         t = np.asarray(self._t)
@@ -76,7 +82,7 @@ class RecordingBuilder:
             vehicle_ids=self.vehicle_ids, follower_rows=self.follower_rows, t_s=t,
             pos_ned_m=pos, vel_ned_m_s=vel, vel_sp_ned_m_s=np.stack(self._sp),
             leader_pos_ned_m=lead_pos, leader_vel_ned_m_s=lead_vel,
-            formation_error_m=law.formation_error_m(t, pos, vel, lead_pos, lead_vel),
+            formation_error_m=(formation_error or law.formation_error_m)(t, pos, vel, lead_pos, lead_vel),
             diagnostics=diagnostics,
         )
 

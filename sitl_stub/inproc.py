@@ -106,17 +106,17 @@ class MemFlight:
 
     def true_formation_error_m(self) -> tuple[np.ndarray, np.ndarray]:
         """Mission time (K,) [s] and the law's formation error of the *true* states (K, n) [m]
-        (0 for the leader), over the whole recorded flight. Needs ``record_truth``, a formation
-        that started, and a vehicle as the fleet leader (the error is measured from it)."""
+        (0 for the leader, NaN outside a promoted formation), over the whole recorded
+        flight. Needs ``record_truth``, a formation that started, and a vehicle as the fleet
+        leader (the error is measured from it)."""
         truth = self.truth
         controller = self.result.controller
-        leader = self.mission.leader.vehicle_id
-        if truth is None or controller is None or truth.t0_s is None or leader is None:
+        if truth is None or controller is None or truth.t0_s is None or self.mission.leader.virtual:
             raise ValueError("needs record_truth, a started formation and a vehicle leader")
         t = truth.mission_t_s
-        r = [v.id for v in self.mission.vehicles].index(leader)
-        pos, vel = truth.pos_ned_m, truth.vel_ned_m_s
-        return t, controller.law.formation_error_m(t, pos, vel, pos[:, r], vel[:, r])
+        # each sample by the law of its epoch, from its leader's true state (after a
+        # promotion: the new leader's; NaN for vehicles out of that formation)
+        return t, controller.formation_error_m(t, truth.pos_ned_m, truth.vel_ned_m_s)
 
 
 def fly_in_memory(

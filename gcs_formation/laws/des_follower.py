@@ -116,8 +116,8 @@ def params_from_mission(mission: Mission) -> DesFollowerParams:
         offsets = shape_offsets_frd(f.shape, follower_rows.size)[:, :2]
         # Offset o_i of follower i from the leader, leader FRD: P_i = P_L + R(dL) o_i, so the
         # desired leader position relative to i in i's body is -R(d_i)^T R(d_L) o_i.
-        rel = -_rotate(offsets, np.full(follower_rows.size, yaw[leader_row]))
-        sp = _rotate_t(rel, yaw[follower_rows])
+        rel = -rotate_body_to_ned(offsets, np.full(follower_rows.size, yaw[leader_row]))
+        sp = rotate_ned_to_body(rel, yaw[follower_rows])
     gain = f.estimator_gain_1_s or tuple(1.0 / t for t in f.leader_model_tau_s)
     return DesFollowerParams(
         n=n, leader_row=leader_row, follower_rows=follower_rows, yaw_rad=yaw,
@@ -135,13 +135,13 @@ def params_from_mission(mission: Mission) -> DesFollowerParams:
     )
 
 
-def _rotate(v: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:
+def rotate_body_to_ned(v: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:
     """Rows of body vectors (k, 2) -> NED with R(yaw_k)."""
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     return np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]], axis=-1)
 
 
-def _rotate_t(v: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:
+def rotate_ned_to_body(v: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:
     """Rows of NED vectors (k, 2) -> body with R(yaw_k)^T."""
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     return np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], axis=-1)

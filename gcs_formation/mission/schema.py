@@ -610,11 +610,18 @@ class FailsafeConfig(StrictModel):
     per_vehicle: dict[SystemId, FailsafeLadder] = Field(
         default_factory=dict, description="Ladder overrides by vehicle id."
     )
-    leader_loss: Literal["hold", "land", "virtual"] = Field(
+    leader_loss: Literal["hold", "land", "virtual", "promote"] = Field(
         "hold",
         description="When the fleet leader reaches 'hold': every vehicle holds, every vehicle "
-        "lands, or the followers carry on behind a virtual leader computed here from the "
-        "leader's last state and its scripted profile. Never silent: each is an event.",
+        "lands, the followers carry on behind a virtual leader computed here from the "
+        "leader's last state and its scripted profile, or the next vehicle of the succession "
+        "takes the lead and the formation is re-derived among the survivors (pigeon: the "
+        "superiors of eq. (2)). Never silent: each is an event.",
+    )
+    succession: list[SystemId] | None = Field(
+        None,
+        description="leader_loss 'promote': who takes the lead, first choice first; null = the "
+        "pigeon hierarchy order (formation.order), else the fleet order.",
     )
     graph_split: Literal["hold", "land", "continue"] = Field(
         "hold",

@@ -10,17 +10,21 @@ records what it saw and sent, for the same metrics as ``simulate``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
 from gcs_formation.comm import link_status
 from gcs_formation.laws import build_law
 from gcs_formation.laws.base import FormationLaw, LawInput, LawOutput, LeaderSample, Recording
+from gcs_formation.laws.succession import promoted_mission
 from gcs_formation.leader import ScriptedLeader, VirtualLeader
+from gcs_formation.metrics import core_metrics
 from gcs_formation.mission.schema import Mission
 from gcs_formation.models import velocity_lag_s
-from gcs_formation.recording import RecordingBuilder
+from gcs_formation.recording import RecordingBuilder, run_metrics
 from gcs_formation.safety import SetpointShaper
 
 
@@ -70,6 +74,24 @@ class VelocitySetpoint:
     vel_ned_m_s: tuple[float, float, float]
     accel_ff_ned_m_s2: tuple[float, float, float] | None = None
     yaw_rad: float | None = None
+
+
+@dataclass(frozen=True)
+class LawEpoch:
+    """A stretch of the formation flown by one law: the mission's own, or the one the
+    survivors fly after a leader promotion (:meth:`FormationController.promote`).
+
+    ``rows`` (m,) are the controller's (full mission) rows the law's rows stand for, in the
+    law's row order; ``t_start_s`` the mission time of its first law sample [s];
+    ``first_sample`` that sample's index in the controller's recording.
+    """
+
+    mission: Mission
+    law: FormationLaw
+    rows: np.ndarray
+    leader_id: int | None
+    t_start_s: float
+    first_sample: int
 
 
 class FormationController:
@@ -128,6 +150,10 @@ class FormationController:
         self._command = np.zeros((self.n, 3))
         #: (position, velocity) of a virtual stand-in for a lost fleet leader, mission frame
         self._stand_in: tuple[np.ndarray, np.ndarray] | None = None
+        #: the laws flown so far, the current one last (more than one after a promotion)
+        self.epochs: list[LawEpoch] = [
+            LawEpoch(mission, self.law, np.arange(self.n), mission.leader.vehicle_id, 0.0, 0)
+        ]
 
     # ------------------------------------------------------------------ time
 
@@ -168,6 +194,50 @@ class FormationController:
     def leader_is_virtual_stand_in(self) -> bool:
         return self._stand_in is not None
 
+    @property
+    def leader_id(self) -> int | None:
+        """The fleet leader flown now (another vehicle after a promotion; None: virtual)."""
+        return self.epochs[-1].leader_id
+
+    def take_out_of_formation(self, vehicle_id: int) -> None:
+        """``vehicle_id`` is no longer commanded (a failsafe holds or lands it): from now on
+        the shaper treats it as an obstacle flying its measured velocity, not as a vehicle
+        that will follow the setpoints the law still computes for it."""
+        row = self.ids.index(vehicle_id)
+        self.commanded_rows = self.commanded_rows[self.commanded_rows != row]
+
+    def promote(self, new_leader_id: int, lost_ids: Sequence[int], fleet: FleetObservation) -> LawEpoch:
+        """The lead passes to ``new_leader_id``; the survivors (the fleet minus ``lost_ids``)
+        fly the formation re-derived among themselves (:func:`promoted_mission`), from the
+        next law sample on. ``fleet`` is the fleet now (mission frame): the new leader
+        flies the old leader's scripted plan from where it is.
+
+        Raises:
+            ValueError: no scripted fleet leader, or the promotion leaves no formation.
+        """
+        current = self.epochs[-1]
+        old_id = current.leader_id
+        if self.scripted is None or old_id is None:
+            raise ValueError("promotion needs a scripted fleet leader")
+        new_row = self.ids.index(new_leader_id)
+        waypoint = self.scripted.next_waypoint
+        rows_now = np.array([self.ids.index(v) for v in current.mission.vehicle_ids], dtype=int)
+        derived = promoted_mission(current.mission, new_leader_id, lost_ids, fleet.pos_ned_m[rows_now],
+                                   fleet.vel_ned_m_s[rows_now], waypoint)
+        law = build_law(derived)
+        rows = np.array([self.ids.index(v) for v in derived.vehicle_ids], dtype=int)
+        epoch = LawEpoch(derived, law, rows, new_leader_id, self.next_sample * self.period_s,
+                         len(self.recorder))
+        self.epochs.append(epoch)
+        self.law = law
+        self.leader_row = new_row
+        assert derived.leader.profile is not None
+        lag = velocity_lag_s(self.mission.vehicles[new_row])
+        self.scripted = ScriptedLeader(derived.leader.profile, np.where(lag > 0, lag, self.period_s))
+        self._stand_in = None
+        self.commanded_rows = rows.copy()  # the new leader is flown on its profile, the lost are obstacles
+        return epoch
+
     def _with_stand_in(self, t_s: float, fleet: FleetObservation) -> FleetObservation:
         assert self._stand_in is not None and self.scripted is not None and self.leader_row is not None
         p, v = self._stand_in
@@ -179,26 +249,34 @@ class FormationController:
         return FleetObservation(pos, vel, age)
 
     def _law_sample(self, t_s: float, fleet: FleetObservation) -> tuple[LawOutput, np.ndarray]:
+        real = fleet  # what the shaper protects: the lost leader where it really is
         if self._stand_in is not None:
             fleet = self._with_stand_in(t_s, fleet)
         leader = self._leader_sample(t_s, fleet)
-        heard = fleet.age_s <= self.link_timeout_s
-        leader_up, neighbor_up = link_status(self.mission, t_s)
+        epoch = self.epochs[-1]
+        rows = epoch.rows
+        whole = rows.size == self.n  # the mission's own law (rows 0..n-1): no copies
+        pos = fleet.pos_ned_m if whole else fleet.pos_ned_m[rows]
+        vel = fleet.vel_ned_m_s if whole else fleet.vel_ned_m_s[rows]
+        heard = (fleet.age_s if whole else fleet.age_s[rows]) <= self.link_timeout_s
+        leader_up, neighbor_up = link_status(epoch.mission, t_s)
         neighbor_up = neighbor_up & heard[None, :]
         if self.leader_row is not None:
-            leader_up = leader_up & bool(heard[self.leader_row])
+            leader_up = leader_up & bool(fleet.age_s[self.leader_row] <= self.link_timeout_s)
         out = self.law.step(
             LawInput(
                 t_s=t_s,
-                pos_ned_m=fleet.pos_ned_m,
-                vel_ned_m_s=fleet.vel_ned_m_s,
+                pos_ned_m=pos,
+                vel_ned_m_s=vel,
                 leader=leader,
                 leader_link_up=leader_up,
                 neighbor_link_up=neighbor_up,
-                relative_measurement=self.law.relative_measurement(fleet.pos_ned_m, leader.pos_ned_m),
+                relative_measurement=self.law.relative_measurement(pos, leader.pos_ned_m),
             )
         )
-        command = self._with_leader(t_s, out.vel_sp_ned_m_s, fleet, out.accel_ff_ned_m_s2)
+        if not whole:
+            out = _scatter(out, rows, self.n)
+        command = self._with_leader(t_s, out.vel_sp_ned_m_s, fleet, out.accel_ff_ned_m_s2, real)
         self.recorder.append(
             t_s,
             fleet.pos_ned_m,
@@ -213,13 +291,17 @@ class FormationController:
         return out, command
 
     def _with_leader(
-        self, t_s: float, vel_sp: np.ndarray, fleet: FleetObservation, accel_ff: np.ndarray | None = None
+        self, t_s: float, vel_sp: np.ndarray, fleet: FleetObservation, accel_ff: np.ndarray | None = None,
+        real: FleetObservation | None = None,
     ) -> np.ndarray:
+        """The law's setpoints plus the scripted leader's (from ``fleet``, which has a
+        virtual stand-in in the leader's row), shaped against the ``real`` fleet."""
         command = np.array(vel_sp, dtype=float)
         if self.scripted is not None and self.leader_row is not None:
             r = self.leader_row
             command[r] = self.scripted.command(t_s, fleet.pos_ned_m[r], fleet.vel_ned_m_s[r])
-        return self.shaper.shape(fleet.pos_ned_m, command, self.commanded_rows, fleet.vel_ned_m_s, accel_ff)
+        real = real or fleet
+        return self.shaper.shape(real.pos_ned_m, command, self.commanded_rows, real.vel_ned_m_s, accel_ff)
 
     def tick(self, now_s: float, fleet: FleetObservation) -> list[VelocitySetpoint]:
         """Run every law sample due by ``now_s`` and return the setpoints to stream now.
@@ -272,6 +354,101 @@ class FormationController:
             yaw = np.asarray(yaw, dtype=float)[rows]
         return FleetSetpoints(rows, self._command[rows], accel, yaw)
 
+    def formation_error_m(
+        self, t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
+        leader_pos_ned_m: np.ndarray | None = None, leader_vel_ned_m_s: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Formation error (K, n) [m] of states (K, n, 3) at mission times (K,), each sample
+        measured by the law of its epoch (NaN for a vehicle outside that epoch's
+        formation). Leader states (K, 3) default to each epoch's leader row of the states
+        (for true states; the recording has the leader as the law saw it)."""
+        t = np.asarray(t_s, dtype=float)
+        if len(self.epochs) == 1 and leader_pos_ned_m is not None:
+            assert leader_vel_ned_m_s is not None
+            return self.law.formation_error_m(t, pos_ned_m, vel_ned_m_s, leader_pos_ned_m, leader_vel_ned_m_s)
+        err = np.full(np.shape(pos_ned_m)[:2], np.nan)
+        ends = [e.t_start_s for e in self.epochs[1:]] + [math.inf]
+        for k, (epoch, end) in enumerate(zip(self.epochs, ends, strict=True)):
+            start = -math.inf if k == 0 else epoch.t_start_s
+            sel = np.flatnonzero((t >= start - 1e-9) & (t < end - 1e-9))
+            if sel.size == 0:
+                continue
+            if leader_pos_ned_m is None or leader_vel_ned_m_s is None:
+                if epoch.leader_id is None:
+                    raise ValueError("a virtual leader's states must be given")
+                r = self.ids.index(epoch.leader_id)
+                lead_pos, lead_vel = pos_ned_m[sel, r], vel_ned_m_s[sel, r]
+            else:
+                lead_pos, lead_vel = leader_pos_ned_m[sel], leader_vel_ned_m_s[sel]
+            err[np.ix_(sel, epoch.rows)] = epoch.law.formation_error_m(
+                t[sel], pos_ned_m[sel][:, epoch.rows], vel_ned_m_s[sel][:, epoch.rows], lead_pos, lead_vel)
+        return err
+
     def recording(self) -> Recording:
-        """What the law saw and sent, one row per law sample run."""
-        return self.recorder.build(self.law)
+        """What the law(s) saw and sent, one row per law sample run, in mission rows."""
+        return self.recorder.build(self.law, formation_error=self.formation_error_m)
+
+    def metrics(self) -> dict[str, Any]:
+        """metrics.json's formation part (as ``simulate`` writes it). After a promotion,
+        ``law_metrics`` are the mission law's on its own stretch, and ``epochs`` has each
+        law's core and own metrics on its stretch and vehicles."""
+        epochs = self.epoch_recordings()
+        first_law = self.epochs[0].law
+        metrics = run_metrics(self.recording(), self.mission, first_law)
+        if len(self.epochs) > 1:
+            metrics["law_metrics"] = first_law.law_metrics(epochs[0][1])
+            tolerance_m = self.mission.timing.formation_tolerance_m
+            metrics["epochs"] = [
+                {"leader": e.leader_id, "vehicles": list(e.mission.vehicle_ids), "t_start_s": e.t_start_s,
+                 **core_metrics(sub, tolerance_m), "law_metrics": e.law.law_metrics(sub)}
+                for e, sub in epochs
+            ]
+        return metrics
+
+    def epoch_recordings(self) -> list[tuple[LawEpoch, Recording]]:
+        """Each epoch's samples in its own rows and follower rows (what its law's metrics
+        expect); the first epoch only when there was no promotion."""
+        rec = self.recording()
+        bounds = [e.first_sample for e in self.epochs] + [rec.t_s.size]
+        out = []
+        for epoch, a, b in zip(self.epochs, bounds[:-1], bounds[1:], strict=True):
+            if b <= a:
+                continue
+            rows = epoch.rows
+            local_followers = np.array(
+                [k for k, r in enumerate(rows.tolist()) if self.ids[r] != epoch.leader_id], dtype=int)
+            if len(self.epochs) == 1:
+                local_followers = rec.follower_rows
+
+            def cut(a_: np.ndarray, rows_: np.ndarray = rows, lo: int = a, hi: int = b) -> np.ndarray:
+                return a_[lo:hi][:, rows_] if a_.ndim >= 2 and a_.shape[1] == self.n else a_[lo:hi]
+
+            out.append((epoch, replace(
+                rec, vehicle_ids=tuple(self.ids[r] for r in rows.tolist()), follower_rows=local_followers,
+                t_s=rec.t_s[a:b], pos_ned_m=cut(rec.pos_ned_m), vel_ned_m_s=cut(rec.vel_ned_m_s),
+                vel_sp_ned_m_s=cut(rec.vel_sp_ned_m_s), leader_pos_ned_m=rec.leader_pos_ned_m[a:b],
+                leader_vel_ned_m_s=rec.leader_vel_ned_m_s[a:b], formation_error_m=cut(rec.formation_error_m),
+                diagnostics={k: cut(v) for k, v in rec.diagnostics.items()},
+            )))
+        return out
+
+
+def _scatter(out: LawOutput, rows: np.ndarray, n: int) -> LawOutput:
+    """A law's output on rows ``rows`` (m of them) as mission rows (n): the rows outside
+    filled with NaN (False / -1 for boolean / integer diagnostics)."""
+
+    def full(a: np.ndarray | None) -> np.ndarray | None:
+        if a is None:
+            return None
+        a = np.asarray(a)
+        if a.ndim == 0 or a.shape[0] != rows.size:
+            return a  # not per row
+        fill = False if a.dtype == bool else (-1 if np.issubdtype(a.dtype, np.integer) else np.nan)
+        b = np.full((n, *a.shape[1:]), fill, dtype=a.dtype)
+        b[rows] = a
+        return b
+
+    vel = full(out.vel_sp_ned_m_s)
+    assert vel is not None
+    return LawOutput(vel, full(out.accel_ff_ned_m_s2), full(out.yaw_rad),
+                     {k: full(v) for k, v in out.diagnostics.items()})  # type: ignore[misc]

@@ -45,7 +45,6 @@ from gcs_formation.mission.schema import Mission, SigningConfig
 from gcs_formation.orchestrator.core import FormationController
 from gcs_formation.orchestrator.runner import ARDUPILOT_SITL_HOME, FlightResult, FlightRunner, wall_clock
 from gcs_formation.outputs import TimeseriesAppender, write_metrics_json, write_timeseries_csv
-from gcs_formation.recording import run_metrics
 
 #: wall seconds between flushes of the live files (the issue asks for >= 1 per second;
 #: half that keeps the promise through a slow loop iteration)
@@ -115,7 +114,7 @@ class _LiveTimeseries:
             if len(due):
                 t, pos, vel, sp, lead_pos, lead_vel = rec.rows(slice(due.start, due.stop, due.step))
                 # per-sample (vectorised over samples): the same numbers as on the whole recording
-                err = controller.law.formation_error_m(t, pos, vel, lead_pos, lead_vel)
+                err = controller.formation_error_m(t, pos, vel, lead_pos, lead_vel)
                 self.appender.append(due, t, pos, vel, sp, err)
             self.appender.flush()
         except (OSError, ValueError) as exc:
@@ -298,7 +297,7 @@ def fly_mission(
     metrics: dict[str, Any] = {}
     if result.controller is not None and len(result.controller.recorder) > 0:
         rec = result.controller.recording()
-        metrics = run_metrics(rec, mission, result.controller.law)
+        metrics = result.controller.metrics()
         write_timeseries_csv(rec, out / "timeseries.csv", mission.outputs.timeseries_period_s)
         if opts.plots and mission.outputs.plots:
             from gcs_formation.plots import write_plots

@@ -27,6 +27,7 @@ from gcs_formation.autopilots import AutopilotAdapter, adapter_for
 from gcs_formation.autopilots.base import CommandSpec, command
 from gcs_formation.errors import LinkTimeout, VehicleCommandError
 from gcs_formation.geodesy import GeoPoint
+from gcs_formation.laws.succession import formation_summary, succession_order
 from gcs_formation.logs import EventLog
 from gcs_formation.mavlink.messages import CommandAck, Heartbeat, Setpoint, StatusText
 from gcs_formation.mavlink.router import FleetRouter
@@ -37,7 +38,8 @@ from gcs_formation.mavlink.vehicle import (
     send_velocity_setpoints,
 )
 from gcs_formation.mission.checks import graph_adjacency, unreachable_from_pinned
-from gcs_formation.mission.schema import BacksteppingFormation, Mission
+from gcs_formation.mission.schema import BacksteppingFormation, Mission, VelocityLimitsConfig
+from gcs_formation.models import velocity_lag_s
 from gcs_formation.orchestrator.core import FleetObservation, FormationController
 from gcs_formation.safety import SetpointShaper, fence_from_config
 
@@ -311,6 +313,8 @@ class FlightRunner:
         n = len(self.ids)
         self._last_command = np.full((n, 3), np.nan)
         self._dr_extra = np.zeros((n, 3))
+        self._dr_vel = np.zeros((n, 3))
+        self._dr_tau_s = np.array([velocity_lag_s(v) for v in mission.vehicles], dtype=float).reshape(n, 3)
         self._dr_at_s = 0.0
         #: setpoints of the entry phases (fly to the entry points, run-up), by vehicle id
         self._entry_command: Callable[[float], dict[int, Setpoint]] | None = None
@@ -534,7 +538,6 @@ class FlightRunner:
         Runs on the control loop, so the fleet-wide pass is one list of times; only the
         vehicles that are quiet or already on the ladder are looked at one by one."""
         fs = self.mission.failsafe
-        leader = self.mission.leader.vehicle_id
         self._heartbeat_watch(now_s)
         self._fence_watch(now_s)
         rows = self._row_sessions()
@@ -559,7 +562,7 @@ class FlightRunner:
             if want != rung:
                 self._set_rung(vid, rung, want, quiet, now_s)
                 if want == "hold" and rung in ("ok", "predict"):
-                    if vid == leader:
+                    if vid == self.leader_id:
                         self._on_leader_lost(now_s)
                     else:
                         self._on_follower_lost(vid, now_s)
@@ -584,7 +587,7 @@ class FlightRunner:
             if action == "report" or vid in self.observed_only:
                 continue
             self._set_rung(vid, self.rung[vid], action, 0.0, now_s)
-            if vid == self.mission.leader.vehicle_id:
+            if vid == self.leader_id:
                 self._on_leader_lost(now_s)
             else:
                 self._on_follower_lost(vid, now_s)
@@ -595,6 +598,11 @@ class FlightRunner:
         name = {"ok": "link_restored", "predict": "link_lost"}.get(new, f"failsafe_{new}")
         self.events.write(name, self._t(now_s), vehicle=vid, previous=old, silent_s=round(quiet_s, 3))
         if new in ("hold", "land", "rtl"):
+            if vid not in self.out_of_formation and vid not in self.observed_only:
+                # it brakes to a stop: predicted standing, and an obstacle to the shield
+                self._last_command[self.ids.index(vid)] = 0.0
+                if self.controller is not None:
+                    self.controller.take_out_of_formation(vid)
             self.out_of_formation.add(vid)
             self.events.flush()  # a failsafe is never lost with a crash
 
@@ -608,9 +616,17 @@ class FlightRunner:
             self._rung_command_at[s.vehicle_id] = now_s
             s.send_command(spec)
 
+    @property
+    def leader_id(self) -> int | None:
+        """The fleet leader now (another vehicle after a promotion; None: a virtual leader)."""
+        if self.controller is not None:
+            return self.controller.leader_id
+        return self.mission.leader.vehicle_id
+
     def _on_leader_lost(self, now_s: float) -> None:
         policy = self.mission.failsafe.leader_loss
-        leader = self.mission.leader.vehicle_id
+        leader = self.leader_id
+        assert leader is not None
         if policy == "virtual" and self.controller is not None:
             r = self.ids.index(leader)
             obs = self.observe(now_s)
@@ -619,9 +635,30 @@ class FlightRunner:
                               pos_ned_m=[round(float(x), 3) for x in obs.pos_ned_m[r]])
             self.events.flush()
             return
+        if policy == "promote" and self.controller is not None and self._promote(leader, now_s):
+            return
         self.events.write("leader_lost", self._t(now_s), vehicle=leader, policy=policy)
         self.events.flush()
-        raise FailsafeAbort(f"leader {leader} lost: policy '{policy}'", policy)
+        action = "hold" if policy == "promote" else policy  # promote, with no one left to lead
+        raise FailsafeAbort(f"leader {leader} lost: policy '{policy}'"
+                            + (", no vehicle left to lead: holding" if policy == "promote" else ""), action)
+
+    def _promote(self, lost: int, now_s: float) -> bool:
+        """Hand the lead to the first survivor of the succession (one whose link is up
+        first); False when no formation would be left."""
+        assert self.controller is not None
+        out = self.out_of_formation | self.observed_only
+        candidates = [v for v in succession_order(self.mission) if v not in out]
+        candidates.sort(key=lambda v: self.rung[v] != "ok")  # stable: succession order kept
+        if not candidates or len([v for v in self.ids if v not in out]) < 2:
+            return False
+        new = candidates[0]
+        epoch = self.controller.promote(new, sorted(self.out_of_formation), self.observe(now_s))
+        self.events.write("leader_promoted", self._t(now_s), lost=lost, leader=new,
+                          vehicles=list(epoch.mission.vehicle_ids), from_t_s=round(epoch.t_start_s, 6),
+                          **formation_summary(epoch.mission))
+        self.events.flush()
+        return True
 
     def _on_follower_lost(self, vid: int, now_s: float) -> None:
         """The formation goes on without ``vid`` (the law sees it as never heard); for a
@@ -673,21 +710,32 @@ class FlightRunner:
         """Predict vehicles whose reports stopped (older than the link timeout), in place.
 
         Beyond the link timeout a vehicle we command is carried on with the velocity
-        setpoints we keep sending it (a scripted leader on a circle goes round, not off on
-        its last tangent); one we do not command keeps its last velocity. Assumes our
+        setpoints we keep sending it, through its own velocity lag (a scripted leader on a
+        circle goes round, not off on its last tangent; one told to hold coasts to a stop,
+        about tau v further, instead of stopping dead where it was predicted: that was 3 m
+        for a pigeon leader at 3 m/s, and a follower came within 1.2 m of where the lost
+        leader really was). One we do not command keeps its last velocity. Assumes our
         setpoints still reach it (the leader's *data* is lost, as in the papers): a vehicle
-        cut off both ways stops by its own GUID_TIMEOUT / COM_OF_LOSS_T instead.
+        cut off both ways flies its last setpoint until its own GUID_TIMEOUT / COM_OF_LOSS_T
+        stops it, which the ladder's hold (after ``hold_after_s``) matches only when the two
+        timeouts are alike.
         """
         dt_s = max(now_s - self._dr_at_s, 0.0)
         self._dr_at_s = now_s
-        extra = self._dr_extra
-        extra[~stale] = 0.0
+        extra, dr_vel = self._dr_extra, self._dr_vel
+        fresh = ~stale
+        extra[fresh] = 0.0
+        np.copyto(dr_vel, vel, where=fresh[:, None])  # a stale row starts from its last report
         if not stale.any():
             return
         commanded = stale & np.isfinite(self._last_command[:, 0])
-        extra[commanded] += self._last_command[commanded] * dt_s
+        cmd, v0, tau = self._last_command[commanded], dr_vel[commanded], self._dr_tau_s[commanded]
+        # first-order lag toward the held command, integrated exactly over dt
+        decay = np.exp(-dt_s / np.maximum(tau, 1e-9))
+        extra[commanded] += cmd * dt_s + (v0 - cmd) * tau * (1.0 - decay)
+        dr_vel[commanded] = cmd + (v0 - cmd) * decay
         pos[commanded] += extra[commanded]
-        vel[commanded] = self._last_command[commanded]
+        vel[commanded] = dr_vel[commanded]
 
     # ------------------------------------------------------------------ phases
 
@@ -849,10 +897,13 @@ class FlightRunner:
         k_goto, k_run = 0.6, 1.0
         state = {"t_start": None}
 
-        # the safety layer also shapes the flight to the entry points (separation, fence, limits)
+        # the safety layer also shapes the flight to the entry points (separation, fence,
+        # acceleration limits), within the entry speed: not within the formation's velocity
+        # set Pi, whose minimum forward speed (pigeon: 1 m/s East) would never let a vehicle
+        # stop at its entry point
         safety = self.mission.safety
         shaper = (
-            SetpointShaper(self.mission, hold_s=self.setpoint_hold_s)
+            SetpointShaper(self._entry_mission(), hold_s=self.setpoint_hold_s)
             if safety.min_separation_m or safety.geofence
             else None
         )
@@ -877,7 +928,6 @@ class FlightRunner:
         self.phase = "entry"
         self._entry_command = goto
 
-
         def arrived() -> bool:
             obs = self.observe(self.clock())
             gap = np.linalg.norm(obs.pos_ned_m - entry, axis=1)
@@ -896,6 +946,17 @@ class FlightRunner:
             self._entry_command = run
             end = self.clock() + run_up
             self.pump_until(lambda: self.clock() >= end - 0.5 * self.stream_period_s, run_up + 5.0, "run-up")
+
+    def _entry_mission(self) -> Mission:
+        """The mission with every vehicle's velocity set replaced by the entry speed (its
+        acceleration limit kept): what the safety layer shapes the entry flight within."""
+        vmax = self.flight.entry_speed_max_m_s
+        vehicles = [
+            v.model_copy(update={"limits": VelocityLimitsConfig(
+                max_speed_m_s=vmax, max_accel_m_s2=v.limits.max_accel_m_s2)})
+            for v in self.mission.vehicles
+        ]
+        return self.mission.model_copy(update={"vehicles": vehicles})
 
     def _build_controller(self) -> None:
         """The law and its controller, built while the vehicles still hover at their entry

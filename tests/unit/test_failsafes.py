@@ -92,14 +92,21 @@ def test_a_10_s_leader_blackout_rides_on_the_des_estimator(tmp_path: Path) -> No
     assert err[(t >= 80.0) & (t <= 90.0)].max() <= 0.1
 
 
+def _true_min_separation_m(f, t_from_s: float) -> float:
+    """Smallest true 3-D distance between any two vehicles from mission time ``t_from_s``."""
+    pos = f.truth.pos_ned_m[f.truth.mission_t_s >= t_from_s]
+    i, j = np.triu_indices(pos.shape[1], k=1)
+    return float(np.linalg.norm(pos[:, i] - pos[:, j], axis=-1).min())
+
+
 def test_leader_lost_for_good_policy_virtual_carries_on_and_says_so(tmp_path: Path) -> None:
     path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]},
-                    failsafe={"leader_loss": "virtual"})
+                    failsafe={"leader_loss": "virtual"}, safety={"min_separation_m": 2.0})
 
     def kill_leader(runner, fleet, t0: float) -> None:
         fleet.inject_faults(0, LinkFaults(die_at_s=t0 + 30.0))
 
-    f = fly_in_memory(path, tmp_path, at_formation_start=kill_leader)
+    f = fly_in_memory(path, tmp_path, at_formation_start=kill_leader, record_truth=True)
     (switch,) = _events(f, "leader_virtual")
     assert switch["lost"] == 1 and 32.9 <= switch["t_s"] <= 33.3
     assert f.result.controller.leader_is_virtual_stand_in
@@ -107,7 +114,78 @@ def test_leader_lost_for_good_policy_virtual_carries_on_and_says_so(tmp_path: Pa
     after = rec.t_s >= 40.0
     # the followers keep the diamond about the stand-in (the recording's leader row)
     assert rec.formation_error_m[after][:, rec.follower_rows].max() <= 0.1
+    # the lost leader, hovering where it was cut off, is an obstacle to the shield
+    assert _true_min_separation_m(f, 0.0) >= 2.0
     assert not f.result.ok  # a lost vehicle is never a clean mission
+
+
+def test_leader_lost_policy_promote_hands_the_lead_on_and_the_diamond_flies_on(tmp_path: Path) -> None:
+    path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]},
+                    failsafe={"leader_loss": "promote"}, safety={"min_separation_m": 2.0})
+
+    def kill_leader(runner, fleet, t0: float) -> None:
+        fleet.inject_faults(0, LinkFaults(die_at_s=t0 + 30.0))
+
+    f = fly_in_memory(path, tmp_path, at_formation_start=kill_leader, record_truth=True)
+    (switch,) = _events(f, "leader_promoted")
+    assert switch["lost"] == 1 and switch["leader"] == 2 and switch["vehicles"] == [2, 3, 4]
+    assert 32.9 <= switch["t_s"] <= 33.3  # the leader's hold rung: 3 s after its last report
+    # each keeps its place: 3 and 4 sit (-10, +-10) m from 2, as they did from each other before
+    assert switch["setpoints_body_m"] == {"3": [-10.0, -10.0], "4": [-10.0, 10.0]}
+    c = f.result.controller
+    assert c.leader_id == 2 and [e.leader_id for e in c.epochs] == [1, 2]
+    t, err = f.true_formation_error_m()
+    assert np.isnan(err[t >= 34.0][:, 0]).all()  # the lost leader is in no formation
+    assert np.nanmax(err[t >= 40.0][:, 1:]) <= 0.04  # the B-T2 band (2x) behind the new leader
+    # the new leader flies the leader's circle from where it was: concentric, at its own radius
+    centre = np.array([-5.0, 0.0])
+    radius = np.linalg.norm(f.truth.pos_ned_m[:, 1, :2] - centre, axis=1)
+    r0 = radius[np.argmin(np.abs(t - switch["from_t_s"]))]
+    assert np.abs(radius[t >= 40.0] - r0).max() <= 0.5
+    assert _true_min_separation_m(f, 0.0) >= 2.0
+    m = c.metrics()
+    assert [e["leader"] for e in m["epochs"]] == [1, 2] and m["epochs"][1]["vehicles"] == [2, 3, 4]
+    assert m["epochs"][1]["final_formation_error_m"] <= 0.04
+    assert not f.result.ok and "vehicle 1" in f.result.error
+    assert all(f.result.reports[v].final_landed for v in (2, 3, 4))
+
+
+def test_promote_re_derives_the_pigeon_hierarchy_and_the_v_re_forms(tmp_path: Path) -> None:
+    # D-T1's V of five; the leader dies at 40 s, well before the heave of 50 s
+    path = _mission(tmp_path, "pigeon_v5", timing={"duration_s": 130.0},
+                    outputs={"snapshot_times_s": [0.0, 130.0]},
+                    failsafe={"leader_loss": "promote"}, safety={"min_separation_m": 2.0})
+
+    def kill_leader(runner, fleet, t0: float) -> None:
+        fleet.inject_faults(0, LinkFaults(die_at_s=t0 + 40.0))
+
+    f = fly_in_memory(path, tmp_path, at_formation_start=kill_leader, record_truth=True)
+    (switch,) = _events(f, "leader_promoted")
+    assert switch["leader"] == 2 and sorted(switch["order"]) == [2, 3, 4, 5]
+    order = switch["order"]  # positions by nearest slot; superiors (D1) on that order
+    assert switch["superiors"] == {str(order[1]): [2], str(order[2]): [2], str(order[3]): order[:3]}
+    t, err = f.true_formation_error_m()
+    flying = t <= 130.0  # (then they land: a hovering leader has no course to build slots from)
+    assert np.nanmax(err[flying & (t >= 110.0)][:, 1:]) <= 0.1 * 7.5  # every survivor in its slot (0.1 d)
+    assert np.nanmax(err[flying & (t >= 125.0)][:, 1:]) <= 0.05
+    assert _true_min_separation_m(f, 0.0) >= 2.0  # the V re-formed past the hovering lost leader
+    assert all(f.result.reports[v].final_landed for v in (2, 3, 4, 5))
+
+
+def test_promote_with_no_formation_left_holds_everyone(tmp_path: Path) -> None:
+    path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]},
+                    failsafe={"leader_loss": "promote"}, safety={"min_separation_m": 2.0})
+
+    def kill_three(runner, fleet, t0: float) -> None:
+        for row, at_s in ((1, 10.0), (2, 10.0), (0, 20.0)):  # 2 and 3 first, then the leader
+            fleet.inject_faults(row, LinkFaults(die_at_s=t0 + at_s))
+
+    f = fly_in_memory(path, tmp_path, at_formation_start=kill_three)
+    assert not _events(f, "leader_promoted")
+    (lost,) = _events(f, "leader_lost")
+    assert lost["vehicle"] == 1 and lost["policy"] == "promote"
+    assert "no vehicle left to lead: holding" in f.result.error
+    assert f.result.reports[4].final_mode == "BRAKE"
 
 
 def test_leader_lost_policy_hold_stops_everyone(tmp_path: Path) -> None:

@@ -160,7 +160,7 @@ def test_live_timeseries_matches_the_final_write_with_a_real_law(tmp_path: Path)
     law = build_law(mission)
     ids = mission.vehicle_ids
     builder = RecordingBuilder(ids, np.arange(1, len(ids)))
-    controller = type("Controller", (), {"recorder": builder, "law": law})()
+    controller = type("Controller", (), {"recorder": builder, "formation_error_m": law.formation_error_m})()
     live = _LiveTimeseries(tmp_path / "timeseries.csv", mission.outputs.timeseries_period_s)
     events = EventLog(tmp_path / "events.jsonl", flush_period_s=3600)
     events.flush_hooks.append(lambda: live.update(controller))  # type: ignore[arg-type]
