@@ -6,6 +6,7 @@ arguments). Errors are one line on stderr, never a traceback.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -168,6 +169,7 @@ def fly(mission_file: Path, speedup: float | None, out_dir: Path | None, connect
             from gcs_formation.orchestrator.view import LiveView
 
             with LiveView() as view:
+                opts = dataclasses.replace(opts, alert=view.alert)
                 result, metrics = fly_mission(mission, mission_file, opts, on_tick=view)
     except SigningKeyError as exc:  # bad input, found before anything started
         _fail(str(exc), EXIT_BAD_INPUT)

@@ -55,18 +55,40 @@ class _PeriodicallyFlushed:
             self._fh.close()
 
 
-class EventLog(_PeriodicallyFlushed):
-    """Append-only JSON-lines event log; ``t_s`` is mission/flight time, ``wall`` Unix time."""
+#: events an operator must see as they happen (a link, a failsafe, a change of leader)
+ALERT_EVENTS = frozenset({
+    "link_lost", "link_restored", "heartbeat_lost", "heartbeat_restored", "failsafe_hold",
+    "failsafe_land", "failsafe_rtl", "leader_lost", "leader_virtual", "leader_promoted",
+    "formation_without", "graph_split", "fail_silent", "geofence_breach", "failsafe_abort",
+    "end_unreachable", "abort",
+})
 
-    def __init__(self, path: Path, flush_period_s: float = 1.0) -> None:
+
+def alert_line(record: dict[str, Any]) -> str:
+    """One human line for an event record: ``t = 33.0 s  leader_promoted: lost=1 leader=2 ...``."""
+    fields = " ".join(f"{k}={v}" for k, v in record.items() if k not in ("wall", "t_s", "event"))
+    return f"t = {record['t_s']:.1f} s  {record['event']}: {fields}".rstrip(": ")
+
+
+class EventLog(_PeriodicallyFlushed):
+    """Append-only JSON-lines event log; ``t_s`` is mission/flight time, ``wall`` Unix time.
+
+    ``on_alert`` is called with every record of :data:`ALERT_EVENTS` as it is written (the
+    operator's console), after the record is in the file's buffer."""
+
+    def __init__(self, path: Path, flush_period_s: float = 1.0,
+                 on_alert: Callable[[dict[str, Any]], None] | None = None) -> None:
         super().__init__(path.open("a", encoding="utf-8"), flush_period_s)
         self.path = path
         self.count = 0
+        self.on_alert = on_alert
 
     def write(self, kind: str, t_s: float, **fields: Any) -> None:
         record = {"wall": round(time.time(), 6), "t_s": round(t_s, 6), "event": kind, **fields}
         self._fh.write(json.dumps(record, default=str) + "\n")
         self.count += 1
+        if self.on_alert is not None and kind in ALERT_EVENTS:
+            self.on_alert(record)
         self.maybe_flush()
 
 

@@ -36,7 +36,7 @@ from typing import Any
 
 from gcs_formation.errors import FormationError, LinkError
 from gcs_formation.geodesy import GeoPoint
-from gcs_formation.logs import EventLog, TlogWriter
+from gcs_formation.logs import EventLog, TlogWriter, alert_line
 from gcs_formation.mavlink.codec import MavCodec, fast_crc_active
 from gcs_formation.mavlink.link import Link, UdpLink, open_link
 from gcs_formation.mavlink.router import FleetRouter
@@ -63,6 +63,8 @@ class FlyOptions:
     plots: bool = True
     stub_args: tuple[str, ...] = ()
     signing: SigningConfig | None = None  # overrides the mission's flight.signing
+    #: prints one line per failsafe, link or leader event as it happens (default: stderr)
+    alert: Callable[[str], None] | None = None
 
 
 class _TeeLink:
@@ -226,7 +228,9 @@ def fly_mission(
     speedup = opts.speedup or (f.speedup if embedded else 1.0)
     signing_cfg = opts.signing or f.signing
     signing, stub_signing = _signing(signing_cfg, mission_path) if signing_cfg else (None, ())
-    events = EventLog(out / "events.jsonl", flush_period_s=FLUSH_PERIOD_S)
+    alert = opts.alert or (lambda line: print(line, file=sys.stderr, flush=True))
+    events = EventLog(out / "events.jsonl", flush_period_s=FLUSH_PERIOD_S,
+                      on_alert=lambda record: alert(alert_line(record)))
     tlog = TlogWriter(out / "flight.tlog", flush_period_s=FLUSH_PERIOD_S)
     live = _LiveTimeseries(out / "timeseries.csv", mission.outputs.timeseries_period_s)
     # one flush for all live files: periodic, and forced by every failsafe event

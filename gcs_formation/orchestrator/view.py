@@ -29,6 +29,10 @@ class LiveView:
     def __call__(self, runner: FlightRunner) -> None:
         self.live.update(self.table(runner))
 
+    def alert(self, line: str) -> None:
+        """Print an event line above the live table (plain text: no rich markup in it)."""
+        self.console.print(line, markup=False, highlight=False)
+
     @staticmethod
     def table(runner: FlightRunner) -> Table:
         now = runner.clock()
@@ -48,6 +52,7 @@ class LiveView:
             "link age (s)",
             "alt (m)",
             "formation error (m)",
+            "role / failsafe",
         ):
             table.add_column(col, justify="right")
         errors: dict[int, float] = {}
@@ -62,8 +67,14 @@ class LiveView:
         for vid in runner.ids:
             s = runner.sessions.get(vid)
             rep = runner.reports[vid]
+            if vid in runner.out_of_formation:
+                role = f"out ({rep.failsafe})"
+            else:
+                role = "leader" if vid == runner.leader_id else "follower"
+                if rep.failsafe != "ok":
+                    role = f"{role} ({rep.failsafe})"
             if s is None:
-                table.add_row(str(vid), "-", "-", "-", "-", "-", "-")
+                table.add_row(str(vid), "-", "-", "-", "-", "-", "-", role)
                 continue
             age = now - max(s.local_at_s, s.global_at_s)
             alt = s.altitude_above_home_m()
@@ -75,6 +86,7 @@ class LiveView:
                 "yes" if s.armed else "no",
                 f"{age:.2f}" if math.isfinite(age) else "-",
                 f"{alt:.1f}" if alt is not None else "-",
-                f"{err:.3f}" if err is not None else "-",
+                f"{err:.3f}" if err is not None and math.isfinite(err) else "-",
+                role,
             )
         return table

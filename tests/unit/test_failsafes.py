@@ -13,8 +13,11 @@ import pytest
 import yaml
 from helpers import MISSIONS
 from memflight import fly_in_memory
+from rich.console import Console
 
 from gcs_formation.geodesy import geodetic_to_ned
+from gcs_formation.logs import ALERT_EVENTS, alert_line
+from gcs_formation.orchestrator.view import LiveView
 from sitl_stub.faults import BlackoutWindow, LinkFaults
 
 
@@ -148,6 +151,13 @@ def test_leader_lost_policy_promote_hands_the_lead_on_and_the_diamond_flies_on(t
     assert m["epochs"][1]["final_formation_error_m"] <= 0.04
     assert not f.result.ok and "vehicle 1" in f.result.error
     assert all(f.result.reports[v].final_landed for v in (2, 3, 4))
+    # the operator sees who leads and who is out
+    console = Console(record=True, width=200)
+    console.print(LiveView.table(f.runner))
+    rows = {line.split()[1]: line for line in console.export_text().splitlines() if line[:1] == "│"}
+    assert "out (land)" in rows["1"] and "leader" in rows["2"] and "follower" in rows["3"]
+    alerts = [alert_line(e) for e in f.events if e["event"] in ALERT_EVENTS]
+    assert any(a.startswith(f"t = {switch['t_s']:.1f} s  leader_promoted: lost=1 leader=2 ") for a in alerts)
 
 
 def test_promote_re_derives_the_pigeon_hierarchy_and_the_v_re_forms(tmp_path: Path) -> None:
