@@ -824,9 +824,37 @@ class FlightRunner:
         pos, vel = self.initial_state()
         return pos - vel * self.flight.entry_run_up_s
 
+    def _close_columns(self, rows: list[int], pos_ned_m: np.ndarray) -> list[tuple[int, int, float]]:
+        """Pairs of ``rows`` (vehicle ids, horizontal distance [m]) closer horizontally than
+        ``safety.min_separation_m``: vertical takeoffs or landings there could touch."""
+        d_min = self.mission.safety.min_separation_m
+        if d_min is None or len(rows) < 2:
+            return []
+        ne = pos_ned_m[rows, :2]
+        gap = np.linalg.norm(ne[:, None, :] - ne[None, :, :], axis=-1)
+        i, j = np.triu_indices(len(rows), k=1)
+        close = gap[i, j] < d_min
+        return [(self.ids[rows[a]], self.ids[rows[b]], float(gap[a, b]))
+                for a, b in zip(i[close].tolist(), j[close].tolist(), strict=True)]
+
     def launch(self) -> None:
-        """Mode, arm, take off to the entry altitude, then hover under our setpoints."""
+        """Mode, arm, take off to the entry altitude, then hover under our setpoints.
+
+        Raises:
+            VehicleCommandError: two vehicles stand closer than the minimum separation
+                (their vertical takeoffs could touch); nothing is armed.
+        """
         entry = self.entry_points()
+        on_ground = self.observe(self.clock()).pos_ned_m
+        known = [r for r, vid in enumerate(self.ids) if vid in self.sessions]
+        close = self._close_columns(known, on_ground)
+        if close:
+            a, b, gap = close[0]
+            self.events.write("takeoff_refused", self._t(self.clock()), pairs=[list(c) for c in close])
+            raise VehicleCommandError(
+                f"vehicles {a} and {b} stand {gap:.2f} m apart, closer than safety.min_separation_m "
+                f"({self.mission.safety.min_separation_m:g} m): their takeoffs could touch; nothing "
+                "was armed (place them further apart)")
         timeout = self.flight.setup_timeout_s
         plans = {}
         for r, vid in enumerate(self.ids):
@@ -896,28 +924,9 @@ class FlightRunner:
         run_up = self.flight.entry_run_up_s if np.abs(v0[moving]).max() > 0 else 0.0
         k_goto, k_run = 0.6, 1.0
         state = {"t_start": None}
-
-        # the safety layer also shapes the flight to the entry points (separation, fence,
-        # acceleration limits), within the entry speed: not within the formation's velocity
-        # set Pi, whose minimum forward speed (pigeon: 1 m/s East) would never let a vehicle
-        # stop at its entry point
-        safety = self.mission.safety
-        shaper = (
-            SetpointShaper(self._entry_mission(), hold_s=self.setpoint_hold_s)
-            if safety.min_separation_m or safety.geofence
-            else None
-        )
         flown = np.array([vid not in self.observed_only for vid in self.ids])
-
-        def entry_setpoints(obs: FleetObservation, vel: np.ndarray) -> dict[int, Setpoint]:
-            rows = np.flatnonzero(flown & np.isfinite(obs.age_s))
-            if shaper is not None and rows.size:
-                vel = shaper.shape(obs.pos_ned_m, vel.copy(), rows, obs.vel_ned_m_s)
-            return {self.ids[r]: Setpoint(vel_ned_m_s=tuple(float(x) for x in vel[r])) for r in rows.tolist()}
-
-        def goto(now_s: float) -> dict[int, Setpoint]:
-            obs = self.observe(now_s)
-            return entry_setpoints(obs, _saturate_rows(k_goto * (entry - obs.pos_ned_m), vmax))
+        entry_setpoints = self._transit_shaper(flown)
+        goto = self._goto(entry, entry_setpoints, k_goto)
 
         def run(now_s: float) -> dict[int, Setpoint]:
             t = now_s - state["t_start"] - run_up  # -run_up .. 0
@@ -946,6 +955,42 @@ class FlightRunner:
             self._entry_command = run
             end = self.clock() + run_up
             self.pump_until(lambda: self.clock() >= end - 0.5 * self.stream_period_s, run_up + 5.0, "run-up")
+
+    def _transit_shaper(
+        self, flown: np.ndarray
+    ) -> Callable[[FleetObservation, np.ndarray], dict[int, Setpoint]]:
+        """Setpoints of a transit (to the entry points, to the landing spots) for the
+        ``flown`` rows (n,) heard so far, shaped by the safety layer (separation, fence,
+        acceleration limits) within the entry speed: not within the formation's velocity
+        set Pi, whose minimum forward speed (pigeon: 1 m/s East) would never let a vehicle
+        stop at its point. Rows not flown are obstacles."""
+        safety = self.mission.safety
+        shaper = (
+            SetpointShaper(self._entry_mission(), hold_s=self.setpoint_hold_s)
+            if safety.min_separation_m or safety.geofence
+            else None
+        )
+
+        def setpoints(obs: FleetObservation, vel: np.ndarray) -> dict[int, Setpoint]:
+            rows = np.flatnonzero(flown & np.isfinite(obs.age_s))
+            if shaper is not None and rows.size:
+                vel = shaper.shape(obs.pos_ned_m, vel.copy(), rows, obs.vel_ned_m_s)
+            return {self.ids[r]: Setpoint(vel_ned_m_s=tuple(float(x) for x in vel[r])) for r in rows.tolist()}
+
+        return setpoints
+
+    def _goto(
+        self, targets_ned_m: np.ndarray,
+        setpoints: Callable[[FleetObservation, np.ndarray], dict[int, Setpoint]], gain_1_s: float,
+    ) -> Callable[[float], dict[int, Setpoint]]:
+        """Stream command flying every row toward ``targets_ned_m`` (n, 3), mission frame."""
+        vmax = self.flight.entry_speed_max_m_s
+
+        def goto(now_s: float) -> dict[int, Setpoint]:
+            obs = self.observe(now_s)
+            return setpoints(obs, _saturate_rows(gain_1_s * (targets_ned_m - obs.pos_ned_m), vmax))
+
+        return goto
 
     def _entry_mission(self) -> Mission:
         """The mission with every vehicle's velocity set replaced by the entry speed (its
@@ -997,12 +1042,67 @@ class FlightRunner:
             "formation_end", self._t(self.clock()), skipped_law_samples=self.controller.skipped_law_samples
         )
 
+    def _spread_before_landing(self) -> None:
+        """Vehicles that would land within ``safety.min_separation_m`` of each other (one
+        over another: their descents meet) first fly, shaped by the safety layer, to the
+        spots they took off from (checked apart by :meth:`launch`) at their altitude; the
+        vehicles they were close to are obstacles, the rest hover. Vehicles we cannot move
+        (out of the formation in hold, or unreachable) stay where they are."""
+        if self.mission.safety.min_separation_m is None:
+            return
+        now = self.clock()
+        obs = self.observe(now)
+        sessions = self._row_sessions()
+        airborne = [r for r, s in enumerate(sessions)
+                    if s is not None and s.armed and math.isfinite(self._heard_s(s))]
+        close = self._close_columns(airborne, obs.pos_ned_m)
+        if not close:
+            return
+        movable = {self.ids[r] for r in airborne
+                   if self.ids[r] not in self.out_of_formation and self.ids[r] not in self.observed_only
+                   and self._silence_s(sessions[r], now) <= self.flight.link_timeout_s}  # type: ignore[arg-type]
+        movers = sorted({v for pair in close for v in pair[:2] if v in movable}, key=self.ids.index)
+        self.events.write("landing_spread", self._t(now), pairs=[[a, b, round(g, 3)] for a, b, g in close],
+                          moving=movers)
+        if not movers:
+            return
+        targets = obs.pos_ned_m.copy()
+        for vid in movers:
+            r, s = self.ids.index(vid), self.sessions[vid]
+            offset = s.local_origin_in_mission_ned()
+            if s.home is not None and offset is not None:
+                targets[r, :2] = (offset + np.asarray(s.home.pos_ned_m))[:2]
+        flown = np.array([vid in movable for vid in self.ids])
+        self.phase = "end:spread"
+        self._entry_command = self._goto(targets, self._transit_shaper(flown), 0.6)
+        rows = [self.ids.index(v) for v in movers]
+
+        def spread() -> bool:
+            o = self.observe(self.clock())
+            return bool((np.linalg.norm(o.pos_ned_m[rows, :2] - targets[rows, :2], axis=1) < 0.5).all())
+
+        gap = float(np.linalg.norm(obs.pos_ned_m[rows, :2] - targets[rows, :2], axis=1).max())
+        try:
+            self.pump_until(spread, 30.0 + 3.0 * gap / self.flight.entry_speed_max_m_s,
+                            "flying apart before landing")
+        except LinkTimeout as exc:  # land anyway: never leave the vehicles in the air
+            self.events.write("landing_spread_incomplete", self._t(self.clock()), error=str(exc))
+        finally:
+            self._entry_command = None
+            self.stream.clear()
+
     def finish(self, action: str | None = None) -> None:
-        """Stop streaming; land / RTL / hold every airborne vehicle; wait for the ground."""
+        """Stop streaming; land / RTL / hold every airborne vehicle; wait for the ground.
+
+        Before landing, vehicles over one another first fly apart
+        (:meth:`_spread_before_landing`)."""
         action = action or self.flight.end_action
         self.phase = f"end:{action}"
         self.stream.clear()
         self._entry_command = None
+        if action == "land" and not self.fail_silent:
+            self._spread_before_landing()
+            self.phase = f"end:{action}"
         plans = {}
         for vid, s in self.sessions.items():
             ad = self.adapters[vid]

@@ -299,3 +299,48 @@ def test_a_convex_polygon_fence_clamps_setpoints_and_detects_breaches() -> None:
     assert v[0, 1] == pytest.approx(1.0)  # 1 m from the east edge, 1 s horizon: 1 m/s east
     assert v[1, 1] == pytest.approx(5.0)  # 5 m from it: untouched
     assert v[2, 0] == pytest.approx(-1.0)  # outside the north edge: back in at 1 m/s
+
+
+def test_takeoff_is_refused_when_two_vehicles_stand_closer_than_the_separation(tmp_path: Path) -> None:
+    path = _mission(tmp_path, timing={"duration_s": 20.0}, outputs={"snapshot_times_s": [0.0, 20.0]},
+                    safety={"min_separation_m": 2.0})
+    # vehicle 3's home 1.2 m from vehicle 2's (-95, -25): their vertical climbs could touch
+    f = fly_in_memory(path, tmp_path, stub_args=("--offset", "3:-95.7,-24.0"))
+    (refused,) = _events(f, "takeoff_refused")
+    assert [p[:2] for p in refused["pairs"]] == [[2, 3]] and refused["pairs"][0][2] == pytest.approx(1.22, abs=0.01)
+    assert "vehicles 2 and 3 stand 1.22 m apart" in f.result.error and "nothing was armed" in f.result.error
+    assert not any(v.armed for v in f.fleet.vehicles)
+
+
+def test_vehicles_over_one_another_fly_apart_before_they_land(tmp_path: Path) -> None:
+    # at the end of the formation vehicle 3 is found 1 m beside and 6 m above vehicle 2 (put
+    # there in the stub): landing straight down, it would come down on it
+    path = _mission(tmp_path, timing={"duration_s": 20.0}, outputs={"snapshot_times_s": [0.0, 20.0]},
+                    safety={"min_separation_m": 2.0})
+
+    def stack_at_the_end(runner, fleet) -> None:
+        finish = runner.finish
+
+        def stacked_finish(action=None) -> None:
+            if runner.phase == "formation":
+                ph = fleet.phys  # rows: vehicles; positions about each vehicle's own home
+                home = np.array([geodetic_to_ned(v.home, runner.origin) for v in fleet.vehicles])
+                ph.pos_ned_m[2] = ph.pos_ned_m[1] + home[1] - home[2] + np.array([1.0, 0.0, -6.0])
+                ph.vel_ned_m_s[2] = ph.vel_ned_m_s[1]
+                fleet.advance(0.2)  # a report of the new position reaches us
+                for _ in range(20):
+                    runner._cycle(runner.clock() + 0.01)
+            finish(action)
+
+        runner.finish = stacked_finish
+
+    f = fly_in_memory(path, tmp_path, before_fly=stack_at_the_end, record_truth=True)
+    assert f.result.ok, f.result.error
+    (spread,) = _events(f, "landing_spread")
+    assert spread["moving"] == [2, 3] and [p[:2] for p in spread["pairs"]] == [[2, 3]]
+    pos = f.truth.pos_ned_m[f.truth.mission_t_s >= 21.0]
+    gap = np.linalg.norm(pos[:, 1] - pos[:, 2], axis=-1)
+    assert gap.min() >= 2.0  # apart all the way down
+    ne = pos[-1, 1:3, :2]
+    assert np.linalg.norm(ne[0] - ne[1]) >= 10.0  # each landed on its own takeoff spot
+    assert all(r.final_landed for r in f.result.reports.values())
