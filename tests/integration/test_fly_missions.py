@@ -43,12 +43,24 @@ class Flown:
     out: Path
 
 
+#: The ground phases, quicker than the defaults (the formation is what is measured here):
+#: a 1 s EKF warm-up, 10 m/s to the entry points, and ArduCopter climbing at 5 m/s and
+#: landing at 5 then 2 m/s (WPNAV_SPEED_UP/DN, LAND_SPEED). None of these limits binds
+#: during a paper formation (Z-T1 flown in memory: the same errors to 1e-4 m); they halve
+#: the simulated time of the back-stepping flights (134 -> 71 s, 229 -> 112 s), which fly
+#: at speed-up 2 and 4.
+QUICK_GROUND_FLIGHT: dict[str, Any] = {"stub_warmup_s": 1.0, "entry_speed_max_m_s": 10.0}
+QUICK_GROUND_STUB = ("--param", "WPNAV_SPEED_UP=500", "--param", "WPNAV_SPEED_DN=500",
+                     "--param", "LAND_SPEED=200")
+
+
 def fly(name: str, out: Path, speedup: float, **flight: Any) -> Flown:
     path = MISSIONS / f"{name}.yaml"
     mission = load_mission(path)
-    if flight:
-        mission = mission.model_copy(update={"flight": mission.flight.model_copy(update=flight)})
-    result, metrics = fly_mission(mission, path, FlyOptions(out_dir=out, speedup=speedup, plots=False))
+    flight = {**QUICK_GROUND_FLIGHT, **flight}
+    mission = mission.model_copy(update={"flight": mission.flight.model_copy(update=flight)})
+    result, metrics = fly_mission(mission, path, FlyOptions(out_dir=out, speedup=speedup, plots=False,
+                                                            stub_args=QUICK_GROUND_STUB))
     assert result.ok, result.error
     assert result.controller is not None
     return Flown(mission, result, metrics, result.controller.recording(), out)

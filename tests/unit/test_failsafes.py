@@ -307,7 +307,8 @@ def test_takeoff_is_refused_when_two_vehicles_stand_closer_than_the_separation(t
     # vehicle 3's home 1.2 m from vehicle 2's (-95, -25): their vertical climbs could touch
     f = fly_in_memory(path, tmp_path, stub_args=("--offset", "3:-95.7,-24.0"))
     (refused,) = _events(f, "takeoff_refused")
-    assert [p[:2] for p in refused["pairs"]] == [[2, 3]] and refused["pairs"][0][2] == pytest.approx(1.22, abs=0.01)
+    assert [p[:2] for p in refused["pairs"]] == [[2, 3]]
+    assert refused["pairs"][0][2] == pytest.approx(1.22, abs=0.01)
     assert "vehicles 2 and 3 stand 1.22 m apart" in f.result.error and "nothing was armed" in f.result.error
     assert not any(v.armed for v in f.fleet.vehicles)
 
