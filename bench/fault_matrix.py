@@ -14,6 +14,9 @@ leader_blackout the leader's data (its downlink) lost for 10 s from t = 40 s; ou
                still reach it; its ladder is overridden (``failsafe.per_vehicle``: hold after
                15 s, land after 30 s) so that it rides through on prediction
 follower_dies  vehicle 3's link dies for good at t = 40 s (its autopilot flies on alone)
+leader_dies    the leader's link dies for good at t = 40 s; ``failsafe.leader_loss: promote``
+               (with ``safety.min_separation_m`` 2 m, which promote requires): vehicle 2
+               takes the lead and the survivors fly the diamond on without vehicle 1
 gcs_stall      our process hangs 2 s at t = 40 s (``runner.idle`` wrapped): fail-silent, land
 wind_gusts     5 m/s from the West plus 1.5 m/s gusts (3 s correlation), every vehicle, the
                whole flight (take-off and landing too)
@@ -32,7 +35,9 @@ slots are 10-14 m apart; the mission sets no ``safety.min_separation_m``, so 2 m
 airframes, is the floor); every vehicle ends landed (disarmed on the ground) or holding
 (armed, in the air, < 0.1 m/s); the DES formation error <= 0.5 m through the leader
 blackout (its 10 s and 10 s of recovery); the GCS stall fires ``fail_silent`` and every
-vehicle then lands; the blackout rides through (no ``failsafe_hold``). ``findings`` lists
+vehicle then lands; the blackout rides through (no ``failsafe_hold``); a dead leader is
+replaced (``leader_promoted``, vehicle 2) and the survivors are back within
+``PROMOTED_ERROR_BOUND_M`` of the re-derived diamond ``PROMOTED_SETTLE_S`` after it. ``findings`` lists
 what the matrix saw that the expectations do not gate (failsafes fired while the link was
 up, a formation that lost vehicles).
 
@@ -72,10 +77,13 @@ BLACKOUT_S = 10.0
 BLACKOUT_ERROR_BOUND_M = 0.5
 RECOVERY_S = 10.0  # the blackout's window includes this much after the link is back
 STALL_S = 2.0
+PROMOTED_SETTLE_S = 10.0
+PROMOTED_ERROR_BOUND_M = 0.1
 HOLDING_SPEED_M_S = 0.1
 FAILSAFE_EVENTS = (
     "link_lost", "link_restored", "failsafe_hold", "failsafe_land", "failsafe_rtl", "formation_without",
-    "leader_lost", "leader_virtual", "graph_split", "fail_silent", "failsafe_abort", "end_unreachable",
+    "leader_lost", "leader_virtual", "leader_promoted",
+    "graph_split", "fail_silent", "failsafe_abort", "end_unreachable",
     "abort", "end_failed",
 )
 
@@ -93,6 +101,7 @@ class Case:
     inject: Inject | None = None
     window: tuple[float, float | None] = (FORMED_S, None)
     failsafe: dict[str, Any] = field(default_factory=dict)  # mission failsafe: overrides
+    safety: dict[str, Any] = field(default_factory=dict)  # mission safety: overrides
     wind: Wind | None = None  # the whole flight's wind (set at boot, not at formation start)
 
 
@@ -112,6 +121,10 @@ def _leader_blackout(runner: FlightRunner, fleet: Fleet, t0: float, seed: int) -
 
 def _follower_dies(runner: FlightRunner, fleet: Fleet, t0: float, seed: int) -> None:
     fleet.inject_faults(2, LinkFaults(die_at_s=t0 + FORMED_S), seed=seed)  # row 2: vehicle 3
+
+
+def _leader_dies(runner: FlightRunner, fleet: Fleet, t0: float, seed: int) -> None:
+    fleet.inject_faults(0, LinkFaults(die_at_s=t0 + FORMED_S), seed=seed)
 
 
 def _gcs_stall(runner: FlightRunner, fleet: Fleet, t0: float, seed: int) -> None:
@@ -144,6 +157,8 @@ CASES: tuple[Case, ...] = (
          (FORMED_S, FORMED_S + BLACKOUT_S + RECOVERY_S),
          {"per_vehicle": {1: {"hold_after_s": 15.0, "final_after_s": 30.0}}}),
     Case("follower_dies", f"vehicle 3's link dies at t = {FORMED_S:g} s", _follower_dies),
+    Case("leader_dies", f"the leader's link dies at t = {FORMED_S:g} s; leader_loss: promote",
+         _leader_dies, failsafe={"leader_loss": "promote"}, safety={"min_separation_m": 2.0}),
     Case("gcs_stall", f"the GCS process hangs {STALL_S:g} s at t = {FORMED_S:g} s", _gcs_stall),
     Case("wind_gusts", "wind 5 m/s from 270 deg, gusts 1.5 m/s std (3 s), all vehicles, whole flight",
          wind=Wind(5.0, 270.0, 1.5, 3.0)),
@@ -159,6 +174,8 @@ def _mission_file(tmp: Path, case: Case, duration_s: float) -> Path:
     doc["outputs"]["snapshot_times_s"] = [0.0, duration_s]
     if case.failsafe:
         doc["failsafe"] = {**doc.get("failsafe", {}), **case.failsafe}
+    if case.safety:
+        doc["safety"] = {**doc.get("safety", {}), **case.safety}
     path = tmp / f"diamond_{case.name}.yaml"
     path.write_text(yaml.safe_dump(doc))
     return path
@@ -269,6 +286,14 @@ def run_case(case: Case, *, duration_s: float = DURATION_S, seed: int = 0) -> di
         mx = out["formation_error_fault_window"]["max_m"]
         checks["blackout_error_le_0.5_m"] = mx is not None and mx <= BLACKOUT_ERROR_BOUND_M
         checks["rides_through"] = "failsafe_hold" not in names and f.result.ok
+    if case.name == "leader_dies":
+        promoted = [e for e in f.events if e["event"] == "leader_promoted"]
+        settled = promoted[0]["t_s"] + PROMOTED_SETTLE_S if promoted else None
+        after = err[running & (t >= settled)] if settled is not None else np.array([])
+        out["formation_error_after_promotion"] = _stats(after)
+        checks["promoted_vehicle_2"] = [e["leader"] for e in promoted] == [2]
+        mx = out["formation_error_after_promotion"]["max_m"]
+        checks["re_formed_behind_it"] = mx is not None and mx <= PROMOTED_ERROR_BOUND_M
     if case.name == "gcs_stall":
         checks["fail_silent_then_landed"] = "fail_silent" in names and all(
             s["state"] == "landed" for s in out["final"].values())

@@ -136,6 +136,20 @@ def test_a_dying_follower_is_laddered_and_its_autopilot_holds(matrix: dict[str, 
     assert case["min_separation"]["m"] >= 10.0  # the formation passes the hovering vehicle 13.6 m off
 
 
+def test_a_dead_leader_is_replaced_and_the_diamond_flies_on(matrix: dict[str, Any]) -> None:
+    case = _case(matrix, "leader_dies")
+    assert not case["ok"] and "vehicle 1" in case["error"]
+    (hold,) = _events(case, "failsafe_hold")
+    (promoted,) = _events(case, "leader_promoted")
+    assert hold["vehicle"] == 1 and 42.9 <= hold["t_s"] <= 43.3 and promoted["t_s"] == hold["t_s"]
+    assert not _events(case, "failsafe_abort")  # promoted, not held
+    # 10 s after the promotion the survivors are on the diamond behind vehicle 2 (measured 0.018 m)
+    assert case["formation_error_after_promotion"]["max_m"] <= 0.04
+    assert case["final"]["1"]["state"] == "holding"  # cut off: its own GUID_TIMEOUT stopped it
+    assert all(case["final"][v]["state"] == "landed" for v in ("2", "3", "4"))
+    assert case["min_separation"]["m"] >= 4.0  # vehicle 3 passes the hovering leader, measured 6.1 m
+
+
 def test_a_gcs_stall_goes_fail_silent_then_everyone_lands(matrix: dict[str, Any]) -> None:
     case = _case(matrix, "gcs_stall")
     (silent,) = _events(case, "fail_silent")
