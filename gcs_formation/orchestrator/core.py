@@ -392,10 +392,11 @@ class FormationController:
         """metrics.json's formation part (as ``simulate`` writes it). After a promotion,
         ``law_metrics`` are the mission law's on its own stretch, and ``epochs`` has each
         law's core and own metrics on its stretch and vehicles."""
-        epochs = self.epoch_recordings()
+        rec = self.recording()
         first_law = self.epochs[0].law
-        metrics = run_metrics(self.recording(), self.mission, first_law)
+        metrics = run_metrics(rec, self.mission, first_law)
         if len(self.epochs) > 1:
+            epochs = self.epoch_recordings(rec)
             metrics["law_metrics"] = first_law.law_metrics(epochs[0][1])
             tolerance_m = self.mission.timing.formation_tolerance_m
             metrics["epochs"] = [
@@ -405,10 +406,11 @@ class FormationController:
             ]
         return metrics
 
-    def epoch_recordings(self) -> list[tuple[LawEpoch, Recording]]:
+    def epoch_recordings(self, rec: Recording | None = None) -> list[tuple[LawEpoch, Recording]]:
         """Each epoch's samples in its own rows and follower rows (what its law's metrics
-        expect); the first epoch only when there was no promotion."""
-        rec = self.recording()
+        expect), cut from ``rec`` (default: :meth:`recording`); the first epoch only when
+        there was no promotion."""
+        rec = rec or self.recording()
         bounds = [e.first_sample for e in self.epochs] + [rec.t_s.size]
         out = []
         for epoch, a, b in zip(self.epochs, bounds[:-1], bounds[1:], strict=True):

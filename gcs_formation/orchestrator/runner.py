@@ -830,12 +830,16 @@ class FlightRunner:
         d_min = self.mission.safety.min_separation_m
         if d_min is None or len(rows) < 2:
             return []
+        from scipy.spatial import cKDTree  # a fleet of thousands: no n x n matrix
+
         ne = pos_ned_m[rows, :2]
-        gap = np.linalg.norm(ne[:, None, :] - ne[None, :, :], axis=-1)
-        i, j = np.triu_indices(len(rows), k=1)
-        close = gap[i, j] < d_min
-        return [(self.ids[rows[a]], self.ids[rows[b]], float(gap[a, b]))
-                for a, b in zip(i[close].tolist(), j[close].tolist(), strict=True)]
+        pairs = cKDTree(ne).query_pairs(d_min, output_type="ndarray")
+        out = []
+        for a, b in sorted(pairs.tolist()):
+            gap = float(np.linalg.norm(ne[a] - ne[b]))
+            if gap < d_min:
+                out.append((self.ids[rows[a]], self.ids[rows[b]], gap))
+        return out
 
     def launch(self) -> None:
         """Mode, arm, take off to the entry altitude, then hover under our setpoints.
