@@ -1,7 +1,9 @@
-"""Leader succession: the mission the survivors fly once the fleet leader is lost (pure).
+"""Leader succession and re-formation: the mission the survivors fly (pure).
 
 ``failsafe.leader_loss: promote`` hands the lead to the next vehicle of the hierarchy and
-re-derives the formation among the survivors, as a new, validated :class:`Mission`:
+re-derives the formation among the survivors, as a new, validated :class:`Mission`
+(:func:`reformed_mission`; a pigeon formation that loses a follower is re-derived the same
+way, about its leader):
 
 * **who leads next** (:func:`succession_order`): ``failsafe.succession`` if given, else
   the pigeon hierarchy order (``formation.order``), else the fleet order;
@@ -53,32 +55,36 @@ def succession_order(mission: Mission) -> list[int]:
     return [v for v in order if v != leader]
 
 
-def promoted_mission(
+def reformed_mission(
     mission: Mission,
-    new_leader_id: int,
+    leader_id: int,
     lost_ids: Sequence[int],
     pos_ned_m: np.ndarray,
     vel_ned_m_s: np.ndarray,
     next_waypoint: int = 0,
 ) -> Mission:
-    """The mission after ``new_leader_id`` takes over from the lost fleet leader.
+    """The mission the survivors fly: ``leader_id`` takes over from the lost fleet leader
+    (a promotion), or, when it is the mission's leader, the formation re-forms without the
+    lost followers (pigeon: the hierarchy re-derived; the leader's profile unchanged).
 
     Args:
-        mission: the mission flown so far (itself possibly an earlier promotion).
-        new_leader_id: the survivor that leads from now on.
-        lost_ids: every vehicle out of the formation (the lost leader among them).
+        mission: the mission flown so far (itself possibly an earlier re-formation).
+        leader_id: the survivor that leads from now on.
+        lost_ids: every vehicle out of the formation (a lost leader among them).
         pos_ned_m, vel_ned_m_s: (n, 3) the fleet now, rows in ``mission`` vehicle order
             [m, m/s].
         next_waypoint: for a straight-lines profile, the waypoint the old leader flew to.
 
     Raises:
-        ValueError: the new leader is lost or not in the fleet, no follower would be left,
-            or the mission has no scripted fleet leader.
+        ValueError: the leader is lost or not in the fleet, no follower would be left, or
+            the mission has no scripted fleet leader.
     """
     old = mission.leader.vehicle_id
     if old is None or mission.leader.profile is None or mission.leader.external:
-        raise ValueError("promotion needs a scripted fleet leader")
-    lost = set(lost_ids) | {old}
+        raise ValueError("re-forming needs a scripted fleet leader")
+    promoted = leader_id != old
+    lost = set(lost_ids) | ({old} if promoted else set())
+    new_leader_id = leader_id
     survivors = [v for v in mission.vehicle_ids if v not in lost]
     if new_leader_id not in survivors:
         raise ValueError(f"vehicle {new_leader_id} cannot lead: it is lost or not in the fleet")
@@ -91,8 +97,9 @@ def promoted_mission(
     doc: dict[str, Any] = mission.model_dump(mode="python")
     doc["vehicles"] = [v for v in doc["vehicles"] if v["id"] in survivors]
     doc["leader"]["vehicle_id"] = new_leader_id
-    shift = new_pos - pos[ids.index(old)]
-    doc["leader"]["profile"] = _shifted_profile(mission, new_pos, shift, next_waypoint)
+    if promoted:
+        shift = new_pos - pos[ids.index(old)]
+        doc["leader"]["profile"] = _shifted_profile(mission, new_pos, shift, next_waypoint)
     f = mission.formation
     if isinstance(f, PigeonFormation):
         followers = [v for v in survivors if v != new_leader_id]

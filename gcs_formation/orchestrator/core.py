@@ -19,7 +19,7 @@ import numpy as np
 from gcs_formation.comm import link_status
 from gcs_formation.laws import build_law
 from gcs_formation.laws.base import FormationLaw, LawInput, LawOutput, LeaderSample, Recording
-from gcs_formation.laws.succession import promoted_mission
+from gcs_formation.laws.succession import reformed_mission
 from gcs_formation.leader import ScriptedLeader, VirtualLeader
 from gcs_formation.metrics import core_metrics
 from gcs_formation.mission.schema import Mission
@@ -79,7 +79,7 @@ class VelocitySetpoint:
 @dataclass(frozen=True)
 class LawEpoch:
     """A stretch of the formation flown by one law: the mission's own, or the one the
-    survivors fly after a leader promotion (:meth:`FormationController.promote`).
+    survivors fly after a re-formation (:meth:`FormationController.reform`).
 
     ``rows`` (m,) are the controller's (full mission) rows the law's rows stand for, in the
     law's row order; ``t_start_s`` the mission time of its first law sample [s];
@@ -206,36 +206,33 @@ class FormationController:
         row = self.ids.index(vehicle_id)
         self.commanded_rows = self.commanded_rows[self.commanded_rows != row]
 
-    def promote(self, new_leader_id: int, lost_ids: Sequence[int], fleet: FleetObservation) -> LawEpoch:
-        """The lead passes to ``new_leader_id``; the survivors (the fleet minus ``lost_ids``)
-        fly the formation re-derived among themselves (:func:`promoted_mission`), from the
-        next law sample on. ``fleet`` is the fleet now (mission frame): the new leader
-        flies the old leader's scripted plan from where it is.
+    def reform(self, leader_id: int, lost_ids: Sequence[int], fleet: FleetObservation) -> LawEpoch:
+        """The survivors (the fleet minus ``lost_ids``) fly the formation re-derived among
+        themselves behind ``leader_id`` (:func:`reformed_mission`), from the next law sample
+        on: a promotion when ``leader_id`` is not the current leader (it then flies the old
+        leader's scripted plan from where it is). ``fleet`` is the fleet now (mission frame).
 
         Raises:
-            ValueError: no scripted fleet leader, or the promotion leaves no formation.
+            ValueError: no scripted fleet leader, or no formation would be left.
         """
         current = self.epochs[-1]
-        old_id = current.leader_id
-        if self.scripted is None or old_id is None:
-            raise ValueError("promotion needs a scripted fleet leader")
-        new_row = self.ids.index(new_leader_id)
-        waypoint = self.scripted.next_waypoint
+        if self.scripted is None or current.leader_id is None:
+            raise ValueError("re-forming needs a scripted fleet leader")
         rows_now = np.array([self.ids.index(v) for v in current.mission.vehicle_ids], dtype=int)
-        derived = promoted_mission(current.mission, new_leader_id, lost_ids, fleet.pos_ned_m[rows_now],
-                                   fleet.vel_ned_m_s[rows_now], waypoint)
+        derived = reformed_mission(current.mission, leader_id, lost_ids, fleet.pos_ned_m[rows_now],
+                                   fleet.vel_ned_m_s[rows_now], self.scripted.next_waypoint)
         law = build_law(derived)
         rows = np.array([self.ids.index(v) for v in derived.vehicle_ids], dtype=int)
-        epoch = LawEpoch(derived, law, rows, new_leader_id, self.next_sample * self.period_s,
-                         len(self.recorder))
+        epoch = LawEpoch(derived, law, rows, leader_id, self.next_sample * self.period_s, len(self.recorder))
         self.epochs.append(epoch)
         self.law = law
-        self.leader_row = new_row
-        assert derived.leader.profile is not None
-        lag = velocity_lag_s(self.mission.vehicles[new_row])
-        self.scripted = ScriptedLeader(derived.leader.profile, np.where(lag > 0, lag, self.period_s))
-        self._stand_in = None
-        self.commanded_rows = rows.copy()  # the new leader is flown on its profile, the lost are obstacles
+        if leader_id != current.leader_id:
+            self.leader_row = new_row = self.ids.index(leader_id)
+            assert derived.leader.profile is not None
+            lag = velocity_lag_s(self.mission.vehicles[new_row])
+            self.scripted = ScriptedLeader(derived.leader.profile, np.where(lag > 0, lag, self.period_s))
+            self._stand_in = None
+        self.commanded_rows = rows.copy()  # the leader on its profile; the lost are obstacles
         return epoch
 
     def _with_stand_in(self, t_s: float, fleet: FleetObservation) -> FleetObservation:

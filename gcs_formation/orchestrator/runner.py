@@ -38,7 +38,7 @@ from gcs_formation.mavlink.vehicle import (
     send_velocity_setpoints,
 )
 from gcs_formation.mission.checks import graph_adjacency, unreachable_from_pinned
-from gcs_formation.mission.schema import BacksteppingFormation, Mission, VelocityLimitsConfig
+from gcs_formation.mission.schema import BacksteppingFormation, Mission, PigeonFormation, VelocityLimitsConfig
 from gcs_formation.models import velocity_lag_s
 from gcs_formation.orchestrator.core import FleetObservation, FormationController
 from gcs_formation.safety import SetpointShaper, fence_from_config
@@ -653,12 +653,29 @@ class FlightRunner:
         if not candidates or len([v for v in self.ids if v not in out]) < 2:
             return False
         new = candidates[0]
-        epoch = self.controller.promote(new, sorted(self.out_of_formation), self.observe(now_s))
+        epoch = self.controller.reform(new, sorted(self.out_of_formation), self.observe(now_s))
         self.events.write("leader_promoted", self._t(now_s), lost=lost, leader=new,
                           vehicles=list(epoch.mission.vehicle_ids), from_t_s=round(epoch.t_start_s, 6),
                           **formation_summary(epoch.mission))
         self.events.flush()
         return True
+
+    def _reform_pigeon(self, lost: int, now_s: float) -> None:
+        """The pigeon hierarchy re-derived among the survivors about the same leader: the
+        lost vehicle's subordinates would otherwise go on tracking the last state received
+        from it (D9 holds a silent superior's last state). DES followers each track only
+        the leader, and a back-stepping graph drops the lost vehicle's links by itself."""
+        assert self.controller is not None
+        leader = self.leader_id
+        if leader is None or leader in self.out_of_formation:
+            return  # the leader's own loss policy decides
+        if len([v for v in self.ids if v not in self.out_of_formation]) < 2:
+            return
+        epoch = self.controller.reform(leader, sorted(self.out_of_formation), self.observe(now_s))
+        self.events.write("formation_reformed", self._t(now_s), lost=lost, leader=leader,
+                          vehicles=list(epoch.mission.vehicle_ids), from_t_s=round(epoch.t_start_s, 6),
+                          **formation_summary(epoch.mission))
+        self.events.flush()
 
     def _on_follower_lost(self, vid: int, now_s: float) -> None:
         """The formation goes on without ``vid`` (the law sees it as never heard); for a
@@ -666,6 +683,8 @@ class FlightRunner:
         self.events.write("formation_without", self._t(now_s), vehicle=vid,
                           survivors=[v for v in self.ids if v not in self.out_of_formation])
         f = self.mission.formation
+        if isinstance(f, PigeonFormation):
+            self._reform_pigeon(vid, now_s)
         if not isinstance(f, BacksteppingFormation):
             return
         survivors = [v for v in self.ids if v not in self.out_of_formation]

@@ -182,6 +182,30 @@ def test_promote_re_derives_the_pigeon_hierarchy_and_the_v_re_forms(tmp_path: Pa
     assert all(f.result.reports[v].final_landed for v in (2, 3, 4, 5))
 
 
+def test_a_lost_pigeon_follower_re_derives_the_hierarchy_about_the_same_leader(tmp_path: Path) -> None:
+    # D-T1's V, formed; vehicle 2 (the North rank-1 follower, a superior of 4 and 5) dies at 60 s
+    path = _mission(tmp_path, "pigeon_v5", timing={"duration_s": 140.0},
+                    outputs={"snapshot_times_s": [0.0, 140.0]})
+
+    def kill_2(runner, fleet, t0: float) -> None:
+        fleet.inject_faults(1, LinkFaults(die_at_s=t0 + 60.0))
+
+    f = fly_in_memory(path, tmp_path, at_formation_start=kill_2, record_truth=True)
+    (reformed,) = _events(f, "formation_reformed")
+    assert reformed["lost"] == 2 and reformed["leader"] == 1 and reformed["vehicles"] == [1, 3, 4, 5]
+    assert 62.9 <= reformed["t_s"] <= 63.3
+    order = reformed["order"]
+    assert order[0] == 1 and sorted(order[1:]) == [3, 4, 5]
+    assert reformed["superiors"] == {str(order[1]): [1], str(order[2]): [1], str(order[3]): order[:3]}
+    assert not _events(f, "leader_promoted") and f.result.controller.leader_id == 1
+    t, err = f.true_formation_error_m()
+    flying = t <= 140.0
+    assert np.isnan(err[flying & (t >= 64.0)][:, 1]).all()  # 2 is in no formation
+    assert np.nanmax(err[flying & (t >= 110.0)][:, 2:]) <= 0.05  # the V of four, re-formed
+    assert _true_min_separation_m(f, 0.0) >= 2.0
+    assert all(f.result.reports[v].final_landed for v in (1, 3, 4, 5))
+
+
 def test_promote_with_no_formation_left_holds_everyone(tmp_path: Path) -> None:
     path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]},
                     failsafe={"leader_loss": "promote"}, safety={"min_separation_m": 2.0})

@@ -13,7 +13,7 @@ from gcs_formation.errors import MissionConfigError
 from gcs_formation.laws.des_follower import params_from_mission, rotate_body_to_ned
 from gcs_formation.laws.hierarchy import default_superiors
 from gcs_formation.laws.pigeon_apf import PigeonApfLaw
-from gcs_formation.laws.succession import formation_summary, promoted_mission, succession_order
+from gcs_formation.laws.succession import formation_summary, reformed_mission, succession_order
 from gcs_formation.mission.loader import parse_mission
 from gcs_formation.mission.schema import Mission
 
@@ -21,7 +21,7 @@ SEP = {"min_separation_m": 2.0}
 
 
 def _still(m: Mission, pos: dict[int, tuple[float, ...]] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Fleet arrays (n, 3) for promoted_mission: positions (default 0) and no velocity."""
+    """Fleet arrays (n, 3) for reformed_mission: positions (default 0) and no velocity."""
     pos = pos or {}
     p = np.array([pos.get(v, (0.0, 0.0, 0.0)) for v in m.vehicle_ids], dtype=float)
     return p, np.zeros_like(p)
@@ -50,7 +50,7 @@ def test_pigeon_promotion_re_derives_the_superiors_of_eq_2_among_the_survivors()
     # the V of D-T1 formed and flying East: 2 and 4 on the North ray, 3 and 5 on the South
     pos = np.array([[0, 0, 0], [3.75, -6.5, 0], [-3.75, -6.5, 0], [7.5, -13, 0], [-7.5, -13, 0]], float)
     vel = np.tile([0.0, 3.0, 0.0], (5, 1))
-    after = promoted_mission(m, 2, [1], pos, vel)
+    after = reformed_mission(m, 2, [1], pos, vel)
     assert after.vehicle_ids == (2, 3, 4, 5) and after.leader.vehicle_id == 2
     # slots behind 2: North rank 1 (7.5, -13), South rank 1 (0, -13), North rank 2 (11.25, -19.5);
     # the least total squared travel is 3 -> North 1, 5 -> South 1, 4 -> North 2 (56 + 56 + 169 m^2)
@@ -75,14 +75,14 @@ def test_pigeon_promotion_skips_lost_vehicles_and_follows_formation_order() -> N
     m = parse_mission(doc, "x.yaml")
     assert succession_order(m) == [3, 2, 5, 4]
     pos = {2: (3.75, -6.5, 0.0), 4: (7.5, -13.0, 0.0), 5: (-7.5, -13.0, 0.0)}
-    after = promoted_mission(m, 2, [1, 3], *_still(m, pos))
+    after = reformed_mission(m, 2, [1, 3], *_still(m, pos))
     assert after.formation.order == [2, 4, 5]  # 4 is on the North rank-1 slot already
 
 
 def test_des_promotion_keeps_every_survivor_in_its_place() -> None:
     m = _mission("diamond")
     before = _offsets_ned(m)
-    after = promoted_mission(m, 3, [1], *_still(m))
+    after = reformed_mission(m, 3, [1], *_still(m))
     assert after.leader.vehicle_id == 3 and after.vehicle_ids == (2, 3, 4)
     now = _offsets_ned(after)
     for vid in (2, 4):  # o_i' = o_i - o_3: the diamond minus its head, nobody moves
@@ -95,7 +95,7 @@ def test_circle_leader_is_promoted_onto_the_concentric_circle_through_it() -> No
     profile = m.leader.profile
     centre = np.array(profile.center_ne_m)
     new_pos = (centre[0] + 60.0, centre[1] + 80.0, -10.0)
-    after = promoted_mission(m, 2, [1], *_still(m, {2: new_pos}))
+    after = reformed_mission(m, 2, [1], *_still(m, {2: new_pos}))
     assert after.leader.profile.radius_m == pytest.approx(100.0)
     assert after.leader.profile.center_ne_m == profile.center_ne_m
     assert after.leader.profile.speed_m_s == profile.speed_m_s
@@ -110,7 +110,7 @@ def test_straight_lines_are_shifted_by_the_new_leaders_offset_from_the_next_wayp
     doc["safety"] = {"min_separation_m": 2.0}
     m = parse_mission(doc, "x.yaml")
     fleet = _still(m, {1: (50.0, 10.0, -10.0), 2: (45.0, 10.0, -12.0)})
-    after = promoted_mission(m, 2, [1], *fleet, next_waypoint=1)
+    after = reformed_mission(m, 2, [1], *fleet, next_waypoint=1)
     (wp,) = after.leader.profile.waypoints
     assert wp.position_ned_m == pytest.approx((45.0, 50.0, -12.0)) and wp.speed_m_s == 3.0
 
@@ -125,7 +125,7 @@ def test_comm_loss_windows_of_lost_vehicles_are_dropped() -> None:
         {"source": 3, "to": [1], "start_s": 1.0, "end_s": 2.0},
     ]
     m = parse_mission(doc, "x.yaml")
-    after = promoted_mission(m, 2, [1], *_still(m))
+    after = reformed_mission(m, 2, [1], *_still(m))
     windows = [(w.source, w.to) for w in after.faults.comm_loss]
     assert windows == [("leader", "all"), (2, [3])]
 
@@ -133,9 +133,9 @@ def test_comm_loss_windows_of_lost_vehicles_are_dropped() -> None:
 def test_promotion_refuses_a_lost_leader_or_an_empty_formation() -> None:
     m = _mission("diamond")
     with pytest.raises(ValueError, match="vehicle 2 cannot lead"):
-        promoted_mission(m, 2, [1, 2], *_still(m))
+        reformed_mission(m, 2, [1, 2], *_still(m))
     with pytest.raises(ValueError, match="no follower would be left"):
-        promoted_mission(m, 2, [1, 3, 4], *_still(m))
+        reformed_mission(m, 2, [1, 3, 4], *_still(m))
 
 
 @pytest.mark.parametrize(
@@ -171,9 +171,24 @@ def test_yaw_frames_are_respected() -> None:
     doc["formation"]["yaw_deg"] = {1: 0.0, 2: 90.0, 3: 45.0, 4: -30.0}
     m = parse_mission(doc, "x.yaml")
     before = _offsets_ned(m)
-    after = promoted_mission(m, 4, [1], *_still(m))
+    after = reformed_mission(m, 4, [1], *_still(m))
     now = _offsets_ned(after)
     for vid in (2, 3):
         np.testing.assert_allclose(now[vid], before[vid] - before[4], atol=1e-12)
     assert after.formation.yaw_deg[4] == pytest.approx(-30.0)
     assert math.isclose(after.formation.yaw_deg[2], 90.0)
+
+
+def test_a_lost_follower_re_forms_about_the_same_leader_on_the_same_plan() -> None:
+    m = _mission("pigeon_v5")
+    pos = np.array([[0, 0, 0], [3.75, -6.5, 0], [-3.75, -6.5, 0], [7.5, -13, 0], [-7.5, -13, 0]], float)
+    after = reformed_mission(m, 1, [2], pos, np.tile([0.0, 3.0, 0.0], (5, 1)))
+    assert after.leader.vehicle_id == 1 and after.vehicle_ids == (1, 3, 4, 5)
+    assert after.leader.profile == m.leader.profile  # no shift: the leader flies on
+    # slots behind 1: North 1 (3.75, -6.5), South 1 (-3.75, -6.5), North 2 (7.5, -13); the least
+    # total squared travel is 3 -> N1, 5 -> S1, 4 stays on N2 (56 + 56 + 0 m^2, against 281 m^2
+    # for 3 staying on S1)
+    assert after.formation.order == [1, 3, 5, 4]
+    d = _mission("diamond")
+    kept = reformed_mission(d, 1, [3], *_still(d))
+    assert kept.formation.setpoints_body_m == {2: (20.0, 0.0), 4: (10.0, 10.0)}  # DES: unchanged
