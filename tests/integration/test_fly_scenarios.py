@@ -200,11 +200,17 @@ def test_px4_flavour_flies_the_diamond(tmp_path: Path) -> None:
     assert any(e["event"] == "step_done" and e["step"] == "COM_OBL_RC_ACT = 5" for e in events)
 
 
+def _sigint_default() -> None:
+    # A shell's background job inherits SIGINT ignored, and Python then never raises
+    # KeyboardInterrupt: give the child the terminal's default, as an operator's fly has.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_holds_then_lands_every_vehicle(tmp_path: Path) -> None:
     proc = subprocess.Popen(
         [sys.executable, "-m", "gcs_formation.cli", "fly", "missions/diamond.yaml", "--quiet",
          "--speedup", "5", "--out", str(tmp_path)], cwd=ROOT, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True)
+        stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default)
     events = tmp_path / "events.jsonl"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:  # wait for the formation phase, then interrupt
