@@ -54,11 +54,14 @@ QUICK_GROUND_STUB = ("--param", "WPNAV_SPEED_UP=500", "--param", "WPNAV_SPEED_DN
                      "--param", "LAND_SPEED=200")
 
 
-def fly(name: str, out: Path, speedup: float, **flight: Any) -> Flown:
+def fly(name: str, out: Path, speedup: float, duration_s: float | None = None, **flight: Any) -> Flown:
     path = MISSIONS / f"{name}.yaml"
     mission = load_mission(path)
     flight = {**QUICK_GROUND_FLIGHT, **flight}
     mission = mission.model_copy(update={"flight": mission.flight.model_copy(update=flight)})
+    if duration_s is not None:
+        timing = mission.timing.model_copy(update={"duration_s": duration_s})
+        mission = mission.model_copy(update={"timing": timing})
     result, metrics = fly_mission(mission, path, FlyOptions(out_dir=out, speedup=speedup, plots=False,
                                                             stub_args=QUICK_GROUND_STUB))
     assert result.ok, result.error
@@ -184,7 +187,8 @@ def test_triangle_b_t1_flown(triangle: Flown) -> None:
 
 @pytest.fixture(scope="module")
 def commloss(tmp_path_factory: pytest.TempPathFactory) -> Flown:
-    return fly("des_commloss", tmp_path_factory.mktemp("commloss"), speedup=10.0)
+    # 800 s of formation: at 12x its (a)/(c) windows measured 0.004 m of their 0.02 m band
+    return fly("des_commloss", tmp_path_factory.mktemp("commloss"), speedup=12.0)
 
 
 def test_commloss_b_t3_rides_through_the_lost_link(commloss: Flown) -> None:
@@ -247,7 +251,9 @@ def test_pigeon_d_t1_flown(pigeon: Flown) -> None:
 
 @pytest.fixture(scope="module")
 def pigeon_original(tmp_path_factory: pytest.TempPathFactory) -> Flown:
-    return fly("pigeon_v5_original", tmp_path_factory.mktemp("pigeon_original"), speedup=15.0)
+    # D-T2 compares the asymmetry at t = 50 s only: 70 s of the 300 s mission are enough
+    return fly("pigeon_v5_original", tmp_path_factory.mktemp("pigeon_original"), speedup=15.0,
+               duration_s=70.0)
 
 
 def test_pigeon_d_t2_original_loses_symmetry_when_flown(pigeon: Flown, pigeon_original: Flown) -> None:
