@@ -60,7 +60,7 @@ ALERT_EVENTS = frozenset({
     "link_lost", "link_restored", "heartbeat_lost", "heartbeat_restored", "failsafe_hold",
     "failsafe_land", "failsafe_rtl", "leader_lost", "leader_virtual", "leader_promoted",
     "formation_without", "formation_reformed", "graph_split", "fail_silent", "geofence_breach",
-    "failsafe_abort", "end_unreachable", "abort", "takeoff_refused", "landing_spread",
+    "failsafe_abort", "end_unreachable", "abort", "takeoff_refused", "landing_spread", "reform_failed",
 })
 
 

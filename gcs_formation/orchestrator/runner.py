@@ -635,30 +635,37 @@ class FlightRunner:
                               pos_ned_m=[round(float(x), 3) for x in obs.pos_ned_m[r]])
             self.events.flush()
             return
-        if policy == "promote" and self.controller is not None and self._promote(leader, now_s):
-            return
+        why = ""
+        if policy == "promote" and self.controller is not None:
+            why = self._promote(leader, now_s)
+            if not why:
+                return
         self.events.write("leader_lost", self._t(now_s), vehicle=leader, policy=policy)
         self.events.flush()
-        action = "hold" if policy == "promote" else policy  # promote, with no one left to lead
-        raise FailsafeAbort(f"leader {leader} lost: policy '{policy}'"
-                            + (", no vehicle left to lead: holding" if policy == "promote" else ""), action)
+        action = "hold" if policy == "promote" else policy  # a promotion that could not be made
+        raise FailsafeAbort(f"leader {leader} lost: policy '{policy}'" + (f", {why}: holding" if why else ""),
+                            action)
 
-    def _promote(self, lost: int, now_s: float) -> bool:
+    def _promote(self, lost: int, now_s: float) -> str:
         """Hand the lead to the first survivor of the succession (one whose link is up
-        first); False when no formation would be left."""
+        first); '' when done, else why not."""
         assert self.controller is not None
         out = self.out_of_formation | self.observed_only
         candidates = [v for v in succession_order(self.mission) if v not in out]
         candidates.sort(key=lambda v: self.rung[v] != "ok")  # stable: succession order kept
         if not candidates or len([v for v in self.ids if v not in out]) < 2:
-            return False
+            return "no vehicle left to lead"
         new = candidates[0]
-        epoch = self.controller.reform(new, sorted(self.out_of_formation), self.observe(now_s))
+        try:
+            epoch = self.controller.reform(new, sorted(self.out_of_formation), self.observe(now_s))
+        except ValueError as exc:  # never a traceback mid-flight: the policy falls back to hold
+            self.events.write("reform_failed", self._t(now_s), leader=new, error=str(exc))
+            return f"no formation behind vehicle {new} ({exc})"
         self.events.write("leader_promoted", self._t(now_s), lost=lost, leader=new,
                           vehicles=list(epoch.mission.vehicle_ids), from_t_s=round(epoch.t_start_s, 6),
                           **formation_summary(epoch.mission))
         self.events.flush()
-        return True
+        return ""
 
     def _reform_pigeon(self, lost: int, now_s: float) -> None:
         """The pigeon hierarchy re-derived among the survivors about the same leader: the
@@ -671,7 +678,11 @@ class FlightRunner:
             return  # the leader's own loss policy decides
         if len([v for v in self.ids if v not in self.out_of_formation]) < 2:
             return
-        epoch = self.controller.reform(leader, sorted(self.out_of_formation), self.observe(now_s))
+        try:
+            epoch = self.controller.reform(leader, sorted(self.out_of_formation), self.observe(now_s))
+        except ValueError as exc:  # the survivors fly on in the old hierarchy, and we say so
+            self.events.write("reform_failed", self._t(now_s), leader=leader, error=str(exc))
+            return
         self.events.write("formation_reformed", self._t(now_s), lost=lost, leader=leader,
                           vehicles=list(epoch.mission.vehicle_ids), from_t_s=round(epoch.t_start_s, 6),
                           **formation_summary(epoch.mission))

@@ -369,3 +369,26 @@ def test_vehicles_over_one_another_fly_apart_before_they_land(tmp_path: Path) ->
     ne = pos[-1, 1:3, :2]
     assert np.linalg.norm(ne[0] - ne[1]) >= 10.0  # each landed on its own takeoff spot
     assert all(r.final_landed for r in f.result.reports.values())
+
+
+def test_a_promotion_that_cannot_be_built_falls_back_to_hold_and_says_why(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from gcs_formation.orchestrator.core import FormationController
+
+    def broken(self, leader_id, lost_ids, fleet):
+        raise ValueError("no mission for the survivors")
+
+    monkeypatch.setattr(FormationController, "reform", broken)
+    path = _mission(tmp_path, timing={"duration_s": 40.0}, outputs={"snapshot_times_s": [0.0, 40.0]},
+                    failsafe={"leader_loss": "promote"}, safety={"min_separation_m": 2.0})
+
+    def kill_leader(runner, fleet, t0: float) -> None:
+        fleet.inject_faults(0, LinkFaults(die_at_s=t0 + 20.0))
+
+    f = fly_in_memory(path, tmp_path, at_formation_start=kill_leader)
+    (failed,) = _events(f, "reform_failed")
+    assert failed["leader"] == 2 and failed["error"] == "no mission for the survivors"
+    assert _events(f, "leader_lost")[0]["policy"] == "promote"
+    assert "no formation behind vehicle 2 (no mission for the survivors): holding" in f.result.error
+    assert all(f.result.reports[v].final_mode == "BRAKE" for v in (2, 3, 4))
