@@ -1,4 +1,5 @@
-"""Live terminal view of a flight (rich): per vehicle mode, armed, link age, formation error."""
+"""Live terminal view of a flight (rich): per vehicle mode, armed, link age, altitude, formation
+error, and its role (leader, follower, or out of the formation with its failsafe)."""
 
 from __future__ import annotations
 
@@ -49,10 +50,10 @@ class LiveView:
             "autopilot",
             "mode",
             "armed",
-            "link age (s)",
+            "age (s)",
             "alt (m)",
-            "formation error (m)",
-            "role / failsafe",
+            "error (m)",
+            "role",
         ):
             table.add_column(col, justify="right")
         errors: dict[int, float] = {}
