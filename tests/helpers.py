@@ -8,6 +8,16 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
 
+#: The ground phases of an embedded-stub flight, quicker than the defaults (for tests that
+#: measure the formation): a 1 s EKF warm-up (``flight`` overrides), 10 m/s to the entry
+#: points, and ArduCopter climbing at 5 m/s and landing at 5 then 2 m/s (stub parameters
+#: WPNAV_SPEED_UP/DN, LAND_SPEED). None of these limits binds during a paper formation
+#: (Z-T1 flown in memory: the same errors to 1e-4 m); they halve the simulated time of the
+#: back-stepping flights (134 -> 71 s, 229 -> 112 s), which fly at speed-up 2 and 4.
+QUICK_GROUND_FLIGHT: dict[str, Any] = {"stub_warmup_s": 1.0, "entry_speed_max_m_s": 10.0}
+QUICK_GROUND_STUB = ("--param", "WPNAV_SPEED_UP=500", "--param", "WPNAV_SPEED_DN=500",
+                     "--param", "LAND_SPEED=200")
+
 
 def small_backstepping() -> dict[str, Any]:
     """A valid 3-vehicle back-stepping mission (virtual leader, complete graph)."""

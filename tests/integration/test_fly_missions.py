@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers import MISSIONS, ROOT
+from helpers import MISSIONS, QUICK_GROUND_FLIGHT, QUICK_GROUND_STUB, ROOT
 
 from gcs_formation.laws.base import Recording
 from gcs_formation.mission.loader import load_mission
@@ -41,17 +41,6 @@ class Flown:
     metrics: dict[str, Any]
     rec: Recording
     out: Path
-
-
-#: The ground phases, quicker than the defaults (the formation is what is measured here):
-#: a 1 s EKF warm-up, 10 m/s to the entry points, and ArduCopter climbing at 5 m/s and
-#: landing at 5 then 2 m/s (WPNAV_SPEED_UP/DN, LAND_SPEED). None of these limits binds
-#: during a paper formation (Z-T1 flown in memory: the same errors to 1e-4 m); they halve
-#: the simulated time of the back-stepping flights (134 -> 71 s, 229 -> 112 s), which fly
-#: at speed-up 2 and 4.
-QUICK_GROUND_FLIGHT: dict[str, Any] = {"stub_warmup_s": 1.0, "entry_speed_max_m_s": 10.0}
-QUICK_GROUND_STUB = ("--param", "WPNAV_SPEED_UP=500", "--param", "WPNAV_SPEED_DN=500",
-                     "--param", "LAND_SPEED=200")
 
 
 def fly(name: str, out: Path, speedup: float, duration_s: float | None = None, **flight: Any) -> Flown:

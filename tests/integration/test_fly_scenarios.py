@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import MISSIONS, ROOT
+from helpers import MISSIONS, QUICK_GROUND_FLIGHT, QUICK_GROUND_STUB, ROOT
 from pymavlink import mavutil
 
 from gcs_formation.mission.loader import load_mission
@@ -232,3 +232,30 @@ def test_ctrl_c_holds_then_lands_every_vehicle(tmp_path: Path) -> None:
     assert {e["vehicle"] for e in holds} == {1, 2, 3, 4}
     assert {e["vehicle"] for e in lands} == {1, 2, 3, 4}
     assert kinds.index("interrupt") < log.index(holds[0]) < log.index(lands[0])
+
+
+def test_a_dead_leader_is_replaced_over_udp_and_the_operator_is_told(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # The embedded stub over real UDP; the leader stops answering for good at stub time 40 s,
+    # about 20 s into the formation (the quick take-off and entry take about 20 s)
+    path = MISSIONS / "diamond.yaml"
+    base = load_mission(path)
+    mission = _with(base, timing=base.timing.model_copy(update={"duration_s": 50.0}),
+                    failsafe=base.failsafe.model_copy(update={"leader_loss": "promote"}),
+                    safety=base.safety.model_copy(update={"min_separation_m": 2.0}),
+                    flight=base.flight.model_copy(update=QUICK_GROUND_FLIGHT))
+    result, metrics = fly_mission(mission, path, FlyOptions(
+        out_dir=tmp_path, speedup=5.0, plots=False, stub_args=(*QUICK_GROUND_STUB, "--die", "1:40")))
+    events = [json.loads(ln) for ln in (tmp_path / "events.jsonl").read_text().splitlines()]
+    (promoted,) = [e for e in events if e["event"] == "leader_promoted"]
+    assert promoted["lost"] == 1 and promoted["leader"] == 2 and promoted["vehicles"] == [2, 3, 4]
+    assert 5.0 <= promoted["t_s"] <= 35.0  # during the formation, 10 s before its end
+    assert "leader_promoted: lost=1 leader=2" in capsys.readouterr().err  # one console line
+    rec = result.controller.recording()  # type: ignore[union-attr]
+    settled = rec.t_s >= promoted["t_s"] + 10.0
+    assert np.nanmax(rec.formation_error_m[settled][:, [2, 3]]) <= 2 * 0.02  # B-T2's band behind 2
+    assert [e["leader"] for e in metrics["epochs"]] == [1, 2]
+    assert not result.ok and "vehicle 1" in (result.error or "")
+    assert all(result.reports[v].final_landed for v in (2, 3, 4))
+    assert any(e["event"] == "end_unreachable" and e["vehicle"] == 1 for e in events)
