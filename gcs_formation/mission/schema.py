@@ -571,9 +571,10 @@ class SafetyConfig(StrictModel):
         None,
         description="Minimum 3-D distance kept between any two vehicles [m], in continuous "
         "time, by the braking-backup shield (accounts for the vehicles' velocity lag and "
-        "their speed and acceleration limits); null = off. Off by default for now: it leaves "
-        "every paper mission's run unchanged when on, but its pair search costs 0.1-1 s per "
-        "law sample at 250 vehicles (fine for small fleets; see safety.py).",
+        "their speed and acceleration limits); null = off. Off by default: it leaves every "
+        "paper mission's run unchanged when on, but its cost grows with the pairs that could "
+        "meet while braking (bench/shield_cost.py: 0.05-0.45 ms per law sample cruising, 4-250 "
+        "vehicles; up to 0.1-1 s for fast fleets of 250; see safety.py).",
     )
     geofence: GeofenceConfig | None = Field(None, description="Geofence; null = none.")
 
