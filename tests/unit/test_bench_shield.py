@@ -1,0 +1,36 @@
+"""bench/shield_cost.py runs, prints its JSON, and its fleets keep the separation."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from typing import Any
+
+import pytest
+from helpers import ROOT
+
+
+def _bench() -> Any:
+    spec = importlib.util.spec_from_file_location("shield_cost", ROOT / "bench" / "shield_cost.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["shield_cost"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_shield_bench_cruise_is_untouched_and_converging_fleets_stay_apart(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    rc = _bench().main(["--sizes", "4,16", "--samples", "30"])
+    report = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    by = {(r["n"], r["case"]): r for r in report["results"]}
+    assert set(by) == {(4, "cruise"), (4, "converge"), (16, "cruise"), (16, "converge")}
+    for n in (4, 16):
+        assert by[(n, "cruise")]["corrections"] == 0  # a held formation: nothing to do
+        assert by[(n, "converge")]["corrections"] > 0  # everyone heading for one point
+        assert by[(n, "converge")]["min_distance_m"] >= 2.0 - 0.05
+        assert by[(n, "converge")]["uncertified"] == 0
+    assert report["machine"]["cpus"] >= 1
