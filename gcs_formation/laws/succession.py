@@ -7,9 +7,9 @@ way, about its leader):
 
 * **who leads next** (:func:`succession_order`): ``failsafe.succession`` if given, else
   the pigeon hierarchy order (``formation.order``), else the fleet order;
-* **pigeon_apf**: the new leader first, then each follower in the position of the V slot
-  (D6) nearest to it (see :func:`_nearest_slots` for why not the old order minus the
-  lost); the superiors N_i of eq. (2) are re-derived (D1) on that order, so explicit
+* **pigeon_apf**: the new leader first, then the followers assigned to the V slots (D6)
+  behind it by least total squared travel (see :func:`_nearest_slots` for why not the old
+  order minus the lost); the superiors N_i of eq. (2) are re-derived (D1) on that order, so explicit
   ``formation.superiors`` overrides are dropped (they name positions that no longer exist);
 * **des_follower**: every survivor keeps its place in the formation: its NED offset from
   the new leader is its offset from the old one minus the new leader's
