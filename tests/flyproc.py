@@ -33,6 +33,32 @@ def read_events(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in text[: text.rfind("\n") + 1].splitlines()]
 
 
+def first_event(path: Path, name: str) -> dict[str, Any] | None:
+    """The first ``name`` record of events.jsonl so far (None: not yet)."""
+    return next((e for e in read_events(path) if e["event"] == name), None)
+
+
+def start_quick_start(tmp_path: Path, root: Path) -> tuple[subprocess.Popen[bytes], Path]:
+    """The README quick start as a user types it, in its own process group (so a test can
+    kill the whole of it), writing into ``tmp_path/out`` and its console into ``fly.log``."""
+    out = tmp_path / "out"
+    with (tmp_path / "fly.log").open("wb") as log:
+        proc = subprocess.Popen(fly_command("fly", "missions/diamond.yaml", "--out", str(out), "--quiet"),
+                                cwd=root, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+    return proc, out
+
+
+def end_fly(proc: subprocess.Popen[bytes], out: Path, sim: dict[str, Any] | None) -> None:
+    """Kill ``fly`` if it still runs, then its stub if it was orphaned (``sim``: its
+    ``simulator_started`` record, looked up in ``out`` if the test never saw it)."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    stop_stub(sim or first_event(out / "events.jsonl", "simulator_started"))
+
+
 def last_csv_time_s(path: Path) -> float:
     """Mission time of the newest whole row of timeseries.csv [s] (-inf: none yet)."""
     if not path.exists():

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs_formation.laws.hierarchy import default_superiors
+from gcs_formation.laws.base import FormationLaw
 from gcs_formation.mission.schema import (
     CircleProfile,
     DesFormation,
@@ -84,32 +84,31 @@ def reformed_mission(
         raise ValueError("re-forming needs a scripted fleet leader")
     promoted = leader_id != old
     lost = set(lost_ids) | ({old} if promoted else set())
-    new_leader_id = leader_id
     survivors = [v for v in mission.vehicle_ids if v not in lost]
-    if new_leader_id not in survivors:
-        raise ValueError(f"vehicle {new_leader_id} cannot lead: it is lost or not in the fleet")
+    if leader_id not in survivors:
+        raise ValueError(f"vehicle {leader_id} cannot lead: it is lost or not in the fleet")
     if len(survivors) < 2:
-        raise ValueError(f"no follower would be left behind vehicle {new_leader_id}")
+        raise ValueError(f"no follower would be left behind vehicle {leader_id}")
     ids = list(mission.vehicle_ids)
     pos = np.asarray(pos_ned_m, dtype=float)
     vel = np.asarray(vel_ned_m_s, dtype=float)
-    new_pos = pos[ids.index(new_leader_id)]
+    new_pos = pos[ids.index(leader_id)]
     doc: dict[str, Any] = mission.model_dump(mode="python")
     doc["vehicles"] = [v for v in doc["vehicles"] if v["id"] in survivors]
-    doc["leader"]["vehicle_id"] = new_leader_id
+    doc["leader"]["vehicle_id"] = leader_id
     if promoted:
         shift = new_pos - pos[ids.index(old)]
         doc["leader"]["profile"] = _shifted_profile(mission, new_pos, shift, next_waypoint)
     f = mission.formation
     if isinstance(f, PigeonFormation):
-        followers = [v for v in survivors if v != new_leader_id]
+        followers = [v for v in survivors if v != leader_id]
         rows = [ids.index(v) for v in followers]
-        course_rad = _course_rad(vel[ids.index(new_leader_id)], vel[ids.index(old)])
+        course_rad = _course_rad(vel[ids.index(leader_id)], vel[ids.index(old)])
         nearest = _nearest_slots(f, new_pos, course_rad, followers, pos[rows])
-        doc["formation"]["order"] = [new_leader_id, *nearest]
+        doc["formation"]["order"] = [leader_id, *nearest]
         doc["formation"]["superiors"] = None  # re-derived (D1) on the new order
     elif isinstance(f, DesFormation):
-        doc["formation"].update(_des_geometry(mission, new_leader_id, survivors))
+        doc["formation"].update(_des_geometry(mission, leader_id, survivors))
     else:
         raise ValueError(f"formation law {f.law!r} has no fleet leader to promote")
     doc["faults"]["comm_loss"] = [w for w in (_window_among(w, survivors) for w in doc["faults"]["comm_loss"])
@@ -205,17 +204,18 @@ def _window_among(w: dict[str, Any], survivors: list[int]) -> dict[str, Any] | N
     return {**w, "to": to} if to else None
 
 
-def formation_summary(mission: Mission) -> dict[str, Any]:
-    """What a promotion set up, for its event: the pigeon hierarchy order and superiors
-    N_i by vehicle id, or the des_follower set-points (body FRD [m])."""
+def formation_summary(mission: Mission, law: FormationLaw | None) -> dict[str, Any]:
+    """What a re-formation set up, for its event: the pigeon hierarchy order and superiors
+    N_i by vehicle id, as ``law`` (built from ``mission``) flies them, or the des_follower
+    set-points (body FRD [m])."""
     f = mission.formation
     if isinstance(f, PigeonFormation):
+        from gcs_formation.laws.pigeon_apf import PigeonApfLaw
+
+        assert isinstance(law, PigeonApfLaw), "a pigeon summary reads the law's own hierarchy"
         ids = list(mission.vehicle_ids)
-        order = list(f.order) if f.order is not None else ids
-        by_pos = default_superiors(len(order), f.variant)
-        superiors = {order[k]: [order[j - 1] for j in by_pos[k]] for k in range(1, len(order))}
-        if f.superiors:
-            superiors.update({v: list(s) for v, s in f.superiors.items()})
+        order = [ids[r] for r in law.order_rows]
+        superiors = {ids[r]: [ids[j] for j in law.superiors_rows[r]] for r in law.order_rows[1:]}
         return {"order": order, "superiors": {str(v): s for v, s in superiors.items()}}
     if isinstance(f, DesFormation) and f.setpoints_body_m is not None:
         sps = f.setpoints_body_m.items()

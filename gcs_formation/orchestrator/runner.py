@@ -663,7 +663,7 @@ class FlightRunner:
             return f"no formation behind vehicle {new} ({exc})"
         self.events.write("leader_promoted", self._t(now_s), lost=lost, leader=new,
                           vehicles=list(epoch.mission.vehicle_ids), from_t_s=round(epoch.t_start_s, 6),
-                          **formation_summary(epoch.mission))
+                          **formation_summary(epoch.mission, epoch.law))
         self.events.flush()
         return ""
 
@@ -685,7 +685,7 @@ class FlightRunner:
             return
         self.events.write("formation_reformed", self._t(now_s), lost=lost, leader=leader,
                           vehicles=list(epoch.mission.vehicle_ids), from_t_s=round(epoch.t_start_s, 6),
-                          **formation_summary(epoch.mission))
+                          **formation_summary(epoch.mission, epoch.law))
         self.events.flush()
 
     def _on_follower_lost(self, vid: int, now_s: float) -> None:

@@ -33,13 +33,9 @@ pymavlink parser (independent of our decoder) and drawn again if it holds such a
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
 import random
-import signal
 import socket
-import subprocess
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -48,7 +44,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from flyproc import fly_command, last_csv_time_s, read_events, stop_stub, wait_for
+from flyproc import end_fly, first_event, last_csv_time_s, read_events, start_quick_start, wait_for
 from helpers import MISSIONS, ROOT
 from pymavlink.dialects.v10 import ardupilotmega as v1
 from pymavlink.dialects.v20 import ardupilotmega as v2
@@ -278,17 +274,11 @@ def test_fly_keeps_the_formation_under_100k_hostile_datagrams_and_counts_them(tm
     assert len(flood.datagrams) == N_DATAGRAMS
     assert flood.invalid > 0.8 * N_DATAGRAMS and flood.foreign_frames > 10_000
 
-    out = tmp_path / "out"
-    log = (tmp_path / "fly.log").open("wb")
-    proc = subprocess.Popen(fly_command("fly", "missions/diamond.yaml", "--out", str(out), "--quiet"),
-                            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            start_new_session=True)
-    log.close()
+    proc, out = start_quick_start(tmp_path, ROOT)
     sim: dict[str, Any] | None = None
     try:
         events_path, csv_path = out / "events.jsonl", out / "timeseries.csv"
-        sim = wait_for("simulator_started", lambda: next(
-            (e for e in read_events(events_path) if e["event"] == "simulator_started"), None), 20.0, proc)
+        sim = wait_for("simulator_started", lambda: first_event(events_path, "simulator_started"), 20.0, proc)
         ports = [int(p) for p in sim["ports"]]
         assert len(ports) == n
         wait_for("formation_start", lambda: any(
@@ -302,14 +292,7 @@ def test_fly_keeps_the_formation_under_100k_hostile_datagrams_and_counts_them(tm
         assert proc.wait(timeout=max(1.0, 85.0 - (time.monotonic() - t0))) == 0, \
             (tmp_path / "fly.log").read_text()[-3000:]
     finally:
-        if proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=10)
-        if sim is None:
-            sim = next((e for e in read_events(out / "events.jsonl") if e["event"] == "simulator_started"),
-                       None)
-        stop_stub(sim)  # fly stops it; this only acts if fly did not get to
+        end_fly(proc, out, sim)  # fly stops its stub; this only acts if fly did not get to
 
     metrics = json.loads((out / "metrics.json").read_text())
     c = metrics["counters"]

@@ -11,20 +11,25 @@ as a real SITL or vehicle would. Every wait polls files or sockets against a dea
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
 import signal
 import struct
-import subprocess
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from flyproc import fly_command, is_our_stub, last_csv_time_s, read_events, stop_stub, wait_for
+from flyproc import (
+    end_fly,
+    first_event,
+    is_our_stub,
+    last_csv_time_s,
+    start_quick_start,
+    wait_for,
+)
 from helpers import MISSIONS, ROOT
 from pymavlink import mavutil
 
@@ -64,21 +69,14 @@ def test_kill9_mid_formation_logs_readable_and_vehicles_stop_by_their_own_timeou
     mission = load_mission(MISSIONS / "diamond.yaml")
     speedup = mission.flight.speedup
     n = len(mission.vehicles)
-    out = tmp_path / "out"
     started = time.monotonic()
-    log = (tmp_path / "fly.log").open("wb")
-    proc = subprocess.Popen(fly_command("fly", "missions/diamond.yaml", "--out", str(out), "--quiet"),
-                            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            start_new_session=True)
-    log.close()
+    proc, out = start_quick_start(tmp_path, ROOT)
     sim: dict[str, Any] | None = None
     conn: Any = None
     try:
         events_path, csv_path, tlog_path = out / "events.jsonl", out / "timeseries.csv", out / "flight.tlog"
-        sim = wait_for("simulator_started", lambda: next(
-            (e for e in read_events(events_path) if e["event"] == "simulator_started"), None), 20.0, proc)
-        form = wait_for("formation_start", lambda: next(
-            (e for e in read_events(events_path) if e["event"] == "formation_start"), None), 60.0, proc)
+        sim = wait_for("simulator_started", lambda: first_event(events_path, "simulator_started"), 20.0, proc)
+        form = wait_for("formation_start", lambda: first_event(events_path, "formation_start"), 60.0, proc)
         wait_for(f"{KILL_AFTER_MISSION_S:g} s of timeseries",
                  lambda: last_csv_time_s(csv_path) >= KILL_AFTER_MISSION_S, 30.0, proc)
         # Worst case for the logs: kill just before the next flush, not right after one.
@@ -187,12 +185,5 @@ def test_kill9_mid_formation_logs_readable_and_vehicles_stop_by_their_own_timeou
     finally:
         if conn is not None:
             conn.close()
-        if proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=10)
-        if sim is None:  # failed before we saw it: find it in what was written
-            sim = next((e for e in read_events(out / "events.jsonl") if e["event"] == "simulator_started"),
-                       None)
-        stop_stub(sim)
+        end_fly(proc, out, sim)
     assert time.monotonic() - started < 90.0

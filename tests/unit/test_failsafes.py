@@ -30,6 +30,15 @@ def _mission(tmp: Path, name: str = "diamond", **sections) -> Path:
     return path
 
 
+def _dies(row: int, at_s: float):
+    """An ``at_formation_start`` hook: stub row ``row``'s link dies for good at mission time ``at_s``."""
+
+    def hook(runner, fleet, t0: float) -> None:
+        fleet.inject_faults(row, LinkFaults(die_at_s=t0 + at_s))
+
+    return hook
+
+
 def _events(flight, name: str) -> list[dict]:
     return [e for e in flight.events if e["event"] == name]
 
@@ -37,10 +46,7 @@ def _events(flight, name: str) -> list[dict]:
 def test_a_dying_follower_climbs_the_ladder_and_the_others_fly_on(tmp_path: Path) -> None:
     path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]})
 
-    def kill_follower(runner, fleet, t0: float) -> None:
-        fleet.inject_faults(2, LinkFaults(die_at_s=t0 + 20.0))  # vehicle 3
-
-    f = fly_in_memory(path, tmp_path, at_formation_start=kill_follower)
+    f = fly_in_memory(path, tmp_path, at_formation_start=_dies(2, 20.0))  # vehicle 3
     lost = _events(f, "link_lost")
     hold = _events(f, "failsafe_hold")
     land = _events(f, "failsafe_land")
@@ -106,10 +112,7 @@ def test_leader_lost_for_good_policy_virtual_carries_on_and_says_so(tmp_path: Pa
     path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]},
                     failsafe={"leader_loss": "virtual"}, safety={"min_separation_m": 2.0})
 
-    def kill_leader(runner, fleet, t0: float) -> None:
-        fleet.inject_faults(0, LinkFaults(die_at_s=t0 + 30.0))
-
-    f = fly_in_memory(path, tmp_path, at_formation_start=kill_leader, record_truth=True)
+    f = fly_in_memory(path, tmp_path, at_formation_start=_dies(0, 30.0), record_truth=True)
     (switch,) = _events(f, "leader_virtual")
     assert switch["lost"] == 1 and 32.9 <= switch["t_s"] <= 33.3
     assert f.result.controller.leader_is_virtual_stand_in
@@ -126,10 +129,7 @@ def test_leader_lost_policy_promote_hands_the_lead_on_and_the_diamond_flies_on(t
     path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]},
                     failsafe={"leader_loss": "promote"}, safety={"min_separation_m": 2.0})
 
-    def kill_leader(runner, fleet, t0: float) -> None:
-        fleet.inject_faults(0, LinkFaults(die_at_s=t0 + 30.0))
-
-    f = fly_in_memory(path, tmp_path, at_formation_start=kill_leader, record_truth=True)
+    f = fly_in_memory(path, tmp_path, at_formation_start=_dies(0, 30.0), record_truth=True)
     (switch,) = _events(f, "leader_promoted")
     assert switch["lost"] == 1 and switch["leader"] == 2 and switch["vehicles"] == [2, 3, 4]
     assert 32.9 <= switch["t_s"] <= 33.3  # the leader's hold rung: 3 s after its last report
@@ -166,10 +166,7 @@ def test_promote_re_derives_the_pigeon_hierarchy_and_the_v_re_forms(tmp_path: Pa
                     outputs={"snapshot_times_s": [0.0, 130.0]},
                     failsafe={"leader_loss": "promote"}, safety={"min_separation_m": 2.0})
 
-    def kill_leader(runner, fleet, t0: float) -> None:
-        fleet.inject_faults(0, LinkFaults(die_at_s=t0 + 40.0))
-
-    f = fly_in_memory(path, tmp_path, at_formation_start=kill_leader, record_truth=True)
+    f = fly_in_memory(path, tmp_path, at_formation_start=_dies(0, 40.0), record_truth=True)
     (switch,) = _events(f, "leader_promoted")
     assert switch["leader"] == 2 and sorted(switch["order"]) == [2, 3, 4, 5]
     order = switch["order"]  # positions by nearest slot; superiors (D1) on that order
@@ -187,10 +184,7 @@ def test_a_lost_pigeon_follower_re_derives_the_hierarchy_about_the_same_leader(t
     path = _mission(tmp_path, "pigeon_v5", timing={"duration_s": 140.0},
                     outputs={"snapshot_times_s": [0.0, 140.0]})
 
-    def kill_2(runner, fleet, t0: float) -> None:
-        fleet.inject_faults(1, LinkFaults(die_at_s=t0 + 60.0))
-
-    f = fly_in_memory(path, tmp_path, at_formation_start=kill_2, record_truth=True)
+    f = fly_in_memory(path, tmp_path, at_formation_start=_dies(1, 60.0), record_truth=True)
     (reformed,) = _events(f, "formation_reformed")
     assert reformed["lost"] == 2 and reformed["leader"] == 1 and reformed["vehicles"] == [1, 3, 4, 5]
     assert 62.9 <= reformed["t_s"] <= 63.3
@@ -226,10 +220,7 @@ def test_leader_lost_policy_hold_stops_everyone(tmp_path: Path) -> None:
     path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]},
                     failsafe={"leader_loss": "hold"})
 
-    def kill_leader(runner, fleet, t0: float) -> None:
-        fleet.inject_faults(0, LinkFaults(die_at_s=t0 + 30.0))
-
-    f = fly_in_memory(path, tmp_path, at_formation_start=kill_leader)
+    f = fly_in_memory(path, tmp_path, at_formation_start=_dies(0, 30.0))
     assert _events(f, "leader_lost")[0]["policy"] == "hold"
     assert not f.result.ok and "leader 1 lost" in f.result.error
     for vid in (2, 3, 4):
@@ -273,10 +264,7 @@ def test_losing_the_pinned_vehicle_splits_the_graph_and_the_policy_fires(tmp_pat
     # receive the virtual leader, so the configured graph_split policy ('land') fires.
     path = _mission(tmp_path, "backstepping_3", failsafe={"graph_split": "land"})
 
-    def kill_pinned(runner, fleet, t0: float) -> None:
-        fleet.inject_faults(0, LinkFaults(die_at_s=t0 + 8.0))
-
-    f = fly_in_memory(path, tmp_path, at_formation_start=kill_pinned)
+    f = fly_in_memory(path, tmp_path, at_formation_start=_dies(0, 8.0))
     (split,) = _events(f, "graph_split")
     assert split["lost"] == 1 and split["cut_off"] == [2, 3] and split["policy"] == "land"
     assert 10.9 <= split["t_s"] <= 11.3  # the hold rung, 3 s after the last report
@@ -383,10 +371,7 @@ def test_a_promotion_that_cannot_be_built_falls_back_to_hold_and_says_why(
     path = _mission(tmp_path, timing={"duration_s": 40.0}, outputs={"snapshot_times_s": [0.0, 40.0]},
                     failsafe={"leader_loss": "promote"}, safety={"min_separation_m": 2.0})
 
-    def kill_leader(runner, fleet, t0: float) -> None:
-        fleet.inject_faults(0, LinkFaults(die_at_s=t0 + 20.0))
-
-    f = fly_in_memory(path, tmp_path, at_formation_start=kill_leader)
+    f = fly_in_memory(path, tmp_path, at_formation_start=_dies(0, 20.0))
     (failed,) = _events(f, "reform_failed")
     assert failed["leader"] == 2 and failed["error"] == "no mission for the survivors"
     assert _events(f, "leader_lost")[0]["policy"] == "promote"

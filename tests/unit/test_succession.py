@@ -61,7 +61,7 @@ def test_pigeon_promotion_re_derives_the_superiors_of_eq_2_among_the_survivors()
     ids = list(after.vehicle_ids)
     assert [[ids[j] for j in law.superiors_rows[ids.index(v)]] for v in (3, 5, 4)] == [
         [[2, 3, 5, 4][j - 1] for j in s] for s in by_pos[1:]] == [[2], [2], [2, 3, 5]]
-    summary = formation_summary(after)
+    summary = formation_summary(after, law)
     assert summary == {"order": [2, 3, 5, 4], "superiors": {"3": [2], "5": [2], "4": [2, 3, 5]}}
     # the velocity stages are the leader's plan whoever flies it
     assert after.leader.profile == m.leader.profile
@@ -87,7 +87,7 @@ def test_des_promotion_keeps_every_survivor_in_its_place() -> None:
     now = _offsets_ned(after)
     for vid in (2, 4):  # o_i' = o_i - o_3: the diamond minus its head, nobody moves
         np.testing.assert_allclose(now[vid], before[vid] - before[3], atol=1e-12)
-    assert set(formation_summary(after)["setpoints_body_m"]) == {"2", "4"}
+    assert set(formation_summary(after, None)["setpoints_body_m"]) == {"2", "4"}
 
 
 def test_circle_leader_is_promoted_onto_the_concentric_circle_through_it() -> None:
