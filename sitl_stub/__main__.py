@@ -41,11 +41,13 @@ import json
 import signal
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from gcs_formation.errors import FormationError
 from gcs_formation.geodesy import GeoPoint, ned_to_geodetic
 from gcs_formation.mavlink.codec import fast_crc_active
 from gcs_formation.mavlink.signing import SigningSetup, load_signing_key
+from gcs_formation.simclock import SharedSimClock
 from sitl_stub.faults import BlackoutWindow, LinkFaults, Wind
 from sitl_stub.fleet import Fleet, default_gcs_port
 from sitl_stub.vehicle import VehicleSpec
@@ -103,6 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="parameter override for every vehicle (repeatable)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S simulated seconds")
+    p.add_argument("--clock-file", default=None, metavar="FILE",
+                   help="share simulated time with a cooperating GCS through this file "
+                        "(gcs-formation fly's embedded simulator; see gcs_formation.simclock)")
     f = p.add_argument_group("faults (deterministic under --seed)")
     f.add_argument("--loss", type=float, default=0.0, help="loss probability, both directions")
     f.add_argument("--loss-up", type=float, default=None, help="GCS->vehicle loss probability")
@@ -281,8 +286,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
+    shared = SharedSimClock(Path(args.clock_file), args.speedup) if args.clock_file else None
     try:
-        stats = fleet.run(duration_s=args.duration, speedup=args.speedup)
+        stats = fleet.run(duration_s=args.duration, speedup=args.speedup, shared_clock=shared)
     finally:
         fleet.close()
     counts = fleet.invalid_counts()
@@ -296,7 +302,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  "steps_per_wake": fleet.steps_per_wake,
                                  "lag_steps": stats.lag_steps,
                                  "datagrams_in": stats.datagrams_in,
-                                 "datagrams_out": stats.datagrams_out, **counts}), flush=True)
+                                 "datagrams_out": stats.datagrams_out, **counts,
+                                 **(shared.counters() if shared else {})}), flush=True)
+    if shared is not None:
+        shared.close()
     return 0
 
 

@@ -52,6 +52,7 @@ import numpy as np
 
 from gcs_formation.mavlink.link import Addr, ManualClock, MemoryLink, UdpLink, memory_link_pair
 from gcs_formation.mavlink.signing import SigningSetup
+from gcs_formation.simclock import COOP_SLACK_WALL_S, COOP_SLIP_AFTER_WALL_S, SharedSimClock
 from sitl_stub.faults import FaultInjector, LinkFaults, Wind
 from sitl_stub.physics import FleetPhysics
 from sitl_stub.vehicle import SimVehicle, VehicleSpec, make_vehicle
@@ -483,35 +484,57 @@ class Fleet:
         """Ask :meth:`run` (possibly in another thread) to return."""
         self._stop.set()
 
-    def run(self, duration_s: float | None = None, speedup: float = 1.0) -> FleetStats:
+    def run(self, duration_s: float | None = None, speedup: float = 1.0,
+            shared_clock: SharedSimClock | None = None) -> FleetStats:
         """Real time x ``speedup`` over UDP until :meth:`stop` or ``duration_s`` simulated s.
 
         The loop wakes every :attr:`steps_per_wake` steps (at least :attr:`min_wake_s` of
         wall time apart) and runs the steps due, then sleeps (see the module docstring).
+        With ``shared_clock`` (``fly``'s embedded simulator) it publishes its time there,
+        slips instead of catching up when it was late, and waits for a ``fly`` that broke
+        its promise to be running (see :mod:`gcs_formation.simclock`).
         """
         if self.transport != "udp":
             raise RuntimeError("run() needs the udp transport; use advance() with memory links")
         gc.collect()
         gc.freeze()  # everything built so far lives for the whole run: never scan it again
         stats = self.stats
-        clock = time.perf_counter
+        clock = time.monotonic  # CLOCK_MONOTONIC: the shared clock's wall base
         period = self.dt_s / speedup
         per_wake = max(1, math.ceil(self.min_wake_s / period - 1e-9))
         self.steps_per_wake = per_wake
         late_after = self.late_after_steps * per_wake * period
+        # a broken promise, or our own lateness, beyond these is a hiccup, not loop jitter
+        promise_slack_wall_s = max(COOP_SLACK_WALL_S, 2 * per_wake * period)
+        slip_after_wall_s = max(COOP_SLIP_AFTER_WALL_S, 2 * per_wake * period)
         steps0 = stats.steps
         end_steps = None if duration_s is None else steps0 + round(duration_s / self.dt_s)
         hist = stats.lag_steps
         wall0 = clock()
         cpu0 = time.thread_time()
+        if shared_clock is not None:
+            shared_clock.publish(self.t, wall0)
         try:
             while not self._stop.is_set():
                 self._read(0.0)
                 k = stats.steps - steps0  # steps done
                 now = clock()
+                if shared_clock is not None:
+                    if self._hold_for_gcs(shared_clock, promise_slack_wall_s, clock) > 0:
+                        lateness = clock() - wall0 - (k + 1) * period
+                        if lateness > 0:  # simulated time stood still while we waited
+                            wall0 += lateness
+                            shared_clock.publish(self.t, wall0 + k * period)
+                    now = clock()
                 ran = 0
                 while (k + 1) * period <= now - wall0 + 1e-9:
                     lateness = now - wall0 - (k + 1) * period
+                    if shared_clock is not None and lateness > slip_after_wall_s:
+                        # we were descheduled: time stood still, no burst of missed steps
+                        shared_clock.count(slipped_wall_s=lateness)
+                        wall0 += lateness
+                        lateness = 0.0
+                        shared_clock.publish(self.t, wall0 + k * period)
                     if lateness > late_after:
                         stats.late_steps += 1
                     if lateness > stats.max_lateness_s:
@@ -526,6 +549,8 @@ class Fleet:
                     if end_steps is not None and stats.steps >= end_steps:
                         break
                     now = clock()
+                if shared_clock is not None and ran:
+                    shared_clock.publish(self.t, wall0 + k * period)
                 if end_steps is not None and stats.steps >= end_steps:
                     break
                 # next wake: when the next batch of steps is all due
@@ -535,6 +560,25 @@ class Fleet:
         stats.wall_s += clock() - wall0
         stats.busy_s += time.thread_time() - cpu0
         return stats
+
+    def _hold_for_gcs(self, shared_clock: SharedSimClock, slack_wall_s: float,
+                      clock: Callable[[], float]) -> float:
+        """Wall seconds spent waiting for a ``fly`` whose promise to be running is broken
+        (by more than ``slack_wall_s``, for at most the clock's wait cap), taking in
+        datagrams meanwhile; 0.0 when it kept its promise."""
+        start = clock()
+        cap = shared_clock.wait_cap_wall_s
+        overdue = shared_clock.gcs_overdue_wall_s(start)
+        if not slack_wall_s < overdue < slack_wall_s + cap:
+            return 0.0
+        while not self._stop.is_set():
+            self._read(0.001)
+            overdue = shared_clock.gcs_overdue_wall_s(clock())
+            if not slack_wall_s < overdue < slack_wall_s + cap:
+                break
+        held = clock() - start
+        shared_clock.count(paused_wall_s=held)
+        return held
 
     def close(self) -> None:
         for link in self._udp:

@@ -28,6 +28,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -45,6 +46,7 @@ from gcs_formation.mission.schema import Mission, SigningConfig
 from gcs_formation.orchestrator.core import FormationController
 from gcs_formation.orchestrator.runner import ARDUPILOT_SITL_HOME, FlightResult, FlightRunner, wall_clock
 from gcs_formation.outputs import TimeseriesAppender, write_metrics_json, write_timeseries_csv
+from gcs_formation.simclock import SharedSimClock
 
 #: wall seconds between flushes of the live files (the issue asks for >= 1 per second;
 #: half that keeps the promise through a slow loop iteration)
@@ -163,6 +165,12 @@ def _signing(cfg: SigningConfig, mission_path: Path) -> tuple[SigningSetup, tupl
     return setup, (*where, "--require-signing")
 
 
+def _physics_hz(mission: Mission) -> float:
+    """The embedded simulator's physics rate: it applies setpoints and emits streams once
+    per physics step, so never slower than either."""
+    return max(50.0, mission.timing.stream_rate_hz, mission.flight.telemetry_rate_hz)
+
+
 def _start_stub(mission_path: Path, mission: Mission, ports: list[int], speedup: float,
                 origin: GeoPoint, log_path: Path, extra: tuple[str, ...]) -> subprocess.Popen[bytes]:
     f = mission.flight
@@ -171,8 +179,7 @@ def _start_stub(mission_path: Path, mission: Mission, ports: list[int], speedup:
         "--autopilot", f.autopilot, "--speedup", f"{speedup:g}",
         f"--home={origin.lat_deg:.9f},{origin.lon_deg:.9f},{origin.alt_m:.3f}",  # '=': lat may be < 0
         "--gcs", ",".join(f"127.0.0.1:{p}" for p in ports), "--warmup", f"{f.stub_warmup_s:g}",
-        # the stub applies setpoints and emits streams once per physics step
-        "--physics-hz", f"{max(50.0, mission.timing.stream_rate_hz, f.telemetry_rate_hz):g}",
+        "--physics-hz", f"{_physics_hz(mission):g}",
         *extra,
     ]
     log = log_path.open("wb")
@@ -181,6 +188,19 @@ def _start_stub(mission_path: Path, mission: Mission, ports: list[int], speedup:
                                 start_new_session=True)
     finally:
         log.close()
+
+
+def _shared_clock(mission: Mission, speedup: float) -> SharedSimClock:
+    """A clock file shared with the embedded simulator (see :mod:`gcs_formation.simclock`).
+
+    ``fly`` may run ahead of the simulator's last published step by about one of its wake
+    periods (a physics step, or a millisecond of wall time at high speed-ups) plus
+    scheduling jitter; beyond that its time waits for the simulator's."""
+    fd, name = tempfile.mkstemp(prefix="gcs-formation-clock-")
+    os.close(fd)
+    physics_dt_s = 1.0 / _physics_hz(mission)
+    return SharedSimClock.create(Path(name), speedup,
+                                 max_ahead_s=max(0.1, 3 * physics_dt_s, 0.005 * speedup))
 
 
 def _stop(proc: subprocess.Popen[bytes] | None) -> None:
@@ -246,6 +266,8 @@ def fly_mission(
     router = FleetRouter(**router_kw) if signing is None else _SigningRouter(signing, **router_kw)
     link_of: dict[int, int] = {}
     stub: subprocess.Popen[bytes] | None = None
+    shared: SharedSimClock | None = None
+    simulation: dict[str, float] | None = None
     origin = GeoPoint(f.origin.lat_deg, f.origin.lon_deg, f.origin.alt_amsl_m) if f.origin else None
     events.write("start", 0.0, mission=mission.name, embedded=embedded, speedup=speedup,
                  fast_crc=fast_crc_active(), signing=signing.describe() if signing else None)
@@ -260,8 +282,9 @@ def fly_mission(
                 ports.append(link.local_addr[1])
                 link_of[vid] = router.add_link(_TeeLink(link, tlog))
             origin = origin or ARDUPILOT_SITL_HOME
+            shared = _shared_clock(mission, speedup)
             stub = _start_stub(mission_path, mission, ports, speedup, origin, out / "stub.log",
-                               (*stub_signing, *opts.stub_args))
+                               (*stub_signing, "--clock-file", str(shared.path), *opts.stub_args))
             events.write("simulator_started", 0.0, pid=stub.pid, ports=ports)
         else:
             by_url: dict[str, int] = {}
@@ -270,13 +293,17 @@ def fly_mission(
                 if url not in by_url:
                     by_url[url] = router.add_link(_TeeLink(open_link(url), tlog))
                 link_of[vid] = by_url[url]
-        clock = wall_clock(speedup)
+        own_clock = wall_clock(speedup)
+        clock = own_clock if shared is None else (lambda: shared.gcs_now_s(own_clock()))
 
         def idle(deadline_s: float) -> None:
             if stub is not None and stub.poll() is not None:
                 raise FormationError(f"the embedded simulator exited with code {stub.returncode} "
                                      f"(see {out / 'stub.log'})")
-            router.wait(max(0.0, (deadline_s - clock()) / speedup))
+            wait_s = max(0.0, (deadline_s - clock()) / speedup)
+            if shared is not None:
+                shared.promise(time.monotonic() + wait_s)
+            router.wait(wait_s)
 
         def tick(r: FlightRunner) -> None:
             # the loop's own events.maybe_flush() drives the live files; this is a second
@@ -292,8 +319,14 @@ def fly_mission(
             runner.origin = origin
         result = runner.fly()
     finally:
+        if shared is not None:
+            shared.release()  # never keep the simulator waiting for a process that is leaving
         live.close()
         _stop(stub)
+        if shared is not None:
+            simulation = shared.counters()
+            shared.close()
+            shared.path.unlink(missing_ok=True)
         router.close()
         if forward is not None:
             forward.close()
@@ -311,6 +344,8 @@ def fly_mission(
     metrics.update({
         "mission": mission.name, "flown": True, "ok": result.ok, "error": result.error,
         "speedup": speedup, "embedded_simulator": embedded, "counters": result.counters,
+        # how often the embedded simulator held time for us / slipped (gcs_formation.simclock)
+        "simulation_clock": simulation,
         "vehicles": {str(v): r.__dict__ for v, r in result.reports.items()},
         "wall_time_s": round(time.monotonic() - started, 3),
     })

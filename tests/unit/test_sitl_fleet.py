@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from gcs_formation.geodesy import GeoPoint, ned_to_geodetic
+from gcs_formation.simclock import SharedSimClock
 from sitl_stub import fleet as fleet_mod
 from sitl_stub.client import GcsClient
 from sitl_stub.fleet import MAX_DATAGRAM_BYTES, Fleet
@@ -119,6 +120,8 @@ class FakeTime:
     def perf_counter(self) -> float:
         return self.now
 
+    monotonic = perf_counter
+
     def sleep(self, s: float) -> None:
         self.now += max(s, 0.0)
 
@@ -190,3 +193,97 @@ def test_real_time_at_1x_wakes_every_step_and_keeps_the_one_step_criterion(fake_
     finally:
         fleet.close()
     assert stats.late_steps == 1  # step 11 ran 25 ms late: more than one step period
+
+
+# ------------------------------------------------------------------ shared clock (fly's embedded stub)
+
+
+@pytest.fixture
+def shared_clock(tmp_path, fake_time):
+    clock = SharedSimClock.create(tmp_path / "clock", speedup=40.0)
+    yield clock
+    clock.close()
+
+
+def _anchored_time(clock: SharedSimClock, wall_s: float) -> float:
+    """The simulated time the stub's last anchor gives at ``wall_s`` (no extrapolation cap)."""
+    sim_s, due_wall_s = clock.anchor()
+    return sim_s + (wall_s - due_wall_s) * clock.speedup
+
+
+def test_shared_clock_slips_over_a_stall_of_the_stub_instead_of_catching_up(fake_time, shared_clock):
+    fleet = udp_fleet(fake_time, {50: 0.010})  # the same 10 ms stall as above
+    try:
+        stats = fleet.run(duration_s=4.0, speedup=40.0, shared_clock=shared_clock)
+    finally:
+        fleet.close()
+    # no burst: nothing counted late, and one step past its batch where without the shared
+    # clock 17-21 were run back to back (the test above)
+    assert stats.late_steps == 0 and stats.catchup_steps <= 1
+    assert stats.steps == 200 and fleet.t == pytest.approx(4.0)
+    counters = shared_clock.counters()
+    assert counters["slipped"] == 1 and counters["slipped_wall_s"] == pytest.approx(0.0095, abs=1e-6)
+    assert counters["paused_for_gcs"] == 0  # no promise was ever made
+    # 200 steps of 0.5 ms plus the 10 ms the stub stood still: simulated time lost none of it
+    assert _anchored_time(shared_clock, fake_time.now) == pytest.approx(4.0, abs=0.02 * 2)
+
+
+def test_shared_clock_holds_time_while_fly_breaks_its_promise_then_runs_on(fake_time, shared_clock):
+    fleet = udp_fleet(fake_time, {})
+    shared_clock.promise(fake_time.now + 0.001)  # then fly is descheduled for 100 ms
+    resumes_at = fake_time.now + 0.100
+    real_read = fleet._read
+
+    def read(timeout_s: float) -> None:
+        real_read(timeout_s)
+        if fake_time.now >= resumes_at:
+            shared_clock.promise(fake_time.now + 0.001)  # fly runs again and keeps promising
+
+    fleet._read = read
+    try:
+        stats = fleet.run(duration_s=1.0, speedup=40.0, shared_clock=shared_clock)
+    finally:
+        fleet.close()
+    counters = shared_clock.counters()
+    # it waited from the end of the 10 ms slack until fly was back: ~89 ms, in one pause
+    assert counters["paused_for_gcs"] == 1
+    assert counters["paused_wall_s"] == pytest.approx(0.089, abs=0.002)
+    assert stats.steps == 50 and stats.catchup_steps == 0 and stats.late_steps == 0
+
+
+def test_shared_clock_waits_at_most_its_cap_for_a_fly_that_died(fake_time, shared_clock):
+    fleet = udp_fleet(fake_time, {})
+    shared_clock.promise(fake_time.now + 0.001)  # and never again: kill -9
+    start = fake_time.now
+    try:
+        stats = fleet.run(duration_s=2.0, speedup=40.0, shared_clock=shared_clock)
+    finally:
+        fleet.close()
+    counters = shared_clock.counters()
+    assert counters["paused_for_gcs"] == 1
+    assert counters["paused_wall_s"] == pytest.approx(shared_clock.wait_cap_wall_s, abs=0.002)
+    # then simulated time ran on, so the vehicles' own GUID_TIMEOUT fires
+    assert stats.steps == 100
+    assert fake_time.now - start == pytest.approx(2.0 / 40.0 + 0.5, abs=0.002)
+
+
+def test_fly_side_time_follows_the_stub_is_continuous_and_runs_on_when_it_is_gone(tmp_path, monkeypatch):
+    import gcs_formation.simclock as simclock_mod
+
+    wall = FakeTime()
+    monkeypatch.setattr(simclock_mod, "time", wall)
+    clock = SharedSimClock.create(tmp_path / "clock", speedup=10.0, max_ahead_s=0.1)
+    try:
+        assert clock.gcs_now_s(own_now_s=3.0) == 3.0  # before the stub publishes: fly's own
+        clock.publish(100.0, wall.now)  # the stub's t = 100 s is due now
+        assert clock.gcs_now_s(own_now_s=3.0) == pytest.approx(3.0)  # offset fixed at the switch
+        wall.now += 0.005
+        assert clock.gcs_now_s(own_now_s=3.05) == pytest.approx(3.05)  # 5 ms wall x 10
+        wall.now += 0.100  # the stub publishes nothing: time stops 0.1 s past its anchor
+        assert clock.gcs_now_s(own_now_s=4.05) == pytest.approx(3.1)
+        clock.publish(100.08, wall.now)  # an anchor behind fly's time never takes time back
+        assert clock.gcs_now_s(own_now_s=4.05) == pytest.approx(3.1)
+        wall.now += clock.stale_after_wall_s + 0.2  # gone for good: fly's time runs on
+        assert clock.gcs_now_s(own_now_s=20.0) == pytest.approx(3.08 + 0.1 + 0.2 * 10.0)
+    finally:
+        clock.close()

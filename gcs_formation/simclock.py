@@ -1,0 +1,176 @@
+"""A simulated clock shared by ``fly`` and the embedded simulator it starts.
+
+Why: at a speed-up K, a process that is descheduled for w wall seconds loses K*w simulated
+seconds. On a loaded 2-core machine a 125 ms hiccup of ``fly`` at 12x was 1.5 simulated
+seconds without setpoints and without reading telemetry: every link looked lost and the
+formation error jumped 20x; a hiccup of the stub made it catch up 7 physics steps in a
+burst. Neither is a property of the laws or of a real flight at 1x, and both made flown
+tests depend on the machine's scheduler.
+
+The protocol (both sides optional; nothing on the wire changes):
+
+* The simulator publishes an *anchor* after every batch of physics steps: its simulated
+  time and the wall time (``CLOCK_MONOTONIC``) at which that step was due. While it keeps
+  up, ``sim = anchor_sim + (wall - anchor_wall) * K``.
+* ``fly`` reads its clock from the anchor (:meth:`SharedSimClock.gcs_now_s`), extrapolated
+  at most ``max_ahead_s`` past it: when the simulator stops publishing (descheduled, or
+  waiting, below), ``fly``'s time stops too.
+* ``fly`` promises, before every wait, the wall time by which it will run again
+  (:meth:`promise`). A simulator that finds the promise broken by more than its slack
+  pauses simulated time (it shifts its wall anchor) instead of flying the vehicles on
+  stale setpoints, for at most ``wait_cap_wall_s`` of wall time per pause: a ``fly`` that
+  hung or died is then treated as what it is, and the autopilots' own timeouts fire.
+* A simulator that was itself descheduled slips its clock instead of running the missed
+  steps back to back.
+
+Pauses and slips are counted here (:meth:`counters`) so a run can report how often the
+simulation waited. A deliberately injected stall calls :meth:`release` (no promise) so
+that it stays a real stall. Memory layout: a 64-byte file of little-endian doubles behind
+a sequence number (a seqlock: one writer per field group, readers retry on a torn read).
+"""
+
+from __future__ import annotations
+
+import math
+import mmap
+import os
+import struct
+import time
+from pathlib import Path
+
+__all__ = ["COOP_SLACK_WALL_S", "COOP_SLIP_AFTER_WALL_S", "SharedSimClock"]
+
+#: A promise broken by less than this is loop jitter (epoll's millisecond, a law tick),
+#: not a hiccup of ``fly`` [wall s].
+COOP_SLACK_WALL_S = 0.01
+#: The simulator slips its clock when a step is this late (or two of its wake periods,
+#: whichever is longer) [wall s].
+COOP_SLIP_AFTER_WALL_S = 0.003
+
+_SIZE = 64
+# seq (uint64), anchor_sim_s, anchor_wall_s | promise_wall_s | pauses, paused_wall_s, slips, slipped_wall_s
+_ANCHOR = struct.Struct("<Qdd")
+_PROMISE = struct.Struct("<d")
+_COUNTERS = struct.Struct("<dddd")
+_OFF_ANCHOR, _OFF_PROMISE, _OFF_COUNTERS = 0, 24, 32
+
+
+class SharedSimClock:
+    """One shared simulated clock, memory-mapped from ``path`` (see the module docstring).
+
+    Args:
+        path: the clock file (created by :meth:`create`).
+        speedup: simulated seconds per wall second.
+        max_ahead_s: how far [simulated s] ``fly`` extrapolates past the last anchor.
+        wait_cap_wall_s: longest the simulator waits for a broken promise [wall s].
+        stale_after_wall_s: an anchor unchanged this long [wall s] means the simulator is
+            gone; ``fly``'s clock then runs on from where it stopped, so its link timeouts
+            see the silence.
+    """
+
+    def __init__(self, path: Path, speedup: float, *, max_ahead_s: float = 0.1,
+                 wait_cap_wall_s: float = 0.5, stale_after_wall_s: float = 1.0) -> None:
+        self.path = Path(path)
+        self.speedup = float(speedup)
+        self.max_ahead_s = max_ahead_s
+        self.wait_cap_wall_s = wait_cap_wall_s
+        self.stale_after_wall_s = stale_after_wall_s
+        fd = os.open(self.path, os.O_RDWR)
+        try:
+            self._map = mmap.mmap(fd, _SIZE)
+        finally:
+            os.close(fd)
+        # reader state (fly's side)
+        self._offset_s: float | None = None
+        self._last_now_s = -math.inf
+        self._seen_anchor: tuple[float, float] | None = None
+        self._seen_at_wall = 0.0
+        self._frozen_s = 0.0
+
+    @classmethod
+    def create(cls, path: Path, speedup: float, **kw: float) -> SharedSimClock:
+        """A new clock file at ``path``: no anchor yet, no promise."""
+        with open(path, "wb") as f:
+            f.write(bytes(_SIZE))
+        clock = cls(path, speedup, **kw)
+        clock._write_anchor(math.nan, math.nan)
+        clock.release()
+        return clock
+
+    def close(self) -> None:
+        self._map.close()
+
+    # ------------------------------------------------------------------ simulator side
+
+    def _write_anchor(self, sim_s: float, wall_s: float) -> None:
+        seq = _ANCHOR.unpack_from(self._map, _OFF_ANCHOR)[0]
+        struct.pack_into("<Q", self._map, _OFF_ANCHOR, seq + 1)  # odd: being written
+        struct.pack_into("<dd", self._map, _OFF_ANCHOR + 8, sim_s, wall_s)
+        struct.pack_into("<Q", self._map, _OFF_ANCHOR, seq + 2)
+
+    def publish(self, sim_s: float, due_wall_s: float) -> None:
+        """Simulated time ``sim_s`` was due at ``due_wall_s`` (``time.monotonic()`` base)."""
+        self._write_anchor(sim_s, due_wall_s)
+
+    def gcs_overdue_wall_s(self, now_wall_s: float) -> float:
+        """Wall seconds by which ``fly``'s last promise is broken (<= 0: kept or none)."""
+        promise = _PROMISE.unpack_from(self._map, _OFF_PROMISE)[0]
+        return now_wall_s - promise
+
+    def count(self, *, paused_wall_s: float = 0.0, slipped_wall_s: float = 0.0) -> None:
+        """Add one pause (waiting for ``fly``) or one slip (the simulator was late)."""
+        pauses, paused, slips, slipped = _COUNTERS.unpack_from(self._map, _OFF_COUNTERS)
+        if paused_wall_s > 0:
+            pauses, paused = pauses + 1, paused + paused_wall_s
+        if slipped_wall_s > 0:
+            slips, slipped = slips + 1, slipped + slipped_wall_s
+        _COUNTERS.pack_into(self._map, _OFF_COUNTERS, pauses, paused, slips, slipped)
+
+    # ------------------------------------------------------------------ fly's side
+
+    def promise(self, wake_by_wall_s: float) -> None:
+        """``fly`` will be running again by ``wake_by_wall_s`` (``time.monotonic()`` base)."""
+        _PROMISE.pack_into(self._map, _OFF_PROMISE, wake_by_wall_s)
+
+    def release(self) -> None:
+        """No promise: the simulator never waits (before start, at exit, an injected stall)."""
+        _PROMISE.pack_into(self._map, _OFF_PROMISE, math.inf)
+
+    def anchor(self) -> tuple[float, float]:
+        """The last (simulated s, due wall s) published; NaNs before the first."""
+        while True:
+            seq, sim_s, wall_s = _ANCHOR.unpack_from(self._map, _OFF_ANCHOR)
+            if seq % 2 == 0 and _ANCHOR.unpack_from(self._map, _OFF_ANCHOR)[0] == seq:
+                return sim_s, wall_s
+
+    def gcs_now_s(self, own_now_s: float) -> float:
+        """``fly``'s simulated time: the simulator's, once it publishes one.
+
+        ``own_now_s`` is ``fly``'s own clock (wall time scaled by the speed-up); it is used
+        before the first anchor and fixes the offset between the two at the switch, so the
+        returned time is continuous and never decreases.
+        """
+        sim_s, due_wall_s = self.anchor()
+        wall = time.monotonic()
+        if math.isnan(sim_s):
+            now = own_now_s
+        else:
+            if self._seen_anchor != (sim_s, due_wall_s):
+                self._seen_anchor = (sim_s, due_wall_s)
+                self._seen_at_wall = wall
+            ahead = min(max(wall - due_wall_s, 0.0) * self.speedup, self.max_ahead_s)
+            stub_now = sim_s + ahead
+            silent = wall - self._seen_at_wall - self.stale_after_wall_s
+            if silent > 0:  # the simulator is gone: let timeouts see it
+                stub_now += silent * self.speedup
+            if self._offset_s is None:
+                self._offset_s = own_now_s - stub_now
+            now = stub_now + self._offset_s
+        self._last_now_s = max(self._last_now_s, now)
+        return self._last_now_s
+
+    def counters(self) -> dict[str, float]:
+        """Pauses for ``fly`` and slips of the simulator so far, with their wall seconds."""
+        pauses, paused, slips, slipped = _COUNTERS.unpack_from(self._map, _OFF_COUNTERS)
+        return {"paused_for_gcs": int(pauses), "paused_wall_s": round(paused, 4),
+                "slipped": int(slips), "slipped_wall_s": round(slipped, 4)}
