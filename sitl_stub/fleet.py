@@ -85,6 +85,10 @@ def default_vehicle_port(flavour: str, sysid: int) -> int:
     return 14580 + (sysid - 1) if flavour == "px4" else 0
 
 
+#: pauses and slips of the shared clock this long are written to the stub's log [wall s]
+HICCUP_LOG_WALL_S = 0.02
+
+
 @dataclass
 class FleetStats:
     """Counters of :meth:`Fleet.run` / :meth:`Fleet.advance` (lateness only in real time)."""
@@ -105,6 +109,12 @@ class FleetStats:
 class _Peers:
     gcs: Addr | None
     recent: dict[Addr, float] = field(default_factory=dict)
+
+
+def _log_hiccup(t_s: float, what: str, wall_s: float) -> None:
+    """One stub.log line per long pause or slip of the shared clock (why a run was slow)."""
+    if wall_s >= HICCUP_LOG_WALL_S:
+        print(f"sitl-stub: t={t_s:.2f} s {what} {wall_s * 1e3:.0f} ms wall", flush=True)
 
 
 class Fleet:
@@ -532,6 +542,7 @@ class Fleet:
                     if shared_clock is not None and lateness > slip_after_wall_s:
                         # we were descheduled: time stood still, no burst of missed steps
                         shared_clock.count(slipped_wall_s=lateness)
+                        _log_hiccup(self.t, "slipped", lateness)
                         wall0 += lateness
                         lateness = 0.0
                         shared_clock.publish(self.t, wall0 + k * period)
@@ -578,6 +589,7 @@ class Fleet:
                 break
         held = clock() - start
         shared_clock.count(paused_wall_s=held)
+        _log_hiccup(self.t, "held time for the GCS", held)
         return held
 
     def close(self) -> None:

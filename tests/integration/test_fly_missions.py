@@ -293,7 +293,8 @@ def test_backstepping_z_t1_flown(backstepping: Flown) -> None:
 
 @pytest.fixture(scope="module")
 def backstepping_noff(tmp_path_factory: pytest.TempPathFactory) -> Flown:
-    return fly("backstepping_3_noff", tmp_path_factory.mktemp("bs_noff"), speedup=4.0)
+    # its 5 s lag window measured 0.1 % off at 8x (band 10 %)
+    return fly("backstepping_3_noff", tmp_path_factory.mktemp("bs_noff"), speedup=8.0)
 
 
 def test_backstepping_z_t2_lag_flown(backstepping_noff: Flown) -> None:
