@@ -320,6 +320,9 @@ def test_fly_keeps_the_formation_under_100k_hostile_datagrams_and_counts_them(tm
     under_attack = float(err[(t >= BAND_FROM_S) & (t <= flood_end_mission_s)].max())
     assert band <= BAND_M, band
     assert flood_end_mission_s > BAND_FROM_S + 10.0  # the flood really ran inside the band
+    # ...in real time: the embedded stub's shared clock held time for a busy fly (it would,
+    # see gcs_formation.simclock) for under 10 % of the flood
+    assert metrics["simulation_clock"]["paused_wall_s"] <= 0.1 * FLOOD_WALL_S, metrics["simulation_clock"]
     unexpected = sum(c["unexpected_systems"].values())
     print(f"\n{N_DATAGRAMS} datagrams ({dict(flood.kinds)}; drawn again: {dict(flood.drawn_again)}) made in "
           f"{made_s:.1f} s, sent in {sent_s:.2f} s wall from mission {FLOOD_FROM_MISSION_S:g} s to "
@@ -327,7 +330,8 @@ def test_fly_keeps_the_formation_under_100k_hostile_datagrams_and_counts_them(tm
           f"foreign frames {flood.foreign_frames}; counted invalid_datagrams {c['invalid_datagrams']} "
           f"(expected {flood.expected_counted}), unexpected_systems {unexpected}; kernel drops {drops}; "
           f"late_stream_ticks {c['late_stream_ticks']}; B-T2 max error from 48 s {band:.4f} m (under "
-          f"the flood {under_attack:.4f} m); fly wall {metrics['wall_time_s']:.1f} s, "
+          f"the flood {under_attack:.4f} m); simulator held time {metrics['simulation_clock']}; "
+          f"fly wall {metrics['wall_time_s']:.1f} s, "
           f"test {time.monotonic() - t0:.1f} s")
     assert time.monotonic() - t0 < 90.0
 

@@ -115,6 +115,11 @@ def flown_from_files(mission: Mission, out: Path) -> Flown:
 def test_readme_quick_start_outputs(diamond: Flown) -> None:
     assert diamond.metrics["ok"] is True
     assert diamond.metrics["wall_time_s"] < 90.0  # "watch a diamond form" in about a minute
+    # fly kept up with its simulator: the shared clock held time for it (gcs_formation.simclock)
+    # under 5 % of the flight (measured: one ~0.2 s pause, the collection at formation start)
+    clock = diamond.metrics["simulation_clock"]
+    assert set(clock) == {"paused_for_gcs", "paused_wall_s", "slipped", "slipped_wall_s"}
+    assert clock["paused_wall_s"] <= 0.05 * diamond.metrics["wall_time_s"], clock
     header = (diamond.out / "timeseries.csv").read_text().splitlines()[0]
     assert header == ("t_s,vehicle_id,north_m,east_m,down_m,vn_m_s,ve_m_s,vd_m_s,"
                       "sp_vn_m_s,sp_ve_m_s,sp_vd_m_s,formation_error_m")

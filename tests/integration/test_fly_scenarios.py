@@ -80,12 +80,13 @@ def test_external_leader_is_observed_not_commanded(tmp_path: Path) -> None:
     path = MISSIONS / "diamond.yaml"
     base = load_mission(path)
     mission = _with(base, leader=base.leader.model_copy(update={"external": True, "profile": None}),
-                    timing=base.timing.model_copy(update={"duration_s": 100.0}))
-    speedup = 5.0
+                    timing=base.timing.model_copy(update={"duration_s": 100.0}),
+                    flight=base.flight.model_copy(update=QUICK_GROUND_FLIGHT))
+    speedup = 8.0
     # All four vehicles stream to ONE port: the router tells them apart by system id.
     port = free_udp_port()
     ports = [port] * len(mission.vehicle_ids)
-    with _start_stub(path, speedup, ports) as stub:
+    with _start_stub(path, speedup, ports, *QUICK_GROUND_STUB) as stub:
         pilot = Pilot(stub.vehicle_addr(1), speedup)
         pilot.start()
         connections = {vid: f"udpin:127.0.0.1:{port}" for vid in mission.vehicle_ids}

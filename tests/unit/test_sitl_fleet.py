@@ -3,6 +3,8 @@ real-time loop's batching and lateness accounting (with a fake clock where timin
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -10,7 +12,7 @@ from gcs_formation.geodesy import GeoPoint, ned_to_geodetic
 from gcs_formation.simclock import SharedSimClock
 from sitl_stub import fleet as fleet_mod
 from sitl_stub.client import GcsClient
-from sitl_stub.fleet import MAX_DATAGRAM_BYTES, Fleet
+from sitl_stub.fleet import MAX_DATAGRAM_BYTES, Fleet, FleetStats
 from sitl_stub.vehicle import VehicleSpec
 
 HOME = GeoPoint(-35.363262, 149.165237, 584.0)
@@ -152,6 +154,14 @@ def udp_fleet(fake_time, stalls):
     return fleet
 
 
+def run_closed(fleet: Fleet, **run: Any) -> FleetStats:
+    """``fleet.run(**run)``, then close its sockets whatever happened."""
+    try:
+        return fleet.run(**run)
+    finally:
+        fleet.close()
+
+
 def test_real_time_batches_steps_at_high_speedup_without_counting_them_late(fake_time):
     fleet = udp_fleet(fake_time, {})
     try:
@@ -167,10 +177,7 @@ def test_real_time_batches_steps_at_high_speedup_without_counting_them_late(fake
 
 def test_real_time_counts_steps_delayed_beyond_their_batch(fake_time):
     fleet = udp_fleet(fake_time, {50: 0.010})  # a 10 ms stall after step 50
-    try:
-        stats = fleet.run(duration_s=4.0, speedup=40.0)
-    finally:
-        fleet.close()
+    stats = run_closed(fleet, duration_s=4.0, speedup=40.0)
     # steps 51.. were due 0.5, 1.0, ... ms after step 50 and all ran 10 ms after it: those
     # more than one wake period (1 ms) late are late, the 2 the batch allows are not
     assert stats.late_steps == pytest.approx(17, abs=1)
@@ -181,17 +188,11 @@ def test_real_time_counts_steps_delayed_beyond_their_batch(fake_time):
 
 def test_real_time_at_1x_wakes_every_step_and_keeps_the_one_step_criterion(fake_time):
     fleet = udp_fleet(fake_time, {10: 0.030})  # 30 ms stall: 1.5 steps of 20 ms
-    try:
-        stats = fleet.run(duration_s=1.0, speedup=1.0)
-    finally:
-        fleet.close()
+    stats = run_closed(fleet, duration_s=1.0, speedup=1.0)
     assert fleet.steps_per_wake == 1 and stats.steps == 50
     assert stats.late_steps == 0  # step 11 runs 10 ms late, step 12 on time
     fleet = udp_fleet(fake_time, {10: 0.045})
-    try:
-        stats = fleet.run(duration_s=1.0, speedup=1.0)
-    finally:
-        fleet.close()
+    stats = run_closed(fleet, duration_s=1.0, speedup=1.0)
     assert stats.late_steps == 1  # step 11 ran 25 ms late: more than one step period
 
 
@@ -213,10 +214,7 @@ def _anchored_time(clock: SharedSimClock, wall_s: float) -> float:
 
 def test_shared_clock_slips_over_a_stall_of_the_stub_instead_of_catching_up(fake_time, shared_clock):
     fleet = udp_fleet(fake_time, {50: 0.010})  # the same 10 ms stall as above
-    try:
-        stats = fleet.run(duration_s=4.0, speedup=40.0, shared_clock=shared_clock)
-    finally:
-        fleet.close()
+    stats = run_closed(fleet, duration_s=4.0, speedup=40.0, shared_clock=shared_clock)
     # no burst: nothing counted late, and one step past its batch where without the shared
     # clock 17-21 were run back to back (the test above)
     assert stats.late_steps == 0 and stats.catchup_steps <= 1
@@ -240,10 +238,7 @@ def test_shared_clock_holds_time_while_fly_breaks_its_promise_then_runs_on(fake_
             shared_clock.promise(fake_time.now + 0.001)  # fly runs again and keeps promising
 
     fleet._read = read
-    try:
-        stats = fleet.run(duration_s=1.0, speedup=40.0, shared_clock=shared_clock)
-    finally:
-        fleet.close()
+    stats = run_closed(fleet, duration_s=1.0, speedup=40.0, shared_clock=shared_clock)
     counters = shared_clock.counters()
     # it waited from the end of the 10 ms slack until fly was back: ~89 ms, in one pause
     assert counters["paused_for_gcs"] == 1
@@ -255,10 +250,7 @@ def test_shared_clock_waits_at_most_its_cap_for_a_fly_that_died(fake_time, share
     fleet = udp_fleet(fake_time, {})
     shared_clock.promise(fake_time.now + 0.001)  # and never again: kill -9
     start = fake_time.now
-    try:
-        stats = fleet.run(duration_s=2.0, speedup=40.0, shared_clock=shared_clock)
-    finally:
-        fleet.close()
+    stats = run_closed(fleet, duration_s=2.0, speedup=40.0, shared_clock=shared_clock)
     counters = shared_clock.counters()
     assert counters["paused_for_gcs"] == 1
     assert counters["paused_wall_s"] == pytest.approx(shared_clock.wait_cap_wall_s, abs=0.002)
