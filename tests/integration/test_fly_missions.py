@@ -278,7 +278,8 @@ def test_pigeon_d_t3_sway_flown(pigeon_sway: Flown) -> None:
 
 @pytest.fixture(scope="module")
 def backstepping(tmp_path_factory: pytest.TempPathFactory) -> Flown:
-    return fly("backstepping_3", tmp_path_factory.mktemp("bs"), speedup=2.0)
+    # the 20 s floor measured 0.009 m at 2x, 0.011 m at 3x, 0.017 m at 4x (band 0.02 m)
+    return fly("backstepping_3", tmp_path_factory.mktemp("bs"), speedup=3.0)
 
 
 def test_backstepping_z_t1_flown(backstepping: Flown) -> None:
