@@ -9,12 +9,16 @@ tests depend on the machine's scheduler.
 
 The protocol (both sides optional; nothing on the wire changes):
 
-* The simulator publishes an *anchor* after every batch of physics steps: its simulated
-  time and the wall time (``CLOCK_MONOTONIC``) at which that step was due. While it keeps
-  up, ``sim = anchor_sim + (wall - anchor_wall) * K``.
-* ``fly`` reads its clock from the anchor (:meth:`SharedSimClock.gcs_now_s`), extrapolated
-  at most ``max_ahead_s`` past it: when the simulator stops publishing (descheduled, or
-  waiting, below), ``fly``'s time stops too.
+* The simulator publishes an *anchor* before every physics step, before the step sends
+  anything: the simulated time the step ends at and the wall time (``CLOCK_MONOTONIC``) at
+  which it was due.
+* ``fly``'s clock is the last anchor (:meth:`SharedSimClock.gcs_now_s`), not extrapolated:
+  it moves in physics steps, only as the vehicles' own time does, and stops when the
+  simulator stops (descheduled, or waiting, below). A report stamped ``time_boot_ms`` is
+  then never received at an earlier time of ours, so :class:`BootClock`'s offset is exact;
+  extrapolated (even by one step), a report now and then met a clock that lagged its stamp,
+  the running-minimum offset dropped by 20-40 ms and stayed there, and B-T3 showed it as
+  1-2 cm steps that took 20 s to relax. :meth:`wall_until` says how long to sleep.
 * ``fly`` promises, before every wait, the wall time by which it will run again
   (:meth:`promise`). A simulator that finds the promise broken by more than its slack
   pauses simulated time (it shifts its wall anchor) instead of flying the vehicles on
@@ -40,15 +44,18 @@ from pathlib import Path
 
 __all__ = ["COOP_SLACK_WALL_S", "COOP_SLIP_AFTER_WALL_S", "SharedSimClock"]
 
-#: A promise broken by less than this is loop jitter (epoll's millisecond, a law tick),
-#: not a hiccup of ``fly`` [wall s].
-COOP_SLACK_WALL_S = 0.01
-#: The simulator slips its clock when a step is this late (or two of its wake periods,
+#: A promise broken by less than this (or one of the simulator's wake periods, whichever is
+#: longer) is loop jitter, epoll's millisecond and a law tick, not a hiccup of ``fly``
+#: [wall s]. Tight on purpose: B-T3 flown at 12x measured 0.004 m in its windows with 10 ms,
+#: 0.0015-0.003 m with 2 ms, for about 4 % more wall time (many sub-ms holds).
+COOP_SLACK_WALL_S = 0.003
+#: The simulator slips its clock when a step is this late (or one of its wake periods,
 #: whichever is longer) [wall s].
-COOP_SLIP_AFTER_WALL_S = 0.003
+COOP_SLIP_AFTER_WALL_S = 0.002
 
 _SIZE = 64
-# seq (uint64), anchor_sim_s, anchor_wall_s | promise_wall_s | pauses, paused_wall_s, slips, slipped_wall_s
+# seq (uint64), anchor sim s, anchor due wall s | promise wall s |
+# pauses, paused wall s, slips, slipped wall s
 _ANCHOR = struct.Struct("<Qdd")
 _PROMISE = struct.Struct("<d")
 _COUNTERS = struct.Struct("<dddd")
@@ -61,18 +68,16 @@ class SharedSimClock:
     Args:
         path: the clock file (created by :meth:`create`).
         speedup: simulated seconds per wall second.
-        max_ahead_s: how far [simulated s] ``fly`` extrapolates past the last anchor.
         wait_cap_wall_s: longest the simulator waits for a broken promise [wall s].
         stale_after_wall_s: an anchor unchanged this long [wall s] means the simulator is
             gone; ``fly``'s clock then runs on from where it stopped, so its link timeouts
             see the silence.
     """
 
-    def __init__(self, path: Path, speedup: float, *, max_ahead_s: float = 0.1,
-                 wait_cap_wall_s: float = 0.5, stale_after_wall_s: float = 1.0) -> None:
+    def __init__(self, path: Path, speedup: float, *, wait_cap_wall_s: float = 0.5,
+                 stale_after_wall_s: float = 1.0) -> None:
         self.path = Path(path)
         self.speedup = float(speedup)
-        self.max_ahead_s = max_ahead_s
         self.wait_cap_wall_s = wait_cap_wall_s
         self.stale_after_wall_s = stale_after_wall_s
         fd = os.open(self.path, os.O_RDWR)
@@ -158,8 +163,7 @@ class SharedSimClock:
             if self._seen_anchor != (sim_s, due_wall_s):
                 self._seen_anchor = (sim_s, due_wall_s)
                 self._seen_at_wall = wall
-            ahead = min(max(wall - due_wall_s, 0.0) * self.speedup, self.max_ahead_s)
-            stub_now = sim_s + ahead
+            stub_now = sim_s
             silent = wall - self._seen_at_wall - self.stale_after_wall_s
             if silent > 0:  # the simulator is gone: let timeouts see it
                 stub_now += silent * self.speedup
@@ -168,6 +172,17 @@ class SharedSimClock:
             now = stub_now + self._offset_s
         self._last_now_s = max(self._last_now_s, now)
         return self._last_now_s
+
+    def wall_until(self, deadline_s: float, own_wait_s: float) -> float:
+        """Wall seconds until ``fly``'s clock reaches ``deadline_s`` if the simulator keeps
+        time; ``own_wait_s`` (fly's own estimate) before the first anchor. 0.0 when that
+        step is already due: the simulator is late, and its next report (or the caller's
+        next look) moves the clock."""
+        sim_s, due_wall_s = self.anchor()
+        if math.isnan(sim_s) or self._offset_s is None:
+            return own_wait_s
+        due_s = due_wall_s + (deadline_s - self._offset_s - sim_s) / self.speedup
+        return max(0.0, due_s - time.monotonic())
 
     def counters(self) -> dict[str, float]:
         """Pauses for ``fly`` and slips of the simulator so far, with their wall seconds."""

@@ -515,8 +515,8 @@ class Fleet:
         self.steps_per_wake = per_wake
         late_after = self.late_after_steps * per_wake * period
         # a broken promise, or our own lateness, beyond these is a hiccup, not loop jitter
-        promise_slack_wall_s = max(COOP_SLACK_WALL_S, 2 * per_wake * period)
-        slip_after_wall_s = max(COOP_SLIP_AFTER_WALL_S, 2 * per_wake * period)
+        promise_slack_wall_s = max(COOP_SLACK_WALL_S, per_wake * period)
+        slip_after_wall_s = max(COOP_SLIP_AFTER_WALL_S, per_wake * period)
         steps0 = stats.steps
         end_steps = None if duration_s is None else steps0 + round(duration_s / self.dt_s)
         hist = stats.lag_steps
@@ -545,7 +545,12 @@ class Fleet:
                         _log_hiccup(self.t, "slipped", lateness)
                         wall0 += lateness
                         lateness = 0.0
-                        shared_clock.publish(self.t, wall0 + k * period)
+                    if shared_clock is not None:
+                        # before the step sends anything stamped with its time: fly's clock
+                        # must never be behind a time_boot_ms it receives (BootClock keeps the
+                        # smallest receive-minus-stamp offset; one 40 ms too small was 1.2 cm
+                        # of B-T3 error for 20 s)
+                        shared_clock.publish(self.t + self.dt_s, wall0 + (k + 1) * period)
                     if lateness > late_after:
                         stats.late_steps += 1
                     if lateness > stats.max_lateness_s:
@@ -560,8 +565,6 @@ class Fleet:
                     if end_steps is not None and stats.steps >= end_steps:
                         break
                     now = clock()
-                if shared_clock is not None and ran:
-                    shared_clock.publish(self.t, wall0 + k * period)
                 if end_steps is not None and stats.steps >= end_steps:
                     break
                 # next wake: when the next batch of steps is all due

@@ -193,8 +193,16 @@ class FleetRouter:
             ready = ready[k:] + ready[:k]
         return ready
 
-    def poll(self, now_s: float) -> list[tuple[VehicleSession, Any]]:
+    def poll(
+        self, now_s: float, clock: Callable[[], float] | None = None
+    ) -> list[tuple[VehicleSession, Any]]:
         """Read what has arrived (bounded per link and per poll) and dispatch it.
+
+        ``now_s`` is the receive time given to what was read; with ``clock`` it is read
+        again after the reads instead: a report sent between the caller's clock read and
+        ours would otherwise be received "before" its own ``time_boot_ms`` by a clock that
+        moves in the sender's steps (the shared simulated clock), and :class:`BootClock`'s
+        running minimum would keep that too-small offset.
 
         Returns ``(session, telemetry record)`` pairs for the records the caller may log:
         heartbeats, acks, status texts, home positions. Position telemetry only updates
@@ -204,6 +212,7 @@ class FleetRouter:
         budget = self.max_datagrams_per_poll
         per_link = self.max_datagrams_per_link
         links = self.links
+        batches: list[tuple[int, list[tuple[bytes, Addr]]]] = []
         for index in self._ready_links():
             if budget <= 0:
                 break
@@ -211,6 +220,10 @@ class FleetRouter:
             if not batch:
                 continue
             budget -= len(batch)
+            batches.append((index, batch))
+        if batches and clock is not None:
+            now_s = clock()
+        for index, batch in batches:
             self._dispatch(index, batch, now_s, out)
         return out
 

@@ -190,17 +190,11 @@ def _start_stub(mission_path: Path, mission: Mission, ports: list[int], speedup:
         log.close()
 
 
-def _shared_clock(mission: Mission, speedup: float) -> SharedSimClock:
-    """A clock file shared with the embedded simulator (see :mod:`gcs_formation.simclock`).
-
-    ``fly`` may run ahead of the simulator's last published step by about one of its wake
-    periods (a physics step, or a millisecond of wall time at high speed-ups) plus
-    scheduling jitter; beyond that its time waits for the simulator's."""
+def _shared_clock(speedup: float) -> SharedSimClock:
+    """A clock file shared with the embedded simulator (see :mod:`gcs_formation.simclock`)."""
     fd, name = tempfile.mkstemp(prefix="gcs-formation-clock-")
     os.close(fd)
-    physics_dt_s = 1.0 / _physics_hz(mission)
-    return SharedSimClock.create(Path(name), speedup,
-                                 max_ahead_s=max(0.1, 3 * physics_dt_s, 0.005 * speedup))
+    return SharedSimClock.create(Path(name), speedup)
 
 
 def _stop(proc: subprocess.Popen[bytes] | None) -> None:
@@ -282,7 +276,7 @@ def fly_mission(
                 ports.append(link.local_addr[1])
                 link_of[vid] = router.add_link(_TeeLink(link, tlog))
             origin = origin or ARDUPILOT_SITL_HOME
-            shared = _shared_clock(mission, speedup)
+            shared = _shared_clock(speedup)
             stub = _start_stub(mission_path, mission, ports, speedup, origin, out / "stub.log",
                                (*stub_signing, "--clock-file", str(shared.path), *opts.stub_args))
             events.write("simulator_started", 0.0, pid=stub.pid, ports=ports)
@@ -302,6 +296,9 @@ def fly_mission(
                                      f"(see {out / 'stub.log'})")
             wait_s = max(0.0, (deadline_s - clock()) / speedup)
             if shared is not None:
+                # the shared clock moves in the stub's steps: sleep until the step is due,
+                # then look again every half millisecond (its reports usually wake us first)
+                wait_s = shared.wall_until(deadline_s, wait_s) or (5e-4 if deadline_s > clock() else 0.0)
                 shared.promise(time.monotonic() + wait_s)
             router.wait(wait_s)
 

@@ -325,8 +325,9 @@ class FlightRunner:
     def _cycle(self, until_s: float) -> None:
         """One loop iteration: receive, housekeeping, stream, then idle until a deadline."""
         now = self.clock()
-        for session, rec in self.router.poll(now):
+        for session, rec in self.router.poll(now, clock=self.clock):
             self._on_record(session, rec, now)
+        now = max(now, self.clock())  # what was just received is not from our future
         if now >= self.next_heartbeat_s:
             for s in self.sessions.values():
                 s.send_heartbeat()

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gcs_formation.geodesy import GeoPoint, ned_to_geodetic
-from gcs_formation.simclock import SharedSimClock
+from gcs_formation.simclock import COOP_SLACK_WALL_S, SharedSimClock
 from sitl_stub import fleet as fleet_mod
 from sitl_stub.client import GcsClient
 from sitl_stub.fleet import MAX_DATAGRAM_BYTES, Fleet, FleetStats
@@ -240,9 +240,9 @@ def test_shared_clock_holds_time_while_fly_breaks_its_promise_then_runs_on(fake_
     fleet._read = read
     stats = run_closed(fleet, duration_s=1.0, speedup=40.0, shared_clock=shared_clock)
     counters = shared_clock.counters()
-    # it waited from the end of the 10 ms slack until fly was back: ~89 ms, in one pause
+    # it waited from the end of the slack (3 ms past the promise) until fly was back, in one pause
     assert counters["paused_for_gcs"] == 1
-    assert counters["paused_wall_s"] == pytest.approx(0.089, abs=0.002)
+    assert counters["paused_wall_s"] == pytest.approx(0.100 - 0.001 - COOP_SLACK_WALL_S, abs=0.002)
     assert stats.steps == 50 and stats.catchup_steps == 0 and stats.late_steps == 0
 
 
@@ -259,23 +259,28 @@ def test_shared_clock_waits_at_most_its_cap_for_a_fly_that_died(fake_time, share
     assert fake_time.now - start == pytest.approx(2.0 / 40.0 + 0.5, abs=0.002)
 
 
-def test_fly_side_time_follows_the_stub_is_continuous_and_runs_on_when_it_is_gone(tmp_path, monkeypatch):
+def test_fly_side_time_is_the_stubs_continuous_and_runs_on_when_it_is_gone(tmp_path, monkeypatch):
     import gcs_formation.simclock as simclock_mod
 
     wall = FakeTime()
     monkeypatch.setattr(simclock_mod, "time", wall)
-    clock = SharedSimClock.create(tmp_path / "clock", speedup=10.0, max_ahead_s=0.1)
+    clock = SharedSimClock.create(tmp_path / "clock", speedup=10.0)
     try:
         assert clock.gcs_now_s(own_now_s=3.0) == 3.0  # before the stub publishes: fly's own
-        clock.publish(100.0, wall.now)  # the stub's t = 100 s is due now
+        assert clock.wall_until(5.0, own_wait_s=0.2) == 0.2
+        clock.publish(100.02, wall.now)  # the step ending at t = 100.02 s is due now
         assert clock.gcs_now_s(own_now_s=3.0) == pytest.approx(3.0)  # offset fixed at the switch
-        wall.now += 0.005
-        assert clock.gcs_now_s(own_now_s=3.05) == pytest.approx(3.05)  # 5 ms wall x 10
-        wall.now += 0.100  # the stub publishes nothing: time stops 0.1 s past its anchor
-        assert clock.gcs_now_s(own_now_s=4.05) == pytest.approx(3.1)
-        clock.publish(100.08, wall.now)  # an anchor behind fly's time never takes time back
-        assert clock.gcs_now_s(own_now_s=4.05) == pytest.approx(3.1)
+        # fly's time moves in the stub's steps, never between them
+        wall.now += 0.001
+        assert clock.gcs_now_s(own_now_s=3.01) == pytest.approx(3.0)
+        assert clock.wall_until(3.02, own_wait_s=9.0) == pytest.approx(0.001)  # the next step, 2 ms after
+        clock.publish(100.04, wall.now + 0.001)
+        wall.now += 0.001
+        assert clock.gcs_now_s(own_now_s=3.02) == pytest.approx(3.02)
+        assert clock.wall_until(3.02, own_wait_s=9.0) == 0.0
+        clock.publish(100.01, wall.now)  # an anchor behind fly's time never takes time back
+        assert clock.gcs_now_s(own_now_s=3.02) == pytest.approx(3.02)
         wall.now += clock.stale_after_wall_s + 0.2  # gone for good: fly's time runs on
-        assert clock.gcs_now_s(own_now_s=20.0) == pytest.approx(3.08 + 0.1 + 0.2 * 10.0)
+        assert clock.gcs_now_s(own_now_s=20.0) == pytest.approx(2.99 + 0.2 * 10.0)
     finally:
         clock.close()
