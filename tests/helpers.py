@@ -13,7 +13,7 @@ MISSIONS = ROOT / "missions"
 #: points, and ArduCopter climbing at 5 m/s and landing at 5 then 2 m/s (stub parameters
 #: WPNAV_SPEED_UP/DN, LAND_SPEED). None of these limits binds during a paper formation
 #: (Z-T1 flown in memory: the same errors to 1e-4 m); they halve the simulated time of the
-#: back-stepping flights (134 -> 71 s, 229 -> 112 s), which fly at speed-up 3 and 8.
+#: back-stepping flights (134 -> 71 s, 229 -> 112 s), which fly at speed-up 4 and 8.
 QUICK_GROUND_FLIGHT: dict[str, Any] = {"stub_warmup_s": 1.0, "entry_speed_max_m_s": 10.0}
 QUICK_GROUND_STUB = ("--param", "WPNAV_SPEED_UP=500", "--param", "WPNAV_SPEED_DN=500",
                      "--param", "LAND_SPEED=200")

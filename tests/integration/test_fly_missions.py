@@ -166,7 +166,9 @@ def test_diamond_tlog_reads_with_mavlogdump(diamond: Flown) -> None:
 
 @pytest.fixture(scope="module")
 def triangle(tmp_path_factory: pytest.TempPathFactory) -> Flown:
-    return fly("des_triangle_line", tmp_path_factory.mktemp("triangle"), speedup=8.0)
+    # on the shared clock (gcs_formation.simclock) the flown errors no longer grow with the
+    # speed-up: 0.0013 m from 72 s at both 8x and 16x
+    return fly("des_triangle_line", tmp_path_factory.mktemp("triangle"), speedup=16.0)
 
 
 def test_triangle_b_t1_flown(triangle: Flown) -> None:
@@ -181,8 +183,9 @@ def test_triangle_b_t1_flown(triangle: Flown) -> None:
 
 @pytest.fixture(scope="module")
 def commloss(tmp_path_factory: pytest.TempPathFactory) -> Flown:
-    # 800 s of formation: at 12x its (a)/(c) windows measured 0.004 m of their 0.02 m band
-    return fly("des_commloss", tmp_path_factory.mktemp("commloss"), speedup=12.0)
+    # 800 s of formation: its (a)/(c) windows measured 1e-4 / 8e-4 m of their 0.02 m band at
+    # both 12x and 20x (0.004 m at 12x before the shared clock; 0.012-0.02 at 15-20x)
+    return fly("des_commloss", tmp_path_factory.mktemp("commloss"), speedup=20.0)
 
 
 def test_commloss_b_t3_rides_through_the_lost_link(commloss: Flown) -> None:
@@ -230,7 +233,8 @@ def _asymmetry(rec: Recording) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def pigeon(tmp_path_factory: pytest.TempPathFactory) -> Flown:
-    return fly("pigeon_v5", tmp_path_factory.mktemp("pigeon"), speedup=15.0)
+    # final error 8e-5 m at 15x, 0.002 m at 25x (band 0.15 m); the rest alike
+    return fly("pigeon_v5", tmp_path_factory.mktemp("pigeon"), speedup=25.0)
 
 
 def test_pigeon_d_t1_flown(pigeon: Flown) -> None:
@@ -249,7 +253,7 @@ def test_pigeon_d_t1_flown(pigeon: Flown) -> None:
 @pytest.fixture(scope="module")
 def pigeon_original(tmp_path_factory: pytest.TempPathFactory) -> Flown:
     # D-T2 compares the asymmetry at t = 50 s only: 70 s of the 300 s mission are enough
-    return fly("pigeon_v5_original", tmp_path_factory.mktemp("pigeon_original"), speedup=15.0,
+    return fly("pigeon_v5_original", tmp_path_factory.mktemp("pigeon_original"), speedup=25.0,
                duration_s=70.0)
 
 
@@ -263,7 +267,7 @@ def test_pigeon_d_t2_original_loses_symmetry_when_flown(pigeon: Flown, pigeon_or
 
 @pytest.fixture(scope="module")
 def pigeon_sway(tmp_path_factory: pytest.TempPathFactory) -> Flown:
-    return fly("pigeon_v5_sway", tmp_path_factory.mktemp("pigeon_sway"), speedup=15.0)
+    return fly("pigeon_v5_sway", tmp_path_factory.mktemp("pigeon_sway"), speedup=25.0)
 
 
 def test_pigeon_d_t3_sway_flown(pigeon_sway: Flown) -> None:
@@ -278,8 +282,9 @@ def test_pigeon_d_t3_sway_flown(pigeon_sway: Flown) -> None:
 
 @pytest.fixture(scope="module")
 def backstepping(tmp_path_factory: pytest.TempPathFactory) -> Flown:
-    # the 20 s floor measured 0.009 m at 2x, 0.011 m at 3x, 0.017 m at 4x (band 0.02 m)
-    return fly("backstepping_3", tmp_path_factory.mktemp("bs"), speedup=3.0)
+    # the 20 s floor measured 0.009 m at 2x and 0.017 m at 4x before the shared clock, 0.009 m
+    # at 4x on it (band 0.02 m)
+    return fly("backstepping_3", tmp_path_factory.mktemp("bs"), speedup=4.0)
 
 
 def test_backstepping_z_t1_flown(backstepping: Flown) -> None:
