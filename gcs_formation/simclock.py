@@ -14,11 +14,13 @@ The protocol (both sides optional; nothing on the wire changes):
   which it was due.
 * ``fly``'s clock is the last anchor (:meth:`SharedSimClock.gcs_now_s`), not extrapolated:
   it moves in physics steps, only as the vehicles' own time does, and stops when the
-  simulator stops (descheduled, or waiting, below). A report stamped ``time_boot_ms`` is
-  then never received at an earlier time of ours, so :class:`BootClock`'s offset is exact;
-  extrapolated (even by one step), a report now and then met a clock that lagged its stamp,
-  the running-minimum offset dropped by 20-40 ms and stayed there, and B-T3 showed it as
-  1-2 cm steps that took 20 s to relax. :meth:`wall_until` says how long to sleep.
+  simulator stops (descheduled, or waiting, below). With the router taking the receive
+  time after its reads, a report stamped ``time_boot_ms`` is then never received at an
+  earlier time of ours, and ``BootClock``'s offset (gcs_formation.mavlink.vehicle) is
+  exact. Extrapolated, or with the receive time read before the socket, a report now and
+  then met a clock behind its stamp; the running-minimum offset dropped by 20-40 ms and
+  stayed there, and B-T3 showed it as 1-2 cm steps that took 20 s to relax.
+  :meth:`wall_until` says how long to sleep.
 * ``fly`` promises, before every wait, the wall time by which it will run again
   (:meth:`promise`). A simulator that finds the promise broken by more than its slack
   pauses simulated time (it shifts its wall anchor) instead of flying the vehicles on
@@ -28,8 +30,9 @@ The protocol (both sides optional; nothing on the wire changes):
   steps back to back.
 
 Pauses and slips are counted here (:meth:`counters`) so a run can report how often the
-simulation waited. A deliberately injected stall calls :meth:`release` (no promise) so
-that it stays a real stall. Memory layout: a 64-byte file of little-endian doubles behind
+simulation waited. A stall injected on purpose over UDP should call :meth:`release` (no
+promise) so that it stays a real stall; the fault matrix's stall runs in memory, without
+this clock. Memory layout: a 64-byte file of little-endian doubles behind
 a sequence number (a seqlock: one writer per field group, readers retry on a torn read).
 """
 
