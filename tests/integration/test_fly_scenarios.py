@@ -5,6 +5,7 @@ README quick start as a user types it. All traffic is real UDP on 127.0.0.1."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from flyproc import end_fly, first_event, fly_command, last_csv_time_s, read_events, wait_for
 from helpers import MISSIONS, QUICK_GROUND_FLIGHT, QUICK_GROUND_STUB, ROOT
 from pymavlink import mavutil
 
@@ -260,3 +262,41 @@ def test_a_dead_leader_is_replaced_over_udp_and_the_operator_is_told(
     assert not result.ok and "vehicle 1" in (result.error or "")
     assert all(result.reports[v].final_landed for v in (2, 3, 4))
     assert any(e["event"] == "end_unreachable" and e["vehicle"] == 1 for e in events)
+
+
+def test_a_descheduled_fly_costs_no_simulated_time(tmp_path: Path) -> None:
+    # The CI flake this guards: at speed-up K a w-second hiccup of fly was K*w simulated
+    # seconds without setpoints. Stopped here for 0.4 s wall at 12x (4.8 s simulated), fly
+    # would wake to every link lost and past its stall margin (3 s): fail-silent. On the
+    # shared clock (gcs_formation.simclock) the stub holds time instead: nothing happens.
+    stall_wall_s, speedup = 0.4, 12.0
+    out = tmp_path / "out"
+    with (tmp_path / "fly.log").open("wb") as log:
+        proc = subprocess.Popen(fly_command("fly", "missions/diamond.yaml", "--quiet", "--no-plots",
+                                            "--speedup", f"{speedup:g}", "--out", str(out)),
+                                cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+    events, csv = out / "events.jsonl", out / "timeseries.csv"
+    try:
+        wait_for("formation_start", lambda: first_event(events, "formation_start"), 60.0, proc)
+        wait_for("mission time 40 s", lambda: last_csv_time_s(csv) >= 40.0, 30.0, proc)
+        os.kill(proc.pid, signal.SIGSTOP)  # fly only: its stub runs in a session of its own
+        time.sleep(stall_wall_s)  # the stall itself: nothing to wait for
+        os.kill(proc.pid, signal.SIGCONT)
+        assert proc.wait(timeout=60) == 0, (tmp_path / "fly.log").read_text()[-2000:]
+    finally:
+        end_fly(proc, out, None)
+    kinds = {e["event"] for e in read_events(events)}
+    assert not kinds & {"link_lost", "fail_silent", "failsafe_hold", "failsafe_land"}, kinds
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["counters"]["fail_silent"] is False
+    # the stub held simulated time for us through (nearly all of) the stall, and said so
+    assert metrics["simulation_clock"]["paused_wall_s"] >= 0.8 * stall_wall_s, metrics["simulation_clock"]
+    held = [float(ln.split()[-3]) for ln in (out / "stub.log").read_text().splitlines()
+            if "held time for the GCS" in ln]
+    assert max(held) >= 0.8 * stall_wall_s * 1e3, held
+    # and B-T2's band (<= 0.04 m from 48 s, test_fly_missions) held through it
+    table = np.loadtxt(csv, delimiter=",", skiprows=1)
+    rows = table.reshape(-1, 4, table.shape[1])
+    band = rows[:, 0, 0] >= 48.0
+    assert rows[band][:, 1:, 11].max() <= 0.04
