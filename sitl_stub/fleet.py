@@ -17,6 +17,10 @@ up after a stall) are still integrated with the same ``dt``, so the physics is e
 that of an on-time run (zero-order hold); what changes is only when their telemetry
 leaves and when input that arrived meanwhile is applied.
 
+With ``fly``'s shared clock (``--clock-file``, :mod:`gcs_formation.simclock`) the loop
+publishes its time before every step, slips its clock instead of catching up after a stall
+of its own, and holds time while ``fly`` is overdue (at most 0.5 wall s per pause).
+
 A step is *late* when it runs more than ``late_after_steps`` wake periods (one step
 period, or ``steps_per_wake`` of them at high speed-up) after it was due: beyond the
 loop's own time granularity, the stub then adds latency. Long-lived objects are frozen out
