@@ -45,7 +45,7 @@ import struct
 import time
 from pathlib import Path
 
-__all__ = ["COOP_SLACK_WALL_S", "COOP_SLIP_AFTER_WALL_S", "SharedSimClock"]
+__all__ = ["COOP_SLACK_WALL_S", "COOP_SLIP_AFTER_WALL_S", "RELOOK_WALL_S", "SharedSimClock"]
 
 #: A promise broken by less than this (or one of the simulator's wake periods, whichever is
 #: longer) is loop jitter, epoll's millisecond and a law tick, not a hiccup of ``fly``
@@ -55,6 +55,8 @@ COOP_SLACK_WALL_S = 0.003
 #: The simulator slips its clock when a step is this late (or one of its wake periods,
 #: whichever is longer) [wall s].
 COOP_SLIP_AFTER_WALL_S = 0.002
+#: How often ``fly`` looks again for a step that is due but not yet published [wall s].
+RELOOK_WALL_S = 5e-4
 
 _SIZE = 64
 # seq (uint64), anchor sim s, anchor due wall s | promise wall s |
@@ -93,7 +95,6 @@ class SharedSimClock:
         self._last_now_s = -math.inf
         self._seen_anchor: tuple[float, float] | None = None
         self._seen_at_wall = 0.0
-        self._frozen_s = 0.0
 
     @classmethod
     def create(cls, path: Path, speedup: float, **kw: float) -> SharedSimClock:
@@ -176,16 +177,18 @@ class SharedSimClock:
         self._last_now_s = max(self._last_now_s, now)
         return self._last_now_s
 
-    def wall_until(self, deadline_s: float, own_wait_s: float) -> float:
-        """Wall seconds until ``fly``'s clock reaches ``deadline_s`` if the simulator keeps
-        time; ``own_wait_s`` (fly's own estimate) before the first anchor. 0.0 when that
-        step is already due: the simulator is late, and its next report (or the caller's
-        next look) moves the clock."""
+    def wall_until(self, deadline_s: float, now_s: float) -> float:
+        """Wall seconds ``fly`` should sleep, at its time ``now_s``, for its clock to reach
+        ``deadline_s``: scaled by the speed-up before the first anchor; until that step is
+        due after it; and :data:`RELOOK_WALL_S` when the step is due but not published (the
+        simulator is late; its reports usually wake ``fly`` first). 0.0 once reached."""
+        if deadline_s <= now_s:
+            return 0.0
         sim_s, due_wall_s = self.anchor()
         if math.isnan(sim_s) or self._offset_s is None:
-            return own_wait_s
+            return (deadline_s - now_s) / self.speedup
         due_s = due_wall_s + (deadline_s - self._offset_s - sim_s) / self.speedup
-        return max(0.0, due_s - time.monotonic())
+        return max(RELOOK_WALL_S, due_s - time.monotonic())
 
     def counters(self) -> dict[str, float]:
         """Pauses for ``fly`` and slips of the simulator so far, with their wall seconds."""

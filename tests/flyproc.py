@@ -38,12 +38,14 @@ def first_event(path: Path, name: str) -> dict[str, Any] | None:
     return next((e for e in read_events(path) if e["event"] == name), None)
 
 
-def start_quick_start(tmp_path: Path, root: Path) -> tuple[subprocess.Popen[bytes], Path]:
-    """The README quick start as a user types it, in its own process group (so a test can
-    kill the whole of it), writing into ``tmp_path/out`` and its console into ``fly.log``."""
+def start_quick_start(tmp_path: Path, root: Path, *extra: str) -> tuple[subprocess.Popen[bytes], Path]:
+    """The README quick start as a user types it (plus ``extra`` options), in its own
+    process group (so a test can kill the whole of it), writing into ``tmp_path/out`` and
+    its console into ``fly.log``."""
     out = tmp_path / "out"
     with (tmp_path / "fly.log").open("wb") as log:
-        proc = subprocess.Popen(fly_command("fly", "missions/diamond.yaml", "--out", str(out), "--quiet"),
+        proc = subprocess.Popen(fly_command("fly", "missions/diamond.yaml", "--out", str(out), "--quiet",
+                                            *extra),
                                 cwd=root, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 start_new_session=True)
     return proc, out

@@ -294,11 +294,11 @@ def fly_mission(
             if stub is not None and stub.poll() is not None:
                 raise FormationError(f"the embedded simulator exited with code {stub.returncode} "
                                      f"(see {out / 'stub.log'})")
-            wait_s = max(0.0, (deadline_s - clock()) / speedup)
-            if shared is not None:
-                # the shared clock moves in the stub's steps: sleep until the step is due,
-                # then look again every half millisecond (its reports usually wake us first)
-                wait_s = shared.wall_until(deadline_s, wait_s) or (5e-4 if deadline_s > clock() else 0.0)
+            now_s = clock()
+            if shared is None:
+                wait_s = max(0.0, (deadline_s - now_s) / speedup)
+            else:  # the shared clock moves in the stub's steps
+                wait_s = shared.wall_until(deadline_s, now_s)
                 shared.promise(time.monotonic() + wait_s)
             router.wait(wait_s)
 

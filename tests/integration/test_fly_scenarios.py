@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from flyproc import end_fly, first_event, fly_command, last_csv_time_s, read_events, wait_for
+from flyproc import end_fly, first_event, last_csv_time_s, read_events, start_quick_start, wait_for
 from helpers import MISSIONS, QUICK_GROUND_FLIGHT, QUICK_GROUND_STUB, ROOT
 from pymavlink import mavutil
 
@@ -270,12 +270,7 @@ def test_a_descheduled_fly_costs_no_simulated_time(tmp_path: Path) -> None:
     # would wake to every link lost and past its stall margin (3 s): fail-silent. On the
     # shared clock (gcs_formation.simclock) the stub holds time instead: nothing happens.
     stall_wall_s, speedup = 0.4, 12.0
-    out = tmp_path / "out"
-    with (tmp_path / "fly.log").open("wb") as log:
-        proc = subprocess.Popen(fly_command("fly", "missions/diamond.yaml", "--quiet", "--no-plots",
-                                            "--speedup", f"{speedup:g}", "--out", str(out)),
-                                cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True)
+    proc, out = start_quick_start(tmp_path, ROOT, "--no-plots", "--speedup", f"{speedup:g}")
     events, csv = out / "events.jsonl", out / "timeseries.csv"
     try:
         wait_for("formation_start", lambda: first_event(events, "formation_start"), 60.0, proc)

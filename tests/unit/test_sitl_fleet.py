@@ -267,17 +267,17 @@ def test_fly_side_time_is_the_stubs_continuous_and_runs_on_when_it_is_gone(tmp_p
     clock = SharedSimClock.create(tmp_path / "clock", speedup=10.0)
     try:
         assert clock.gcs_now_s(own_now_s=3.0) == 3.0  # before the stub publishes: fly's own
-        assert clock.wall_until(5.0, own_wait_s=0.2) == 0.2
+        assert clock.wall_until(5.0, now_s=3.0) == 0.2
         clock.publish(100.02, wall.now)  # the step ending at t = 100.02 s is due now
         assert clock.gcs_now_s(own_now_s=3.0) == pytest.approx(3.0)  # offset fixed at the switch
         # fly's time moves in the stub's steps, never between them
         wall.now += 0.001
         assert clock.gcs_now_s(own_now_s=3.01) == pytest.approx(3.0)
-        assert clock.wall_until(3.02, own_wait_s=9.0) == pytest.approx(0.001)  # the next step, 2 ms after
+        assert clock.wall_until(3.02, now_s=3.0) == pytest.approx(0.001)  # the next step, 2 ms after
         clock.publish(100.04, wall.now + 0.001)
         wall.now += 0.001
         assert clock.gcs_now_s(own_now_s=3.02) == pytest.approx(3.02)
-        assert clock.wall_until(3.02, own_wait_s=9.0) == 0.0
+        assert clock.wall_until(3.02, now_s=3.02) == 0.0
         clock.publish(100.01, wall.now)  # an anchor behind fly's time never takes time back
         assert clock.gcs_now_s(own_now_s=3.02) == pytest.approx(3.02)
         wall.now += clock.stale_after_wall_s + 0.2  # gone for good: fly's time runs on
