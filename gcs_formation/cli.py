@@ -10,12 +10,16 @@ import dataclasses
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from gcs_formation import __version__
 from gcs_formation.errors import FormationError, MissionConfigError
 from gcs_formation.mission.loader import load_mission
+
+if TYPE_CHECKING:
+    from gcs_formation.mission.schema import LinkFaultsConfig
 
 EXIT_RUN_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -103,6 +107,31 @@ def simulate(mission_file: Path, out_dir: Path | None, no_plots: bool, quiet: bo
                    + "".join(f", {p.name}" for p in plots))
 
 
+def _link_faults(base: LinkFaultsConfig | None, loss: float | None, latency_s: float | None,
+                 seed: int | None) -> LinkFaultsConfig | None:
+    """The mission's ``flight.link_faults`` with the command line's overrides (None: none)."""
+    from gcs_formation.mission.schema import LinkFaultsConfig
+
+    if loss is None and latency_s is None and seed is None:
+        return None  # fly_mission takes the mission's own
+    update = {k: v for k, v in (("loss", loss), ("latency_s", latency_s), ("seed", seed)) if v is not None}
+    if loss is not None:  # one loss each way, as the option says
+        update.update(loss_up=None, loss_down=None)
+    return (base or LinkFaultsConfig()).model_copy(update=update)
+
+
+def _checked_connect_url(item: str, url: str) -> str:
+    """The URL of ``--connect`` ``item``, stripped; exits with EXIT_BAD_INPUT if it does not parse."""
+    from gcs_formation.errors import LinkError
+    from gcs_formation.mavlink.link import parse_connection_string
+
+    try:
+        parse_connection_string(url)
+    except LinkError as exc:
+        _fail(f"--connect {item!r}: {exc}", EXIT_BAD_INPUT)
+    return url.strip()
+
+
 @cli.command()
 @click.argument("mission_file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--speedup", type=float, default=None,
@@ -120,9 +149,21 @@ def simulate(mission_file: Path, out_dir: Path | None, no_plots: bool, quiet: bo
                    "passphrase line); overrides flight.signing.")
 @click.option("--signing-key-env", default=None, metavar="NAME",
               help="Sign MAVLink 2 with the key in environment variable NAME (same formats).")
+@click.option("--simulator", type=click.Choice(["embedded", "ardupilot_sitl", "px4_sitl"]), default=None,
+              help="Start this simulator under the mission (overrides flight.simulator).")
+@click.option("--sitl-binary", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="The arducopter / px4 SITL binary (default: $GCS_FORMATION_ARDUPILOT_SITL / "
+                   "$GCS_FORMATION_PX4_SITL).")
+@click.option("--link-loss", type=click.FloatRange(0.0, 1.0), default=None, metavar="P",
+              help="Simulated link loss each way, 0..1 (overrides flight.link_faults.loss).")
+@click.option("--link-latency", type=click.FloatRange(0.0, 10.0), default=None, metavar="S",
+              help="Simulated one-way link latency [s] (overrides flight.link_faults.latency_s).")
+@click.option("--fault-seed", type=click.IntRange(0), default=None, metavar="N",
+              help="Seed of the simulated link faults (overrides flight.link_faults.seed).")
 def fly(mission_file: Path, speedup: float | None, out_dir: Path | None, connect: tuple[str, ...],
         gcs_forward: str | None, no_plots: bool, quiet: bool, signing_key_file: Path | None,
-        signing_key_env: str | None) -> None:
+        signing_key_env: str | None, simulator: str | None, sitl_binary: Path | None,
+        link_loss: float | None, link_latency: float | None, fault_seed: int | None) -> None:
     """Fly MISSION_FILE on MAVLink vehicles (the embedded SITL stub by default).
 
     Exit 0 only if the mission completed and every vehicle ended as planned.
@@ -138,12 +179,15 @@ def fly(mission_file: Path, speedup: float | None, out_dir: Path | None, connect
     except MissionConfigError as exc:
         _fail(str(exc), EXIT_BAD_INPUT)
     connections: dict[int, str] = {}
-    for item in connect:
+    for item in connect:  # each item fully checked, in order, before anything is bound or started
         vid, sep, url = item.partition("=")
         if not sep or not vid.strip().isdigit() or int(vid) not in mission.vehicle_ids:
             _fail(f"--connect {item!r}: expected ID=URL with ID one of {list(mission.vehicle_ids)}",
                   EXIT_BAD_INPUT)
-        connections[int(vid)] = url.strip()
+        url = _checked_connect_url(item, url)
+        if int(vid) in connections:
+            _fail(f"--connect {int(vid)}=... given twice: expected one URL per vehicle", EXIT_BAD_INPUT)
+        connections[int(vid)] = url
     if speedup is not None and speedup <= 0:
         _fail("--speedup must be > 0", EXIT_BAD_INPUT)
     signing = None
@@ -159,9 +203,13 @@ def fly(mission_file: Path, speedup: float | None, out_dir: Path | None, connect
         except ValidationError:
             _fail(f"--signing-key-env {signing_key_env!r}: expected an environment variable name",
                   EXIT_BAD_INPUT)
+    if connections and simulator is not None:
+        _fail("give --connect or --simulator, not both", EXIT_BAD_INPUT)
+    link_faults = _link_faults(mission.flight.link_faults, link_loss, link_latency, fault_seed)
     opts = FlyOptions(out_dir=out_dir or Path("out") / f"{mission.name}-fly", speedup=speedup,
                       connections=connections or None, gcs_forward=gcs_forward, quiet=quiet,
-                      plots=not no_plots, signing=signing)
+                      plots=not no_plots, signing=signing, simulator=simulator, sitl_binary=sitl_binary,
+                      link_faults=link_faults)
     try:
         if quiet:
             result, metrics = fly_mission(mission, mission_file, opts)

@@ -32,12 +32,17 @@ MAVLink 2 signing: ``--signing-key-file F`` or ``--signing-key-env NAME`` (forma
 ``ps`` shows) makes every vehicle sign its telemetry and refuse frames with a bad or
 replayed signature; ``--require-signing`` refuses unsigned frames too. Refusals are
 counted (``rejected_*`` in the final STATS line) and answered with a STATUSTEXT.
+
+A bad option value (an address, a home, an id that is not a vehicle, a port out of range)
+ends the program before any socket is bound: one line ``sitl-stub: error: ...`` on stderr
+naming the option, the value and what was expected, exit code 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 from collections.abc import Sequence
@@ -52,29 +57,40 @@ from sitl_stub.faults import BlackoutWindow, LinkFaults, Wind
 from sitl_stub.fleet import Fleet, default_gcs_port
 from sitl_stub.vehicle import VehicleSpec
 
-_TRAFFIC = ("codec.frames_sent", "codec.bytes_sent", "codec.frames_received",
-            "codec.bytes_received")
-_INVALID = ("wrong_target", "sp_bad_frame", "sp_bad_mask", "sp_nonfinite", "cmd_bad_params",
-            "param_unknown")
+_TRAFFIC = ("codec.frames_sent", "codec.bytes_sent", "codec.frames_received", "codec.bytes_received")
+_INVALID = ("wrong_target", "sp_bad_frame", "sp_bad_mask", "sp_nonfinite", "cmd_bad_params", "param_unknown")
 DEFAULT_HOME = "-35.363262,149.165237,584.0"  # ArduPilot SITL's default (CMAC)
 
 
-def _floats(text: str, n: int, what: str) -> list[float]:
-    parts = text.split(",")
+_HOME_FORM = "LAT,LON,ALT (3 numbers: deg, deg, m AMSL)"
+_OFFSET_FORM = "K:N,E (vehicle id, North and East metres)"
+_DIE_FORM = "K:T (vehicle id, simulated seconds >= 0)"
+_GCS_FORM = "HOST:PORT[,HOST:PORT...] with PORT 1..65535"
+
+
+def _floats(text: str, n: int, what: str, expected: str) -> list[float]:
+    """``n`` comma-separated finite numbers; else FormationError ``{what}: expected {expected}``."""
     try:
-        vals = [float(p) for p in parts]
+        vals = [float(p) for p in text.split(",")]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers") from None
-    if len(vals) != n:
-        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers")
+        vals = []
+    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+        raise FormationError(f"{what}: expected {expected}")
     return vals
 
 
-def _addr(text: str) -> tuple[str, int]:
-    host, _, port = text.rpartition(":")
-    if not port.isdigit():
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+def _addr(item: str, option_value: str) -> tuple[str, int]:
+    """One ``HOST:PORT`` of ``--gcs`` (empty HOST = 127.0.0.1)."""
+    host, _, port = item.rpartition(":")
+    if not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise FormationError(f"--gcs {option_value!r}: expected {_GCS_FORM}, got {item!r}")
     return host or "127.0.0.1", int(port)
+
+
+def _known_id(option: str, item: str, k: int, ids: Sequence[int]) -> int:
+    if k not in ids:
+        raise FormationError(f"{option} {item!r}: expected K one of the vehicle ids {list(ids)}, got {k}")
+    return k
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -83,31 +99,70 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--vehicles", type=int, metavar="N", help="number of vehicles (ids 1..N)")
     src.add_argument("--mission", metavar="FILE", help="vehicles, models and homes from a mission")
     p.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot")
-    p.add_argument("--speedup", type=float, default=1.0, metavar="K",
-                   help="simulated seconds per wall second (physics, rates, timeouts)")
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        metavar="K",
+        help="simulated seconds per wall second (physics, rates, timeouts)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of every random process")
-    p.add_argument("--home", default=DEFAULT_HOME, metavar="LAT,LON,ALT",
-                   help="home of vehicle 1 / the mission origin [deg, deg, m AMSL]")
-    p.add_argument("--spacing", type=float, default=5.0, metavar="M",
-                   help="--vehicles: home k is (k-1)*M metres East of --home")
-    p.add_argument("--offset", action="append", default=[], metavar="K:N,E",
-                   help="home of vehicle K at North,East metres from --home (repeatable)")
-    p.add_argument("--gcs", metavar="HOST:PORT[,HOST:PORT...]",
-                   help="GCS address of vehicle 1 (others follow the flavour's port stride) "
-                        "or one address per vehicle")
+    p.add_argument(
+        "--home",
+        default=DEFAULT_HOME,
+        metavar="LAT,LON,ALT",
+        help="home of vehicle 1 / the mission origin [deg, deg, m AMSL]",
+    )
+    p.add_argument(
+        "--spacing",
+        type=float,
+        default=5.0,
+        metavar="M",
+        help="--vehicles: home k is (k-1)*M metres East of --home",
+    )
+    p.add_argument(
+        "--offset",
+        action="append",
+        default=[],
+        metavar="K:N,E",
+        help="home of vehicle K at North,East metres from --home (repeatable)",
+    )
+    p.add_argument(
+        "--gcs",
+        metavar="HOST:PORT[,HOST:PORT...]",
+        help="GCS address of vehicle 1 (others follow the flavour's port stride) or one address per vehicle",
+    )
     p.add_argument("--bind", default="127.0.0.1", metavar="HOST", help="address vehicle sockets bind")
-    p.add_argument("--vehicle-port", type=int, default=None, metavar="BASE",
-                   help="vehicle k binds BASE+k-1 (0 = ephemeral); default px4 14580+, ardupilot 0")
-    p.add_argument("--warmup", type=float, default=None, metavar="S",
-                   help="simulated seconds until arming is possible (default ardupilot 15, px4 1)")
+    p.add_argument(
+        "--vehicle-port",
+        type=int,
+        default=None,
+        metavar="BASE",
+        help="vehicle k binds BASE+k-1 (0 = ephemeral); default px4 14580+, ardupilot 0",
+    )
+    p.add_argument(
+        "--warmup",
+        type=float,
+        default=None,
+        metavar="S",
+        help="simulated seconds until arming is possible (default ardupilot 15, px4 1)",
+    )
     p.add_argument("--physics-hz", type=float, default=50.0)
-    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                   help="parameter override for every vehicle (repeatable)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop after S simulated seconds")
-    p.add_argument("--clock-file", default=None, metavar="FILE",
-                   help="share simulated time with a cooperating GCS through this file "
-                        "(gcs-formation fly's embedded simulator; see gcs_formation.simclock)")
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="parameter override for every vehicle (repeatable)",
+    )
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
+    p.add_argument(
+        "--clock-file",
+        default=None,
+        metavar="FILE",
+        help="share simulated time with a cooperating GCS through this file "
+        "(gcs-formation fly's embedded simulator; see gcs_formation.simclock)",
+    )
     f = p.add_argument_group("faults (deterministic under --seed)")
     f.add_argument("--loss", type=float, default=0.0, help="loss probability, both directions")
     f.add_argument("--loss-up", type=float, default=None, help="GCS->vehicle loss probability")
@@ -116,24 +171,51 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--jitter", type=float, default=0.0, metavar="S")
     f.add_argument("--duplicate", type=float, default=0.0, metavar="P")
     f.add_argument("--reorder", type=float, default=0.0, metavar="P")
-    f.add_argument("--blackout", action="append", default=[], metavar="START:END[:DIR][@K]",
-                   help="drop traffic in DIR (up/down/both) during [START, END) s, for vehicle K or all")
-    f.add_argument("--die", action="append", default=[], metavar="K:T",
-                   help="vehicle K stops answering at T simulated seconds")
+    f.add_argument(
+        "--blackout",
+        action="append",
+        default=[],
+        metavar="START:END[:DIR][@K]",
+        help="drop traffic in DIR (up/down/both) during [START, END) s, for vehicle K or all",
+    )
+    f.add_argument(
+        "--die",
+        action="append",
+        default=[],
+        metavar="K:T",
+        help="vehicle K stops answering at T simulated seconds",
+    )
     w = p.add_argument_group("wind (gusts deterministic under --seed)")
-    w.add_argument("--wind", action="append", default=[], metavar="SPEED[,FROM[,GUST[,TAU]]][@K]",
-                   help="mean wind [m/s] from FROM [deg], gust std [m/s] and correlation time [s], "
-                        "for vehicle K or all (repeatable)")
+    w.add_argument(
+        "--wind",
+        action="append",
+        default=[],
+        metavar="SPEED[,FROM[,GUST[,TAU]]][@K]",
+        help="mean wind [m/s] from FROM [deg], gust std [m/s] and correlation time [s], "
+        "for vehicle K or all (repeatable)",
+    )
     s = p.add_argument_group("MAVLink 2 signing (the key never goes on the command line)")
     key = s.add_mutually_exclusive_group()
-    key.add_argument("--signing-key-file", metavar="FILE",
-                     help="key file: 32 raw bytes, 64 hex digits or a passphrase line")
-    key.add_argument("--signing-key-env", metavar="NAME",
-                     help="environment variable holding the key (same formats)")
-    s.add_argument("--require-signing", action="store_true",
-                   help="refuse unsigned frames (needs a key); bad signatures are always refused")
-    s.add_argument("--signing-link-id", type=int, default=0, metavar="ID",
-                   help="link id of the vehicles' signatures (0..255)")
+    key.add_argument(
+        "--signing-key-file",
+        metavar="FILE",
+        help="key file: 32 raw bytes, 64 hex digits or a passphrase line",
+    )
+    key.add_argument(
+        "--signing-key-env", metavar="NAME", help="environment variable holding the key (same formats)"
+    )
+    s.add_argument(
+        "--require-signing",
+        action="store_true",
+        help="refuse unsigned frames (needs a key); bad signatures are always refused",
+    )
+    s.add_argument(
+        "--signing-link-id",
+        type=int,
+        default=0,
+        metavar="ID",
+        help="link id of the vehicles' signatures (0..255)",
+    )
     return p
 
 
@@ -151,7 +233,12 @@ def signing_from_args(args: argparse.Namespace) -> SigningSetup | None:
 
 def specs_from_args(args: argparse.Namespace) -> list[VehicleSpec]:
     """Vehicle specs from ``--vehicles``/``--mission``, ``--home`` and offsets."""
-    lat, lon, alt = _floats(args.home, 3, "--home")
+    lat, lon, alt = _floats(args.home, 3, f"--home {args.home!r}", _HOME_FORM)
+    lat_text, lon_text, _ = (part.strip() for part in args.home.split(","))  # quoted as given
+    if not -90.0 <= lat <= 90.0:
+        raise FormationError(f"--home {args.home!r}: expected latitude in [-90, 90] deg, got {lat_text}")
+    if not -180.0 <= lon <= 180.0:
+        raise FormationError(f"--home {args.home!r}: expected longitude in [-180, 180] deg, got {lon_text}")
     origin = GeoPoint(lat, lon, alt)
     params: dict[str, float] = {}
     for item in args.param:
@@ -163,8 +250,8 @@ def specs_from_args(args: argparse.Namespace) -> list[VehicleSpec]:
     for item in args.offset:
         k, sep, ne = item.partition(":")
         if not sep or not k.isdigit():
-            raise FormationError(f"--offset {item!r}: expected K:N,E")
-        n, e = _floats(ne, 2, "--offset")
+            raise FormationError(f"--offset {item!r}: expected {_OFFSET_FORM}")
+        n, e = _floats(ne, 2, f"--offset {item!r}", _OFFSET_FORM)
         offsets[int(k)] = (n, e)
     specs: list[VehicleSpec] = []
     if args.mission:
@@ -172,6 +259,7 @@ def specs_from_args(args: argparse.Namespace) -> list[VehicleSpec]:
         from gcs_formation.mission.schema import FirstOrderModelConfig, PointMass3DOFModelConfig
 
         mission = load_mission(args.mission)
+        _check_offset_ids(args.offset, [v.id for v in mission.vehicles])
         for v in mission.vehicles:
             n, e = offsets.get(v.id, v.initial.position_ned_m[:2])
             m = v.model
@@ -183,16 +271,31 @@ def specs_from_args(args: argparse.Namespace) -> list[VehicleSpec]:
                 tau = (0.0, 0.0, 0.0)
             # the airframe flies what the mission's plant flies (module docstring)
             vparams = {"SIM_SPEED_MAX": v.limits.max_speed_m_s or 0.0, **params}
-            specs.append(VehicleSpec(v.mavlink_system_id, ned_to_geodetic((n, e, 0.0), origin), tau, vparams,
-                                     args.warmup, v.initial.yaw_deg))
+            specs.append(
+                VehicleSpec(
+                    v.mavlink_system_id,
+                    ned_to_geodetic((n, e, 0.0), origin),
+                    tau,
+                    vparams,
+                    args.warmup,
+                    v.initial.yaw_deg,
+                )
+            )
     else:
         if args.vehicles < 1 or args.vehicles > 254:
             raise FormationError("--vehicles must be 1..254")
+        _check_offset_ids(args.offset, range(1, args.vehicles + 1))
         for k in range(1, args.vehicles + 1):
             n, e = offsets.get(k, (0.0, (k - 1) * args.spacing))
-            specs.append(VehicleSpec(k, ned_to_geodetic((n, e, 0.0), origin), None, dict(params),
-                                     args.warmup))
+            specs.append(
+                VehicleSpec(k, ned_to_geodetic((n, e, 0.0), origin), None, dict(params), args.warmup)
+            )
     return specs
+
+
+def _check_offset_ids(items: Sequence[str], ids: Sequence[int]) -> None:
+    for item in items:
+        _known_id("--offset", item, int(item.partition(":")[0]), ids)
 
 
 def faults_from_args(args: argparse.Namespace, ids: Sequence[int]) -> dict[int, LinkFaults]:
@@ -207,17 +310,25 @@ def faults_from_args(args: argparse.Namespace, ids: Sequence[int]) -> dict[int, 
     deaths: dict[int, float] = {}
     for item in args.die:
         k, sep, t = item.partition(":")
-        if not sep or not k.isdigit():
-            raise FormationError(f"--die {item!r}: expected K:T")
-        deaths[int(k)] = float(t)
+        try:
+            t_s = float(t)
+        except ValueError:
+            t_s = math.nan
+        if not sep or not k.isdigit() or not 0.0 <= t_s < math.inf:
+            raise FormationError(f"--die {item!r}: expected {_DIE_FORM}")
+        deaths[_known_id("--die", item, int(k), ids)] = t_s
     out = {}
     for k in ids:
         out[k] = LinkFaults(
             loss_up=args.loss if args.loss_up is None else args.loss_up,
             loss_down=args.loss if args.loss_down is None else args.loss_down,
-            latency_s=args.latency, jitter_s=args.jitter, duplicate=args.duplicate,
+            latency_s=args.latency,
+            jitter_s=args.jitter,
+            duplicate=args.duplicate,
             reorder=args.reorder,
-            blackouts=tuple(windows.get(None, []) + windows.get(k, [])), die_at_s=deaths.get(k))
+            blackouts=tuple(windows.get(None, []) + windows.get(k, [])),
+            die_at_s=deaths.get(k),
+        )
     return out
 
 
@@ -245,24 +356,46 @@ def wind_from_args(args: argparse.Namespace, ids: Sequence[int]) -> dict[int, Wi
 def fleet_from_args(args: argparse.Namespace) -> Fleet:
     specs = specs_from_args(args)
     gcs_addrs = None
-    if args.gcs:
-        given = [_addr(a) for a in args.gcs.split(",")]
+    if args.gcs is not None:
+        given = [_addr(a, args.gcs) for a in args.gcs.split(",")]
         if len(given) == len(specs):
             gcs_addrs = given
         elif len(given) == 1:
             host, port = given[0]
             base = default_gcs_port(args.autopilot, 1)
-            gcs_addrs = [(host, port + default_gcs_port(args.autopilot, s.sysid) - base) for s in specs]
+            strides = {s.sysid: default_gcs_port(args.autopilot, s.sysid) - base for s in specs}
+            far = max(strides, key=strides.__getitem__)
+            if port + strides[far] > 65535:
+                raise FormationError(
+                    f"--gcs {args.gcs!r}: expected PORT 1..{65535 - strides[far]} "
+                    f"(vehicle {far} streams to PORT+{strides[far]})"
+                )
+            gcs_addrs = [(host, port + strides[s.sysid]) for s in specs]
         else:
-            raise FormationError(f"--gcs: give 1 or {len(specs)} addresses, not {len(given)}")
+            raise FormationError(
+                f"--gcs {args.gcs!r}: expected 1 or {len(specs)} addresses, got {len(given)}"
+            )
     ports = None
     if args.vehicle_port is not None:
-        ports = [0 if args.vehicle_port == 0 else args.vehicle_port + i for i in range(len(specs))]
-    return Fleet(args.autopilot, specs, physics_hz=args.physics_hz, seed=args.seed,
-                 bind_host=args.bind, gcs_addrs=gcs_addrs, vehicle_ports=ports,
-                 faults=faults_from_args(args, [s.sysid for s in specs]),
-                 wind=wind_from_args(args, [s.sysid for s in specs]) or None,
-                 signing=signing_from_args(args))
+        base, n = args.vehicle_port, len(specs)
+        if not (base == 0 or 1 <= base <= 65536 - n):
+            raise FormationError(
+                f"--vehicle-port {base}: expected 0 (any free port) or 1..{65536 - n} "
+                f"(vehicle k of {n} binds BASE+k-1)"
+            )
+        ports = [0 if base == 0 else base + i for i in range(n)]
+    return Fleet(
+        args.autopilot,
+        specs,
+        physics_hz=args.physics_hz,
+        seed=args.seed,
+        bind_host=args.bind,
+        gcs_addrs=gcs_addrs,
+        vehicle_ports=ports,
+        faults=faults_from_args(args, [s.sysid for s in specs]),
+        wind=wind_from_args(args, [s.sysid for s in specs]) or None,
+        signing=signing_from_args(args),
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -273,8 +406,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sitl-stub: error: {exc}", file=sys.stderr)
         return 2
     rows = fleet.port_map()
-    print(f"sitl-stub: {len(rows)} {args.autopilot} vehicle(s), speedup {args.speedup:g}, "
-          f"seed {args.seed}, fast CRC {'on' if fast_crc_active() else 'OFF'}")
+    print(
+        f"sitl-stub: {len(rows)} {args.autopilot} vehicle(s), speedup {args.speedup:g}, "
+        f"seed {args.seed}, fast CRC {'on' if fast_crc_active() else 'OFF'}"
+    )
     if fleet.signing is not None:
         print(f"sitl-stub: signing on: {fleet.signing.describe()}")
     for r in rows:
@@ -294,16 +429,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     counts = fleet.invalid_counts()
     ignored = sum(v for k, v in counts.items() if k.startswith("codec.") and k not in _TRAFFIC)
     ignored += sum(v for k, v in counts.items() if not k.startswith("codec.") and k in _INVALID)
-    print(f"sitl-stub: stopped at t={fleet.t:.2f} s simulated, {stats.steps} steps, "
-          f"{stats.late_steps} late (worst {stats.max_lateness_s * 1e3:.1f} ms), "
-          f"{ignored} invalid inputs ignored", flush=True)
-    print("STATS " + json.dumps({"t_s": fleet.t, "steps": stats.steps, "late_steps": stats.late_steps,
-                                 "max_lateness_ms": round(stats.max_lateness_s * 1e3, 2),
-                                 "steps_per_wake": fleet.steps_per_wake,
-                                 "lag_steps": stats.lag_steps,
-                                 "datagrams_in": stats.datagrams_in,
-                                 "datagrams_out": stats.datagrams_out, **counts,
-                                 **(shared.counters() if shared else {})}), flush=True)
+    print(
+        f"sitl-stub: stopped at t={fleet.t:.2f} s simulated, {stats.steps} steps, "
+        f"{stats.late_steps} late (worst {stats.max_lateness_s * 1e3:.1f} ms), "
+        f"{ignored} invalid inputs ignored",
+        flush=True,
+    )
+    print(
+        "STATS "
+        + json.dumps(
+            {
+                "t_s": fleet.t,
+                "steps": stats.steps,
+                "late_steps": stats.late_steps,
+                "max_lateness_ms": round(stats.max_lateness_s * 1e3, 2),
+                "steps_per_wake": fleet.steps_per_wake,
+                "lag_steps": stats.lag_steps,
+                "datagrams_in": stats.datagrams_in,
+                "datagrams_out": stats.datagrams_out,
+                **counts,
+                **(shared.counters() if shared else {}),
+            }
+        ),
+        flush=True,
+    )
     if shared is not None:
         shared.close()
     return 0

@@ -27,8 +27,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from gcs_formation.autopilots import MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
-from gcs_formation.autopilots import px4 as px4_adapter
-from gcs_formation.autopilots.ardupilot import COPTER_MODES, GUIDED, LAND, RTL
 from gcs_formation.autopilots.base import FORCE_ARM_MAGIC as FORCE_MAGIC
 from gcs_formation.autopilots.base import MAV_CMD_COMPONENT_ARM_DISARM as CMD_COMPONENT_ARM_DISARM
 from gcs_formation.autopilots.base import MAV_CMD_DO_SET_MODE as CMD_DO_SET_MODE
@@ -50,6 +48,10 @@ from gcs_formation.mavlink.codec import MavCodec, dialect, message_class
 from gcs_formation.mavlink.messages import MASK_FORCE, MASK_YAW, MASK_YAW_RATE
 from gcs_formation.mavlink.signing import REJECT_BAD_SIGNATURE, REJECT_UNSIGNED, SigningSetup
 from sitl_stub import physics as ph
+from sitl_stub.modes import COPTER_GUIDED as GUIDED
+from sitl_stub.modes import COPTER_LAND as LAND
+from sitl_stub.modes import COPTER_MODES, PX4_AUTO_SUB_MODES, PX4_MAIN_MODES, px4_custom_mode, px4_split_mode
+from sitl_stub.modes import COPTER_RTL as RTL
 from sitl_stub.params import Param, ParamTable, ardupilot_params, px4_params
 
 # ------------------------------------------------- MAVLink constants the adapters do not define
@@ -962,7 +964,7 @@ SimVehicle._HANDLERS = {
 
 # =============================================================================== ArduPilot
 
-# Mode numbers and names are the adapter's (gcs_formation.autopilots.ardupilot.COPTER_MODES).
+# Mode numbers and names are the simulator's own (sitl_stub.modes.COPTER_MODES), not the adapter's.
 COPTER_SUPPORTED = frozenset({0, 1, 2, 4, 5, 6, 9, 16, 17})
 COPTER_NEEDS_POSITION = frozenset({3, 4, 5, 6, 7, 16, 17, 21})
 COPTER_NOT_ARMABLE = frozenset({3, 6, 7, 9, 17, 21})
@@ -1170,10 +1172,10 @@ class ArduPilotVehicle(SimVehicle):
 
 # =============================================================================== PX4
 
-# Mode numbers are the adapter's (gcs_formation.autopilots.px4); names here are the ones
-# PX4 prints in its STATUSTEXTs.
-_MAIN = {name: num for num, name in px4_adapter.MAIN_MODES.items()}
-_SUB = {name: num for num, name in px4_adapter.AUTO_SUB.items()}
+# Mode numbers are the simulator's own (sitl_stub.modes), not the adapter's; names here are
+# the ones PX4 prints in its STATUSTEXTs.
+_MAIN = {name: num for num, name in PX4_MAIN_MODES.items()}
+_SUB = {name: num for num, name in PX4_AUTO_SUB_MODES.items()}
 PX4_MANUAL, PX4_ALTCTL, PX4_POSCTL = _MAIN["MANUAL"], _MAIN["ALTCTL"], _MAIN["POSCTL"]
 PX4_AUTO, PX4_ACRO, PX4_OFFBOARD, PX4_STABILIZED = _MAIN["AUTO"], _MAIN["ACRO"], _MAIN["OFFBOARD"], \
     _MAIN["STABILIZED"]
@@ -1184,7 +1186,7 @@ PX4_MODES = {(PX4_MANUAL, 0): "Manual", (PX4_ALTCTL, 0): "Altitude", (PX4_POSCTL
              (PX4_AUTO, SUB_TAKEOFF): "Takeoff", (PX4_AUTO, SUB_LOITER): "Hold",
              (PX4_AUTO, SUB_MISSION): "Mission", (PX4_AUTO, SUB_RTL): "Return",
              (PX4_AUTO, SUB_LAND): "Land"}
-HOLD = px4_adapter.HOLD
+HOLD = (PX4_AUTO, SUB_LOITER)
 PX4_HEALTH_TEXT = "Arming denied: Resolve system health failures first"
 
 
@@ -1220,7 +1222,7 @@ class Px4Vehicle(SimVehicle):
         self.phys.dn_max_m_s[r] = p["MPC_Z_VEL_MAX_DN"]
 
     def custom_mode(self) -> int:
-        return px4_adapter.custom_mode(self.main, self.sub if self.main == PX4_AUTO else 0)
+        return px4_custom_mode(self.main, self.sub if self.main == PX4_AUTO else 0)
 
     def mode_name(self) -> str:
         return PX4_MODES.get((self.main, self.sub if self.main == PX4_AUTO else 0), "?")
@@ -1254,7 +1256,7 @@ class Px4Vehicle(SimVehicle):
         return self.change_mode(int(p[1]), sub)
 
     def _on_set_mode(self, msg: Any) -> None:
-        main, sub = px4_adapter.split_mode(msg.custom_mode)
+        main, sub = px4_split_mode(msg.custom_mode)
         result, text = self.change_mode(main, sub) if msg.base_mode & 1 else (RESULT_DENIED, None)
         self.ack(CMD_DO_SET_MODE, result, msg, text, SEV_WARNING)
 

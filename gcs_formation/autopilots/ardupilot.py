@@ -12,15 +12,12 @@ from gcs_formation.autopilots.base import (
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_NAV_TAKEOFF,
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-    MSG_EXTENDED_SYS_STATE,
-    MSG_GLOBAL_POSITION_INT,
-    MSG_GPS_RAW_INT,
-    MSG_HOME_POSITION,
-    MSG_LOCAL_POSITION_NED,
-    MSG_SYS_STATUS,
+    MAV_PARAM_TYPE_REAL32,
     CommandSpec,
+    StreamRequest,
+    arm,
     command,
-    message_interval,
+    gcs_streams,
 )
 
 COPTER_MODES = {
@@ -71,15 +68,15 @@ class ArduPilotCopter:
     def rtl(self) -> CommandSpec:
         return _mode(RTL, "RTL")
 
-    def stream_requests(self, position_rate_hz: float) -> list[CommandSpec]:
-        return [
-            message_interval(MSG_LOCAL_POSITION_NED, position_rate_hz),
-            message_interval(MSG_GLOBAL_POSITION_INT, position_rate_hz),
-            message_interval(MSG_SYS_STATUS, 2.0),
-            message_interval(MSG_GPS_RAW_INT, 2.0),
-            message_interval(MSG_EXTENDED_SYS_STATE, 2.0),
-            message_interval(MSG_HOME_POSITION, 0.5),
-        ]
+    def stream_requests(self, position_rate_hz: float) -> list[StreamRequest]:
+        """ArduPilot streams nothing but HEARTBEAT until asked, one message at a time."""
+        return gcs_streams(position_rate_hz)
+
+    def commanded_mode(self, spec: CommandSpec) -> int:
+        return int(spec.params[1])
+
+    def arm(self) -> CommandSpec:
+        return arm()
 
     def setup_params(self) -> dict[str, float]:
         return {}
@@ -90,7 +87,7 @@ class ArduPilotCopter:
 
     def param_on_wire(self, name: str, value: float) -> tuple[float, int]:
         """ArduPilot carries every parameter as a float value."""
-        return float(value), 9
+        return float(value), MAV_PARAM_TYPE_REAL32
 
     def param_from_wire(self, wire_value: float, param_type: int) -> float:
         return wire_value

@@ -15,6 +15,8 @@ MAV_CMD_REQUEST_MESSAGE = 512
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 FORCE_ARM_MAGIC = 21196.0
+MAV_PARAM_TYPE_INT32 = 6
+MAV_PARAM_TYPE_REAL32 = 9
 
 MSG_SYS_STATUS = 1
 MSG_GPS_RAW_INT = 24
@@ -45,6 +47,35 @@ def message_interval(msg_id: int, rate_hz: float) -> CommandSpec:
                    msg_id, 1e6 / rate_hz)
 
 
+@dataclass(frozen=True)
+class StreamRequest:
+    """A message the vehicle must stream at ``rate_hz`` [Hz], asked for by ``spec``
+    (SET_MESSAGE_INTERVAL); ``name`` is the message's name, for messages."""
+
+    msg_id: int
+    name: str
+    rate_hz: float
+    spec: CommandSpec
+
+
+#: the messages a GCS needs, by id
+STREAM_NAMES = {
+    MSG_SYS_STATUS: "SYS_STATUS", MSG_GPS_RAW_INT: "GPS_RAW_INT",
+    MSG_LOCAL_POSITION_NED: "LOCAL_POSITION_NED", MSG_GLOBAL_POSITION_INT: "GLOBAL_POSITION_INT",
+    MSG_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE", MSG_HOME_POSITION: "HOME_POSITION",
+}
+
+
+def gcs_streams(position_rate_hz: float) -> list[StreamRequest]:
+    """What a GCS needs from every autopilot: positions local and global at
+    ``position_rate_hz``, status, GPS and extended state at 2 Hz, home at 0.5 Hz (it moves
+    when ArduPilot arms)."""
+    rates = {MSG_LOCAL_POSITION_NED: position_rate_hz, MSG_GLOBAL_POSITION_INT: position_rate_hz,
+             MSG_SYS_STATUS: 2.0, MSG_GPS_RAW_INT: 2.0, MSG_EXTENDED_SYS_STATE: 2.0,
+             MSG_HOME_POSITION: 0.5}
+    return [StreamRequest(m, STREAM_NAMES[m], r, message_interval(m, r)) for m, r in rates.items()]
+
+
 def arm(force: bool = False) -> CommandSpec:
     return command(MAV_CMD_COMPONENT_ARM_DISARM, "arm", 1.0, FORCE_ARM_MAGIC if force else 0.0)
 
@@ -69,7 +100,12 @@ class AutopilotAdapter(Protocol):
     def hold(self) -> CommandSpec: ...
     def land(self) -> CommandSpec: ...
     def rtl(self) -> CommandSpec: ...
-    def stream_requests(self, position_rate_hz: float) -> list[CommandSpec]: ...
+    def stream_requests(self, position_rate_hz: float) -> list[StreamRequest]: ...
+    def commanded_mode(self, spec: CommandSpec) -> int:
+        """The custom_mode a DO_SET_MODE ``spec`` of this adapter asks for."""
+        ...
+
+    def arm(self) -> CommandSpec: ...
     def setup_params(self) -> dict[str, float]: ...
     def rtl_altitude_params(self, alt_above_home_m: float) -> dict[str, float]: ...
     def param_on_wire(self, name: str, value: float) -> tuple[float, int]: ...

@@ -15,13 +15,13 @@ from gcs_formation.autopilots.base import (
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_NAV_TAKEOFF,
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-    MSG_EXTENDED_SYS_STATE,
-    MSG_GLOBAL_POSITION_INT,
-    MSG_HOME_POSITION,
-    MSG_LOCAL_POSITION_NED,
+    MAV_PARAM_TYPE_INT32,
+    MAV_PARAM_TYPE_REAL32,
     CommandSpec,
+    StreamRequest,
+    arm,
     command,
-    message_interval,
+    gcs_streams,
 )
 
 MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
@@ -35,8 +35,6 @@ RTL = (4, 5)
 COM_OBL_RC_ACT_HOLD = 5.0
 _INT32_PARAMS = {"COM_OBL_RC_ACT", "MAV_SYS_ID", "COM_RC_IN_MODE", "NAV_DLL_ACT", "NAV_RCL_ACT"}
 
-
-MAV_PARAM_TYPE_INT32 = 6
 
 
 def int_param_on_wire(value: int) -> float:
@@ -99,13 +97,14 @@ class Px4:
     def rtl(self) -> CommandSpec:
         return _mode(RTL, "AUTO.RTL")
 
-    def stream_requests(self, position_rate_hz: float) -> list[CommandSpec]:
-        return [
-            message_interval(MSG_LOCAL_POSITION_NED, position_rate_hz),
-            message_interval(MSG_GLOBAL_POSITION_INT, position_rate_hz),
-            message_interval(MSG_EXTENDED_SYS_STATE, 2.0),
-            message_interval(MSG_HOME_POSITION, 0.5),
-        ]
+    def stream_requests(self, position_rate_hz: float) -> list[StreamRequest]:
+        return gcs_streams(position_rate_hz)
+
+    def commanded_mode(self, spec: CommandSpec) -> int:
+        return custom_mode(int(spec.params[1]), int(spec.params[2]))
+
+    def arm(self) -> CommandSpec:
+        return arm()
 
     def setup_params(self) -> dict[str, float]:
         return {"COM_OBL_RC_ACT": COM_OBL_RC_ACT_HOLD}
@@ -118,7 +117,7 @@ class Px4:
         """(wire value, MAV_PARAM_TYPE) for PARAM_SET; PX4's integer parameters are INT32."""
         if name in _INT32_PARAMS:
             return int_param_on_wire(int(value)), MAV_PARAM_TYPE_INT32
-        return float(value), 9
+        return float(value), MAV_PARAM_TYPE_REAL32
 
     def param_from_wire(self, wire_value: float, param_type: int) -> float:
         return float(int_param_from_wire(wire_value)) if param_type == MAV_PARAM_TYPE_INT32 else wire_value

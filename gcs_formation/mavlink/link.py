@@ -11,7 +11,10 @@ A :class:`Link` moves opaque datagrams (bytes that hold whole MAVLink frames):
 Connection strings follow MAVProxy's habit (:func:`parse_connection_string`):
 ``udpin:HOST:PORT`` (listen; replies go to the last sender), ``udpout:HOST:PORT`` (send to),
 ``tcp:HOST:PORT`` (TCP client), ``DEVICE,BAUD`` or ``serial:DEVICE:BAUD`` (needs pyserial).
-Binding defaults to 127.0.0.1: nothing listens on other interfaces unless asked.
+MAVSDK's URLs name the same links: ``udpin://HOST:PORT``, ``udpout://HOST:PORT``,
+``tcpout://HOST:PORT`` (or ``tcp://``), ``serial://DEVICE:BAUD``, and MAVSDK 1.x's
+``udp://HOST:PORT`` (listen). An empty HOST binds 127.0.0.1: nothing listens on other
+interfaces unless asked.
 
 :func:`memory_link_pair` joins two endpoints through a queue with configurable loss,
 latency and jitter driven by a :class:`ManualClock`, for deterministic tests.
@@ -76,39 +79,62 @@ class ConnectionSpec:
         return f"{self.kind}:{self.host}:{self.port}"
 
 
-def _host_port(text: str, original: str) -> tuple[str, int]:
+_ACCEPTED = (
+    "expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, serial:DEVICE:BAUD or DEVICE,BAUD "
+    "(MAVSDK-style: udpin://HOST:PORT, udpout://HOST:PORT, tcpout://HOST:PORT, serial://DEVICE:BAUD)"
+)
+# MAVSDK URL scheme -> kind; udp:// is MAVSDK 1.x's listening form.
+_URL_KINDS = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcpout": "tcp", "tcp": "tcp"}
+
+
+def _host_port(text: str, kind: str, original: str, expected: str = "expected HOST:PORT") -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
-    if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise LinkError(f"bad connection string {original!r}: expected HOST:PORT")
+    if not sep or not port.isdigit() or any(c in host for c in ":/ "):
+        raise LinkError(f"bad connection string {original!r}: {expected}")
+    low = 0 if kind == "udpin" else 1  # udpin port 0 = any free port; nothing listens on port 0
+    if not low <= int(port) <= 65535:
+        raise LinkError(f"bad connection string {original!r}: port {int(port)} is not in {low}..65535")
     return host or "127.0.0.1", int(port)
 
 
+def _serial(text: str, original: str, expected: str = "expected serial:DEVICE:BAUD") -> ConnectionSpec:
+    dev, _, baud = text.rpartition(":")
+    if not dev or not baud.isdigit():
+        raise LinkError(f"bad connection string {original!r}: {expected}")
+    return ConnectionSpec("serial", device=dev, baud=int(baud))
+
+
+def _parse_url(s: str, original: str) -> ConnectionSpec:
+    scheme, _, rest = s.partition("://")
+    scheme = scheme.lower()
+    if scheme == "serial":
+        return _serial(rest, original, _ACCEPTED)
+    if scheme not in _URL_KINDS:
+        raise LinkError(f"bad connection string {original!r}: {_ACCEPTED}")
+    kind = _URL_KINDS[scheme]
+    return ConnectionSpec(kind, *_host_port(rest, kind, original, _ACCEPTED))
+
+
 def parse_connection_string(text: str) -> ConnectionSpec:
-    """Parse ``udpin:H:P``, ``udpout:H:P``, ``udp:H:P`` (= udpin), ``tcp:H:P``, ``DEV,BAUD``.
+    """Parse a MAVProxy connection string or a MAVSDK URL (module docstring).
 
     Raises:
-        LinkError: the string is not one of those forms.
+        LinkError: the string is not one of those forms, or its port is out of range.
     """
     s = text.strip()
+    if "://" in s:
+        return _parse_url(s, text)
     low = s.lower()
-    for prefix, kind in (("udpin:", "udpin"), ("udpout:", "udpout"), ("udp:", "udpin"),
-                         ("tcp:", "tcp")):
+    for prefix, kind in (("udpin:", "udpin"), ("udpout:", "udpout"), ("udp:", "udpin"), ("tcp:", "tcp")):
         if low.startswith(prefix):
-            host, port = _host_port(s[len(prefix):], text)
-            return ConnectionSpec(kind, host, port)
+            return ConnectionSpec(kind, *_host_port(s[len(prefix) :], kind, text))
     if low.startswith("serial:"):
-        dev, _, baud = s[len("serial:"):].rpartition(":")
-        if not dev or not baud.isdigit():
-            raise LinkError(f"bad connection string {text!r}: expected serial:DEVICE:BAUD")
-        return ConnectionSpec("serial", device=dev, baud=int(baud))
+        return _serial(s[len("serial:") :], text)
     if "," in s:
         dev, _, baud = s.rpartition(",")
         if dev and baud.strip().isdigit():
             return ConnectionSpec("serial", device=dev.strip(), baud=int(baud))
-    raise LinkError(
-        f"bad connection string {text!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, "
-        "tcp:HOST:PORT or DEVICE,BAUD"
-    )
+    raise LinkError(f"bad connection string {text!r}: {_ACCEPTED}")
 
 
 def open_link(spec: str | ConnectionSpec, *, rcvbuf_bytes: int = DEFAULT_RCVBUF_BYTES) -> Link:
@@ -119,8 +145,11 @@ def open_link(spec: str | ConnectionSpec, *, rcvbuf_bytes: int = DEFAULT_RCVBUF_
         return UdpLink((spec.host, spec.port), rcvbuf_bytes=rcvbuf_bytes)
     if spec.kind == "udpout":
         loopback = spec.host.startswith("127.") or spec.host == "localhost"
-        return UdpLink(("127.0.0.1" if loopback else "0.0.0.0", 0), remote=(spec.host, spec.port),
-                       rcvbuf_bytes=rcvbuf_bytes)
+        return UdpLink(
+            ("127.0.0.1" if loopback else "0.0.0.0", 0),
+            remote=(spec.host, spec.port),
+            rcvbuf_bytes=rcvbuf_bytes,
+        )
     if spec.kind == "tcp":
         return TcpLink((spec.host, spec.port))
     return SerialLink(spec.device, spec.baud)
@@ -139,8 +168,13 @@ class UdpLink:
         rcvbuf_bytes: requested SO_RCVBUF (the kernel may cap it at ``rmem_max``).
     """
 
-    def __init__(self, bind: Addr = ("127.0.0.1", 0), remote: Addr | None = None, *,
-                 rcvbuf_bytes: int = DEFAULT_RCVBUF_BYTES) -> None:
+    def __init__(
+        self,
+        bind: Addr = ("127.0.0.1", 0),
+        remote: Addr | None = None,
+        *,
+        rcvbuf_bytes: int = DEFAULT_RCVBUF_BYTES,
+    ) -> None:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
@@ -292,8 +326,15 @@ class ManualClock:
 class MemoryLink:
     """One endpoint of :func:`memory_link_pair`. ``send`` queues into the peer's inbox."""
 
-    def __init__(self, name: str, clock: ManualClock, rng: random.Random, loss: float,
-                 latency_s: float, jitter_s: float) -> None:
+    def __init__(
+        self,
+        name: str,
+        clock: ManualClock,
+        rng: random.Random,
+        loss: float,
+        latency_s: float,
+        jitter_s: float,
+    ) -> None:
         self.name = name
         self.addr: Addr = ("mem:" + name, 0)
         self._clock = clock
@@ -346,8 +387,13 @@ class MemoryLink:
 
 
 def memory_link_pair(
-    clock: ManualClock, *, loss: float = 0.0, latency_s: float = 0.0, jitter_s: float = 0.0,
-    seed: int = 0, names: tuple[str, str] = ("a", "b"),
+    clock: ManualClock,
+    *,
+    loss: float = 0.0,
+    latency_s: float = 0.0,
+    jitter_s: float = 0.0,
+    seed: int = 0,
+    names: tuple[str, str] = ("a", "b"),
 ) -> tuple[MemoryLink, MemoryLink]:
     """Two connected in-memory endpoints; loss/latency/jitter apply in both directions.
 

@@ -51,6 +51,7 @@ from gcs_formation.mavlink.messages import (
 )
 
 Addr = tuple[str, int]
+MSG_HEARTBEAT, MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT = 0, 32, 33
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
 MAV_TYPE_GCS = 6
@@ -155,6 +156,8 @@ class VehicleSession:
         self.params: dict[str, float] = {}
         self.param_types: dict[str, int] = {}
         self.messages_received = 0
+        #: messages received per MAVLink message id (stream requests are verified by them)
+        self.message_counts: dict[int, int] = {}
         self.setpoints_sent = 0
         self._origin: GeoPoint | None = None
         self._local_offset: np.ndarray | None = None
@@ -198,6 +201,8 @@ class VehicleSession:
     def on_local_position_ned(self, fields: tuple[float, ...], now_s: float) -> None:
         """LOCAL_POSITION_NED payload in wire order (time_boot_ms, x, y, z, vx, vy, vz)."""
         self.messages_received += 1
+        counts = self.message_counts
+        counts[MSG_LOCAL_POSITION_NED] = counts.get(MSG_LOCAL_POSITION_NED, 0) + 1
         s = fields[1] + fields[2] + fields[3] + fields[4] + fields[5] + fields[6]
         # why: a sum of float32 values cannot overflow a double, so it is finite exactly
         # when every term is (inf - inf and nan are not 0): one test instead of six.
@@ -211,6 +216,8 @@ class VehicleSession:
         """GLOBAL_POSITION_INT payload in wire order (time_boot_ms, lat, lon, alt,
         relative_alt, vx, vy, vz, hdg): integers, always finite."""
         self.messages_received += 1
+        counts = self.message_counts
+        counts[MSG_GLOBAL_POSITION_INT] = counts.get(MSG_GLOBAL_POSITION_INT, 0) + 1
         self._global_fields = fields
         self._global_rec = None
         self.global_at_s = now_s
@@ -220,6 +227,8 @@ class VehicleSession:
         """HEARTBEAT payload in wire order (custom_mode, type, autopilot, base_mode,
         system_status, mavlink_version); returns its record."""
         self.messages_received += 1
+        counts = self.message_counts
+        counts[MSG_HEARTBEAT] = counts.get(MSG_HEARTBEAT, 0) + 1
         custom_mode, mav_type, autopilot, base_mode, system_status, _ = fields
         rec = Heartbeat(
             self.system_id, component_id, mav_type, autopilot, base_mode, custom_mode, system_status
@@ -232,6 +241,8 @@ class VehicleSession:
         """Update the cache from one decoded pymavlink message; returns its telemetry
         record or None."""
         self.messages_received += 1
+        msg_id = msg.get_msgId()
+        self.message_counts[msg_id] = self.message_counts.get(msg_id, 0) + 1
         kind = msg.get_type()
         if kind == "SYS_STATUS":
             self.prearm_ok = bool(msg.onboard_control_sensors_health & PREARM_CHECK_BIT)

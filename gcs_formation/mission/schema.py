@@ -686,6 +686,35 @@ class SigningConfig(StrictModel):
         return self
 
 
+Probability = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
+
+
+class LinkFaultsConfig(StrictModel):
+    """Faults of every vehicle's link in a simulated flight (``flight.link_faults``).
+
+    The embedded stub applies them itself; in front of real SITL instances ``fly`` puts a
+    lossy UDP relay (``python -m sitl_stub.relay``). Deterministic under ``seed``. Never
+    applied to ``--connect`` links (real vehicles have real links).
+    """
+
+    loss: Probability = Field(0.0, description="Loss probability each way, 0..1 (no unit).")
+    loss_up: Probability | None = Field(None, description="GCS->vehicle loss (default: loss).")
+    loss_down: Probability | None = Field(None, description="Vehicle->GCS loss (default: loss).")
+    latency_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = Field(
+        0.0, description="One-way delay, each way [s] (simulated for the stub, wall for a relay).")
+    jitter_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = Field(
+        0.0, description="Extra uniform delay in [0, jitter_s] [s].")
+    seed: int = Field(0, ge=0, description="Seed of the loss and jitter draws (no unit).")
+
+    @property
+    def loss_up_p(self) -> float:
+        return self.loss if self.loss_up is None else self.loss_up
+
+    @property
+    def loss_down_p(self) -> float:
+        return self.loss if self.loss_down is None else self.loss_down
+
+
 class FlightConfig(StrictModel):
     """How ``gcs-formation fly`` flies the mission on MAVLink vehicles.
 
@@ -697,8 +726,11 @@ class FlightConfig(StrictModel):
     autopilot: Literal["ardupilot", "px4"] = Field(
         "ardupilot", description="Firmware of the vehicles (and of the embedded stub)."
     )
-    simulator: Literal["embedded", "none"] = Field(
-        "embedded", description="'embedded': start sitl_stub for the vehicles; 'none': real links."
+    simulator: Literal["embedded", "ardupilot_sitl", "px4_sitl", "none"] = Field(
+        "embedded",
+        description="'embedded': start the bundled sitl_stub; 'ardupilot_sitl' / 'px4_sitl': start "
+        "one real ArduCopter / PX4 SIH SITL per vehicle (binary from --sitl-binary or the "
+        "environment); 'none': fly the vehicles named by connections / --connect.",
     )
     connections: dict[SystemId, str] | None = Field(
         None, description="Connection string per vehicle id (udpin:H:P, udpout:H:P, tcp:H:P, DEV,BAUD)."
@@ -733,6 +765,9 @@ class FlightConfig(StrictModel):
     )
     signing: SigningConfig | None = Field(
         None, description="MAVLink 2 signing (key file or variable, link id); null = unsigned."
+    )
+    link_faults: LinkFaultsConfig | None = Field(
+        None, description="Simulated link loss/latency of every vehicle (simulators only); null = none."
     )
 
 

@@ -24,29 +24,26 @@ written whole from the full recording, as before.
 from __future__ import annotations
 
 import contextlib
-import os
-import signal
-import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from gcs_formation.errors import FormationError, LinkError
+from gcs_formation.errors import LinkError
 from gcs_formation.geodesy import GeoPoint
 from gcs_formation.logs import EventLog, TlogWriter, alert_line
 from gcs_formation.mavlink.codec import MavCodec, fast_crc_active
-from gcs_formation.mavlink.link import Link, UdpLink, open_link
+from gcs_formation.mavlink.link import Link, open_link, parse_connection_string
 from gcs_formation.mavlink.router import FleetRouter
 from gcs_formation.mavlink.signing import SigningSetup, load_signing_key
-from gcs_formation.mission.schema import Mission, SigningConfig
+from gcs_formation.mission.schema import LinkFaultsConfig, Mission, SigningConfig
 from gcs_formation.orchestrator.core import FormationController
-from gcs_formation.orchestrator.runner import ARDUPILOT_SITL_HOME, FlightResult, FlightRunner, wall_clock
+from gcs_formation.orchestrator.runner import FlightResult, FlightRunner, wall_clock
+from gcs_formation.orchestrator.signals import StopRequested, stop_on_signals
 from gcs_formation.outputs import TimeseriesAppender, write_metrics_json, write_timeseries_csv
-from gcs_formation.simclock import SharedSimClock
+from gcs_formation.simulators import SimulatorRun, start_simulator
 
 #: wall seconds between flushes of the live files (the issue asks for >= 1 per second;
 #: half that keeps the promise through a slow loop iteration)
@@ -65,6 +62,11 @@ class FlyOptions:
     plots: bool = True
     stub_args: tuple[str, ...] = ()
     signing: SigningConfig | None = None  # overrides the mission's flight.signing
+    #: overrides flight.simulator ('embedded', 'ardupilot_sitl', 'px4_sitl', 'none')
+    simulator: str | None = None
+    #: the SITL binary (default: $GCS_FORMATION_ARDUPILOT_SITL / $GCS_FORMATION_PX4_SITL)
+    sitl_binary: Path | None = None
+    link_faults: LinkFaultsConfig | None = None  # overrides flight.link_faults
     #: prints one line per failsafe, link or leader event as it happens (default: stderr)
     alert: Callable[[str], None] | None = None
 
@@ -129,6 +131,7 @@ class _LiveTimeseries:
         self.closed = True
         if self.appender is not None:
             self.appender.close()
+            self.appender = None
 
 
 class _SigningRouter(FleetRouter):
@@ -165,49 +168,28 @@ def _signing(cfg: SigningConfig, mission_path: Path) -> tuple[SigningSetup, tupl
     return setup, (*where, "--require-signing")
 
 
-def _physics_hz(mission: Mission) -> float:
-    """The embedded simulator's physics rate: it applies setpoints and emits streams once
-    per physics step, so never slower than either."""
-    return max(50.0, mission.timing.stream_rate_hz, mission.flight.telemetry_rate_hz)
+def _plan(mission: Mission, opts: FlyOptions) -> tuple[str, dict[int, str], float]:
+    """(simulator kind, connection strings, speed-up) of this flight.
 
-
-def _start_stub(mission_path: Path, mission: Mission, ports: list[int], speedup: float,
-                origin: GeoPoint, log_path: Path, extra: tuple[str, ...]) -> subprocess.Popen[bytes]:
+    Raises:
+        LinkError: a vehicle has no connection, or link faults are asked of real links.
+    """
     f = mission.flight
-    args = [
-        sys.executable, "-m", "sitl_stub", "--mission", str(mission_path),
-        "--autopilot", f.autopilot, "--speedup", f"{speedup:g}",
-        f"--home={origin.lat_deg:.9f},{origin.lon_deg:.9f},{origin.alt_m:.3f}",  # '=': lat may be < 0
-        "--gcs", ",".join(f"127.0.0.1:{p}" for p in ports), "--warmup", f"{f.stub_warmup_s:g}",
-        "--physics-hz", f"{_physics_hz(mission):g}",
-        *extra,
-    ]
-    log = log_path.open("wb")
-    try:
-        return subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True)
-    finally:
-        log.close()
-
-
-def _shared_clock(speedup: float) -> SharedSimClock:
-    """A clock file shared with the embedded simulator (see :mod:`gcs_formation.simclock`)."""
-    fd, name = tempfile.mkstemp(prefix="gcs-formation-clock-")
-    os.close(fd)
-    return SharedSimClock.create(Path(name), speedup)
-
-
-def _stop(proc: subprocess.Popen[bytes] | None) -> None:
-    if proc is None or proc.poll() is not None:
-        return
-    with contextlib.suppress(ProcessLookupError):
-        os.killpg(proc.pid, signal.SIGTERM)
-    try:
-        proc.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=5)
+    connections = dict(opts.connections or f.connections or {})
+    kind = "none" if opts.connections else (opts.simulator or f.simulator)
+    if kind != "none" and f.connections and not opts.simulator:
+        kind = "none"  # the mission names its vehicles' links
+    if kind == "none":
+        missing = [v for v in mission.vehicle_ids if v not in connections]
+        if missing:
+            raise LinkError(f"no connection for vehicles {missing}: give --connect ID=URL "
+                            "or flight.connections")
+        if opts.link_faults or f.link_faults:
+            raise LinkError("flight.link_faults are simulated: they apply to a simulator "
+                            "(flight.simulator), never to --connect / flight.connections links")
+    # A simulator is flown at its speed-up; real vehicles at 1.
+    speedup = opts.speedup or (f.speedup if kind != "none" else 1.0)
+    return kind, connections, speedup
 
 
 def fly_mission(
@@ -216,118 +198,141 @@ def fly_mission(
 ) -> tuple[FlightResult, dict[str, Any]]:
     """Fly ``mission`` and write its outputs into ``opts.out_dir``; returns the result and metrics.
 
+    SIGINT, SIGTERM, SIGHUP and SIGQUIT hold, then land the vehicles (see
+    :mod:`gcs_formation.orchestrator.signals`); the outputs are written and every simulator
+    process is stopped whatever ends the flight.
+
     Raises:
         LinkError: a connection string is bad or a port cannot be bound.
         SigningKeyError: signing is on and its key cannot be loaded (before anything starts).
-        FormationError: the embedded simulator could not be started.
+        FormationError: a simulator could not be started.
     """
     started = time.monotonic()
     out = opts.out_dir
     out.mkdir(parents=True, exist_ok=True)
     f = mission.flight
-    connections = dict(opts.connections or f.connections or {})
-    embedded = not connections and f.simulator == "embedded"
-    if not embedded:
-        missing = [v for v in mission.vehicle_ids if v not in connections]
-        if missing:
-            raise LinkError(f"no connection for vehicles {missing}: give --connect ID=URL "
-                            "or flight.connections")
-    if embedded:
-        sysids = [v.mavlink_system_id for v in mission.vehicles]
-        if len(set(sysids)) != len(sysids):
-            raise LinkError("the embedded simulator needs distinct system ids (vehicles[].system_id); "
-                            "vehicles sharing one are flown on separate links with --connect")
-    # A SITL run with its own speed-up (ArduPilot --speedup, our stub) is flown at that rate;
-    # real vehicles run at 1.
-    speedup = opts.speedup or (f.speedup if embedded else 1.0)
+    kind, connections, speedup = _plan(mission, opts)
+    for url in connections.values():
+        parse_connection_string(url)  # every string checked before anything is opened
     signing_cfg = opts.signing or f.signing
     signing, stub_signing = _signing(signing_cfg, mission_path) if signing_cfg else (None, ())
+    faults = opts.link_faults or f.link_faults
     alert = opts.alert or (lambda line: print(line, file=sys.stderr, flush=True))
-    events = EventLog(out / "events.jsonl", flush_period_s=FLUSH_PERIOD_S,
-                      on_alert=lambda record: alert(alert_line(record)))
-    tlog = TlogWriter(out / "flight.tlog", flush_period_s=FLUSH_PERIOD_S)
-    live = _LiveTimeseries(out / "timeseries.csv", mission.outputs.timeseries_period_s)
-    # one flush for all live files: periodic, and forced by every failsafe event
-    events.flush_hooks.append(tlog.flush)
-    forward = open_link(opts.gcs_forward) if opts.gcs_forward else None
-
-    def on_raw(index: int, data: bytes, addr: tuple[str, int], now_s: float) -> None:
+    with contextlib.ExitStack() as resources:  # whatever happens, everything opened is closed
+        events = EventLog(out / "events.jsonl", flush_period_s=FLUSH_PERIOD_S,
+                          on_alert=lambda record: alert(alert_line(record)))
+        resources.callback(events.close)
+        tlog = TlogWriter(out / "flight.tlog", flush_period_s=FLUSH_PERIOD_S)
+        resources.callback(tlog.close)
+        live = _LiveTimeseries(out / "timeseries.csv", mission.outputs.timeseries_period_s)
+        # one flush for all live files: periodic, and forced by every failsafe event
+        events.flush_hooks.append(tlog.flush)
+        forward = open_link(opts.gcs_forward) if opts.gcs_forward else None
         if forward is not None:
-            forward.send(data)
+            resources.callback(forward.close)
 
-    router_kw: dict[str, Any] = {"on_raw": on_raw if forward else None,
-                                 "on_frame": lambda fr, _t: tlog.write(fr)}
-    router = FleetRouter(**router_kw) if signing is None else _SigningRouter(signing, **router_kw)
+        def on_raw(index: int, data: bytes, addr: tuple[str, int], now_s: float) -> None:
+            if forward is not None:
+                forward.send(data)
+
+        router_kw: dict[str, Any] = {"on_raw": on_raw if forward else None,
+                                     "on_frame": lambda fr, _t: tlog.write(fr)}
+        router = FleetRouter(**router_kw) if signing is None else _SigningRouter(signing, **router_kw)
+        resources.callback(router.close)
+        events.write("start", 0.0, mission=mission.name, simulator=kind, embedded=kind == "embedded",
+                     speedup=speedup, fast_crc=fast_crc_active(),
+                     signing=signing.describe() if signing else None)
+        if not fast_crc_active():
+            print("warning: pymavlink's fast CRC (fastcrc) is not active: MAVLink encode/decode "
+                  "is several times slower; `pip install fastcrc`", file=sys.stderr)
+        result, simulation = _fly_on(mission, mission_path, opts, kind, connections, speedup,
+                                     (*stub_signing, *opts.stub_args), faults, router, tlog, events,
+                                     live, on_tick)
+        metrics = _write_outputs(mission, opts, result, kind, speedup, simulation, started)
+        events.write("end", 0.0, ok=result.ok, error=result.error)
+    return result, metrics
+
+
+def _fly_on(
+    mission: Mission, mission_path: Path, opts: FlyOptions, kind: str, connections: dict[int, str],
+    speedup: float, stub_args: tuple[str, ...], faults: LinkFaultsConfig | None, router: FleetRouter,
+    tlog: TlogWriter, events: EventLog, live: _LiveTimeseries,
+    on_tick: Callable[[FlightRunner], None] | None,
+) -> tuple[FlightResult, dict[str, float] | None]:
+    """Start the simulator (if any), open the links and fly; the simulator is stopped and
+    its temporary files removed however this ends. Returns the result and the embedded
+    simulator's clock counters."""
+    f = mission.flight
     link_of: dict[int, int] = {}
-    stub: subprocess.Popen[bytes] | None = None
-    shared: SharedSimClock | None = None
+    sim: SimulatorRun | None = None
     simulation: dict[str, float] | None = None
     origin = GeoPoint(f.origin.lat_deg, f.origin.lon_deg, f.origin.alt_amsl_m) if f.origin else None
-    events.write("start", 0.0, mission=mission.name, embedded=embedded, speedup=speedup,
-                 fast_crc=fast_crc_active(), signing=signing.describe() if signing else None)
-    if not fast_crc_active():
-        print("warning: pymavlink's fast CRC (fastcrc) is not active: MAVLink encode/decode "
-              "is several times slower; `pip install fastcrc`", file=sys.stderr)
-    try:
-        if embedded:
-            ports = []
-            for vid in mission.vehicle_ids:
-                link = UdpLink(("127.0.0.1", 0))
-                ports.append(link.local_addr[1])
-                link_of[vid] = router.add_link(_TeeLink(link, tlog))
-            origin = origin or ARDUPILOT_SITL_HOME
-            shared = _shared_clock(speedup)
-            stub = _start_stub(mission_path, mission, ports, speedup, origin, out / "stub.log",
-                               (*stub_signing, "--clock-file", str(shared.path), *opts.stub_args))
-            events.write("simulator_started", 0.0, pid=stub.pid, ports=ports)
-        else:
-            by_url: dict[str, int] = {}
-            for vid in mission.vehicle_ids:
-                url = connections[vid]
-                if url not in by_url:
-                    by_url[url] = router.add_link(_TeeLink(open_link(url), tlog))
-                link_of[vid] = by_url[url]
-        own_clock = wall_clock(speedup)
-        clock = own_clock if shared is None else (lambda: shared.gcs_now_s(own_clock()))
 
-        def idle(deadline_s: float) -> None:
-            if stub is not None and stub.poll() is not None:
-                raise FormationError(f"the embedded simulator exited with code {stub.returncode} "
-                                     f"(see {out / 'stub.log'})")
-            now_s = clock()
-            if shared is None:
-                wait_s = max(0.0, (deadline_s - now_s) / speedup)
-            else:  # the shared clock moves in the stub's steps
-                wait_s = shared.wall_until(deadline_s, now_s)
-                shared.promise(time.monotonic() + wait_s)
-            router.wait(wait_s)
+    def on_repeat(name: str) -> None:
+        events.write("signal_ignored", 0.0, signal=name, why="the vehicles are being brought down")
 
-        def tick(r: FlightRunner) -> None:
-            # the loop's own events.maybe_flush() drives the live files; this is a second
-            # driver at the view's ~2 Hz, should the loop ever stop calling it
-            if on_tick is not None:
-                on_tick(r)
-            events.maybe_flush()
+    with stop_on_signals(on_repeat):
+        try:
+            if kind != "none":
+                sim = start_simulator(kind, mission, mission_path, out_dir=opts.out_dir, speedup=speedup,
+                                      binary=opts.sitl_binary, stub_args=stub_args, link_faults=faults)
+                for vid in mission.vehicle_ids:
+                    link_of[vid] = router.add_link(_TeeLink(sim.links[vid], tlog))
+                origin = origin or sim.origin
+                events.write("simulator_started", 0.0, simulator=kind, **sim.info)
+            else:
+                by_url: dict[str, int] = {}
+                for vid in mission.vehicle_ids:
+                    url = connections[vid]
+                    if url not in by_url:
+                        by_url[url] = router.add_link(_TeeLink(open_link(url), tlog))
+                    link_of[vid] = by_url[url]
+            shared = sim.shared_clock if sim is not None else None
+            own_clock = wall_clock(speedup)
+            clock = own_clock if shared is None else (lambda: shared.gcs_now_s(own_clock()))
 
-        runner = FlightRunner(mission, router, link_of, clock=clock, idle=idle, events=events,
-                              on_tick=tick, speedup=speedup)
-        events.flush_hooks.append(lambda: live.update(runner.controller))
-        if origin is not None:
-            runner.origin = origin
-        result = runner.fly()
-    finally:
-        if shared is not None:
-            shared.release()  # never keep the simulator waiting for a process that is leaving
-        live.close()
-        _stop(stub)
-        if shared is not None:
-            simulation = shared.counters()
-            shared.close()
-            shared.path.unlink(missing_ok=True)
-        router.close()
-        if forward is not None:
-            forward.close()
-        tlog.close()
+            def idle(deadline_s: float) -> None:
+                if sim is not None:
+                    sim.check_alive()
+                now_s = clock()
+                if shared is None:
+                    wait_s = max(0.0, (deadline_s - now_s) / speedup)
+                else:  # the shared clock moves in the stub's steps
+                    wait_s = shared.wall_until(deadline_s, now_s)
+                    shared.promise(time.monotonic() + wait_s)
+                router.wait(wait_s)
+
+            def tick(r: FlightRunner) -> None:
+                # the loop's own events.maybe_flush() drives the live files; this is a second
+                # driver at the view's ~2 Hz, should the loop ever stop calling it
+                if on_tick is not None:
+                    on_tick(r)
+                events.maybe_flush()
+
+            runner = FlightRunner(mission, router, link_of, clock=clock, idle=idle, events=events,
+                                  on_tick=tick, speedup=speedup)
+            events.flush_hooks.append(lambda: live.update(runner.controller))
+            if origin is not None:
+                runner.origin = origin
+            result = runner.fly()
+        except StopRequested as exc:  # before the runner took over: nothing was armed by us
+            events.write("interrupt", 0.0, phase="start", signal=exc.signal_name)
+            result = FlightResult(False, None, {}, error=f"stopped by {exc.signal_name} before the flight")
+        finally:
+            if sim is not None and sim.shared_clock is not None:
+                sim.shared_clock.release()  # never keep the simulator waiting for us
+            live.close()
+            if sim is not None:
+                codes = sim.stop()
+                simulation = sim.clock_counters
+                events.write("simulator_stopped", 0.0, exit_codes=codes)
+    return result, simulation
+
+
+def _write_outputs(mission: Mission, opts: FlyOptions, result: FlightResult, kind: str, speedup: float,
+                   simulation: dict[str, float] | None, started_s: float) -> dict[str, Any]:
+    """timeseries.csv, plots and metrics.json from the whole recording; the metrics."""
+    out = opts.out_dir
     metrics: dict[str, Any] = {}
     if result.controller is not None and len(result.controller.recorder) > 0:
         rec = result.controller.recording()
@@ -340,13 +345,12 @@ def fly_mission(
                         mission.outputs.snapshot_times_s)
     metrics.update({
         "mission": mission.name, "flown": True, "ok": result.ok, "error": result.error,
-        "speedup": speedup, "embedded_simulator": embedded, "counters": result.counters,
+        "speedup": speedup, "simulator": kind, "embedded_simulator": kind == "embedded",
+        "counters": result.counters,
         # how often the embedded simulator held time for us / slipped (gcs_formation.simclock)
         "simulation_clock": simulation,
         "vehicles": {str(v): r.__dict__ for v, r in result.reports.items()},
-        "wall_time_s": round(time.monotonic() - started, 3),
+        "wall_time_s": round(time.monotonic() - started_s, 3),
     })
     write_metrics_json(metrics, out / "metrics.json")
-    events.write("end", 0.0, ok=result.ok, error=result.error)
-    events.close()
-    return result, metrics
+    return metrics

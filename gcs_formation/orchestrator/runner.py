@@ -41,159 +41,21 @@ from gcs_formation.mission.checks import graph_adjacency, unreachable_from_pinne
 from gcs_formation.mission.schema import BacksteppingFormation, Mission, PigeonFormation, VelocityLimitsConfig
 from gcs_formation.models import velocity_lag_s
 from gcs_formation.orchestrator.core import FleetObservation, FormationController
+from gcs_formation.orchestrator.steps import (
+    MAV_RESULT_NAMES,
+    ActionStep,
+    CommandStep,
+    DelayStep,
+    ParamStep,
+    Step,
+    StreamsStep,
+    VehiclePlan,
+    WaitStep,
+)
 from gcs_formation.safety import SetpointShaper, fence_from_config
 
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_NAMES = {
-    0: "ACCEPTED",
-    1: "TEMPORARILY_REJECTED",
-    2: "DENIED",
-    3: "UNSUPPORTED",
-    4: "FAILED",
-    5: "IN_PROGRESS",
-    6: "CANCELLED",
-}
 MAV_CMD_REQUEST_MESSAGE = 512
 MSG_HOME_POSITION = 242
-ARDUPILOT_SITL_HOME = GeoPoint(-35.363261, 149.165230, 584.0)
-
-RUNNING, DONE = "running", "done"
-
-
-# --------------------------------------------------------------------------- steps
-
-
-class Step:
-    """One step of a vehicle's sequence. ``update`` returns RUNNING or DONE or raises."""
-
-    describe = "step"
-
-    def begin(self, now_s: float) -> None:
-        self.started_s = now_s
-
-    def update(self, v: VehicleSession, now_s: float) -> str:
-        raise NotImplementedError
-
-
-class CommandStep(Step):
-    """Send a command until ``verify(vehicle)`` holds, retrying with backoff (0.5 -> 4 s)."""
-
-    def __init__(
-        self,
-        spec: CommandSpec,
-        verify: Callable[[VehicleSession], bool],
-        timeout_s: float,
-        accept_ack: bool = False,
-        hint: Callable[[VehicleSession], str | None] | None = None,
-    ) -> None:
-        self.spec = spec
-        self.hint = hint  # explains a failure the vehicle itself does not explain
-        self.verify = verify
-        self.timeout_s = timeout_s
-        self.accept_ack = accept_ack  # an ACCEPTED ack is itself the verification
-        self.describe = spec.purpose
-        self.sent = 0
-
-    def begin(self, now_s: float) -> None:
-        super().begin(now_s)
-        self.next_send_s = now_s
-        self.backoff_s = 0.5
-        self.last_result: int | None = None
-
-    def update(self, v: VehicleSession, now_s: float) -> str:
-        ack = v.acks.get(self.spec.command)
-        if ack is not None:
-            self.last_result = ack.result
-            if self.accept_ack and ack.result == MAV_RESULT_ACCEPTED:
-                return DONE
-        if self.verify(v):
-            return DONE
-        if now_s - self.started_s > self.timeout_s:
-            result = (
-                MAV_RESULT_NAMES.get(self.last_result, "no acknowledgement")
-                if self.last_result is not None
-                else "no acknowledgement"
-            )
-            why = self.hint(v) if self.hint is not None else None
-            raise VehicleCommandError(
-                f"vehicle {v.vehicle_id}: '{self.spec.purpose}' not done after {self.timeout_s:g} s "
-                f"({self.sent} tries, last result {result})" + (f": {why}" if why else ""),
-                command=self.spec.command,
-                result=self.last_result,
-                status_text=v.last_status_text(self.started_s),
-            )
-        if now_s >= self.next_send_s:
-            v.send_command(self.spec)
-            self.sent += 1
-            self.next_send_s = now_s + self.backoff_s
-            self.backoff_s = min(self.backoff_s * 2.0, 4.0)
-        return RUNNING
-
-
-class WaitStep(Step):
-    """Wait until ``predicate(vehicle)``; fail after ``timeout_s`` quoting the vehicle."""
-
-    def __init__(self, describe: str, predicate: Callable[[VehicleSession], bool], timeout_s: float) -> None:
-        self.describe = describe
-        self.predicate = predicate
-        self.timeout_s = timeout_s
-
-    def update(self, v: VehicleSession, now_s: float) -> str:
-        if self.predicate(v):
-            return DONE
-        if now_s - self.started_s > self.timeout_s:
-            raise VehicleCommandError(
-                f"vehicle {v.vehicle_id}: {self.describe} not reached after {self.timeout_s:g} s",
-                status_text=v.last_status_text(self.started_s),
-            )
-        return RUNNING
-
-
-class DelayStep(Step):
-    def __init__(self, describe: str, delay_s: float) -> None:
-        self.describe = describe
-        self.delay_s = delay_s
-
-    def update(self, v: VehicleSession, now_s: float) -> str:
-        return DONE if now_s - self.started_s >= self.delay_s else RUNNING
-
-
-class ActionStep(Step):
-    def __init__(self, describe: str, action: Callable[[VehicleSession], None]) -> None:
-        self.describe = describe
-        self.action = action
-
-    def update(self, v: VehicleSession, now_s: float) -> str:
-        self.action(v)
-        return DONE
-
-
-@dataclass
-class VehiclePlan:
-    """A vehicle's steps and where it is in them."""
-
-    session: VehicleSession
-    steps: list[Step]
-    index: int = 0
-    started: bool = False
-
-    @property
-    def done(self) -> bool:
-        return self.index >= len(self.steps)
-
-    def advance(self, now_s: float) -> Step | None:
-        """Run the current step; returns a step that just finished (for the event log)."""
-        if self.done:
-            return None
-        step = self.steps[self.index]
-        if not self.started:
-            step.begin(now_s)
-            self.started = True
-        if step.update(self.session, now_s) == DONE:
-            self.index += 1
-            self.started = False
-            return step
-        return None
 
 
 # --------------------------------------------------------------------------- runner
@@ -785,46 +647,29 @@ class FlightRunner:
             self.origin = GeoPoint(o.lat_deg, o.lon_deg, o.alt_amsl_m)
         plans = {}
         fs = self.mission.failsafe
+        timeout = self.flight.setup_timeout_s
         for row, vid in enumerate(self.ids):
             s, adapter = self.sessions[vid], self.adapters[vid]
-            steps: list[Step] = [
-                CommandStep(spec, lambda _v: False, 10.0, accept_ack=True)
-                for spec in adapter.stream_requests(self.flight.telemetry_rate_hz)
-            ]
             # staggered RTL altitudes, so vehicles returning together do not meet
             rtl_alt_m = fs.rtl_altitude_base_m + row * fs.rtl_altitude_step_m
             params = {} if vid in self.observed_only else {
                 **adapter.setup_params(), **adapter.rtl_altitude_params(rtl_alt_m)}
-            for name, value in params.items():
-                wire, ptype = adapter.param_on_wire(name, value)
-                steps.append(
-                    ActionStep(
-                        f"set {name}={value:g}", lambda v, n=name, w=wire, t=ptype: v.set_param(n, w, t)
-                    )
-                )
-                steps.append(
-                    WaitStep(
-                        f"{name} = {value:g}",
-                        lambda v, n=name, x=value, a=adapter: (
-                            n in v.params and a.param_from_wire(v.params[n], v.param_types.get(n, 9)) == x
-                        ),
-                        10.0,
-                    )
-                )
+            # parameters first: they are taken at once, while streams of positions wait for
+            # the autopilot's EKF (a real ArduCopter: ~40 s after boot)
+            steps: list[Step] = [
+                ParamStep(name, value, *adapter.param_on_wire(name, value), adapter.param_from_wire, timeout)
+                for name, value in params.items()
+            ]
+            steps.append(StreamsStep(adapter.stream_requests(self.flight.telemetry_rate_hz), timeout))
             steps.append(
                 CommandStep(
                     command(MAV_CMD_REQUEST_MESSAGE, "request HOME_POSITION", MSG_HOME_POSITION),
                     lambda v: v.home is not None,
-                    self.flight.setup_timeout_s,
+                    timeout,
                     hint=lambda v: (
                         "the vehicle has no home yet (no GPS fix / EKF origin"
                         + ("; its pre-arm checks are failing)" if v.prearm_ok is False else ")")
                     ),
-                )
-            )
-            steps.append(
-                WaitStep(
-                    "position telemetry", lambda v: v.local is not None or v.global_pos is not None, 20.0
                 )
             )
             plans[vid] = VehiclePlan(s, steps)
@@ -915,11 +760,11 @@ class FlightRunner:
                 CommandStep(
                     ad.takeoff_mode(), lambda v, a=ad: a.in_takeoff_mode(v.custom_mode or 0), timeout
                 ),
-                CommandStep(command(400, "arm", 1.0), lambda v: v.armed, timeout),
+                CommandStep(ad.arm(), lambda v: v.armed, timeout),
                 CommandStep(
                     ad.takeoff(alt, home_amsl),
                     lambda v: (v.altitude_above_home_m() or 0) > 0.5,
-                    15.0,
+                    timeout,
                     accept_ack=True,
                 ),
                 WaitStep(
@@ -933,7 +778,7 @@ class FlightRunner:
                 steps.append(DelayStep("stream setpoints before OFFBOARD", 1.5))
             steps.append(
                 CommandStep(
-                    ad.formation_mode(), lambda v, a=ad: a.in_formation_mode(v.custom_mode or 0), 15.0
+                    ad.formation_mode(), lambda v, a=ad: a.in_formation_mode(v.custom_mode or 0), timeout
                 )
             )
             plans[vid] = VehiclePlan(s, steps)
@@ -1149,7 +994,8 @@ class FlightRunner:
                                   failsafe=self.rung.get(vid))
                 continue
             spec = {"land": ad.land(), "rtl": ad.rtl(), "hold": ad.hold()}[action]
-            steps: list[Step] = [CommandStep(spec, lambda v, a=ad, c=spec: _in_mode(v, a, c), 15.0)]
+            steps: list[Step] = [CommandStep(spec, lambda v, a=ad, c=spec: _in_mode(v, a, c),
+                                             self.flight.setup_timeout_s)]
             if action != "hold":
                 steps.append(
                     WaitStep(
@@ -1188,9 +1034,11 @@ class FlightRunner:
             self.events.write("failsafe_abort", self._t(self.clock()), error=error, action=exc.action)
             self.events.flush()
             end_action = exc.action
-        except KeyboardInterrupt:
-            error = "interrupted by the operator (Ctrl-C): holding, then landing"
-            self.events.write("interrupt", self._t(self.clock()), phase=self.phase)
+        except KeyboardInterrupt as exc:  # Ctrl-C, or a signal (orchestrator/signals.py)
+            name = getattr(exc, "signal_name", "SIGINT")
+            by = "the operator (Ctrl-C)" if name == "SIGINT" else name
+            error = f"interrupted by {by}: holding, then landing"
+            self.events.write("interrupt", self._t(self.clock()), phase=self.phase, signal=name)
             try:
                 self.finish("hold")
             except (VehicleCommandError, LinkTimeout) as exc:
@@ -1226,12 +1074,7 @@ class FlightRunner:
 
 def _in_mode(v: VehicleSession, adapter: AutopilotAdapter, spec: CommandSpec) -> bool:
     """Is the vehicle in the custom mode ``spec`` (a DO_SET_MODE) asks for?"""
-    if v.custom_mode is None:
-        return False
-    if adapter.name == "px4":
-        main, sub = int(spec.params[1]), int(spec.params[2])
-        return v.custom_mode == ((main << 16) | (sub << 24))
-    return v.custom_mode == int(spec.params[1])
+    return v.custom_mode is not None and v.custom_mode == adapter.commanded_mode(spec)
 
 
 def _saturate_rows(v: np.ndarray, vmax: float) -> np.ndarray:

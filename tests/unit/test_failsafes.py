@@ -195,7 +195,10 @@ def test_a_lost_pigeon_follower_re_derives_the_hierarchy_about_the_same_leader(t
     t, err = f.true_formation_error_m()
     flying = t <= 140.0
     assert np.isnan(err[flying & (t >= 64.0)][:, 1]).all()  # 2 is in no formation
-    assert np.nanmax(err[flying & (t >= 110.0)][:, 2:]) <= 0.05  # the V of four, re-formed
+    # the V of four, re-formed: within D-T1's final band, 0.01 d (laws.md). Measured 0.004 to
+    # 0.060 m over the heave from 119 s, depending on the phase of the telemetry stream
+    # against the 0.5 s law samples (a 20 ms shift of the stream request moves it)
+    assert np.nanmax(err[flying & (t >= 110.0)][:, 2:]) <= 0.01 * 7.5
     assert _true_min_separation_m(f, 0.0) >= 2.0
     assert all(f.result.reports[v].final_landed for v in (1, 3, 4, 5))
 

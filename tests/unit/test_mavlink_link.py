@@ -14,24 +14,102 @@ from gcs_formation.mavlink.link import (
     parse_connection_string,
 )
 
+ACCEPTED = (
+    "expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, serial:DEVICE:BAUD or DEVICE,BAUD "
+    "(MAVSDK-style: udpin://HOST:PORT, udpout://HOST:PORT, tcpout://HOST:PORT, serial://DEVICE:BAUD)"
+)
 
-@pytest.mark.parametrize(("text", "spec"), [
-    ("udpin:127.0.0.1:14550", ConnectionSpec("udpin", "127.0.0.1", 14550)),
-    ("udpin::14550", ConnectionSpec("udpin", "127.0.0.1", 14550)),
-    ("udp:0.0.0.0:14540", ConnectionSpec("udpin", "0.0.0.0", 14540)),
-    ("udpout:10.0.0.2:14555", ConnectionSpec("udpout", "10.0.0.2", 14555)),
-    ("tcp:127.0.0.1:5760", ConnectionSpec("tcp", "127.0.0.1", 5760)),
-    ("/dev/ttyUSB0,57600", ConnectionSpec("serial", device="/dev/ttyUSB0", baud=57600)),
-    ("serial:/dev/ttyACM0:115200", ConnectionSpec("serial", device="/dev/ttyACM0", baud=115200)),
-])
+
+@pytest.mark.parametrize(
+    ("text", "spec"),
+    [
+        ("udpin:127.0.0.1:14550", ConnectionSpec("udpin", "127.0.0.1", 14550)),
+        ("udpin::14550", ConnectionSpec("udpin", "127.0.0.1", 14550)),
+        ("udp:0.0.0.0:14540", ConnectionSpec("udpin", "0.0.0.0", 14540)),
+        ("udpout:10.0.0.2:14555", ConnectionSpec("udpout", "10.0.0.2", 14555)),
+        ("tcp:127.0.0.1:5760", ConnectionSpec("tcp", "127.0.0.1", 5760)),
+        ("/dev/ttyUSB0,57600", ConnectionSpec("serial", device="/dev/ttyUSB0", baud=57600)),
+        ("serial:/dev/ttyACM0:115200", ConnectionSpec("serial", device="/dev/ttyACM0", baud=115200)),
+        ("udpin:127.0.0.1:0", ConnectionSpec("udpin", "127.0.0.1", 0)),
+    ],
+)
 def test_parse_connection_strings(text, spec):
     assert parse_connection_string(text) == spec
+
+
+@pytest.mark.parametrize(
+    ("text", "spec"),
+    [
+        ("udpin://0.0.0.0:14540", ConnectionSpec("udpin", "0.0.0.0", 14540)),
+        ("udpin://:14540", ConnectionSpec("udpin", "127.0.0.1", 14540)),
+        ("udpin://127.0.0.1:0", ConnectionSpec("udpin", "127.0.0.1", 0)),
+        ("udp://:14540", ConnectionSpec("udpin", "127.0.0.1", 14540)),  # MAVSDK 1.x listens
+        ("UDP://192.168.1.5:14550", ConnectionSpec("udpin", "192.168.1.5", 14550)),
+        ("udpout://10.0.0.2:14580", ConnectionSpec("udpout", "10.0.0.2", 14580)),
+        ("udpout://:14580", ConnectionSpec("udpout", "127.0.0.1", 14580)),
+        ("tcpout://127.0.0.1:5760", ConnectionSpec("tcp", "127.0.0.1", 5760)),
+        ("tcp://localhost:5762", ConnectionSpec("tcp", "localhost", 5762)),
+        ("serial:///dev/ttyUSB0:57600", ConnectionSpec("serial", device="/dev/ttyUSB0", baud=57600)),
+        ("serial://COM3:115200", ConnectionSpec("serial", device="COM3", baud=115200)),
+    ],
+)
+def test_parse_mavsdk_urls(text, spec):
+    assert parse_connection_string(text) == spec
+
+
+def test_mavsdk_urls_open_the_same_links_as_mavproxy_strings():
+    assert parse_connection_string("udpin://:14540") == parse_connection_string("udpin::14540")
+    assert parse_connection_string("udp://:14540") == parse_connection_string("udp::14540")
+    assert parse_connection_string("tcpout://h:5760") == parse_connection_string("tcp:h:5760")
+    assert str(parse_connection_string("udpout://10.0.0.2:14580")) == "udpout:10.0.0.2:14580"
 
 
 @pytest.mark.parametrize("text", ["udpin:localhost", "udp:1.2.3.4:99999", "bogus", "tcp:h:p"])
 def test_bad_connection_strings_raise_link_error(text):
     with pytest.raises(LinkError):
         parse_connection_string(text)
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "http://x",
+        "tcpin://:5760",
+        "udp://host",
+        "udpin://",
+        "udpout://h:p",
+        "udpin://a:b:14540",
+        "udpin:///tmp/x:14540",
+        "serial://",
+        "serial:///dev/ttyUSB0",
+        "file:///dev/ttyUSB0:57600",
+        "bogus",
+        "",
+    ],
+)
+def test_unknown_forms_list_the_accepted_ones(text):
+    with pytest.raises(LinkError) as err:
+        parse_connection_string(text)
+    assert str(err.value) == f"bad connection string {text!r}: {ACCEPTED}"
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("udpout://10.0.0.2:0", "port 0 is not in 1..65535"),
+        ("udpout:10.0.0.2:0", "port 0 is not in 1..65535"),
+        ("tcpout://127.0.0.1:0", "port 0 is not in 1..65535"),
+        ("tcp:127.0.0.1:65536", "port 65536 is not in 1..65535"),
+        ("udpin://:65536", "port 65536 is not in 0..65535"),
+        ("udp:1.2.3.4:99999", "port 99999 is not in 0..65535"),
+        ("udpin:h:x", "expected HOST:PORT"),
+        ("serial:/dev/ttyUSB0", "expected serial:DEVICE:BAUD"),
+    ],
+)
+def test_bad_ports_are_named(text, message):
+    with pytest.raises(LinkError) as err:
+        parse_connection_string(text)
+    assert str(err.value) == f"bad connection string {text!r}: {message}"
 
 
 @pytest.mark.network
@@ -53,6 +131,15 @@ def test_udp_roundtrip_and_learned_remote():
     finally:
         server.close()
         client.close()
+
+
+@pytest.mark.network
+def test_mavsdk_udpin_url_with_empty_host_binds_loopback():
+    link = open_link("udpin://:0")
+    try:
+        assert isinstance(link, UdpLink) and link.local_addr[0] == "127.0.0.1"
+    finally:
+        link.close()
 
 
 @pytest.mark.network
