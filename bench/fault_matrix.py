@@ -20,6 +20,8 @@ leader_dies    the leader's link dies for good at t = 40 s; ``failsafe.leader_lo
 gcs_stall      our process hangs 2 s at t = 40 s (``runner.idle`` wrapped): fail-silent, land
 wind_gusts     5 m/s from the West plus 1.5 m/s gusts (3 s correlation), every vehicle, the
                whole flight (take-off and landing too)
+lossy_from_boot 30 % loss each way plus 200 ms latency (+ 0..20 ms jitter) on every link from
+               boot: the whole flight, set-up included, must complete and land
 =============  ==============================================================================
 
 Per case, from the stub's *true* states (recorded at every physics step, mission frame):
@@ -103,6 +105,7 @@ class Case:
     failsafe: dict[str, Any] = field(default_factory=dict)  # mission failsafe: overrides
     safety: dict[str, Any] = field(default_factory=dict)  # mission safety: overrides
     wind: Wind | None = None  # the whole flight's wind (set at boot, not at formation start)
+    boot_faults: LinkFaults | None = None  # every link's faults from boot: setup flies through them
 
 
 def _every_link(faults: LinkFaults) -> Inject:
@@ -162,6 +165,9 @@ CASES: tuple[Case, ...] = (
     Case("gcs_stall", f"the GCS process hangs {STALL_S:g} s at t = {FORMED_S:g} s", _gcs_stall),
     Case("wind_gusts", "wind 5 m/s from 270 deg, gusts 1.5 m/s std (3 s), all vehicles, whole flight",
          wind=Wind(5.0, 270.0, 1.5, 3.0)),
+    Case("lossy_from_boot", "30 % loss each way + 200 ms latency (+ 0..20 ms jitter), every link, from "
+         "boot: discovery, streams, parameters, arming, take-off, formation and landing through it",
+         boot_faults=LinkFaults(loss_up=0.3, loss_down=0.3, latency_s=0.2, jitter_s=0.02)),
 )
 
 
@@ -179,6 +185,12 @@ def _mission_file(tmp: Path, case: Case, duration_s: float) -> Path:
     path = tmp / f"diamond_{case.name}.yaml"
     path.write_text(yaml.safe_dump(doc))
     return path
+
+
+def _vehicles(path: Path) -> list[Any]:
+    from gcs_formation.mission.loader import load_mission
+
+    return list(load_mission(path).vehicles)
 
 
 def _stats(x: np.ndarray) -> dict[str, float | None]:
@@ -234,7 +246,8 @@ def run_case(case: Case, *, duration_s: float = DURATION_S, seed: int = 0) -> di
                 case.inject(runner, fleet, t0, seed)
 
         wall0 = time.perf_counter()
-        f = fly_in_memory(path, tmp, wind=case.wind, stub_args=("--seed", str(seed)),
+        boot = None if case.boot_faults is None else {v.id: case.boot_faults for v in _vehicles(path)}
+        f = fly_in_memory(path, tmp, wind=case.wind, faults=boot, stub_args=("--seed", str(seed)),
                           at_formation_start=at_start, record_truth=True)
         wall_s = time.perf_counter() - wall0
     assert f.truth is not None
@@ -294,6 +307,8 @@ def run_case(case: Case, *, duration_s: float = DURATION_S, seed: int = 0) -> di
         checks["promoted_vehicle_2"] = [e["leader"] for e in promoted] == [2]
         mx = out["formation_error_after_promotion"]["max_m"]
         checks["re_formed_behind_it"] = mx is not None and mx <= PROMOTED_ERROR_BOUND_M
+    if case.boot_faults is not None:  # set up and flown to the end through the lossy link
+        checks["completed"] = bool(f.result.ok) and all(s["state"] == "landed" for s in out["final"].values())
     if case.name == "gcs_stall":
         checks["fail_silent_then_landed"] = "fail_silent" in names and all(
             s["state"] == "landed" for s in out["final"].values())
@@ -302,7 +317,8 @@ def run_case(case: Case, *, duration_s: float = DURATION_S, seed: int = 0) -> di
 
     findings = []
     held = [e for e in fired if e["event"] == "failsafe_hold"]
-    link_faulty_all_along = case.name.startswith(("loss", "latency")) or case.wind is not None
+    link_faulty_all_along = (case.name.startswith(("loss", "latency")) or case.wind is not None
+                             or case.boot_faults is not None)
     if held and link_faulty_all_along:
         findings.append(
             "failsafe_hold on " + ", ".join(f"{e['vehicle']} at {e['t_s']:g} s" for e in held)

@@ -50,12 +50,14 @@ def message_interval(msg_id: int, rate_hz: float) -> CommandSpec:
 @dataclass(frozen=True)
 class StreamRequest:
     """A message the vehicle must stream at ``rate_hz`` [Hz], asked for by ``spec``
-    (SET_MESSAGE_INTERVAL); ``name`` is the message's name, for messages."""
+    (SET_MESSAGE_INTERVAL); ``name`` is the message's name, for messages. A message that
+    ``needs_position`` comes only once the autopilot has a position estimate and a home."""
 
     msg_id: int
     name: str
     rate_hz: float
     spec: CommandSpec
+    needs_position: bool
 
 
 #: the messages a GCS needs, by id
@@ -64,24 +66,27 @@ STREAM_NAMES = {
     MSG_LOCAL_POSITION_NED: "LOCAL_POSITION_NED", MSG_GLOBAL_POSITION_INT: "GLOBAL_POSITION_INT",
     MSG_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE", MSG_HOME_POSITION: "HOME_POSITION",
 }
+#: a map GCS (QGroundControl, MAVProxy) places the vehicles from GLOBAL_POSITION_INT; the
+#: control loop runs on LOCAL_POSITION_NED, so this rate need not follow the telemetry rate
+GLOBAL_POSITION_RATE_HZ = 5.0
 
 
 def gcs_streams(position_rate_hz: float) -> list[StreamRequest]:
-    """What a GCS needs from every autopilot: positions local and global at
-    ``position_rate_hz``, status, GPS and extended state at 2 Hz, home at 0.5 Hz (it moves
-    when ArduPilot arms)."""
-    rates = {MSG_LOCAL_POSITION_NED: position_rate_hz, MSG_GLOBAL_POSITION_INT: position_rate_hz,
-             MSG_SYS_STATUS: 2.0, MSG_GPS_RAW_INT: 2.0, MSG_EXTENDED_SYS_STATE: 2.0,
+    """What a GCS needs from every autopilot: status, GPS and extended state at 2 Hz;
+    LOCAL_POSITION_NED at ``position_rate_hz``, GLOBAL_POSITION_INT at up to 5 Hz, home at
+    0.5 Hz (it moves when ArduPilot arms)."""
+    rates = {MSG_SYS_STATUS: 2.0, MSG_GPS_RAW_INT: 2.0, MSG_EXTENDED_SYS_STATE: 2.0,
+             MSG_LOCAL_POSITION_NED: position_rate_hz,
+             MSG_GLOBAL_POSITION_INT: min(position_rate_hz, GLOBAL_POSITION_RATE_HZ),
              MSG_HOME_POSITION: 0.5}
-    return [StreamRequest(m, STREAM_NAMES[m], r, message_interval(m, r)) for m, r in rates.items()]
+    positional = {MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT, MSG_HOME_POSITION}
+    return [StreamRequest(m, STREAM_NAMES[m], r, message_interval(m, r), m in positional)
+            for m, r in rates.items()]
 
 
 def arm(force: bool = False) -> CommandSpec:
+    """COMPONENT_ARM_DISARM(1); ``force`` skips the pre-arm checks (never used in flight)."""
     return command(MAV_CMD_COMPONENT_ARM_DISARM, "arm", 1.0, FORCE_ARM_MAGIC if force else 0.0)
-
-
-def disarm() -> CommandSpec:
-    return command(MAV_CMD_COMPONENT_ARM_DISARM, "disarm", 0.0)
 
 
 class AutopilotAdapter(Protocol):

@@ -701,7 +701,7 @@ class LinkFaultsConfig(StrictModel):
     loss_up: Probability | None = Field(None, description="GCS->vehicle loss (default: loss).")
     loss_down: Probability | None = Field(None, description="Vehicle->GCS loss (default: loss).")
     latency_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = Field(
-        0.0, description="One-way delay, each way [s] (simulated for the stub, wall for a relay).")
+        0.0, description="One-way delay, each way [s, simulated time].")
     jitter_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = Field(
         0.0, description="Extra uniform delay in [0, jitter_s] [s].")
     seed: int = Field(0, ge=0, description="Seed of the loss and jitter draws (no unit).")

@@ -660,7 +660,10 @@ class FlightRunner:
                 ParamStep(name, value, *adapter.param_on_wire(name, value), adapter.param_from_wire, timeout)
                 for name, value in params.items()
             ]
-            steps.append(StreamsStep(adapter.stream_requests(self.flight.telemetry_rate_hz), timeout))
+            # status first (it comes at once), then the home (when the EKF has an origin:
+            # a vehicle that never gets one fails there, saying so), then the positions
+            streams = adapter.stream_requests(self.flight.telemetry_rate_hz)
+            steps.append(StreamsStep([r for r in streams if not r.needs_position], timeout))
             steps.append(
                 CommandStep(
                     command(MAV_CMD_REQUEST_MESSAGE, "request HOME_POSITION", MSG_HOME_POSITION),
@@ -672,6 +675,7 @@ class FlightRunner:
                     ),
                 )
             )
+            steps.append(StreamsStep([r for r in streams if r.needs_position], timeout))
             plans[vid] = VehiclePlan(s, steps)
         self.run_plans(plans, "prepare")
         if self.origin is None:
@@ -998,11 +1002,9 @@ class FlightRunner:
                                              self.flight.setup_timeout_s)]
             if action != "hold":
                 steps.append(
-                    WaitStep(
-                        "landed and disarmed",
-                        lambda v: not v.armed or v.landed_state == MAV_LANDED_STATE_ON_GROUND,
-                        300.0,
-                    )
+                    # disarmed, not only on the ground: ArduCopter and PX4 report ON_GROUND
+                    # (EXTENDED_SYS_STATE) at touchdown and disarm a few seconds later
+                    WaitStep("landed and disarmed", lambda v: not v.armed, 300.0)
                 )
             plans[vid] = VehiclePlan(s, steps)
         try:

@@ -132,7 +132,7 @@ def start(mission: Mission, out_dir: Path, speedup: float, *, binary: Path | str
         ours = [link.local_addr[1] for link in links.values()]
         serial0 = ours
         if link_faults is not None:
-            relay, serial0 = start_relay([0] * len(ours), ours, link_faults, root)
+            relay, serial0 = start_relay([0] * len(ours), ours, link_faults, root, speedup)
             children.append(relay)
             info["relay"] = {"pid": relay.pid, "vehicle_ports": dict(zip(links, serial0, strict=True))}
         instances = free_instances(len(mission.vehicles))

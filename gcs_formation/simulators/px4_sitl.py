@@ -134,7 +134,7 @@ def start(mission: Mission, out_dir: Path, speedup: float, *, binary: Path | str
             links[v.id] = UdpLink(("127.0.0.1", 0 if link_faults else port))
         if link_faults is not None:
             ours = [link.local_addr[1] for link in links.values()]
-            relay, _ = start_relay(api_ports, ours, link_faults, root)
+            relay, _ = start_relay(api_ports, ours, link_faults, root, speedup)
             children.append(relay)
             info["relay"] = {"pid": relay.pid, "vehicle_ports": dict(zip(links, api_ports, strict=True))}
         for v, inst in zip(mission.vehicles, instances, strict=True):

@@ -2,9 +2,9 @@
 
 Real SITL binaries cannot be given link faults, so ``fly`` starts ``python -m
 sitl_stub.relay`` (one process for the fleet) between them and our links: each vehicle
-sends to the relay's port for it, the relay applies the loss, latency and jitter (wall
-seconds) and forwards to the link we bound, and back. Like the embedded stub, the relay is
-run, never imported.
+sends to the relay's port for it, the relay applies the loss, latency and jitter and
+forwards to the link we bound, and back. Like the embedded stub, the relay is run, never
+imported.
 """
 
 from __future__ import annotations
@@ -23,10 +23,13 @@ START_TIMEOUT_S = 15.0
 
 
 def start_relay(vehicle_ports: list[int], gcs_ports: list[int], faults: LinkFaultsConfig,
-                workdir: Path) -> tuple[ChildProcess, list[int]]:
+                workdir: Path, speedup: float) -> tuple[ChildProcess, list[int]]:
     """Start one relay: vehicle ``k`` sends to ``vehicle_ports[k]`` (0: any free port) and
     is relayed to our ``127.0.0.1:gcs_ports[k]``. Returns the process and the vehicle-side
     ports it bound, in order.
+
+    ``faults`` times are simulated seconds, as for the embedded stub: the relay runs on
+    wall time, so they are divided by the simulator's ``speedup``.
 
     Raises:
         FormationError: it did not start or print its ports within START_TIMEOUT_S.
@@ -35,7 +38,7 @@ def start_relay(vehicle_ports: list[int], gcs_ports: list[int], faults: LinkFaul
     for vport, gport in zip(vehicle_ports, gcs_ports, strict=True):
         args += ["--pair", f"{vport}:127.0.0.1:{gport}"]
     args += ["--loss-up", f"{faults.loss_up_p:g}", "--loss-down", f"{faults.loss_down_p:g}",
-             "--latency", f"{faults.latency_s:g}", "--jitter", f"{faults.jitter_s:g}",
+             "--latency", f"{faults.latency_s / speedup:g}", "--jitter", f"{faults.jitter_s / speedup:g}",
              "--seed", str(faults.seed)]
     child = ChildProcess("the link-fault relay", args, workdir, workdir / "relay.log",
                          stop_signal=signal.SIGTERM)

@@ -169,3 +169,17 @@ def test_wind_gusts_disturb_the_formation_but_it_holds(matrix: dict[str, Any]) -
     # max 1.03 m, mean 0.30 m with 1.5 m/s gusts on tau = 0.2 s followers
     assert 0.1 <= err["max_m"] <= 1.5 and err["mean_m"] <= 0.5
     assert all(f["state"] == "landed" for f in case["final"].values())
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_setup_and_flight_complete_through_30_percent_loss_and_200_ms_from_boot(seed: int) -> None:
+    # every command, parameter and stream request resent until its effect is seen: before,
+    # 3 of seeds 0-3 aborted in set-up (a parameter sent once; the first stream's ACK
+    # counted for the others, which were never sent)
+    lossy = next(c for c in fm.CASES if c.name == "lossy_from_boot")
+    case = fm.run_case(lossy, seed=seed)
+    assert case["ok"], case["error"]
+    assert case["checks"]["completed"] and case["green"]
+    assert not [e for e in case["failsafes"] if e["event"] != "link_lost"]
+    # the diamond holds through it (measured 0.044-0.050 m, clean 0.027 m)
+    assert case["formation_error_after_formation"]["max_m"] <= 0.08

@@ -200,7 +200,7 @@ def test_px4_flavour_flies_the_diamond(tmp_path: Path) -> None:
     modes = [e["mode"] for e in events if e["event"] == "mode" and e["vehicle"] == 2]
     assert "OFFBOARD" in modes and modes[-1] == "AUTO.LAND"
     # PX4 offboard-loss action set deliberately to Hold (COM_OBL_RC_ACT = 5)
-    assert any(e["event"] == "step_done" and e["step"] == "COM_OBL_RC_ACT = 5" for e in events)
+    assert any(e["event"] == "step_done" and e["step"] == "set COM_OBL_RC_ACT = 5" for e in events)
 
 
 def _sigint_default() -> None:
@@ -240,20 +240,21 @@ def test_ctrl_c_holds_then_lands_every_vehicle(tmp_path: Path) -> None:
 def test_a_dead_leader_is_replaced_over_udp_and_the_operator_is_told(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    # The embedded stub over real UDP; the leader stops answering for good at stub time 40 s,
-    # about 20 s into the formation (the quick take-off and entry take about 20 s)
+    # The embedded stub over real UDP; the leader stops answering for good at stub time 50 s,
+    # about 25 s into the formation (set-up, the quick take-off and entry take about 25 s)
     path = MISSIONS / "diamond.yaml"
     base = load_mission(path)
-    mission = _with(base, timing=base.timing.model_copy(update={"duration_s": 50.0}),
+    mission = _with(base, timing=base.timing.model_copy(update={"duration_s": 60.0}),
                     failsafe=base.failsafe.model_copy(update={"leader_loss": "promote"}),
                     safety=base.safety.model_copy(update={"min_separation_m": 2.0}),
                     flight=base.flight.model_copy(update=QUICK_GROUND_FLIGHT))
     result, metrics = fly_mission(mission, path, FlyOptions(
-        out_dir=tmp_path, speedup=5.0, plots=False, stub_args=(*QUICK_GROUND_STUB, "--die", "1:40")))
+        out_dir=tmp_path, speedup=5.0, plots=False, stub_args=(*QUICK_GROUND_STUB, "--die", "1:50")))
     events = [json.loads(ln) for ln in (tmp_path / "events.jsonl").read_text().splitlines()]
     (promoted,) = [e for e in events if e["event"] == "leader_promoted"]
     assert promoted["lost"] == 1 and promoted["leader"] == 2 and promoted["vehicles"] == [2, 3, 4]
-    assert 5.0 <= promoted["t_s"] <= 35.0  # during the formation, 10 s before its end
+    # once the diamond has formed (B-T2: 25 s flown), and 10 s before the formation's end
+    assert 20.0 <= promoted["t_s"] <= 45.0
     assert "leader_promoted: lost=1 leader=2" in capsys.readouterr().err  # one console line
     rec = result.controller.recording()  # type: ignore[union-attr]
     settled = rec.t_s >= promoted["t_s"] + 10.0

@@ -1,0 +1,82 @@
+"""Paper missions flown by ``fly`` on real ArduCopter SITL (4.7), one instance per vehicle.
+
+Each flight is launched the way a user launches it (``flight.simulator: ardupilot_sitl``),
+flown to the end and landed; the bands are the errors flown on this firmware when the
+real-SITL tier was added (see the README's table), with a margin, so that a regression
+fails. They are far looser than the stub's: closing that gap is the control-quality work
+that follows.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from flyproc import fly_command
+from helpers import ROOT
+from realsitl import first, fly_real, mission_file, processes_left
+
+AP_SPEEDUP = 5.0  # 4 instances at 5x leave a core to fly them on these 2 cores
+
+
+def test_diamond_flies_with_one_command_and_every_instance_stops(arducopter: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    done = subprocess.run(
+        fly_command("fly", "missions/diamond.yaml", "--simulator", "ardupilot_sitl", "--sitl-binary",
+                    str(arducopter), "--quiet", "--no-plots", "--out", str(out)),
+        cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    started = first(events, "simulator_started")
+    assert started["simulator"] == "ardupilot_sitl" and len(started["pids"]) == 4
+    assert processes_left(started) == []
+    assert all((out / "sitl" / f"vehicle-{v}" / "arducopter.log").stat().st_size > 0 for v in (1, 2, 3, 4))
+    assert all(v["final_landed"] and v["autopilot"] == "ardupilot" for v in metrics["vehicles"].values())
+    # flown at the mission's own 4x: 0.121 m late error when this tier was added (stub: 0.014 m)
+    assert metrics["final_formation_error_m"] <= 0.2
+
+
+def test_diamond_b_t2(arducopter: Path, tmp_path: Path) -> None:
+    f = fly_real(mission_file(tmp_path, "diamond"), "ardupilot_sitl", arducopter, tmp_path / "out",
+                 AP_SPEEDUP)
+    late = f.error_m(60.0, 120.0)
+    print(f"\nB-T2 on ArduCopter: 60-120 s max {late.max():.3f} m, mean {late.mean():.3f} m")
+    assert late.max() <= 0.2
+
+
+def test_des_commloss_b_t3(arducopter: Path, tmp_path: Path) -> None:
+    f = fly_real(mission_file(tmp_path, "des_commloss"), "ardupilot_sitl", arducopter, tmp_path / "out",
+                 AP_SPEEDUP)
+    link_up = f.error_m(300.0, 400.0)
+    lost = f.error_m(400.0, 800.0)
+    print(f"\nB-T3 on ArduCopter: 300-400 s max {link_up.max():.3f} m; leader lost 400-800 s "
+          f"max {lost.max():.3f} m, last 100 s max {f.error_m(700.0, 800.0).max():.3f} m")
+    assert link_up.max() <= 0.2
+    assert lost.max() <= 1.0
+
+
+def test_pigeon_v5_d_t1(arducopter: Path, tmp_path: Path) -> None:
+    f = fly_real(mission_file(tmp_path, "pigeon_v5"), "ardupilot_sitl", arducopter, tmp_path / "out",
+                 AP_SPEEDUP)
+    formed = f.metrics["formation_time_s"]
+    final = f.error_m(290.0)
+    print(f"\nD-T1 on ArduCopter: formed at {formed} s, 290-300 s max {final.max():.3f} m, "
+          f"100-300 s max {f.error_m(100.0).max():.3f} m")
+    assert formed is not None and formed <= 60.0
+    assert final.max() <= 0.1 * 7.5
+
+
+def test_backstepping_3_z_t1(arducopter: Path, tmp_path: Path) -> None:
+    f = fly_real(mission_file(tmp_path, "backstepping_3"), "ardupilot_sitl", arducopter, tmp_path / "out",
+                 AP_SPEEDUP)
+    err = np.nanmax(f.rec.formation_error_m[f.rec.t_s >= 15.0])
+    final = f.metrics["final_formation_error_m"]
+    print(f"\nZ-T1 on ArduCopter: 15-20 s max {err:.3f} m, final {final:.3f} m")
+    assert err <= 5.0
+
+
+pytestmark = [pytest.mark.real_sitl]

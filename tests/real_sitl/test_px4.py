@@ -1,0 +1,37 @@
+"""The diamond and Z-T1 flown by ``fly`` on real PX4 SITL with SIH physics (May 2026 main).
+
+PX4's offboard velocity response on the SIH quad is slow (a 2-3 s time constant), and the
+laws are tuned for the papers' fast plants: the bands are the errors flown on this firmware
+when the real-SITL tier was added, with a margin, so that a regression fails.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from realsitl import first, fly_real, mission_file, processes_left
+
+PX4_SPEEDUP = 2.0
+
+
+def test_diamond_b_t2(px4: Path, tmp_path: Path) -> None:
+    f = fly_real(mission_file(tmp_path, "diamond"), "px4_sitl", px4, tmp_path / "out", PX4_SPEEDUP)
+    late = f.error_m(60.0, 120.0)
+    print(f"\nB-T2 on PX4: 60-120 s max {late.max():.3f} m, mean {late.mean():.3f} m")
+    started = first(f.events, "simulator_started")
+    assert processes_left(started) == []
+    assert not any(Path(f"/tmp/px4_lock-{i}").exists() for i in started["instances"].values())
+    assert all(r.final_landed and r.autopilot == "px4" for r in f.result.reports.values())
+    assert late.max() <= 4.0
+
+
+def test_backstepping_3_z_t1(px4: Path, tmp_path: Path) -> None:
+    f = fly_real(mission_file(tmp_path, "backstepping_3"), "px4_sitl", px4, tmp_path / "out", PX4_SPEEDUP)
+    err = np.nanmax(f.rec.formation_error_m[f.rec.t_s >= 15.0])
+    print(f"\nZ-T1 on PX4: 15-20 s max {err:.3f} m, final {f.metrics['final_formation_error_m']:.3f} m")
+    assert err <= 10.0
+
+
+pytestmark = [pytest.mark.real_sitl]
