@@ -75,12 +75,12 @@ def _deep(levels: int) -> Any:
 @st.composite
 def mutated_documents(draw: st.DrawFn) -> bytes:
     """A shipped mission with 1-3 structural mutations, dumped back to YAML."""
-    doc = copy.deepcopy(BASES[draw(st.integers(0, len(BASES) - 1), label="base")])
-    for _ in range(draw(st.integers(1, 3), label="mutations")):
+    doc = copy.deepcopy(BASES[draw(st.integers(0, len(BASES) - 1))])
+    for _ in range(draw(st.integers(1, 3))):
         locs = _nodes(doc)
-        loc = locs[draw(st.integers(0, len(locs) - 1), label="where")]
+        loc = locs[draw(st.integers(0, len(locs) - 1))]
         kind = draw(st.sampled_from(["delete", "replace", "replace", "unknown_key", "duplicate_id",
-                                     "deep", "grow", "typo"]), label="kind")
+                                     "deep", "grow", "typo"]))
         if kind == "duplicate_id" and len(doc.get("vehicles", [])) > 1:
             doc["vehicles"][-1]["id"] = doc["vehicles"][0]["id"]
             continue
@@ -92,11 +92,11 @@ def mutated_documents(draw: st.DrawFn) -> bytes:
         elif kind == "replace":
             parent[key] = draw(st.one_of(
                 st.sampled_from(WEIRD), st.integers(), st.floats(), st.text(max_size=8),
-                st.lists(st.floats(allow_nan=False), max_size=4)), label="value")
+                st.lists(st.floats(allow_nan=False), max_size=4)))
         elif kind == "unknown_key" and isinstance(parent, dict):
-            parent[draw(st.sampled_from(["colour", "tau", "k_p_", "vehicle"]), label="key")] = 1
+            parent[draw(st.sampled_from(["colour", "tau", "k_p_", "vehicle"]))] = 1
         elif kind == "deep":
-            parent[key] = _deep(draw(st.integers(3, 120), label="levels"))
+            parent[key] = _deep(draw(st.integers(3, 120)))
         elif kind == "grow" and isinstance(parent[key], list):
             parent[key] = [*parent[key], parent[key][-1] if parent[key] else 0]
         elif kind == "typo" and isinstance(parent, dict) and isinstance(key, str):
@@ -107,17 +107,17 @@ def mutated_documents(draw: st.DrawFn) -> bytes:
 @st.composite
 def mangled_texts(draw: st.DrawFn) -> bytes:
     """A shipped mission's bytes with a textual accident."""
-    text = TEXTS[draw(st.integers(0, len(TEXTS) - 1), label="base")]
+    text = TEXTS[draw(st.integers(0, len(TEXTS) - 1))]
     lines = text.split(b"\n")
-    k = draw(st.integers(0, len(lines) - 1), label="line")
+    k = draw(st.integers(0, len(lines) - 1))
     kind = draw(st.sampled_from(["tab", "bytes", "truncate", "duplicate_key", "bomb", "cycle", "merge",
-                                 "garbage", "bom"]), label="kind")
+                                 "garbage", "bom"]))
     if kind == "tab":
         lines[k] = b"\t" + lines[k]
     elif kind == "bytes":
         lines[k] += draw(st.sampled_from([b"\xff", b"\xc3\x28", b"\xe2\x82", b"\x00", b"\x80abc"]))
     elif kind == "truncate":
-        return text[: draw(st.integers(0, len(text)), label="at")]
+        return text[: draw(st.integers(0, len(text)))]
     elif kind == "duplicate_key":
         top = [ln for ln in lines if ln and not ln.startswith((b" ", b"#", b"-"))]
         lines.append(top[draw(st.integers(0, len(top) - 1))] if top else b"name: again")

@@ -51,10 +51,10 @@ SETTINGS = settings(
 @st.composite
 def fleets(draw: st.DrawFn, n_min: int, n_max: int) -> dict[str, Any]:
     """Vehicles: positions, velocities, lags, limits; a law period."""
-    n = draw(st.integers(n_min, n_max), label="n")
-    seed = draw(st.integers(0, 2**32 - 1), label="seed")
+    n = draw(st.integers(n_min, n_max))
+    seed = draw(st.integers(0, 2**32 - 1))
     rng = np.random.default_rng(seed)
-    period = draw(st.sampled_from([0.05, 0.1, 0.2]), label="period")
+    period = draw(st.sampled_from([0.05, 0.1, 0.2]))
     # Positions: a random cloud, pushed apart to >= d_min; then a few pairs pulled to the limit.
     pos = rng.uniform(-4.0 * n, 4.0 * n, (n, 3)) * np.array([1.0, 1.0, 0.2])
     for _ in range(200):
@@ -66,7 +66,7 @@ def fleets(draw: st.DrawFn, n_min: int, n_max: int) -> dict[str, Any]:
         push = gap[i, j] / max(dist[i, j], 1e-9) * (D_MIN * 1.1 - dist[i, j]) / 2
         pos[i] += push
         pos[j] -= push
-    for _ in range(draw(st.integers(0, 2), label="touching")):
+    for _ in range(draw(st.integers(0, 2))):
         i, j = rng.choice(n, 2, replace=False)
         unit = rng.normal(size=3)
         unit /= np.linalg.norm(unit)
@@ -74,7 +74,7 @@ def fleets(draw: st.DrawFn, n_min: int, n_max: int) -> dict[str, Any]:
         others = np.delete(pos, [i, j], axis=0)
         if others.size == 0 or np.linalg.norm(others - candidate, axis=1).min() >= D_MIN * 1.05:
             pos[i] = candidate
-    kinds = [draw(st.sampled_from(["first_order", "first_order", "perfect"]), label="model")
+    kinds = [draw(st.sampled_from(["first_order", "first_order", "perfect"]))
              for _ in range(n)]
     tau = np.array([rng.uniform(0.05, 1.0, 3) if rng.random() < 0.3 else np.full(3, rng.uniform(0.05, 1.0))
                     for _ in range(n)])
