@@ -42,6 +42,7 @@ from gcs_formation.mission.schema import LinkFaultsConfig, Mission, SigningConfi
 from gcs_formation.orchestrator.core import FormationController
 from gcs_formation.orchestrator.runner import FlightResult, FlightRunner, wall_clock
 from gcs_formation.orchestrator.signals import StopRequested, stop_on_signals
+from gcs_formation.orchestrator.timebase import FollowingClock
 from gcs_formation.outputs import TimeseriesAppender, write_metrics_json, write_timeseries_csv
 from gcs_formation.simulators import SimulatorRun, start_simulator
 
@@ -288,15 +289,21 @@ def _fly_on(
                         by_url[url] = router.add_link(_TeeLink(open_link(url), tlog))
                     link_of[vid] = by_url[url]
             shared = sim.shared_clock if sim is not None else None
-            own_clock = wall_clock(speedup)
-            clock = own_clock if shared is None else (lambda: shared.gcs_now_s(own_clock()))
+            # the embedded stub shares its clock; anything else keeps its own, which ours follows
+            timebase = FollowingClock(speedup) if shared is None else None
+            if shared is not None:
+                own_clock = wall_clock(speedup)
+                clock: Callable[[], float] = lambda: shared.gcs_now_s(own_clock())  # noqa: E731
+            else:
+                assert timebase is not None
+                clock = timebase
 
             def idle(deadline_s: float) -> None:
                 if sim is not None:
                     sim.check_alive()
                 now_s = clock()
                 if shared is None:
-                    wait_s = max(0.0, (deadline_s - now_s) / speedup)
+                    wait_s = max(0.0, (deadline_s - now_s) / timebase.rate)  # type: ignore[union-attr]
                 else:  # the shared clock moves in the stub's steps
                     wait_s = shared.wall_until(deadline_s, now_s)
                     shared.promise(time.monotonic() + wait_s)
@@ -310,7 +317,7 @@ def _fly_on(
                 events.maybe_flush()
 
             runner = FlightRunner(mission, router, link_of, clock=clock, idle=idle, events=events,
-                                  on_tick=tick, speedup=speedup)
+                                  on_tick=tick, speedup=speedup, timebase=timebase)
             events.flush_hooks.append(lambda: live.update(runner.controller))
             if origin is not None:
                 runner.origin = origin

@@ -52,6 +52,7 @@ from gcs_formation.orchestrator.steps import (
     VehiclePlan,
     WaitStep,
 )
+from gcs_formation.orchestrator.timebase import FollowingClock
 from gcs_formation.safety import SetpointShaper, fence_from_config
 
 MAV_CMD_REQUEST_MESSAGE = 512
@@ -117,8 +118,12 @@ class FlightRunner:
         events: EventLog,
         on_tick: Callable[[FlightRunner], None] | None = None,
         speedup: float = 1.0,
+        timebase: FollowingClock | None = None,
     ) -> None:
         self.mission = mission
+        #: our clock, when it follows the vehicles' own (fed here once a second)
+        self.timebase = timebase
+        self._next_timebase_s = 0.0
         # why the floor: at speed-up K an OS scheduling hiccup of 0.1 s wall (busy machine)
         # is a K times longer simulated stall; never call less than 0.25 s wall a stall.
         self.stall_margin_s = max(mission.failsafe.stall_margin_s, 0.25 * speedup)
@@ -190,6 +195,9 @@ class FlightRunner:
         for session, rec in self.router.poll(now, clock=self.clock):
             self._on_record(session, rec, now)
         now = max(now, self.clock())  # what was just received is not from our future
+        if self.timebase is not None and now >= self._next_timebase_s:
+            self._next_timebase_s = now + 1.0
+            self._follow_vehicle_time(now)
         if now >= self.next_heartbeat_s:
             for s in self.sessions.values():
                 s.send_heartbeat()
@@ -212,6 +220,16 @@ class FlightRunner:
         deadline = min(until_s, self.next_stream_s, self.next_heartbeat_s)
         if deadline > self.clock():
             self.idle(deadline)
+
+    def _follow_vehicle_time(self, now_s: float) -> None:
+        """Feed the timebase each vehicle's newest position stamp; log a rate change."""
+        assert self.timebase is not None
+        stamps = [(vid, s._local_fields[0] * 1e-3, s.local_at_s) for vid, s in self.sessions.items()
+                  if s._local_fields is not None]
+        rate = self.timebase.observe(stamps)
+        if rate is not None:
+            self.events.write("clock_rate", self._t(now_s), rate=round(rate, 5),
+                              adjustments=self.timebase.adjustments)
 
     def _stream_tick(self, now_s: float) -> None:
         """Called at the stream rate: the formation tick, or the entry/hold setpoints."""
@@ -279,7 +297,8 @@ class FlightRunner:
                     self.events.flush()
                     raise
                 if finished is not None:
-                    self.events.write("step_done", self._t(now), vehicle=vid, step=finished.describe)
+                    self.events.write("step_done", self._t(now), vehicle=vid, step=finished.describe,
+                                      sends=finished.sends)
             self._cycle(now + 0.02)
         if failed is not None:
             raise failed
@@ -810,13 +829,14 @@ class FlightRunner:
         state = {"t_start": None}
         flown = np.array([vid not in self.observed_only for vid in self.ids])
         entry_setpoints = self._transit_shaper(flown)
+        run_up_setpoints = self._transit_shaper(flown, run_up=True)
         goto = self._goto(entry, entry_setpoints, k_goto)
 
         def run(now_s: float) -> dict[int, Setpoint]:
             t = now_s - state["t_start"] - run_up  # -run_up .. 0
             obs = self.observe(now_s)
             ref = p0 + v0 * t
-            return entry_setpoints(obs, v0 + _saturate_rows(k_run * (ref - obs.pos_ned_m), vmax))
+            return run_up_setpoints(obs, v0 + _saturate_rows(k_run * (ref - obs.pos_ned_m), vmax))
 
         self.phase = "entry"
         self._entry_command = goto
@@ -841,16 +861,18 @@ class FlightRunner:
             self.pump_until(lambda: self.clock() >= end - 0.5 * self.stream_period_s, run_up + 5.0, "run-up")
 
     def _transit_shaper(
-        self, flown: np.ndarray
+        self, flown: np.ndarray, run_up: bool = False
     ) -> Callable[[FleetObservation, np.ndarray], dict[int, Setpoint]]:
         """Setpoints of a transit (to the entry points, to the landing spots) for the
         ``flown`` rows (n,) heard so far, shaped by the safety layer (separation, fence,
         acceleration limits) within the entry speed: not within the formation's velocity
         set Pi, whose minimum forward speed (pigeon: 1 m/s East) would never let a vehicle
-        stop at its point. Rows not flown are obstacles."""
+        stop at its point. Rows not flown are obstacles. The ``run_up`` onto the mission's
+        initial state is shaped within Pi itself: it must reach the initial velocities (Z-T1:
+        10-14 m/s), which the entry speed (5 m/s) would cap."""
         safety = self.mission.safety
         shaper = (
-            SetpointShaper(self._entry_mission(), hold_s=self.setpoint_hold_s)
+            SetpointShaper(self.mission if run_up else self._entry_mission(), hold_s=self.setpoint_hold_s)
             if safety.min_separation_m or safety.geofence
             else None
         )
@@ -1070,6 +1092,9 @@ class FlightRunner:
             "skipped_law_samples": self.controller.skipped_law_samples if self.controller else None,
             "failsafe_rungs": {str(v): r for v, r in self.rung.items() if r != "ok"},
             "fail_silent": self.fail_silent,
+            # our clock's rate at the end [simulated s per wall s], when it followed the vehicles'
+            "vehicle_clock": None if self.timebase is None else {
+                "rate": round(self.timebase.rate, 5), "adjustments": self.timebase.adjustments},
         }
         return FlightResult(ok, self.controller, self.reports, counters, error)
 

@@ -66,6 +66,14 @@ class Step:
     def update(self, v: VehicleSession, now_s: float) -> str:
         raise NotImplementedError
 
+    @property
+    def sends(self) -> int:
+        """How many times this step sent its message (0: it sends nothing)."""
+        resend = getattr(self, "resend", None)
+        if isinstance(resend, dict):
+            return sum(r.sent for r in resend.values())
+        return resend.sent if isinstance(resend, _Resender) else 0
+
 
 class CommandStep(Step):
     """Send a command until ``verify(vehicle)`` holds, retrying with backoff (0.5 -> 4 s)."""

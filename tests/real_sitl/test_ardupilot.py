@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from flyproc import fly_command
 from helpers import ROOT
-from realsitl import first, fly_real, mission_file, processes_left
+from realsitl import copter_backstepping_3, first, fly_real, mission_file, processes_left
 
 AP_SPEEDUP = 5.0  # 4 instances at 5x leave a core to fly them on these 2 cores
 
@@ -36,16 +36,31 @@ def test_diamond_flies_with_one_command_and_every_instance_stops(arducopter: Pat
     assert processes_left(started) == []
     assert all((out / "sitl" / f"vehicle-{v}" / "arducopter.log").stat().st_size > 0 for v in (1, 2, 3, 4))
     assert all(v["final_landed"] and v["autopilot"] == "ardupilot" for v in metrics["vehicles"].values())
-    # flown at the mission's own 4x: 0.121 m late error when this tier was added (stub: 0.014 m)
-    assert metrics["final_formation_error_m"] <= 0.2
+    # B-T2 from the written timeseries: the followers 60-120 s (flown at the mission's own 4x)
+    rows = np.genfromtxt(out / "timeseries.csv", delimiter=",", names=True)
+    late = rows[(rows["t_s"] >= 60.0) & (rows["t_s"] <= 120.0) & (rows["vehicle_id"] != 1)]
+    print(f"\nB-T2 on ArduCopter: 60-120 s max {late['formation_error_m'].max():.3f} m, "
+          f"mean {late['formation_error_m'].mean():.3f} m, final {metrics['final_formation_error_m']:.3f} m")
+    assert late.size > 100
+    assert late["formation_error_m"].max() <= 0.2
 
 
-def test_diamond_b_t2(arducopter: Path, tmp_path: Path) -> None:
-    f = fly_real(mission_file(tmp_path, "diamond"), "ardupilot_sitl", arducopter, tmp_path / "out",
-                 AP_SPEEDUP)
+def test_setup_and_flight_survive_30_percent_loss_and_200_ms_from_boot(arducopter: Path, tmp_path: Path) -> None:
+    """A lossy relay (30 % each way, 200 ms simulated) between us and every instance from
+    its boot: setup is resent until verified, the diamond flies and lands."""
+    faults = {"link_faults": {"loss": 0.3, "latency_s": 0.2, "seed": 3}}
+    f = fly_real(mission_file(tmp_path, "diamond", flight=faults), "ardupilot_sitl", arducopter,
+                 tmp_path / "out", AP_SPEEDUP)
+    assert f.result.ok, f.result.error
+    relay = first(f.events, "simulator_started")["relay"]
     late = f.error_m(60.0, 120.0)
-    print(f"\nB-T2 on ArduCopter: 60-120 s max {late.max():.3f} m, mean {late.mean():.3f} m")
-    assert late.max() <= 0.2
+    done = [e for e in f.events if e["event"] == "step_done" and e["sends"]]
+    resent = sum(e["sends"] - 1 for e in done)
+    print(f"\nB-T2 on ArduCopter through 30 %/200 ms: 60-120 s max {late.max():.3f} m, "
+          f"{resent} resends in {len(done)} setup steps (relay pid {relay['pid']})")
+    assert all(r.final_landed for r in f.result.reports.values())
+    assert resent > 0  # the loss was real: something had to be sent again
+    assert late.max() <= 1.0
 
 
 def test_des_commloss_b_t3(arducopter: Path, tmp_path: Path) -> None:
@@ -71,11 +86,11 @@ def test_pigeon_v5_d_t1(arducopter: Path, tmp_path: Path) -> None:
 
 
 def test_backstepping_3_z_t1(arducopter: Path, tmp_path: Path) -> None:
-    f = fly_real(mission_file(tmp_path, "backstepping_3"), "ardupilot_sitl", arducopter, tmp_path / "out",
-                 AP_SPEEDUP)
+    f = fly_real(copter_backstepping_3(tmp_path), "ardupilot_sitl", arducopter, tmp_path / "out", AP_SPEEDUP)
     err = np.nanmax(f.rec.formation_error_m[f.rec.t_s >= 15.0])
     final = f.metrics["final_formation_error_m"]
-    print(f"\nZ-T1 on ArduCopter: 15-20 s max {err:.3f} m, final {final:.3f} m")
+    print(f"\nZ-T1 (copter limits) on ArduCopter: 15-20 s max {err:.3f} m, final {final:.3f} m")
+    assert all(r.final_landed for r in f.result.reports.values())
     assert err <= 5.0
 
 

@@ -27,7 +27,7 @@ from gcs_formation.mission.loader import load_mission
 from gcs_formation.simulators import ardupilot_sitl, px4_sitl
 from gcs_formation.simulators.base import SimulatorRun
 
-SPEEDUP = 2.0
+AP_SPEEDUP, PX4_SPEEDUP = 5.0, 1.0  # as the other real-SITL tests (PX4: see test_px4.py)
 KILL_AT_MISSION_S = 15.0
 COPTER_GUIDED = 4
 PX4_HOLD = (4 << 16) | (3 << 24)
@@ -43,10 +43,10 @@ def _free(run: SimulatorRun) -> dict[int, int]:
     return ports
 
 
-def _fly_connect(tmp_path: Path, mission: Path, ports: dict[int, int]
+def _fly_connect(tmp_path: Path, mission: Path, ports: dict[int, int], speedup: float
                  ) -> tuple[subprocess.Popen[bytes], Path]:
     out = tmp_path / "out"
-    args = ["fly", str(mission), "--speedup", f"{SPEEDUP:g}", "--quiet", "--no-plots", "--out", str(out)]
+    args = ["fly", str(mission), "--speedup", f"{speedup:g}", "--quiet", "--no-plots", "--out", str(out)]
     for vid, port in ports.items():
         args += ["--connect", f"{vid}=udpin:127.0.0.1:{port}"]
     with (tmp_path / "fly.log").open("wb") as log:
@@ -55,11 +55,11 @@ def _fly_connect(tmp_path: Path, mission: Path, ports: dict[int, int]
     return proc, out
 
 
-def _kill_mid_formation(proc: subprocess.Popen[bytes], out: Path) -> float:
+def _kill_mid_formation(proc: subprocess.Popen[bytes], out: Path, speedup: float) -> float:
     """Wait for KILL_AT_MISSION_S of formation, then kill -9; the wall time of the kill."""
     events = out / "events.jsonl"
     form = wait_for("formation_start", lambda: first_event(events, "formation_start"), 300.0, proc)
-    wait_for("mid-formation", lambda: time.time() >= form["wall"] + KILL_AT_MISSION_S / SPEEDUP, 60.0, proc)
+    wait_for("mid-formation", lambda: time.time() >= form["wall"] + KILL_AT_MISSION_S / speedup, 60.0, proc)
     killed = time.time()
     os.killpg(proc.pid, signal.SIGKILL)
     assert proc.wait(timeout=10) == -signal.SIGKILL
@@ -109,14 +109,14 @@ def _stopped_after_s(samples: list[tuple], killed: float) -> float | None:
 def test_arducopter_vehicles_brake_by_guid_timeout(arducopter: Path, tmp_path: Path) -> None:
     path = mission_file(tmp_path, "diamond")
     mission = load_mission(path)
-    run = ardupilot_sitl.start(mission, tmp_path / "sitl", SPEEDUP, binary=arducopter, observer=True)
+    run = ardupilot_sitl.start(mission, tmp_path / "sitl", AP_SPEEDUP, binary=arducopter, observer=True)
     proc = None
     conns: list[Any] = []
     try:
         observer_ports = run.info["observer_ports"]
         ports = _free(run)
-        proc, out = _fly_connect(tmp_path, path, ports)
-        killed = _kill_mid_formation(proc, out)
+        proc, out = _fly_connect(tmp_path, path, ports, AP_SPEEDUP)
+        killed = _kill_mid_formation(proc, out, AP_SPEEDUP)
         by_sysid = {}
         for vid, port in observer_ports.items():
             conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=254,
@@ -129,13 +129,13 @@ def test_arducopter_vehicles_brake_by_guid_timeout(arducopter: Path, tmp_path: P
             c.mav.command_long_send(sysid, 1, 511, 0, 32, 1e5, 0, 0, 0, 0, 0)
 
         guid_timeout_s = 3.0  # ArduCopter's default
-        seen = _watch(by_sysid, killed + (guid_timeout_s + 8.0) / SPEEDUP + 3.0, ask)
+        seen = _watch(by_sysid, killed + (guid_timeout_s + 8.0) / AP_SPEEDUP + 3.0, ask)
         for sysid, samples in seen.items():
             assert samples, f"vehicle {sysid} never answered on its observer link"
             after = _stopped_after_s(samples, killed)
             assert after is not None, f"vehicle {sysid} still moving: {samples[-3:]}"
             # not before its timeout (no command stopped it), and within timeout + braking
-            assert 0.5 * guid_timeout_s / SPEEDUP <= after <= (guid_timeout_s + 6.0) / SPEEDUP, after
+            assert 0.5 * guid_timeout_s / AP_SPEEDUP <= after <= (guid_timeout_s + 6.0) / AP_SPEEDUP, after
             assert samples[-1][2] == COPTER_GUIDED and samples[-1][3], samples[-1]  # its own timeout
     finally:
         for conn in conns:
@@ -153,21 +153,21 @@ def test_px4_vehicles_hold_by_offboard_loss(px4: Path, tmp_path: Path) -> None:
         conn = mavutil.mavlink_connection("udpin:127.0.0.1:14550", source_system=254, source_component=190)
     except OSError as exc:
         pytest.skip(f"UDP 14550 (PX4's GCS link) is busy here: {exc}")
-    run = px4_sitl.start(mission, tmp_path / "sitl", SPEEDUP, binary=px4)
+    run = px4_sitl.start(mission, tmp_path / "sitl", PX4_SPEEDUP, binary=px4)
     proc = None
     try:
         ports = _free(run)
-        proc, out = _fly_connect(tmp_path, path, ports)
-        killed = _kill_mid_formation(proc, out)
-        # COM_OF_LOSS_T: PX4's start-up script sets it to 1 s x PX4_SIM_SPEED_FACTOR
-        loss_s = 1.0 * SPEEDUP
+        proc, out = _fly_connect(tmp_path, path, ports, PX4_SPEEDUP)
+        killed = _kill_mid_formation(proc, out, PX4_SPEEDUP)
+        # COM_OF_LOSS_T: 1 s (PX4's start-up script makes it 1 s x PX4_SIM_SPEED_FACTOR)
+        loss_s = 1.0 * PX4_SPEEDUP
         seen = _watch({v.mavlink_system_id: conn for v in mission.vehicles}, killed + 12.0)
         for sysid, samples in seen.items():
             assert samples, f"vehicle {sysid} not heard on the GCS link"
             holding = [w for w, _, mode, armed in samples if mode == PX4_HOLD and armed]
             assert holding, f"vehicle {sysid} never switched to Hold: {samples[-1]}"
             switched = holding[0] - killed
-            assert 0.5 * loss_s / SPEEDUP <= switched <= loss_s / SPEEDUP + 3.0, switched
+            assert 0.5 * loss_s / PX4_SPEEDUP <= switched <= loss_s / PX4_SPEEDUP + 3.0, switched
             after = _stopped_after_s(samples, killed)
             assert after is not None, f"vehicle {sysid} still moving: {samples[-3:]}"
     finally:

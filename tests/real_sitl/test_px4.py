@@ -11,9 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from realsitl import first, fly_real, mission_file, processes_left
+from realsitl import copter_backstepping_3, first, fly_real, mission_file, processes_left
 
-PX4_SPEEDUP = 2.0
+#: PX4 SIH paces itself on wall time: asked for 2x on these 2 cores with 4 instances it ran
+#: 1.4-1.9x, unevenly; at 1x it keeps 0.993x, which fly's clock follows (orchestrator/timebase.py)
+PX4_SPEEDUP = 1.0
 
 
 def test_diamond_b_t2(px4: Path, tmp_path: Path) -> None:
@@ -28,9 +30,11 @@ def test_diamond_b_t2(px4: Path, tmp_path: Path) -> None:
 
 
 def test_backstepping_3_z_t1(px4: Path, tmp_path: Path) -> None:
-    f = fly_real(mission_file(tmp_path, "backstepping_3"), "px4_sitl", px4, tmp_path / "out", PX4_SPEEDUP)
+    f = fly_real(copter_backstepping_3(tmp_path), "px4_sitl", px4, tmp_path / "out", PX4_SPEEDUP)
     err = np.nanmax(f.rec.formation_error_m[f.rec.t_s >= 15.0])
-    print(f"\nZ-T1 on PX4: 15-20 s max {err:.3f} m, final {f.metrics['final_formation_error_m']:.3f} m")
+    assert all(r.final_landed for r in f.result.reports.values())
+    final = f.metrics["final_formation_error_m"]
+    print(f"\nZ-T1 (copter limits) on PX4: 15-20 s max {err:.3f} m, final {final:.3f} m")
     assert err <= 10.0
 
 

@@ -81,8 +81,10 @@ def mutated_documents(draw: st.DrawFn) -> bytes:
         loc = locs[draw(st.integers(0, len(locs) - 1))]
         kind = draw(st.sampled_from(["delete", "replace", "replace", "unknown_key", "duplicate_id",
                                      "deep", "grow", "typo"]))
-        if kind == "duplicate_id" and len(doc.get("vehicles", [])) > 1:
-            doc["vehicles"][-1]["id"] = doc["vehicles"][0]["id"]
+        vehicles = doc.get("vehicles") if isinstance(doc, dict) else None
+        if kind == "duplicate_id" and isinstance(vehicles, list) and len(vehicles) > 1:
+            if isinstance(vehicles[0], dict) and isinstance(vehicles[-1], dict):  # not mutated away
+                vehicles[-1]["id"] = vehicles[0].get("id")
             continue
         if not loc:
             continue
