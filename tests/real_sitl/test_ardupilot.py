@@ -45,7 +45,7 @@ def test_diamond_flies_with_one_command_and_every_instance_stops(arducopter: Pat
     assert late["formation_error_m"].max() <= 0.2
 
 
-def test_setup_and_flight_survive_30_percent_loss_and_200_ms_from_boot(arducopter: Path, tmp_path: Path) -> None:
+def test_setup_and_flight_survive_30_percent_loss_200_ms_from_boot(arducopter: Path, tmp_path: Path) -> None:
     """A lossy relay (30 % each way, 200 ms simulated) between us and every instance from
     its boot: setup is resent until verified, the diamond flies and lands."""
     faults = {"link_faults": {"loss": 0.3, "latency_s": 0.2, "seed": 3}}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 
 from gcs_formation.orchestrator.timebase import FollowingClock
@@ -57,7 +59,7 @@ def test_continuous_and_monotonic_across_a_change() -> None:
         before.append(at)
         clock.observe([(1, boots, at)])
         assert clock() == pytest.approx(at, abs=1e-9)  # a rate change rebases, never jumps
-    assert all(b > a for a, b in zip(before, before[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(before))
     assert clock.rate == pytest.approx(0.9, rel=1e-3)
 
 
