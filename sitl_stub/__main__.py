@@ -145,7 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         metavar="S",
-        help="simulated seconds until arming is possible (default ardupilot 15, px4 1)",
+        help="simulated seconds until arming is possible (default ardupilot 40 as ArduCopter SITL, px4 1)",
     )
     p.add_argument("--physics-hz", type=float, default=50.0)
     p.add_argument(

@@ -70,9 +70,10 @@ def _sim_params(tau_xy_s: float, tau_z_s: float, warmup_s: float, pos_kp: float,
     ]
 
 
-def ardupilot_params(sysid: int, tau_s: tuple[float, float, float] = (0.4, 0.4, 0.4),
-                     warmup_s: float = 15.0) -> list[Param]:
-    """ArduCopter subset; ArduCopter tracks GUIDED velocity tightly (tau ~0.4 s default)."""
+def ardupilot_params(sysid: int, tau_s: tuple[float, float, float] = (0.5, 0.5, 0.5),
+                     warmup_s: float = 40.0) -> list[Param]:
+    """ArduCopter subset. Defaults as ArduCopter 4.7 SITL: 40 s of EKF/GPS warm-up, a GUIDED
+    velocity step 95 % done after 1.6 s (tau 0.5 s; tests/real_sitl/test_wire_facts.py)."""
     return [
         _p("SYSID_THISMAV", sysid, INT32, 1, 255),
         _p("GUID_TIMEOUT", 3.0, lo=0.1, hi=5.0),        # s, velocity target lifetime

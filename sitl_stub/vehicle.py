@@ -255,10 +255,14 @@ class SimVehicle:
     def warmup_s(self) -> float:
         return self._warmup_s
 
+    #: when the EKF has an origin (position, home), as a fraction of the warm-up
+    ORIGIN_AT_WARMUP_FRACTION = 0.25
+
     @property
     def gps_fix(self) -> bool:
-        """GPS has a 3-D fix and the EKF origin / home is set (a quarter of the warm-up)."""
-        return self.now >= 0.25 * self._warmup_s
+        """The EKF origin / home is set and positions are reported (PX4: a quarter of the
+        warm-up; ArduCopter: with the EKF ready, see ArduPilotVehicle)."""
+        return self.now >= self.ORIGIN_AT_WARMUP_FRACTION * self._warmup_s
 
     @property
     def ready(self) -> bool:
@@ -841,11 +845,14 @@ class SimVehicle:
         return _C["HEARTBEAT"](MAV_TYPE_QUADROTOR, self.AUTOPILOT, self.base_mode(),
                                self.custom_mode(), self.system_status(), 3)
 
-    def _b_sys_status(self) -> Any:
+    def sensor_bits(self) -> tuple[int, int, int]:
+        """SYS_STATUS (present, enabled, health) sensor bits."""
         health = _SENSORS & ~(0 if self.gps_fix else _GPS_BIT)
         prearm = PREARM_BIT if self.ready else 0
-        return _C["SYS_STATUS"](_SENSORS | PREARM_BIT, _SENSORS | PREARM_BIT, health | prearm,
-                                150, 12600, 120, 95, 0, 0, 0, 0, 0, 0)
+        return _SENSORS | PREARM_BIT, _SENSORS | PREARM_BIT, health | prearm
+
+    def _b_sys_status(self) -> Any:
+        return _C["SYS_STATUS"](*self.sensor_bits(), 150, 12600, 120, 95, 0, 0, 0, 0, 0, 0)
 
     def _b_system_time(self) -> Any:
         return _C["SYSTEM_TIME"](int((self.wall_epoch_s + self.now) * 1e6), self.time_boot_ms())
@@ -967,6 +974,15 @@ SimVehicle._HANDLERS = {
 # Mode numbers and names are the simulator's own (sitl_stub.modes.COPTER_MODES), not the adapter's.
 COPTER_SUPPORTED = frozenset({0, 1, 2, 4, 5, 6, 9, 16, 17})
 COPTER_NEEDS_POSITION = frozenset({3, 4, 5, 6, 7, 16, 17, 21})
+# SYS_STATUS bits ArduCopter 4.7 SITL adds to the common ones: RC receiver, terrain, battery,
+# propulsion present, enabled and healthy; geofence and logging present and healthy but not
+# enabled (FENCE_ENABLE 0: MAVProxy reports no "fence breach"); proximity healthy only.
+_AP_RC, _AP_FENCE, _AP_TERRAIN, _AP_LOGGING = 0x10000, 0x100000, 0x400000, 0x1000000
+_AP_BATTERY, _AP_PROXIMITY, _AP_PROPULSION = 0x2000000, 0x4000000, 0x40000000
+_AP_ENABLED_EXTRA = _AP_RC | _AP_TERRAIN | _AP_BATTERY | _AP_PROPULSION
+_AP_PRESENT_EXTRA = _AP_ENABLED_EXTRA | _AP_FENCE | _AP_LOGGING
+_Z_CONTROL, _XY_CONTROL = 0x2000, 0x4000
+COPTER_MANUAL = frozenset({0, 1})  # STABILIZE, ACRO: no altitude or position control
 COPTER_NOT_ARMABLE = frozenset({3, 6, 7, 9, 17, 21})
 COPTER_GUIDED_FLAG = frozenset({3, 4, 5, 6, 7, 16, 17, 21})
 MSG_ID_SET_MODE = 11
@@ -980,13 +996,16 @@ _CAP_PARAM_C_CAST = 131072
 class ArduPilotVehicle(SimVehicle):
     """ArduCopter: copter mode numbers, GUIDED setpoints with GUID_TIMEOUT, 'PreArm:' refusals.
 
-    Defaults: mode STABILIZE at boot, velocity time constants 0.4 s (ArduCopter tracks GUIDED
-    velocity to ~0.02 m/s), warm-up 15 s (the real EKF/GPS wait is ~40 s; set SIM_WARMUP).
+    Defaults as measured on ArduCopter 4.7 SITL (bench/wire_probe.py, tests/real_sitl/
+    test_wire_facts.py): mode STABILIZE at boot, a warm-up of 40 s during which it reports no
+    position at all (LOCAL_POSITION_NED first came at 42.5 s), velocity time constants 0.5 s
+    (a 1 m/s GUIDED step: 95 % after 1.6 s there), SYS_STATUS bits as it sends them.
     An accepted arming completes, and is ACKed, ARM_DELAY_S after the command (observed on
     ArduCopter 4.7 SITL); messages that arrive meanwhile are handled after it, in order.
     """
 
     ARM_DELAY_S = 0.4
+    ORIGIN_AT_WARMUP_FRACTION = 1.0  # no position before the EKF is ready (real: ~42 s)
 
     AUTOPILOT = MAV_AUTOPILOT_ARDUPILOTMEGA
     FLAVOUR = "ardupilot"
@@ -994,6 +1013,15 @@ class ArduPilotVehicle(SimVehicle):
     GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
     DEFAULT_INTERVALS = ARDUPILOT_DEFAULT_INTERVALS
     PARAM_DEFAULTS = staticmethod(ardupilot_params)
+
+    def sensor_bits(self) -> tuple[int, int, int]:
+        """As ArduCopter sends them: position / altitude control enabled only in the modes
+        that use it (present always)."""
+        present, enabled, health = super().sensor_bits()
+        disabled = (0 if self.mode in COPTER_NEEDS_POSITION | {LAND} else _XY_CONTROL) | (
+            _Z_CONTROL | _XY_CONTROL if self.mode in COPTER_MANUAL else 0)
+        return (present | _AP_PRESENT_EXTRA, (enabled | _AP_ENABLED_EXTRA) & ~disabled,
+                health | _AP_PRESENT_EXTRA | _AP_PROXIMITY)
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         self.mode = 0

@@ -74,24 +74,3 @@ def processes_left(started: dict[str, Any]) -> list[int]:
 
 def first(events: list[dict[str, Any]], name: str) -> dict[str, Any]:
     return next(e for e in events if e["event"] == name)
-
-
-def copter_backstepping_3(tmp_path: Path) -> Path:
-    """Z-T1 at copter scale, with a floor. As written it is beyond a quadcopter: its virtual
-    leader flies 12 m/s and its transients command ~130 m/s (the paper's plant is an
-    unbounded point mass), where the SITL quads top out at about 11 m/s (30 deg of lean);
-    unbounded, it flew two real ArduCopters into the ground at 15 m/s. Here every speed is
-    halved (leader 6 m/s, initial 5-7 m/s; the geometry and gains as written), the
-    setpoints are bounded to 10 m/s (3 m/s vertically, 5 m/s^2), and a geofence floor is
-    5 m above the ground (the mission frame is 30 m up)."""
-    doc = yaml.safe_load((MISSIONS / "backstepping_3.yaml").read_text())
-    for v in doc["vehicles"]:
-        v["initial"]["speed_m_s"] *= 0.5
-        v["limits"] = {"max_speed_m_s": 10.0, "vel_min_ned_m_s": [None, None, -3.0],
-                       "vel_max_ned_m_s": [None, None, 3.0], "max_accel_m_s2": 5.0}
-    doc["leader"]["virtual"]["speed_m_s"] *= 0.5
-    doc["safety"] = {"geofence": {"radius_m": 2000.0, "min_alt_m": -25.0, "max_alt_m": 70.0}}
-    doc["name"] = "backstepping_3_copter"
-    path = tmp_path / "backstepping_3_copter.yaml"
-    path.write_text(yaml.safe_dump(doc))
-    return path

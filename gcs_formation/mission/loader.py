@@ -106,6 +106,8 @@ def _strip_union_tags(loc: tuple[Any, ...], data: Any) -> tuple[Any, ...]:
     """Drop the discriminator/union tags pydantic inserts into ``loc`` (e.g. 'pigeon_apf')."""
     kept: list[Any] = []
     node = data
+    if loc and loc[-1] == "[key]":  # pydantic's tag for a bad mapping key: the path ends at the key
+        loc = loc[:-1]
     for i, part in enumerate(loc):
         last = i == len(loc) - 1
         if isinstance(node, dict):

@@ -12,7 +12,9 @@ million, which this leaves alone.
 :class:`FollowingClock` is simulated seconds, ``rate`` per wall second, starting at the
 asked speed-up. The runner feeds it, about once a second, each vehicle's newest position
 stamp (``time_boot_ms``) with the time we received it on this clock; over windows of
-``window_s`` it measures how fast each vehicle's time runs against ours, and when the
+``window_wall_s`` wall seconds (a receive jitter of 10 ms is then 0.1 %, inside the deadband,
+at any speed-up: windows of 10 simulated seconds at 5x swung the rate by 0.3 % back and
+forth on ArduCopter SITL) it measures how fast each vehicle's time runs against ours, and when the
 median vehicle runs more than ``deadband`` off, it scales its rate by that ratio. It stays
 continuous and monotonic (a rate change rebases it at the current time). The embedded stub
 needs none of this: it shares its simulated clock with us (:mod:`gcs_formation.simclock`).
@@ -33,15 +35,21 @@ class FollowingClock:
 
     Args:
         speedup: the rate to start from (simulated seconds per wall second).
-        window_s: how long each rate measurement spans [s, this clock].
+        window_wall_s: how long each rate measurement spans [s, wall].
         deadband: relative rate error below which nothing changes.
         monotonic: the wall clock [s] (injected in tests).
     """
 
-    def __init__(self, speedup: float, *, window_s: float = 10.0, deadband: float = 0.002,
-                 monotonic: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        speedup: float,
+        *,
+        window_wall_s: float = 10.0,
+        deadband: float = 0.002,
+        monotonic: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.rate = float(speedup)
-        self.window_s = window_s
+        self.window_wall_s = window_wall_s
         self.deadband = deadband
         self._monotonic = monotonic
         self._base_wall = monotonic()
@@ -62,7 +70,7 @@ class FollowingClock:
                 self._windows[key] = (vehicle_s, ours_s)
                 continue
             span = ours_s - start[1]
-            if span >= self.window_s:
+            if span >= self.window_wall_s * self.rate:
                 ratio = (vehicle_s - start[0]) / span
                 if _PLAUSIBLE[0] <= ratio <= _PLAUSIBLE[1]:
                     self._ratios[key] = ratio

@@ -15,6 +15,7 @@ Known gaps to the offline result, and why:
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -24,6 +25,7 @@ from typing import Any
 import numpy as np
 import pytest
 from helpers import MISSIONS, QUICK_GROUND_FLIGHT, QUICK_GROUND_STUB, ROOT
+from pymavlink import mavutil
 
 from gcs_formation.laws.base import Recording
 from gcs_formation.mission.loader import load_mission
@@ -162,6 +164,36 @@ def test_diamond_tlog_reads_with_mavlogdump(diamond: Flown) -> None:
         mine = [ln for ln in lines if f"target_system : {sysid}," in ln and "type_mask : 2503" in ln]
         assert len(mine) > 1000
         assert all("yaw : 1.57079" in ln for ln in mine)
+
+
+def test_diamond_tlog_places_every_vehicle_on_a_map(diamond: Flown) -> None:
+    """GLOBAL_POSITION_INT is in the tlog for every vehicle (what a map GCS and pymavlink's
+    mavtogpx read), and the geometry it gives matches the recorded positions."""
+    tlog = diamond.out / "flight.tlog"
+    proc = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavtogpx", "--type", "GLOBAL_POSITION_INT",
+                           str(tlog)], capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    points = (diamond.out / "flight.tlog.gpx").read_text().count("<trkpt ")
+    reader = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
+    tracks: dict[int, list[tuple[float, float]]] = {}
+    while (m := reader.recv_match(type="GLOBAL_POSITION_INT")) is not None:
+        tracks.setdefault(m.get_srcSystem(), []).append((m.lat * 1e-7, m.lon * 1e-7))
+    count = {vid: len(track) for vid, track in tracks.items()}
+    assert sorted(count) == [1, 2, 3, 4]
+    assert points == sum(count.values())
+    flight_s = diamond.rec.t_s[-1]
+    assert all(n >= 4.0 * flight_s for n in count.values()), count  # >= 4 Hz of the 5 asked
+    # each vehicle's global track passes through where the recording has it at the end of
+    # the formation (NED about the mission origin): both frames agree
+    origin = next(json.loads(ln) for ln in (diamond.out / "events.jsonl").read_text().splitlines()
+                  if '"event": "origin"' in ln)
+    rec = diamond.rec
+    for row, vid in enumerate(rec.vehicle_ids):
+        north_m = np.radians(np.array(tracks[vid])[:, 0] - origin["lat_deg"]) * 6_371_000.0
+        east_m = (np.radians(np.array(tracks[vid])[:, 1] - origin["lon_deg"]) * 6_371_000.0
+                  * math.cos(math.radians(origin["lat_deg"])))
+        miss_m = np.hypot(north_m - rec.pos_ned_m[-1, row, 0], east_m - rec.pos_ned_m[-1, row, 1]).min()
+        assert miss_m < 0.5, (vid, miss_m)
 
 
 @pytest.fixture(scope="module")

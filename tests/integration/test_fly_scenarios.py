@@ -10,13 +10,22 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from flyproc import end_fly, first_event, last_csv_time_s, read_events, start_quick_start, wait_for
+from flyproc import (
+    end_fly,
+    first_event,
+    last_csv_time_s,
+    process_gone,
+    read_events,
+    start_quick_start,
+    wait_for,
+)
 from helpers import MISSIONS, QUICK_GROUND_FLIGHT, QUICK_GROUND_STUB, ROOT
 from pymavlink import mavutil
 
@@ -209,32 +218,39 @@ def _sigint_default() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def test_ctrl_c_holds_then_lands_every_vehicle(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("sig", "said"), [(signal.SIGINT, "interrupted by the operator (Ctrl-C)"),
+                                         (signal.SIGTERM, "interrupted by SIGTERM")])
+def test_ctrl_c_or_sigterm_holds_then_lands_every_vehicle(tmp_path: Path, sig: int, said: str) -> None:
+    """SIGTERM (what timeout, systemd and CI send) is Ctrl-C: hold, land, write the outputs,
+    stop the embedded stub and remove its clock file."""
+    clock_files = set(Path(tempfile.gettempdir()).glob("gcs-formation-clock-*"))
     proc = subprocess.Popen(
         [sys.executable, "-m", "gcs_formation.cli", "fly", "missions/diamond.yaml", "--quiet",
          "--speedup", "5", "--out", str(tmp_path)], cwd=ROOT, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default)
     events = tmp_path / "events.jsonl"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:  # wait for the formation phase, then interrupt
-        if events.exists() and '"formation_start"' in events.read_text():
-            break
-        time.sleep(0.2)
-    else:
-        proc.kill()
-        pytest.fail("the formation never started")
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=180)
+    try:
+        wait_for("formation_start", lambda: first_event(events, "formation_start"), 120.0, proc)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=180)
+    finally:
+        end_fly(proc, tmp_path, None)
     assert proc.returncode == 1, err[-2000:]
-    assert "interrupted by the operator" in err
+    assert said in err
     log = [json.loads(ln) for ln in events.read_text().splitlines()]
     kinds = [e["event"] for e in log]
-    assert "interrupt" in kinds
+    assert first_event(events, "interrupt")["signal"] == signal.Signals(sig).name
     holds = [e for e in log if e["event"] == "step_done" and e["step"].startswith("set mode BRAKE")]
     lands = [e for e in log if e["event"] == "step_done" and e["step"] == "landed and disarmed"]
     assert {e["vehicle"] for e in holds} == {1, 2, 3, 4}
     assert {e["vehicle"] for e in lands} == {1, 2, 3, 4}
     assert kinds.index("interrupt") < log.index(holds[0]) < log.index(lands[0])
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["ok"] is False and said in metrics["error"]
+    assert all(v["final_landed"] for v in metrics["vehicles"].values())
+    stub = first_event(events, "simulator_started")
+    assert process_gone(stub["pid"])
+    assert set(Path(tempfile.gettempdir()).glob("gcs-formation-clock-*")) <= clock_files
 
 
 def test_a_dead_leader_is_replaced_over_udp_and_the_operator_is_told(

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from realsitl import copter_backstepping_3, first, fly_real, mission_file, processes_left
+from helpers import MISSIONS
+from realsitl import first, fly_real, mission_file, processes_left
 
 #: PX4 SIH paces itself on wall time: asked for 2x on these 2 cores with 4 instances it ran
 #: 1.4-1.9x, unevenly; at 1x it keeps 0.993x, which fly's clock follows (orchestrator/timebase.py)
@@ -30,7 +31,7 @@ def test_diamond_b_t2(px4: Path, tmp_path: Path) -> None:
 
 
 def test_backstepping_3_z_t1(px4: Path, tmp_path: Path) -> None:
-    f = fly_real(copter_backstepping_3(tmp_path), "px4_sitl", px4, tmp_path / "out", PX4_SPEEDUP)
+    f = fly_real(MISSIONS / "backstepping_3_copter.yaml", "px4_sitl", px4, tmp_path / "out", PX4_SPEEDUP)
     err = np.nanmax(f.rec.formation_error_m[f.rec.t_s >= 15.0])
     assert all(r.final_landed for r in f.result.reports.values())
     final = f.metrics["final_formation_error_m"]

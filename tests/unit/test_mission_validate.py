@@ -46,6 +46,8 @@ BROKEN = [
     ("wrong-type", "diamond", _set(["timing", "duration_s"], "long"), "timing.duration_s", "valid number"),
     ("unknown-top-key", "diamond", _set(["colour"], "red"), "colour", "unknown key"),
     ("unknown-nested-key", "diamond", _set(["formation", "gainz"], 1), "formation.gainz", "unknown key"),
+    ("offset-key-not-an-id", "backstepping", _set(["formation", "offsets_ned_m", "colour"], [0, 0, 0]),
+     "formation.offsets_ned_m.colour", "valid integer"),
     ("duplicate-id", "diamond", _set(["vehicles", 2, "id"], 2), "vehicles[2].id", "unique"),
     ("id-too-large", "diamond", _set(["vehicles", 0, "id"], 70000), "vehicles[0].id", "65535"),
     ("fence-concave", "diamond",

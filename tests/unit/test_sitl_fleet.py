@@ -86,7 +86,7 @@ def test_stream_phases_are_spread_over_the_fleet():
     for v in fleet.vehicles:  # a GCS asks every vehicle for the same streams at once
         v._set_interval(32, 0.05)
         v._set_interval(33, 0.05)
-    fleet.advance(0.3)  # positions stream once the GPS has a fix (a quarter of the warm-up)
+    fleet.advance(1.1)  # positions stream once the EKF has an origin (ArduCopter: after the warm-up)
     per_step = []
     for _ in range(50):
         before = fleet.stats.datagrams_out

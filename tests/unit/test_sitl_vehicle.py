@@ -219,7 +219,7 @@ def test_nan_and_infinite_setpoints_are_never_obeyed():
     fleet.vehicle(1).params.set("SIM_SPEED_MAX", 0.0)
     fleet.vehicle(1).apply_params()
     stream(fleet, gcs, 1.0, Setpoint(vel_ned_m_s=(1e30, 0.0, 0.0)))
-    assert 900.0 < state(fleet)[1][0] <= 1000.0 + 1e-9
+    assert 850.0 < state(fleet)[1][0] <= 1000.0 + 1e-9  # 1 s of a 0.5 s lag towards 1000
 
 
 def test_ardupilot_speed_limits_guided_velocity_vs_position_control():
@@ -244,7 +244,7 @@ def test_ardupilot_speed_limits_guided_velocity_vs_position_control():
     # parameters change it: a faster airframe flies the 20 m/s target
     gcs.send("PARAM_SET", target_system=1, target_component=1, param_id=b"SIM_SPEED_MAX",
              param_value=25.0, param_type=9)
-    stream(fleet, gcs, 4.0, Setpoint(vel_ned_m_s=(20.0, 0.0, 0.0)))
+    stream(fleet, gcs, 6.0, Setpoint(vel_ned_m_s=(20.0, 0.0, 0.0)))
     assert state(fleet)[1][0] == pytest.approx(20.0, abs=0.01)
 
 
@@ -308,8 +308,9 @@ def test_parameters_change_behaviour():
     run(fleet, gcs, 0.1)
     echo = gcs.last("PARAM_VALUE")
     assert echo.param_id == "SIM_TAU_N" and echo.param_value == pytest.approx(3.0)
+    v0 = state(fleet)[1][0]  # what is left of the stop
     stream(fleet, gcs, 1.0, Setpoint(vel_ned_m_s=(1.0, 0.0, 0.0)))
-    assert state(fleet)[1][0] == pytest.approx(1 - math.exp(-1.0 / 3.0), abs=0.05)
+    assert state(fleet)[1][0] == pytest.approx(1 - (1 - v0) * math.exp(-1.0 / 3.0), abs=0.05)
 
 
 def test_parameter_protocol():
