@@ -983,6 +983,9 @@ _AP_ENABLED_EXTRA = _AP_RC | _AP_TERRAIN | _AP_BATTERY | _AP_PROPULSION
 _AP_PRESENT_EXTRA = _AP_ENABLED_EXTRA | _AP_FENCE | _AP_LOGGING
 _Z_CONTROL, _XY_CONTROL = 0x2000, 0x4000
 COPTER_MANUAL = frozenset({0, 1})  # STABILIZE, ACRO: no altitude or position control
+# SYS_STATUS bits of PX4 SIH (May 2026): present 0x0200402f, enabled + RC, health 0x0320c83f
+_PX4_PRESENT = 1 | 2 | 4 | 8 | _GPS_BIT | _XY_CONTROL | _AP_BATTERY
+_PX4_HEALTH = _PX4_PRESENT | 0x10 | 0x800 | 0x8000 | 0x200000 | _AP_LOGGING
 COPTER_NOT_ARMABLE = frozenset({3, 6, 7, 9, 17, 21})
 COPTER_GUIDED_FLAG = frozenset({3, 4, 5, 6, 7, 16, 17, 21})
 MSG_ID_SET_MODE = 11
@@ -1232,6 +1235,14 @@ class Px4Vehicle(SimVehicle):
     GLOBAL_FRAMES = frozenset({0, 3, 5, 6})
     DEFAULT_INTERVALS = PX4_DEFAULT_INTERVALS
     PARAM_DEFAULTS = staticmethod(px4_params)
+
+    def sensor_bits(self) -> tuple[int, int, int]:
+        """As PX4 SIH sends them: gyro, accel, mag, baro, GPS, XY control and battery present;
+        RC enabled (not present); health adds its attitude, motors, AHRS, logging and
+        pre-arm bits (PREARM health without presence, as PX4 does)."""
+        present = _PX4_PRESENT
+        health = _PX4_HEALTH & ~(0 if self.gps_fix else _GPS_BIT) | (PREARM_BIT if self.ready else 0)
+        return present, present | _AP_RC, health
     PARAM_BYTEWISE = True  # PX4 sends integer parameters' bits in the float field
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:

@@ -163,9 +163,14 @@ def px4_facts(px4: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, 
 
 def test_arducopter_boot_heartbeat_and_mode_by_pymavlinks_table(arducopter_facts: dict[str, Any]) -> None:
     real, stub = arducopter_facts["real"], arducopter_facts["stub"]
-    assert stub["heartbeat"] == real["heartbeat"]
-    modes = {v: k for k, v in mavutil.mode_mapping_acm.items()}
-    assert modes[real["heartbeat"]["custom_mode"]] == "STABILIZE"
+    # GUIDED_ENABLED (8) says whether its horizontal position controller is active
+    # (ArduCopter's GCS_MAVLink_Copter.cpp), which at boot in STABILIZE varied: 81 and 89 seen
+    guided_enabled = 8
+    assert {**stub["heartbeat"], "base_mode": stub["heartbeat"]["base_mode"] & ~guided_enabled} == {
+        **real["heartbeat"],
+        "base_mode": real["heartbeat"]["base_mode"] & ~guided_enabled,
+    }
+    assert mavutil.mode_mapping_acm[real["heartbeat"]["custom_mode"]] == "STABILIZE"  # number -> name
 
 
 def test_arducopter_streams_nothing_positional_until_asked(arducopter_facts: dict[str, Any]) -> None:
@@ -217,7 +222,13 @@ def test_px4_streams_positions_unasked_and_soon(px4_facts: dict[str, Any]) -> No
     assert set(stub["unasked"]) <= set(real["unasked"])
     assert stub["interval_ack"] == real["interval_ack"] == [[511, 0]]
     assert real["position_after_s"] <= 10.0 and stub["position_after_s"] <= 10.0
-    assert real["sys_status"]["unhealthy"] == stub["sys_status"]["unhealthy"] == []
+    # XY position control was reported unhealthy at ~5 s of boot in one run of two, then healthy
+    assert set(real["sys_status"]["unhealthy"]) <= {"MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL"}
+    assert stub["sys_status"]["unhealthy"] == []
+    for key in ("present", "enabled"):
+        assert stub["sys_status"][key] == real["sys_status"][key], key
+    xy_control = 0x4000
+    assert stub["sys_status"]["health"] | xy_control == real["sys_status"]["health"] | xy_control
 
 
 def test_px4_velocity_step_response(px4_facts: dict[str, Any]) -> None:
