@@ -43,15 +43,22 @@ def _free(run: SimulatorRun) -> dict[int, int]:
     return ports
 
 
-def _fly_connect(tmp_path: Path, mission: Path, ports: dict[int, int], speedup: float
-                 ) -> tuple[subprocess.Popen[bytes], Path]:
+def _fly_connect(
+    tmp_path: Path, mission: Path, ports: dict[int, int], speedup: float
+) -> tuple[subprocess.Popen[bytes], Path]:
     out = tmp_path / "out"
     args = ["fly", str(mission), "--speedup", f"{speedup:g}", "--quiet", "--no-plots", "--out", str(out)]
     for vid, port in ports.items():
         args += ["--connect", f"{vid}=udpin:127.0.0.1:{port}"]
     with (tmp_path / "fly.log").open("wb") as log:
-        proc = subprocess.Popen(fly_command(*args), cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
+        proc = subprocess.Popen(
+            fly_command(*args),
+            cwd=ROOT,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
     return proc, out
 
 
@@ -89,7 +96,7 @@ def _watch(conns: dict[int, Any], until_s: float, request: Any = None) -> dict[i
             if m.get_type() == "HEARTBEAT":
                 modes[sysid] = (m.custom_mode, bool(m.base_mode & ARMED))
             elif sysid in modes:
-                speed = math.sqrt(m.vx ** 2 + m.vy ** 2 + m.vz ** 2)
+                speed = math.sqrt(m.vx**2 + m.vy**2 + m.vz**2)
                 seen[sysid].append((time.time(), speed, *modes[sysid]))
         if not got:
             time.sleep(0.002)
@@ -119,8 +126,9 @@ def test_arducopter_vehicles_brake_by_guid_timeout(arducopter: Path, tmp_path: P
         killed = _kill_mid_formation(proc, out, AP_SPEEDUP)
         by_sysid = {}
         for vid, port in observer_ports.items():
-            conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=254,
-                                              source_component=190, dialect="ardupilotmega")
+            conn = mavutil.mavlink_connection(
+                f"udpin:127.0.0.1:{port}", source_system=254, source_component=190, dialect="ardupilotmega"
+            )
             conns.append(conn)
             by_sysid[mission.vehicles[mission.vehicle_ids.index(vid)].mavlink_system_id] = conn
 
@@ -135,6 +143,9 @@ def test_arducopter_vehicles_brake_by_guid_timeout(arducopter: Path, tmp_path: P
             after = _stopped_after_s(samples, killed)
             assert after is not None, f"vehicle {sysid} still moving: {samples[-3:]}"
             # not before its timeout (no command stopped it), and within timeout + braking
+            print(
+                f"\nArduCopter vehicle {sysid} after kill -9: still after {after * AP_SPEEDUP:.1f} s (vehicle)"
+            )
             assert 0.5 * guid_timeout_s / AP_SPEEDUP <= after <= (guid_timeout_s + 6.0) / AP_SPEEDUP, after
             assert samples[-1][2] == COPTER_GUIDED and samples[-1][3], samples[-1]  # its own timeout
     finally:
@@ -161,7 +172,7 @@ def test_px4_vehicles_hold_by_offboard_loss(px4: Path, tmp_path: Path) -> None:
         killed = _kill_mid_formation(proc, out, PX4_SPEEDUP)
         # COM_OF_LOSS_T: 1 s (PX4's start-up script makes it 1 s x PX4_SIM_SPEED_FACTOR)
         loss_s = 1.0 * PX4_SPEEDUP
-        seen = _watch({v.mavlink_system_id: conn for v in mission.vehicles}, killed + 12.0)
+        seen = _watch({v.mavlink_system_id: conn for v in mission.vehicles}, killed + 30.0)
         for sysid, samples in seen.items():
             assert samples, f"vehicle {sysid} not heard on the GCS link"
             holding = [w for w, _, mode, armed in samples if mode == PX4_HOLD and armed]
@@ -169,7 +180,13 @@ def test_px4_vehicles_hold_by_offboard_loss(px4: Path, tmp_path: Path) -> None:
             switched = holding[0] - killed
             assert 0.5 * loss_s / PX4_SPEEDUP <= switched <= loss_s / PX4_SPEEDUP + 3.0, switched
             after = _stopped_after_s(samples, killed)
-            assert after is not None, f"vehicle {sysid} still moving: {samples[-3:]}"
+            trace = [(round(w - killed, 1), round(v, 2)) for w, v, *_ in samples[::20]]
+            assert after is not None, f"vehicle {sysid} still moving: {trace}"
+            print(
+                f"\nPX4 vehicle {sysid} after kill -9: Hold after {switched:.2f} s, still after {after:.1f} s"
+            )
+            # Hold brakes, then creeps back to where it switched (the slow part of SIH's
+            # velocity response): under 0.2 m/s for good within 30 s
     finally:
         conn.close()
         if proc is not None and proc.poll() is None:
