@@ -114,7 +114,9 @@ def _link_faults(base: LinkFaultsConfig | None, loss: float | None, latency_s: f
 
     if loss is None and latency_s is None and seed is None:
         return None  # fly_mission takes the mission's own
-    update = {k: v for k, v in (("loss", loss), ("latency_s", latency_s), ("seed", seed)) if v is not None}
+    update: dict[str, float | int | None] = {
+        k: v for k, v in (("loss", loss), ("latency_s", latency_s), ("seed", seed)) if v is not None
+    }
     if loss is not None:  # one loss each way, as the option says
         update.update(loss_up=None, loss_down=None)
     return (base or LinkFaultsConfig()).model_copy(update=update)
@@ -224,8 +226,8 @@ def fly(mission_file: Path, speedup: float | None, out_dir: Path | None, connect
     except FormationError as exc:
         _fail(str(exc), EXIT_RUN_FAILED)
     if not quiet:
-        for vid, rep in result.reports.items():
-            click.echo(f"  vehicle {vid}: {rep.autopilot}, ended {rep.final_mode}, "
+        for report_vid, rep in result.reports.items():
+            click.echo(f"  vehicle {report_vid}: {rep.autopilot}, ended {rep.final_mode}, "
                        f"{'armed' if rep.final_armed else 'disarmed'}"
                        + (f"; error: {rep.error}" if rep.error else ""))
         if metrics.get("formation_time_s", "missing") != "missing":

@@ -6,9 +6,15 @@ body FRD vector ``b`` maps to NED horizontal components by ``R(delta) @ b``.
 
 from __future__ import annotations
 
+from typing import overload
+
 import numpy as np
 
 
+@overload
+def wrap_angle(angle_rad: np.ndarray) -> np.ndarray: ...
+@overload
+def wrap_angle(angle_rad: float) -> float: ...
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray | float:
     """Wrap an angle (or array) to (-pi, pi]."""
     return np.arctan2(np.sin(angle_rad), np.cos(angle_rad))

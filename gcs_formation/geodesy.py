@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 _A = 6378137.0                 # WGS-84 semi-major axis [m]
 _F = 1.0 / 298.257223563       # flattening
@@ -70,7 +71,7 @@ def geodetic_to_ned(p: GeoPoint, origin: GeoPoint) -> np.ndarray:
     return _ecef_to_ned_rotation(origin) @ (geodetic_to_ecef(p) - geodetic_to_ecef(origin))
 
 
-def ned_to_geodetic(ned_m: np.ndarray, origin: GeoPoint) -> GeoPoint:
+def ned_to_geodetic(ned_m: npt.ArrayLike, origin: GeoPoint) -> GeoPoint:
     """Inverse of :func:`geodetic_to_ned`."""
     xyz = geodetic_to_ecef(origin) + _ecef_to_ned_rotation(origin).T @ np.asarray(ned_m, dtype=float)
     return ecef_to_geodetic(xyz)

@@ -99,7 +99,8 @@ fence, and one outside is pointed back in. Separation has priority over the fenc
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -323,6 +324,15 @@ class SeparationShield:
     max_accel_m_s2: np.ndarray
     limits: VelocityLimits
     turning: np.ndarray | None = None
+
+    if TYPE_CHECKING:  # set in __post_init__; declared for mypy only, not dataclass fields
+        _uniform: bool = field(init=False)
+        _first_limits: VelocityLimits = field(init=False)
+        _tau_max: np.ndarray = field(init=False)
+        _accel: np.ndarray = field(init=False)
+        _accel_finite: np.ndarray = field(init=False)
+        _triu: tuple[np.ndarray, np.ndarray] | None = field(init=False)
+        _turn_gain: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         # Constants of the fast path (frozen dataclass: set through object.__setattr__).
@@ -688,7 +698,8 @@ def fence_from_config(g: GeofenceConfig | None) -> CylinderFence | PolygonFence 
     if g is None:
         return None
     if g.polygon_ne_m is not None:
-        return PolygonFence(tuple(tuple(p) for p in g.polygon_ne_m), g.min_alt_m, g.max_alt_m, g.horizon_s)
+        vertices = cast("tuple[tuple[float, float], ...]", tuple(tuple(p) for p in g.polygon_ne_m))
+        return PolygonFence(vertices, g.min_alt_m, g.max_alt_m, g.horizon_s)
     assert g.radius_m is not None
     return CylinderFence(g.center_ne_m, g.radius_m, g.min_alt_m, g.max_alt_m, g.horizon_s)
 

@@ -46,7 +46,7 @@ Lost links (kept simple on purpose):
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 
@@ -110,7 +110,8 @@ class BacksteppingParams:
         return BacksteppingParams(
             alpha_1_s=cfg.alpha_1_s, lambda_speed_1_s=cfg.lambda_speed_1_s,
             lambda_flight_path_1_s=cfg.lambda_flight_path_1_s,
-            lambda_course_1_s=cfg.lambda_course_1_s, model_tau_s=tuple(cfg.model_tau_s),
+            lambda_course_1_s=cfg.lambda_course_1_s,
+            model_tau_s=cast("tuple[float, float, float]", tuple(cfg.model_tau_s)),
             feedforward=cfg.feedforward, inner_loop=cfg.inner_loop, tau_ap_s=cfg.tau_ap_s,
             sample_time_s=sample_time_s,
         )

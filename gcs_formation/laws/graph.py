@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypeAlias, cast
 
 import numpy as np
 import scipy.sparse as sp
@@ -22,7 +23,7 @@ import scipy.sparse.linalg as spla
 from gcs_formation.mission.checks import graph_adjacency
 from gcs_formation.mission.schema import GraphConfig
 
-Matrix = np.ndarray | sp.csr_matrix
+Matrix: TypeAlias = np.ndarray | sp.csr_matrix
 
 # Above this size lambda_min uses the ARPACK path instead of a dense eigen-decomposition.
 _DENSE_EIG_MAX_N = 2000
@@ -102,7 +103,10 @@ def lambda_min(matrix: Matrix) -> float:
         vals = spla.eigs(sp.csr_matrix(matrix, dtype=float), k=1, which="SR",
                          return_eigenvectors=False)
         return float(np.min(vals.real))
-    dense = matrix.toarray() if sp.issparse(matrix) else np.asarray(matrix, dtype=float)
+    dense = (
+        cast("sp.spmatrix", matrix).toarray() if sp.issparse(matrix)
+        else np.asarray(matrix, dtype=float)
+    )
     return float(np.min(np.linalg.eigvals(dense).real))
 
 

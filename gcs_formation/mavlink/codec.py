@@ -32,7 +32,7 @@ from gcs_formation.mavlink.signing import FrameSigner, SignatureVerifier, Signin
 
 __all__ = ["CodecStats", "MavCodec", "dialect", "fast_crc_active", "message_class"]
 
-_BY_NAME: dict[str, type] = {cls.msgname: cls for cls in dialect.mavlink_map.values()}
+_BY_NAME: dict[str, type[Any]] = {cls.msgname: cls for cls in dialect.mavlink_map.values()}
 
 
 def fast_crc_active() -> bool:
@@ -44,7 +44,7 @@ def fast_crc_active() -> bool:
     return getattr(dialect, "mcrf4xx", None) is not None
 
 
-def message_class(name: str) -> type:
+def message_class(name: str) -> type[Any]:
     """The pymavlink message class for a message name such as ``"HEARTBEAT"``."""
     try:
         return _BY_NAME[name]

@@ -43,7 +43,8 @@ The CRC is pymavlink's own ``fastcrc`` function: without that package
 from __future__ import annotations
 
 import struct
-from typing import Any
+from collections.abc import Callable
+from typing import Any, cast
 
 from gcs_formation.mavlink.codec import MavCodec, dialect, fast_crc_active, message_class
 
@@ -162,7 +163,8 @@ class PeerDecoder:
             # stream links keep partial frames; with a signing key the codec decides which
             # frames (signed or not) are acceptable
             return codec.decode(data)
-        crc16 = _mcrf4xx
+        # enabled implies FAST_PATH_AVAILABLE, hence fastcrc: _mcrf4xx is not None here
+        crc16 = cast("Callable[..., int]", _mcrf4xx)
         hot = HOT_MESSAGE_IDS
         header = _HEADER.unpack_from
         out: list[Any] = []
@@ -303,6 +305,7 @@ class SetpointEncoder:
                         "yaw_rate": yaw_rate,
                     },
                 )
+        crc_view: memoryview | None
         if signer is None:
             buf, crc_view, flags = self._buf, self._crc_view, 0
         else:
@@ -341,7 +344,7 @@ class SetpointEncoder:
             coordinate_frame,
             self._CRC_EXTRA,
         )
-        crc = _mcrf4xx(crc_view, 0xFFFF)  # type: ignore[misc]
+        crc = _mcrf4xx(crc_view, 0xFFFF)  # type: ignore[misc]  # not None: the fast path needs fastcrc
         buf[-2] = crc & 0xFF
         buf[-1] = crc >> 8
         frame = bytes(buf) if signer is None else signer.sign(buf)
@@ -395,7 +398,7 @@ class FrameTemplate:
         seq = mav.seq
         buf[4] = seq
         extra = buf[-2]
-        crc = _mcrf4xx(self._crc_view, 0xFFFF)  # type: ignore[misc]
+        crc = _mcrf4xx(self._crc_view, 0xFFFF)  # type: ignore[misc]  # not None when enabled
         buf[-2] = crc & 0xFF
         buf[-1] = crc >> 8
         frame = bytes(buf)

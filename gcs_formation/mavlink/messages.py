@@ -23,6 +23,7 @@ pymavlink message into a small frozen record (or ``None`` if we do not model it)
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -145,7 +146,9 @@ def setpoint_from_fields(fields: Any) -> Setpoint:
     axes as NaN so the caller can decide (ArduPilot ignores such messages, PX4 flies the
     given axes).
     """
-    get = fields.get if isinstance(fields, dict) else (lambda k: getattr(fields, k))
+    get: Callable[[str], Any] = (
+        fields.get if isinstance(fields, dict) else (lambda k: getattr(fields, k))
+    )
     mask = int(get("type_mask"))
     frame = int(get("coordinate_frame"))
     glob = "lat_int" in fields if isinstance(fields, dict) else hasattr(fields, "lat_int")

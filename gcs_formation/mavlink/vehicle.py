@@ -78,7 +78,7 @@ class BootClock:
         self.frozen_s = frozen_s
         self.offset_s: float | None = None
         self._at_s = 0.0
-        self._last_stamp_ms = -1
+        self._last_stamp_ms: float = -1
         self._stamp_changed_at_s = 0.0
 
     def sampled_at(self, time_boot_ms: float, now_s: float) -> float:

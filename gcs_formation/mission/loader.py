@@ -14,6 +14,7 @@ from typing import Any, get_args
 
 import yaml
 from pydantic import BaseModel, ValidationError
+from pydantic_core import ErrorDetails
 from yaml.composer import ComposerError
 from yaml.constructor import ConstructorError
 
@@ -205,7 +206,7 @@ def _check_size(data: Any, file: str) -> None:
         stack.extend((value, (*loc, key), False) for key, value in items)
 
 
-def _expectation(error: dict[str, Any]) -> str:
+def _expectation(error: ErrorDetails) -> str:
     kind = error["type"]
     ctx = error.get("ctx") or {}
     got = f", got {_shown(error.get('input'))}"

@@ -85,7 +85,7 @@ def _intro(model: type[BaseModel]) -> list[str]:
     return [_escape_html(_rst_to_md(_one_line(p))) for p in paragraphs if p.strip()]
 
 
-def _number(x: float) -> str:
+def _number(x: object) -> str:
     """A bound, short: 0, 1.5, 1.5708 (pi/2)."""
     if isinstance(x, bool) or not isinstance(x, int | float):
         return str(x)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -313,7 +313,11 @@ class FormationController:
         accel, yaw = arrays.accel_ff_ned_m_s2, arrays.yaw_rad
         for k, r in enumerate(arrays.rows.tolist()):
             has_ff = accel is not None and bool(np.isfinite(accel[k]).any())
-            ff = tuple(float(x) for x in accel[k]) if has_ff else None
+            ff = (
+                cast("tuple[float, float, float]", tuple(float(x) for x in accel[k]))
+                if has_ff and accel is not None  # has_ff implies accel is not None
+                else None
+            )
             y = None if yaw is None or not np.isfinite(yaw[k]) else float(yaw[k])
             v = arrays.vel_ned_m_s[k]
             out.append(VelocitySetpoint(self.ids[r], (float(v[0]), float(v[1]), float(v[2])), ff, y))

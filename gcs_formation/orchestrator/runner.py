@@ -19,7 +19,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeAlias, cast
 
 import numpy as np
 
@@ -57,6 +57,9 @@ from gcs_formation.safety import SetpointShaper, fence_from_config
 
 MAV_CMD_REQUEST_MESSAGE = 512
 MSG_HOME_POSITION = 242
+
+# A step's check of one vehicle (what the lambdas below bind their loop variables into)
+_Check: TypeAlias = Callable[[VehicleSession], bool]
 
 
 # --------------------------------------------------------------------------- runner
@@ -433,6 +436,7 @@ class FlightRunner:
             ladder = fs.ladder_for(vid)
             quiet = self._silence_s(s, now_s)
             rung = self.rung[vid]
+            want: str
             if quiet > ladder.final_after_s:
                 want = ladder.final_action
             elif quiet > ladder.hold_after_s or rung in ("hold", "land", "rtl"):
@@ -781,7 +785,9 @@ class FlightRunner:
             # that the error quotes if it never comes good.
             steps: list[Step] = [
                 CommandStep(
-                    ad.takeoff_mode(), lambda v, a=ad: a.in_takeoff_mode(v.custom_mode or 0), timeout
+                    ad.takeoff_mode(),
+                    cast(_Check, lambda v, a=ad: a.in_takeoff_mode(v.custom_mode or 0)),
+                    timeout,
                 ),
                 CommandStep(ad.arm(), lambda v: v.armed, timeout),
                 CommandStep(
@@ -792,7 +798,10 @@ class FlightRunner:
                 ),
                 WaitStep(
                     f"takeoff altitude {alt:.1f} m",
-                    lambda v, a=alt: (v.altitude_above_home_m() or 0.0) >= a - max(0.5, 0.05 * a),
+                    cast(
+                        _Check,
+                        lambda v, a=alt: (v.altitude_above_home_m() or 0.0) >= a - max(0.5, 0.05 * a),
+                    ),
                     max(60.0, 3 * alt),
                 ),
                 ActionStep("hover under our setpoints", lambda v: self._hold(v)),
@@ -801,7 +810,9 @@ class FlightRunner:
                 steps.append(DelayStep("stream setpoints before OFFBOARD", 1.5))
             steps.append(
                 CommandStep(
-                    ad.formation_mode(), lambda v, a=ad: a.in_formation_mode(v.custom_mode or 0), timeout
+                    ad.formation_mode(),
+                    cast(_Check, lambda v, a=ad: a.in_formation_mode(v.custom_mode or 0)),
+                    timeout,
                 )
             )
             plans[vid] = VehiclePlan(s, steps)
@@ -826,14 +837,14 @@ class FlightRunner:
         moving = [r for r, vid in enumerate(self.ids) if vid not in self.observed_only]
         run_up = self.flight.entry_run_up_s if np.abs(v0[moving]).max() > 0 else 0.0
         k_goto, k_run = 0.6, 1.0
-        state = {"t_start": None}
+        state: dict[str, float | None] = {"t_start": None}
         flown = np.array([vid not in self.observed_only for vid in self.ids])
         entry_setpoints = self._transit_shaper(flown)
         run_up_setpoints = self._transit_shaper(flown, run_up=True)
         goto = self._goto(entry, entry_setpoints, k_goto)
 
         def run(now_s: float) -> dict[int, Setpoint]:
-            t = now_s - state["t_start"] - run_up  # -run_up .. 0
+            t = now_s - cast(float, state["t_start"]) - run_up  # -run_up .. 0 (set before use)
             obs = self.observe(now_s)
             ref = p0 + v0 * t
             return run_up_setpoints(obs, v0 + _saturate_rows(k_run * (ref - obs.pos_ned_m), vmax))
@@ -881,7 +892,12 @@ class FlightRunner:
             rows = np.flatnonzero(flown & np.isfinite(obs.age_s))
             if shaper is not None and rows.size:
                 vel = shaper.shape(obs.pos_ned_m, vel.copy(), rows, obs.vel_ned_m_s)
-            return {self.ids[r]: Setpoint(vel_ned_m_s=tuple(float(x) for x in vel[r])) for r in rows.tolist()}
+            return {
+                self.ids[r]: Setpoint(
+                    vel_ned_m_s=cast("tuple[float, float, float]", tuple(float(x) for x in vel[r]))
+                )
+                for r in rows.tolist()
+            }
 
         return setpoints
 
@@ -1020,7 +1036,7 @@ class FlightRunner:
                                   failsafe=self.rung.get(vid))
                 continue
             spec = {"land": ad.land(), "rtl": ad.rtl(), "hold": ad.hold()}[action]
-            steps: list[Step] = [CommandStep(spec, lambda v, a=ad, c=spec: _in_mode(v, a, c),
+            steps: list[Step] = [CommandStep(spec, cast(_Check, lambda v, a=ad, c=spec: _in_mode(v, a, c)),
                                              self.flight.setup_timeout_s)]
             if action != "hold":
                 steps.append(

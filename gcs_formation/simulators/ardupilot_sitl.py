@@ -24,7 +24,7 @@ from __future__ import annotations
 import os
 import signal
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from gcs_formation.errors import FormationError
 from gcs_formation.geodesy import GeoPoint
@@ -129,7 +129,7 @@ def start(mission: Mission, out_dir: Path, speedup: float, *, binary: Path | str
     try:
         for v in mission.vehicles:
             links[v.id] = UdpLink(("127.0.0.1", 0))
-        ours = [link.local_addr[1] for link in links.values()]
+        ours = [cast(UdpLink, link).local_addr[1] for link in links.values()]
         serial0 = ours
         if link_faults is not None:
             relay, serial0 = start_relay([0] * len(ours), ours, link_faults, root, speedup)
@@ -140,7 +140,7 @@ def start(mission: Mission, out_dir: Path, speedup: float, *, binary: Path | str
             serial1 = "none"
             if observer:
                 observers[v.id] = UdpLink(("127.0.0.1", 0))
-                serial1 = f"udpclient:127.0.0.1:{observers[v.id].local_addr[1]}"
+                serial1 = f"udpclient:127.0.0.1:{cast(UdpLink, observers[v.id]).local_addr[1]}"
             args = _command_line(exe, f"{defaults},{extra}", speedup, inst, v.mavlink_system_id, homes[v.id],
                                  v.initial.yaw_deg, port, serial1)
             workdir = root / f"vehicle-{v.id}"
@@ -162,6 +162,6 @@ def start(mission: Mission, out_dir: Path, speedup: float, *, binary: Path | str
         "dirs": {v: str(c.workdir) for v, c in zip(links, sitls, strict=True)},
     })
     if observer:
-        info["observer_ports"] = {v: link.local_addr[1] for v, link in observers.items()}
+        info["observer_ports"] = {v: cast(UdpLink, link).local_addr[1] for v, link in observers.items()}
     return SimulatorRun("ardupilot_sitl", links, children, origin, speedup, info=info,
                         observer_links=observers)

@@ -128,8 +128,8 @@ def start(
         child.start()
     except OSError as exc:
         run.stop()
-        for link in links.values():
-            link.close()
+        for vehicle_link in links.values():
+            vehicle_link.close()
         raise FormationError(f"cannot start the embedded simulator: {exc}") from exc
     run.info["pid"] = child.pid
     return run

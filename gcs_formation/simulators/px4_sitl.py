@@ -24,8 +24,9 @@ from __future__ import annotations
 import os
 import shutil
 import signal
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from gcs_formation.errors import FormationError
 from gcs_formation.geodesy import GeoPoint
@@ -133,7 +134,7 @@ def start(mission: Mission, out_dir: Path, speedup: float, *, binary: Path | str
         for v, port in zip(mission.vehicles, api_ports, strict=True):
             links[v.id] = UdpLink(("127.0.0.1", 0 if link_faults else port))
         if link_faults is not None:
-            ours = [link.local_addr[1] for link in links.values()]
+            ours = [cast(UdpLink, link).local_addr[1] for link in links.values()]
             relay, _ = start_relay(api_ports, ours, link_faults, root, speedup)
             children.append(relay)
             info["relay"] = {"pid": relay.pid, "vehicle_ports": dict(zip(links, api_ports, strict=True))}
@@ -143,7 +144,7 @@ def start(mission: Mission, out_dir: Path, speedup: float, *, binary: Path | str
             child = ChildProcess(f"PX4 SITL of vehicle {v.id}", [str(exe), "-i", str(inst), "-d", str(etc)],
                                  workdir, workdir / "px4.log", stop_signal=signal.SIGINT,
                                  env=_environment(homes[v.id], speedup, v.mavlink_system_id, inst),
-                                 after_stop=lambda i=inst: _remove_leftovers(i))
+                                 after_stop=cast("Callable[[], None]", lambda i=inst: _remove_leftovers(i)))
             children.append(child)
             child.start()
     except (OSError, FormationError) as exc:
@@ -157,7 +158,7 @@ def start(mission: Mission, out_dir: Path, speedup: float, *, binary: Path | str
     info.update({
         "instances": dict(zip(links, instances, strict=True)),
         "pids": {v: c.pid for v, c in zip(links, sitls, strict=True)},
-        "ports": {v: link.local_addr[1] for v, link in links.items()},
+        "ports": {v: cast(UdpLink, link).local_addr[1] for v, link in links.items()},
         "dirs": {v: str(c.workdir) for v, c in zip(links, sitls, strict=True)},
     })
     return SimulatorRun("px4_sitl", links, children, origin, speedup, info=info)
