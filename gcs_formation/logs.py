@@ -61,6 +61,7 @@ ALERT_EVENTS = frozenset({
     "failsafe_land", "failsafe_rtl", "leader_lost", "leader_virtual", "leader_promoted",
     "formation_without", "formation_reformed", "graph_split", "fail_silent", "geofence_breach",
     "failsafe_abort", "end_unreachable", "abort", "takeoff_refused", "landing_spread", "reform_failed",
+    "no_geofence",
 })
 
 

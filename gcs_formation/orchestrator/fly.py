@@ -273,6 +273,12 @@ def _fly_on(
         events.write("signal_ignored", 0.0, signal=name, why="the vehicles are being brought down")
 
     with stop_on_signals(on_repeat):
+        if kind != "embedded" and mission.safety.geofence is None:
+            # the stub flies the mission's own plant; real firmware flies an airframe the law
+            # was not tuned for, and a transient the law does not bound can reach the ground
+            events.write("no_geofence", 0.0, simulator=kind,
+                         why="no safety.geofence: nothing of ours keeps these vehicles above "
+                             "a floor or inside an area (the autopilots' own fences are theirs)")
         try:
             if kind != "none":
                 sim = start_simulator(kind, mission, mission_path, out_dir=opts.out_dir, speedup=speedup,

@@ -165,6 +165,8 @@ def test_vehicle_that_never_gets_ready_fails_clearly_and_others_land(tmp_path: P
     events = [json.loads(ln) for ln in (tmp_path / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "vehicle_failed" and e["vehicle"] == 3 for e in events)
     assert metrics["ok"] is False
+    # --connect vehicles and no safety.geofence: the operator is told at the start
+    assert events[0]["event"] == "no_geofence" and events[0]["simulator"] == "none"
 
 
 def test_px4_flavour_flies_the_diamond(tmp_path: Path) -> None:

@@ -29,6 +29,7 @@ def test_diamond_flies_with_one_command_and_every_instance_stops(arducopter: Pat
                     str(arducopter), "--quiet", "--no-plots", "--out", str(out)),
         cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
+    assert "no_geofence: simulator=ardupilot_sitl why=no safety.geofence" in done.stderr  # told
     metrics = json.loads((out / "metrics.json").read_text())
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     started = first(events, "simulator_started")
