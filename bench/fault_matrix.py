@@ -83,10 +83,21 @@ PROMOTED_SETTLE_S = 10.0
 PROMOTED_ERROR_BOUND_M = 0.1
 HOLDING_SPEED_M_S = 0.1
 FAILSAFE_EVENTS = (
-    "link_lost", "link_restored", "failsafe_hold", "failsafe_land", "failsafe_rtl", "formation_without",
-    "leader_lost", "leader_virtual", "leader_promoted",
-    "graph_split", "fail_silent", "failsafe_abort", "end_unreachable",
-    "abort", "end_failed",
+    "link_lost",
+    "link_restored",
+    "failsafe_hold",
+    "failsafe_land",
+    "failsafe_rtl",
+    "formation_without",
+    "leader_lost",
+    "leader_virtual",
+    "leader_promoted",
+    "graph_split",
+    "fail_silent",
+    "failsafe_abort",
+    "end_unreachable",
+    "abort",
+    "end_failed",
 )
 
 Inject = Callable[[FlightRunner, Fleet, float, int], None]
@@ -145,29 +156,59 @@ def _gcs_stall(runner: FlightRunner, fleet: Fleet, t0: float, seed: int) -> None
 
 CASES: tuple[Case, ...] = (
     Case("clean", "no fault"),
-    Case("loss_10", "10 % datagram loss, both directions, all vehicles",
-         _every_link(LinkFaults(loss_up=0.1, loss_down=0.1))),
-    Case("loss_30", "30 % datagram loss, both directions, all vehicles",
-         _every_link(LinkFaults(loss_up=0.3, loss_down=0.3))),
-    Case("loss_50", "50 % datagram loss, both directions, all vehicles",
-         _every_link(LinkFaults(loss_up=0.5, loss_down=0.5))),
-    Case("latency_100", "100 ms latency + 0..20 ms jitter, both directions, all vehicles",
-         _every_link(LinkFaults(latency_s=0.1, jitter_s=0.02))),
-    Case("latency_300", "300 ms latency + 0..60 ms jitter, both directions, all vehicles",
-         _every_link(LinkFaults(latency_s=0.3, jitter_s=0.06))),
-    Case("leader_blackout", f"leader downlink blackout {BLACKOUT_S:g} s from t = {FORMED_S:g} s, "
-         "leader ladder hold 15 s / land 30 s", _leader_blackout,
-         (FORMED_S, FORMED_S + BLACKOUT_S + RECOVERY_S),
-         {"per_vehicle": {1: {"hold_after_s": 15.0, "final_after_s": 30.0}}}),
+    Case(
+        "loss_10",
+        "10 % datagram loss, both directions, all vehicles",
+        _every_link(LinkFaults(loss_up=0.1, loss_down=0.1)),
+    ),
+    Case(
+        "loss_30",
+        "30 % datagram loss, both directions, all vehicles",
+        _every_link(LinkFaults(loss_up=0.3, loss_down=0.3)),
+    ),
+    Case(
+        "loss_50",
+        "50 % datagram loss, both directions, all vehicles",
+        _every_link(LinkFaults(loss_up=0.5, loss_down=0.5)),
+    ),
+    Case(
+        "latency_100",
+        "100 ms latency + 0..20 ms jitter, both directions, all vehicles",
+        _every_link(LinkFaults(latency_s=0.1, jitter_s=0.02)),
+    ),
+    Case(
+        "latency_300",
+        "300 ms latency + 0..60 ms jitter, both directions, all vehicles",
+        _every_link(LinkFaults(latency_s=0.3, jitter_s=0.06)),
+    ),
+    Case(
+        "leader_blackout",
+        f"leader downlink blackout {BLACKOUT_S:g} s from t = {FORMED_S:g} s, "
+        "leader ladder hold 15 s / land 30 s",
+        _leader_blackout,
+        (FORMED_S, FORMED_S + BLACKOUT_S + RECOVERY_S),
+        {"per_vehicle": {1: {"hold_after_s": 15.0, "final_after_s": 30.0}}},
+    ),
     Case("follower_dies", f"vehicle 3's link dies at t = {FORMED_S:g} s", _follower_dies),
-    Case("leader_dies", f"the leader's link dies at t = {FORMED_S:g} s; leader_loss: promote",
-         _leader_dies, failsafe={"leader_loss": "promote"}, safety={"min_separation_m": 2.0}),
+    Case(
+        "leader_dies",
+        f"the leader's link dies at t = {FORMED_S:g} s; leader_loss: promote",
+        _leader_dies,
+        failsafe={"leader_loss": "promote"},
+        safety={"min_separation_m": 2.0},
+    ),
     Case("gcs_stall", f"the GCS process hangs {STALL_S:g} s at t = {FORMED_S:g} s", _gcs_stall),
-    Case("wind_gusts", "wind 5 m/s from 270 deg, gusts 1.5 m/s std (3 s), all vehicles, whole flight",
-         wind=Wind(5.0, 270.0, 1.5, 3.0)),
-    Case("lossy_from_boot", "30 % loss each way + 200 ms latency (+ 0..20 ms jitter), every link, from "
-         "boot: discovery, streams, parameters, arming, take-off, formation and landing through it",
-         boot_faults=LinkFaults(loss_up=0.3, loss_down=0.3, latency_s=0.2, jitter_s=0.02)),
+    Case(
+        "wind_gusts",
+        "wind 5 m/s from 270 deg, gusts 1.5 m/s std (3 s), all vehicles, whole flight",
+        wind=Wind(5.0, 270.0, 1.5, 3.0),
+    ),
+    Case(
+        "lossy_from_boot",
+        "30 % loss each way + 200 ms latency (+ 0..20 ms jitter), every link, from "
+        "boot: discovery, streams, parameters, arming, take-off, formation and landing through it",
+        boot_faults=LinkFaults(loss_up=0.3, loss_down=0.3, latency_s=0.2, jitter_s=0.02),
+    ),
 )
 
 
@@ -227,10 +268,18 @@ def _final_state(f: MemFlight) -> dict[str, dict[str, Any]]:
             state = "flying" if v.armed else "falling"
         rep = f.result.reports[mv.id]
         out[str(mv.id)] = {
-            "state": state, "mode": v.mode_name(), "armed": bool(v.armed), "landed": bool(v.landed),
-            "height_m": round(height, 3), "speed_m_s": round(speed, 3),
-            "gcs": {"mode": rep.final_mode, "armed": rep.final_armed, "landed": rep.final_landed,
-                    "failsafe": rep.failsafe},
+            "state": state,
+            "mode": v.mode_name(),
+            "armed": bool(v.armed),
+            "landed": bool(v.landed),
+            "height_m": round(height, 3),
+            "speed_m_s": round(speed, 3),
+            "gcs": {
+                "mode": rep.final_mode,
+                "armed": rep.final_armed,
+                "landed": rep.final_landed,
+                "failsafe": rep.failsafe,
+            },
         }
     return out
 
@@ -247,22 +296,37 @@ def run_case(case: Case, *, duration_s: float = DURATION_S, seed: int = 0) -> di
 
         wall0 = time.perf_counter()
         boot = None if case.boot_faults is None else {v.id: case.boot_faults for v in _vehicles(path)}
-        f = fly_in_memory(path, tmp, wind=case.wind, faults=boot, stub_args=("--seed", str(seed)),
-                          at_formation_start=at_start, record_truth=True)
+        f = fly_in_memory(
+            path,
+            tmp,
+            wind=case.wind,
+            faults=boot,
+            stub_args=("--seed", str(seed)),
+            at_formation_start=at_start,
+            record_truth=True,
+        )
         wall_s = time.perf_counter() - wall0
     assert f.truth is not None
     ids = [v.id for v in f.mission.vehicles]
     events = [e for e in f.events if e["event"] in FAILSAFE_EVENTS]
-    fired = [{"event": e["event"], "vehicle": e.get("vehicle", e.get("lost")), "t_s": e["t_s"]}
-             for e in events]
-    out: dict[str, Any] = {"describe": case.describe, "ok": f.result.ok, "error": f.result.error,
-                           "wall_s": round(wall_s, 2)}
+    fired = [
+        {"event": e["event"], "vehicle": e.get("vehicle", e.get("lost")), "t_s": e["t_s"]} for e in events
+    ]
+    out: dict[str, Any] = {
+        "describe": case.describe,
+        "ok": f.result.ok,
+        "error": f.result.error,
+        "wall_s": round(wall_s, 2),
+    }
 
     # separation: every pair, every physics step, the whole flight
     dist, pairs = f.truth.pair_distances_m()
     k, p = np.unravel_index(int(np.argmin(dist)), dist.shape)
-    out["min_separation"] = {"m": round(float(dist[k, p]), 3), "pair": [ids[pairs[p][0]], ids[pairs[p][1]]],
-                             "t_s": _finite(f.truth.mission_t_s[k])}
+    out["min_separation"] = {
+        "m": round(float(dist[k, p]), 3),
+        "pair": [ids[pairs[p][0]], ids[pairs[p][1]]],
+        "t_s": _finite(f.truth.mission_t_s[k]),
+    }
 
     # formation error of the followers still in formation, while the formation runs
     end_s = _formation_end_s(f.events)
@@ -311,18 +375,22 @@ def run_case(case: Case, *, duration_s: float = DURATION_S, seed: int = 0) -> di
         checks["completed"] = bool(f.result.ok) and all(s["state"] == "landed" for s in out["final"].values())
     if case.name == "gcs_stall":
         checks["fail_silent_then_landed"] = "fail_silent" in names and all(
-            s["state"] == "landed" for s in out["final"].values())
+            s["state"] == "landed" for s in out["final"].values()
+        )
     out["checks"] = checks
     out["green"] = all(checks.values())
 
     findings = []
     held = [e for e in fired if e["event"] == "failsafe_hold"]
-    link_faulty_all_along = (case.name.startswith(("loss", "latency")) or case.wind is not None
-                             or case.boot_faults is not None)
+    link_faulty_all_along = (
+        case.name.startswith(("loss", "latency")) or case.wind is not None or case.boot_faults is not None
+    )
     if held and link_faulty_all_along:
         findings.append(
-            "failsafe_hold on " + ", ".join(f"{e['vehicle']} at {e['t_s']:g} s" for e in held)
-            + " although its link was never down (a lossy/late link, not a lost one)")
+            "failsafe_hold on "
+            + ", ".join(f"{e['vehicle']} at {e['t_s']:g} s" for e in held)
+            + " although its link was never down (a lossy/late link, not a lost one)"
+        )
     if case.name != "clean" and "link_lost" in names and link_faulty_all_along:
         n = names.count("link_lost")
         findings.append(f"{n} link_lost (predict) events on a link that was never down")
@@ -330,17 +398,24 @@ def run_case(case: Case, *, duration_s: float = DURATION_S, seed: int = 0) -> di
     return out
 
 
-def run_matrix(cases: tuple[Case, ...] = CASES, *, duration_s: float = DURATION_S, seed: int = 0,
-               log: Callable[[str], None] | None = None) -> dict[str, Any]:
+def run_matrix(
+    cases: tuple[Case, ...] = CASES,
+    *,
+    duration_s: float = DURATION_S,
+    seed: int = 0,
+    log: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
     """Every case; the summary's ``green`` is every case's expectations met."""
     results: dict[str, Any] = {}
     for case in cases:
         results[case.name] = run_case(case, duration_s=duration_s, seed=seed)
         if log is not None:
             r = results[case.name]
-            log(f"{case.name}: green={r['green']} sep={r['min_separation']['m']} m "
+            log(
+                f"{case.name}: green={r['green']} sep={r['min_separation']['m']} m "
                 f"err_after={r['formation_error_after_formation']['max_m']} m "
-                f"err_window={r['formation_error_fault_window']['max_m']} m ({r['wall_s']} s wall)")
+                f"err_window={r['formation_error_fault_window']['max_m']} m ({r['wall_s']} s wall)"
+            )
     return {
         "mission": str(MISSION.relative_to(ROOT)),
         "duration_s": duration_s,
@@ -368,10 +443,15 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         ap.error(f"unknown case(s) {unknown}; known: {', '.join(by_name)}")
     if args.duration < FORMED_S + BLACKOUT_S + RECOVERY_S:
-        ap.error(f"--duration must be >= {FORMED_S + BLACKOUT_S + RECOVERY_S:g} s (faults start at "
-                 f"{FORMED_S:g} s)")
-    report = run_matrix(tuple(by_name[n] for n in names), duration_s=args.duration, seed=args.seed,
-                        log=lambda s: print(s, file=sys.stderr, flush=True))
+        ap.error(
+            f"--duration must be >= {FORMED_S + BLACKOUT_S + RECOVERY_S:g} s (faults start at {FORMED_S:g} s)"
+        )
+    report = run_matrix(
+        tuple(by_name[n] for n in names),
+        duration_s=args.duration,
+        seed=args.seed,
+        log=lambda s: print(s, file=sys.stderr, flush=True),
+    )
     text = json.dumps(report, indent=1)
     args.out.write_text(text + "\n")
     print(text)

@@ -48,14 +48,21 @@ def _mission(n: int, spacing_m: float) -> tuple[Mission, np.ndarray]:
     side = int(np.ceil(np.sqrt(n)))
     grid = np.array([(spacing_m * (k // side), spacing_m * (k % side), -20.0) for k in range(n)])
     doc = {
-        "schema_version": 1, "name": f"shield_{n}",
+        "schema_version": 1,
+        "name": f"shield_{n}",
         "vehicles": [
-            {"id": k + 1, "initial": {"position_ned_m": [float(x) for x in grid[k]], "yaw_deg": 0.0},
-             "model": {"kind": "first_order", "tau_s": [TAU_S] * 3}, "limits": {"max_speed_m_s": 12.0}}
+            {
+                "id": k + 1,
+                "initial": {"position_ned_m": [float(x) for x in grid[k]], "yaw_deg": 0.0},
+                "model": {"kind": "first_order", "tau_s": [TAU_S] * 3},
+                "limits": {"max_speed_m_s": 12.0},
+            }
             for k in range(n)
         ],
-        "leader": {"vehicle_id": 1, "profile": {"kind": "stages", "stages": [
-            {"until_s": None, "velocity_ned_m_s": [5.0, 0.0, 0.0]}]}},
+        "leader": {
+            "vehicle_id": 1,
+            "profile": {"kind": "stages", "stages": [{"until_s": None, "velocity_ned_m_s": [5.0, 0.0, 0.0]}]},
+        },
         "formation": {"law": "des_follower", "shape": {"name": "column", "spacing_m": spacing_m}},
         "timing": {"law_period_s": PERIOD_S, "duration_s": 10.0, "formation_tolerance_m": 0.1},
         "safety": {"min_separation_m": MIN_SEPARATION_M},
@@ -94,10 +101,16 @@ def run(n: int, case: str, samples: int, spacing_m: float, seed: int) -> dict[st
             closest = min(closest, float(np.linalg.norm(pos[i] - pos[j], axis=1).min()))
     us = np.array(times) * 1e6
     return {
-        "n": n, "case": case, "samples": samples,
-        "us_per_sample": {"p50": round(float(np.percentile(us, 50)), 1),
-                          "p99": round(float(np.percentile(us, 99)), 1), "max": round(float(us.max()), 1)},
-        "corrections": shaper.separation_corrections, "uncertified": shaper.separation_uncertified,
+        "n": n,
+        "case": case,
+        "samples": samples,
+        "us_per_sample": {
+            "p50": round(float(np.percentile(us, 50)), 1),
+            "p99": round(float(np.percentile(us, 99)), 1),
+            "max": round(float(us.max()), 1),
+        },
+        "corrections": shaper.separation_corrections,
+        "uncertified": shaper.separation_uncertified,
         "min_distance_m": round(closest, 3),
     }
 
@@ -109,14 +122,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--spacing", type=float, default=5.0, help="grid spacing [m]")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    results = [run(int(n), case, args.samples, args.spacing, args.seed)
-               for n in args.sizes.split(",") for case in ("cruise", "converge")]
-    print(json.dumps({
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                    "processor": platform.processor() or platform.machine()},
-        "law_period_s": PERIOD_S, "min_separation_m": MIN_SEPARATION_M, "spacing_m": args.spacing,
-        "results": results,
-    }, indent=2))
+    results = [
+        run(int(n), case, args.samples, args.spacing, args.seed)
+        for n in args.sizes.split(",")
+        for case in ("cruise", "converge")
+    ]
+    print(
+        json.dumps(
+            {
+                "machine": {
+                    "python": platform.python_version(),
+                    "cpus": os.cpu_count(),
+                    "processor": platform.processor() or platform.machine(),
+                },
+                "law_period_s": PERIOD_S,
+                "min_separation_m": MIN_SEPARATION_M,
+                "spacing_m": args.spacing,
+                "results": results,
+            },
+            indent=2,
+        )
+    )
     bad = [r for r in results if r["min_distance_m"] < MIN_SEPARATION_M - 0.05]
     return 1 if bad else 0
 

@@ -62,8 +62,10 @@ def _peer(port_q: mp.Queue, cmd_q: mp.Queue, stop: mp.Event) -> None:
     s.setblocking(False)
     port_q.put(s.getsockname()[1])
     codec = MavCodec(255, 190)
-    frames = [codec.encode(*setpoint_fields(Setpoint(vel_ned_m_s=(0.0, 0.0, 0.0)), sysid))
-              for sysid in range(1, 255)]
+    frames = [
+        codec.encode(*setpoint_fields(Setpoint(vel_ned_m_s=(0.0, 0.0, 0.0)), sysid))
+        for sysid in range(1, 255)
+    ]
     targets: list[tuple[tuple[str, int], bytes]] = []
     period = 0.0
     next_send = 0.0
@@ -88,10 +90,13 @@ def _peer(port_q: mp.Queue, cmd_q: mp.Queue, stop: mp.Event) -> None:
 def _trial(n: int, profile: str, speedup: float, sim_s: float, sink: int, cmd_q: mp.Queue) -> dict:
     flavour, streams, setpoints = PROFILES[profile]
     # system ids stop at 254: larger fleets repeat them, each vehicle on its own socket
-    specs = [VehicleSpec((k - 1) % 254 + 1, ned_to_geodetic((0.0, 5.0 * (k - 1), 0.0), HOME),
-                         warmup_s=1.0) for k in range(1, n + 1)]
-    fleet = Fleet(flavour, specs, gcs_addrs=[("127.0.0.1", sink)] * n, vehicle_ports=[0] * n,
-                  allow_duplicate_ids=True)
+    specs = [
+        VehicleSpec((k - 1) % 254 + 1, ned_to_geodetic((0.0, 5.0 * (k - 1), 0.0), HOME), warmup_s=1.0)
+        for k in range(1, n + 1)
+    ]
+    fleet = Fleet(
+        flavour, specs, gcs_addrs=[("127.0.0.1", sink)] * n, vehicle_ports=[0] * n, allow_duplicate_ids=True
+    )
     try:
         if streams:
             for v in fleet.vehicles:
@@ -111,9 +116,14 @@ def _trial(n: int, profile: str, speedup: float, sim_s: float, sink: int, cmd_q:
         wall = st.wall_s - wall0  # the loop's own wall time (not its one gc.collect before)
         steps = st.steps - steps0
         return {
-            "vehicles": n, "speedup": speedup, "sim_s": round(fleet.t - t_sim0, 3),
-            "wall_s": round(wall, 3), "steps": steps, "steps_per_wake": fleet.steps_per_wake,
-            "late_steps": st.late_steps - late0, "catchup_steps": st.catchup_steps - catch0,
+            "vehicles": n,
+            "speedup": speedup,
+            "sim_s": round(fleet.t - t_sim0, 3),
+            "wall_s": round(wall, 3),
+            "steps": steps,
+            "steps_per_wake": fleet.steps_per_wake,
+            "late_steps": st.late_steps - late0,
+            "catchup_steps": st.catchup_steps - catch0,
             "max_lateness_ms": round(st.max_lateness_s * 1e3, 2),
             "lag_steps": dict(sorted(st.lag_steps.items(), key=lambda kv: int(kv[0].split("-")[0]))),
             "cpu_pct": round((st.busy_s - cpu0) / wall * 100, 1),
@@ -146,8 +156,9 @@ def _attempts(trial, ok, x: float, attempts: int) -> dict:
     out = dict(tries[-1])
     out["ok"] = ok(tries[-1])
     if len(tries) > 1:
-        out["failed_attempts"] = [{k: t[k] for k in ("late_steps", "max_lateness_ms", "sim_s", "wall_s")}
-                                  for t in tries[:-1]]
+        out["failed_attempts"] = [
+            {k: t[k] for k in ("late_steps", "max_lateness_ms", "sim_s", "wall_s")} for t in tries[:-1]
+        ]
     return out
 
 
@@ -194,10 +205,13 @@ def noise_floor(period_s: float, seconds: float = 3.0) -> dict:
         late.append(now - due)
         k = max(k + 1, int((now - w0) / period_s) + 1)
     late.sort()
-    return {"period_ms": period_s * 1e3, "wakeups": len(late),
-            "late_over_1ms_pct": round(100 * sum(x > 1e-3 for x in late) / len(late), 3),
-            "p99_ms": round(late[int(0.99 * (len(late) - 1))] * 1e3, 3),
-            "max_ms": round(late[-1] * 1e3, 2)}
+    return {
+        "period_ms": period_s * 1e3,
+        "wakeups": len(late),
+        "late_over_1ms_pct": round(100 * sum(x > 1e-3 for x in late) / len(late), 3),
+        "p99_ms": round(late[int(0.99 * (len(late) - 1))] * 1e3, 3),
+        "max_ms": round(late[-1] * 1e3, 2),
+    }
 
 
 def main() -> None:
@@ -222,16 +236,25 @@ def main() -> None:
         os.sched_setaffinity(peer.pid, set(range(1, ncpu)))
     port = port_q.get(timeout=10)
     out: dict = {
-        "machine": {"cpu_count": ncpu, "platform": platform.platform(),
-                    "processor": platform.processor() or platform.machine(),
-                    "python": platform.python_version(), "fast_crc": fast_crc_active(),
-                    "stub_pinned_to_cpu": 0, "nofile_limit": hard},
-        "physics_hz": 50, "position_rate_hz": POSITION_RATE_HZ, "setpoint_rate_hz": SETPOINT_RATE_HZ,
-        "criterion": {"late_step": f"ran more than one wake period (max(step period, {MIN_WAKE_S * 1e3:g} ms "
-                                   "wall)) after it was due",
-                      "realtime": "no late step over the trial",
-                      "speedup": "sim/wall >= 0.99 K and <= 1 % late steps",
-                      "attempts": args.attempts},
+        "machine": {
+            "cpu_count": ncpu,
+            "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(),
+            "python": platform.python_version(),
+            "fast_crc": fast_crc_active(),
+            "stub_pinned_to_cpu": 0,
+            "nofile_limit": hard,
+        },
+        "physics_hz": 50,
+        "position_rate_hz": POSITION_RATE_HZ,
+        "setpoint_rate_hz": SETPOINT_RATE_HZ,
+        "criterion": {
+            "late_step": f"ran more than one wake period (max(step period, {MIN_WAKE_S * 1e3:g} ms "
+            "wall)) after it was due",
+            "realtime": "no late step over the trial",
+            "speedup": "sim/wall >= 0.99 K and <= 1 % late steps",
+            "attempts": args.attempts,
+        },
         "noise_floor": [noise_floor(0.0005), noise_floor(0.02)],
         "profiles": {},
     }
@@ -240,16 +263,29 @@ def main() -> None:
         for profile in args.profiles.split(","):
             res: dict = {}
             if "realtime" in searches:
-                n, log = search(50, _ok_realtime, min(args.max_vehicles, hard - 64), args.resolution,
-                                lambda x, p=profile: _attempts(
-                                    lambda y: _trial(int(y), p, 1.0, args.trial_s, port, cmd_q),
-                                    _ok_realtime, x, args.attempts))
+                n, log = search(
+                    50,
+                    _ok_realtime,
+                    min(args.max_vehicles, hard - 64),
+                    args.resolution,
+                    lambda x, p=profile: _attempts(
+                        lambda y: _trial(int(y), p, 1.0, args.trial_s, port, cmd_q),
+                        _ok_realtime,
+                        x,
+                        args.attempts,
+                    ),
+                )
                 res.update(realtime_vehicles=int(n), realtime_trials=log)
             if "speedup" in searches:
-                k, klog = search(8, _ok_speedup, 4096, 4,
-                                 lambda x, p=profile: _attempts(
-                                     lambda y: _trial(5, p, y, 3.0 * y, port, cmd_q), _ok_speedup, x,
-                                     args.attempts))
+                k, klog = search(
+                    8,
+                    _ok_speedup,
+                    4096,
+                    4,
+                    lambda x, p=profile: _attempts(
+                        lambda y: _trial(5, p, y, 3.0 * y, port, cmd_q), _ok_speedup, x, args.attempts
+                    ),
+                )
                 res.update(max_speedup_5_vehicles=k, speedup_trials=klog)
             out["profiles"][profile] = res
     finally:

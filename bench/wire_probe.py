@@ -35,8 +35,9 @@ PX4_HOLD = (4 << 16) | (3 << 24)
 
 class Probe:
     def __init__(self, url: str, sysid: int) -> None:
-        self.conn = mavutil.mavlink_connection(url, source_system=254, source_component=190,
-                                               dialect="ardupilotmega")
+        self.conn = mavutil.mavlink_connection(
+            url, source_system=254, source_component=190, dialect="ardupilotmega"
+        )
         self.sysid = sysid
         self.last: dict[str, Any] = {}
         self.boot_s = 0.0
@@ -89,8 +90,11 @@ def unasked_rates(p: Probe, wall_s: float) -> dict[str, float]:
 
 
 def sys_status_bits(m: Any) -> dict[str, Any]:
-    present, enabled, health = (m.onboard_control_sensors_present, m.onboard_control_sensors_enabled,
-                                m.onboard_control_sensors_health)
+    present, enabled, health = (
+        m.onboard_control_sensors_present,
+        m.onboard_control_sensors_enabled,
+        m.onboard_control_sensors_health,
+    )
     unhealthy = present & enabled & ~health
     names = {v.name: k for k, v in mavutil.mavlink.enums["MAV_SYS_STATUS_SENSOR"].items()}
     bad = sorted(n for n, bit in names.items() if bit & unhealthy and bit and (bit & (bit - 1)) == 0)
@@ -101,32 +105,51 @@ def velocity_step(p: Probe, px4: bool) -> dict[str, Any]:
     """Arm, take off, then a 1 m/s North step; times to 63 % and 95 % [s, vehicle time]."""
     out: dict[str, Any] = {}
     mode = (1, 4, 3) if px4 else (1, COPTER_GUIDED, 0)
-    p.until("takeoff mode", lambda: p.last.get("HEARTBEAT") and p.last["HEARTBEAT"].custom_mode == (
-        PX4_HOLD if px4 else COPTER_GUIDED), 60, lambda: p.command(176, *mode))
+    p.until(
+        "takeoff mode",
+        lambda: (
+            p.last.get("HEARTBEAT")
+            and p.last["HEARTBEAT"].custom_mode == (PX4_HOLD if px4 else COPTER_GUIDED)
+        ),
+        60,
+        lambda: p.command(176, *mode),
+    )
     p.until("armed", lambda: p.last["HEARTBEAT"].base_mode & ARMED, 120, lambda: p.command(400, 1))
     home_alt = p.last["GLOBAL_POSITION_INT"].alt / 1000 - p.last["GLOBAL_POSITION_INT"].relative_alt / 1000
     alt7 = home_alt + 10 if px4 else 10
-    p.until("10 m", lambda: -p.last["LOCAL_POSITION_NED"].z > 9.0, 120,
-            lambda: p.command(22, 0, 0, 0, math.nan if px4 else 0, math.nan if px4 else 0,
-                              math.nan if px4 else 0, alt7))
+    p.until(
+        "10 m",
+        lambda: -p.last["LOCAL_POSITION_NED"].z > 9.0,
+        120,
+        lambda: p.command(
+            22, 0, 0, 0, math.nan if px4 else 0, math.nan if px4 else 0, math.nan if px4 else 0, alt7
+        ),
+    )
 
     def sp(vn: float) -> None:
-        p.conn.mav.set_position_target_local_ned_send(0, p.sysid, 1, 1, 3527, 0, 0, 0, vn, 0, 0, 0, 0, 0,
-                                                      0, 0)
+        p.conn.mav.set_position_target_local_ned_send(
+            0, p.sysid, 1, 1, 3527, 0, 0, 0, vn, 0, 0, 0, 0, 0, 0, 0
+        )
 
     if px4:
         for _ in range(30):
             sp(0.0)
             p.pump(0.05)
-        p.until("offboard", lambda: p.last["HEARTBEAT"].custom_mode & 0xFF0000 == PX4_OFFBOARD, 30,
-                lambda: (sp(0.0), p.command(176, 1, 6, 0)))
+        p.until(
+            "offboard",
+            lambda: p.last["HEARTBEAT"].custom_mode & 0xFF0000 == PX4_OFFBOARD,
+            30,
+            lambda: (sp(0.0), p.command(176, 1, 6, 0)),
+        )
     samples: list[tuple[float, float]] = []
     t0 = p.boot_s
     end = time.monotonic() + 30.0
     while time.monotonic() < end and p.boot_s - t0 < 15.0:
         sp(1.0)
-        p.pump(0.05, lambda m: samples.append((p.boot_s - t0, m.vx))
-               if m.get_type() == "LOCAL_POSITION_NED" else None)
+        p.pump(
+            0.05,
+            lambda m: samples.append((p.boot_s - t0, m.vx)) if m.get_type() == "LOCAL_POSITION_NED" else None,
+        )
     for frac in (0.63, 0.95):
         hit = next((t for t, v in samples if v >= frac), None)
         out[f"t{int(frac * 100)}_s"] = None if hit is None else round(hit, 2)
@@ -145,8 +168,12 @@ def main(argv: list[str] | None = None) -> int:
     report: dict[str, Any] = {}
     p.until("a heartbeat", lambda: "HEARTBEAT" in p.last, 30)
     hb = p.last["HEARTBEAT"]
-    report["heartbeat"] = {"type": hb.type, "autopilot": hb.autopilot, "custom_mode": hb.custom_mode,
-                           "base_mode": hb.base_mode}
+    report["heartbeat"] = {
+        "type": hb.type,
+        "autopilot": hb.autopilot,
+        "custom_mode": hb.custom_mode,
+        "base_mode": hb.base_mode,
+    }
     px4 = hb.autopilot == 12
     report["unasked"] = unasked_rates(p, args.unasked_s)
     acks: list[tuple[int, int]] = []

@@ -52,8 +52,13 @@ def validate(mission_file: Path) -> None:
 
 @cli.command()
 @click.argument("mission_file", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Output directory (default: out/<mission name>).")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Output directory (default: out/<mission name>).",
+)
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar or summary.")
 def simulate(mission_file: Path, out_dir: Path | None, no_plots: bool, quiet: bool) -> None:
@@ -85,15 +90,21 @@ def simulate(mission_file: Path, out_dir: Path | None, no_plots: bool, quiet: bo
         _fail(str(exc), EXIT_RUN_FAILED)
     wall_s = time.perf_counter() - started
     result.metrics["wall_time_s"] = wall_s
-    rows = write_timeseries_csv(result.recording, out_dir / "timeseries.csv",
-                                mission.outputs.timeseries_period_s)
+    rows = write_timeseries_csv(
+        result.recording, out_dir / "timeseries.csv", mission.outputs.timeseries_period_s
+    )
     write_metrics_json(result.metrics, out_dir / "metrics.json")
     plots = []
     if mission.outputs.plots and not no_plots:
         from gcs_formation.plots import write_plots
 
-        plots = write_plots(result.recording, out_dir, mission.name,
-                            mission.timing.formation_tolerance_m, mission.outputs.snapshot_times_s)
+        plots = write_plots(
+            result.recording,
+            out_dir,
+            mission.name,
+            mission.timing.formation_tolerance_m,
+            mission.outputs.snapshot_times_s,
+        )
     if not quiet:
         m = result.metrics
         t_form = m["formation_time_s"]
@@ -103,12 +114,15 @@ def simulate(mission_file: Path, out_dir: Path | None, no_plots: bool, quiet: bo
             f"(tolerance {m['formation_tolerance_m']:g} m); final error "
             f"{m['final_formation_error_m']:.4f} m; min separation {m['min_separation_m']:.2f} m"
         )
-        click.echo(f"wrote {out_dir}/timeseries.csv ({rows} rows), metrics.json"
-                   + "".join(f", {p.name}" for p in plots))
+        click.echo(
+            f"wrote {out_dir}/timeseries.csv ({rows} rows), metrics.json"
+            + "".join(f", {p.name}" for p in plots)
+        )
 
 
-def _link_faults(base: LinkFaultsConfig | None, loss: float | None, latency_s: float | None,
-                 seed: int | None) -> LinkFaultsConfig | None:
+def _link_faults(
+    base: LinkFaultsConfig | None, loss: float | None, latency_s: float | None, seed: int | None
+) -> LinkFaultsConfig | None:
     """The mission's ``flight.link_faults`` with the command line's overrides (None: none)."""
     from gcs_formation.mission.schema import LinkFaultsConfig
 
@@ -136,36 +150,97 @@ def _checked_connect_url(item: str, url: str) -> str:
 
 @cli.command()
 @click.argument("mission_file", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--speedup", type=float, default=None,
-              help="Embedded simulator speed-up (default: the mission's flight.speedup).")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Output directory (default: out/<mission name>-fly).")
-@click.option("--connect", "connect", multiple=True, metavar="ID=URL",
-              help="Fly vehicle ID over URL (udpin:H:P, udpout:H:P, tcp:H:P, DEVICE,BAUD); repeatable.")
-@click.option("--gcs-forward", default=None, metavar="URL",
-              help="Forward all telemetry to a GCS, e.g. udpout:127.0.0.1:14550.")
+@click.option(
+    "--speedup",
+    type=float,
+    default=None,
+    help="Embedded simulator speed-up (default: the mission's flight.speedup).",
+)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Output directory (default: out/<mission name>-fly).",
+)
+@click.option(
+    "--connect",
+    "connect",
+    multiple=True,
+    metavar="ID=URL",
+    help="Fly vehicle ID over URL (udpin:H:P, udpout:H:P, tcp:H:P, DEVICE,BAUD); repeatable.",
+)
+@click.option(
+    "--gcs-forward",
+    default=None,
+    metavar="URL",
+    help="Forward all telemetry to a GCS, e.g. udpout:127.0.0.1:14550.",
+)
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
 @click.option("--quiet", "-q", is_flag=True, help="No live view or summary.")
-@click.option("--signing-key-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Sign MAVLink 2 with the key in this file (32 raw bytes, 64 hex digits or a "
-                   "passphrase line); overrides flight.signing.")
-@click.option("--signing-key-env", default=None, metavar="NAME",
-              help="Sign MAVLink 2 with the key in environment variable NAME (same formats).")
-@click.option("--simulator", type=click.Choice(["embedded", "ardupilot_sitl", "px4_sitl"]), default=None,
-              help="Start this simulator under the mission (overrides flight.simulator).")
-@click.option("--sitl-binary", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="The arducopter / px4 SITL binary (default: $GCS_FORMATION_ARDUPILOT_SITL / "
-                   "$GCS_FORMATION_PX4_SITL).")
-@click.option("--link-loss", type=click.FloatRange(0.0, 1.0), default=None, metavar="P",
-              help="Simulated link loss each way, 0..1 (overrides flight.link_faults.loss).")
-@click.option("--link-latency", type=click.FloatRange(0.0, 10.0), default=None, metavar="S",
-              help="Simulated one-way link latency [s] (overrides flight.link_faults.latency_s).")
-@click.option("--fault-seed", type=click.IntRange(0), default=None, metavar="N",
-              help="Seed of the simulated link faults (overrides flight.link_faults.seed).")
-def fly(mission_file: Path, speedup: float | None, out_dir: Path | None, connect: tuple[str, ...],
-        gcs_forward: str | None, no_plots: bool, quiet: bool, signing_key_file: Path | None,
-        signing_key_env: str | None, simulator: str | None, sitl_binary: Path | None,
-        link_loss: float | None, link_latency: float | None, fault_seed: int | None) -> None:
+@click.option(
+    "--signing-key-file",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Sign MAVLink 2 with the key in this file (32 raw bytes, 64 hex digits or a "
+    "passphrase line); overrides flight.signing.",
+)
+@click.option(
+    "--signing-key-env",
+    default=None,
+    metavar="NAME",
+    help="Sign MAVLink 2 with the key in environment variable NAME (same formats).",
+)
+@click.option(
+    "--simulator",
+    type=click.Choice(["embedded", "ardupilot_sitl", "px4_sitl"]),
+    default=None,
+    help="Start this simulator under the mission (overrides flight.simulator).",
+)
+@click.option(
+    "--sitl-binary",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="The arducopter / px4 SITL binary (default: $GCS_FORMATION_ARDUPILOT_SITL / "
+    "$GCS_FORMATION_PX4_SITL).",
+)
+@click.option(
+    "--link-loss",
+    type=click.FloatRange(0.0, 1.0),
+    default=None,
+    metavar="P",
+    help="Simulated link loss each way, 0..1 (overrides flight.link_faults.loss).",
+)
+@click.option(
+    "--link-latency",
+    type=click.FloatRange(0.0, 10.0),
+    default=None,
+    metavar="S",
+    help="Simulated one-way link latency [s] (overrides flight.link_faults.latency_s).",
+)
+@click.option(
+    "--fault-seed",
+    type=click.IntRange(0),
+    default=None,
+    metavar="N",
+    help="Seed of the simulated link faults (overrides flight.link_faults.seed).",
+)
+def fly(
+    mission_file: Path,
+    speedup: float | None,
+    out_dir: Path | None,
+    connect: tuple[str, ...],
+    gcs_forward: str | None,
+    no_plots: bool,
+    quiet: bool,
+    signing_key_file: Path | None,
+    signing_key_env: str | None,
+    simulator: str | None,
+    sitl_binary: Path | None,
+    link_loss: float | None,
+    link_latency: float | None,
+    fault_seed: int | None,
+) -> None:
     """Fly MISSION_FILE on MAVLink vehicles (the embedded SITL stub by default).
 
     Exit 0 only if the mission completed and every vehicle ended as planned.
@@ -184,8 +259,10 @@ def fly(mission_file: Path, speedup: float | None, out_dir: Path | None, connect
     for item in connect:  # each item fully checked, in order, before anything is bound or started
         vid, sep, url = item.partition("=")
         if not sep or not vid.strip().isdigit() or int(vid) not in mission.vehicle_ids:
-            _fail(f"--connect {item!r}: expected ID=URL with ID one of {list(mission.vehicle_ids)}",
-                  EXIT_BAD_INPUT)
+            _fail(
+                f"--connect {item!r}: expected ID=URL with ID one of {list(mission.vehicle_ids)}",
+                EXIT_BAD_INPUT,
+            )
         url = _checked_connect_url(item, url)
         if int(vid) in connections:
             _fail(f"--connect {int(vid)}=... given twice: expected one URL per vehicle", EXIT_BAD_INPUT)
@@ -200,18 +277,30 @@ def fly(mission_file: Path, speedup: float | None, out_dir: Path | None, connect
         try:  # the mission's link id and telemetry policy stay; only the key source changes
             signing = SigningConfig(
                 key_file=None if signing_key_file is None else str(signing_key_file.resolve()),
-                key_env=signing_key_env, link_id=base.link_id if base else 0,
-                accept_unsigned_telemetry=base.accept_unsigned_telemetry if base else False)
+                key_env=signing_key_env,
+                link_id=base.link_id if base else 0,
+                accept_unsigned_telemetry=base.accept_unsigned_telemetry if base else False,
+            )
         except ValidationError:
-            _fail(f"--signing-key-env {signing_key_env!r}: expected an environment variable name",
-                  EXIT_BAD_INPUT)
+            _fail(
+                f"--signing-key-env {signing_key_env!r}: expected an environment variable name",
+                EXIT_BAD_INPUT,
+            )
     if connections and simulator is not None:
         _fail("give --connect or --simulator, not both", EXIT_BAD_INPUT)
     link_faults = _link_faults(mission.flight.link_faults, link_loss, link_latency, fault_seed)
-    opts = FlyOptions(out_dir=out_dir or Path("out") / f"{mission.name}-fly", speedup=speedup,
-                      connections=connections or None, gcs_forward=gcs_forward, quiet=quiet,
-                      plots=not no_plots, signing=signing, simulator=simulator, sitl_binary=sitl_binary,
-                      link_faults=link_faults)
+    opts = FlyOptions(
+        out_dir=out_dir or Path("out") / f"{mission.name}-fly",
+        speedup=speedup,
+        connections=connections or None,
+        gcs_forward=gcs_forward,
+        quiet=quiet,
+        plots=not no_plots,
+        signing=signing,
+        simulator=simulator,
+        sitl_binary=sitl_binary,
+        link_faults=link_faults,
+    )
     try:
         if quiet:
             result, metrics = fly_mission(mission, mission_file, opts)
@@ -227,9 +316,11 @@ def fly(mission_file: Path, speedup: float | None, out_dir: Path | None, connect
         _fail(str(exc), EXIT_RUN_FAILED)
     if not quiet:
         for report_vid, rep in result.reports.items():
-            click.echo(f"  vehicle {report_vid}: {rep.autopilot}, ended {rep.final_mode}, "
-                       f"{'armed' if rep.final_armed else 'disarmed'}"
-                       + (f"; error: {rep.error}" if rep.error else ""))
+            click.echo(
+                f"  vehicle {report_vid}: {rep.autopilot}, ended {rep.final_mode}, "
+                f"{'armed' if rep.final_armed else 'disarmed'}"
+                + (f"; error: {rep.error}" if rep.error else "")
+            )
         if metrics.get("formation_time_s", "missing") != "missing":
             t_form = metrics["formation_time_s"]
             click.echo(

@@ -53,7 +53,11 @@ class VehicleCommandError(FormationError):
     """
 
     def __init__(
-        self, message: str, *, command: int | None = None, result: int | None = None,
+        self,
+        message: str,
+        *,
+        command: int | None = None,
+        result: int | None = None,
         status_text: str | None = None,
     ) -> None:
         self.command = command

@@ -38,8 +38,11 @@ def speed_course_fpa_to_vel_ned(
     """(speed, course from North toward East, flight-path angle, + climbing) -> NED velocity."""
     cg = np.cos(flight_path_rad)
     return np.stack(
-        [speed_m_s * cg * np.cos(course_rad), speed_m_s * cg * np.sin(course_rad),
-         -speed_m_s * np.sin(flight_path_rad)],
+        [
+            speed_m_s * cg * np.cos(course_rad),
+            speed_m_s * cg * np.sin(course_rad),
+            -speed_m_s * np.sin(flight_path_rad),
+        ],
         axis=-1,
     )
 

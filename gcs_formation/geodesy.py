@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-_A = 6378137.0                 # WGS-84 semi-major axis [m]
-_F = 1.0 / 298.257223563       # flattening
-_E2 = _F * (2.0 - _F)          # first eccentricity squared
+_A = 6378137.0  # WGS-84 semi-major axis [m]
+_F = 1.0 / 298.257223563  # flattening
+_E2 = _F * (2.0 - _F)  # first eccentricity squared
 
 
 @dataclass(frozen=True)
@@ -35,11 +35,13 @@ class GeoPoint:
 def geodetic_to_ecef(p: GeoPoint) -> np.ndarray:
     lat, lon = math.radians(p.lat_deg), math.radians(p.lon_deg)
     n = _A / math.sqrt(1.0 - _E2 * math.sin(lat) ** 2)
-    return np.array([
-        (n + p.alt_m) * math.cos(lat) * math.cos(lon),
-        (n + p.alt_m) * math.cos(lat) * math.sin(lon),
-        (n * (1.0 - _E2) + p.alt_m) * math.sin(lat),
-    ])
+    return np.array(
+        [
+            (n + p.alt_m) * math.cos(lat) * math.cos(lon),
+            (n + p.alt_m) * math.cos(lat) * math.sin(lon),
+            (n * (1.0 - _E2) + p.alt_m) * math.sin(lat),
+        ]
+    )
 
 
 def ecef_to_geodetic(xyz: np.ndarray) -> GeoPoint:
@@ -59,11 +61,13 @@ def ecef_to_geodetic(xyz: np.ndarray) -> GeoPoint:
 def _ecef_to_ned_rotation(origin: GeoPoint) -> np.ndarray:
     lat, lon = math.radians(origin.lat_deg), math.radians(origin.lon_deg)
     sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
-    return np.array([
-        [-sl * co, -sl * so, cl],
-        [-so, co, 0.0],
-        [-cl * co, -cl * so, -sl],
-    ])
+    return np.array(
+        [
+            [-sl * co, -sl * so, cl],
+            [-so, co, 0.0],
+            [-cl * co, -cl * so, -sl],
+        ]
+    )
 
 
 def geodetic_to_ned(p: GeoPoint, origin: GeoPoint) -> np.ndarray:

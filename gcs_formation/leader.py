@@ -74,8 +74,11 @@ class ScriptedLeader:
             radius = float(np.hypot(*rel))
             radial = rel / radius if radius > 1e-9 else np.array([1.0, 0.0])
             # Map-view ccw with North up, East right: tangent = radial rotated by -90 deg in NE.
-            tangent = np.array([radial[1], -radial[0]]) if p.direction == "ccw" else np.array(
-                [-radial[1], radial[0]])
+            tangent = (
+                np.array([radial[1], -radial[0]])
+                if p.direction == "ccw"
+                else np.array([-radial[1], radial[0]])
+            )
             v_ne = p.speed_m_s * tangent + p.radial_gain_1_s * (p.radius_m - radius) * radial
             return np.array([v_ne[0], v_ne[1], 0.0])
         # straight lines
@@ -106,12 +109,16 @@ class VirtualLeader:
     def _derivative(self, s: np.ndarray) -> np.ndarray:
         v, g, c = s[3], s[4], s[5]
         cg = math.cos(g)
-        return np.array([
-            v * cg * math.cos(c), v * cg * math.sin(c), -v * math.sin(g),
-            self.cfg.tangential_accel_m_s2,
-            self.cfg.flight_path_accel_m_s2 / v,
-            self.cfg.course_accel_m_s2 / (v * cg),
-        ])
+        return np.array(
+            [
+                v * cg * math.cos(c),
+                v * cg * math.sin(c),
+                -v * math.sin(g),
+                self.cfg.tangential_accel_m_s2,
+                self.cfg.flight_path_accel_m_s2 / v,
+                self.cfg.course_accel_m_s2 / (v * cg),
+            ]
+        )
 
     def advance(self, dt_s: float) -> None:
         s = self.state
@@ -125,9 +132,12 @@ class VirtualLeader:
         """Position, velocity and acceleration, NED: p'' = v' e_v + a_gamma e_gamma + a_chi e_chi."""
         n, e, d, v, g, c = self.state
         cg, sg, cc, sc = math.cos(g), math.sin(g), math.cos(c), math.sin(c)
-        e_v = np.array([cg * cc, cg * sc, -sg])       # NED (the spec's Up component negated)
+        e_v = np.array([cg * cc, cg * sc, -sg])  # NED (the spec's Up component negated)
         e_gamma = np.array([-sg * cc, -sg * sc, -cg])
         e_chi = np.array([-sc, cc, 0.0])
-        accel = (self.cfg.tangential_accel_m_s2 * e_v + self.cfg.flight_path_accel_m_s2 * e_gamma
-                 + self.cfg.course_accel_m_s2 * e_chi)
+        accel = (
+            self.cfg.tangential_accel_m_s2 * e_v
+            + self.cfg.flight_path_accel_m_s2 * e_gamma
+            + self.cfg.course_accel_m_s2 * e_chi
+        )
         return LeaderSample(np.array([n, e, d]), v * e_v, accel)

@@ -56,13 +56,32 @@ class _PeriodicallyFlushed:
 
 
 #: events an operator must see as they happen (a link, a failsafe, a change of leader)
-ALERT_EVENTS = frozenset({
-    "link_lost", "link_restored", "heartbeat_lost", "heartbeat_restored", "failsafe_hold",
-    "failsafe_land", "failsafe_rtl", "leader_lost", "leader_virtual", "leader_promoted",
-    "formation_without", "formation_reformed", "graph_split", "fail_silent", "geofence_breach",
-    "failsafe_abort", "end_unreachable", "abort", "takeoff_refused", "landing_spread", "reform_failed",
-    "no_geofence",
-})
+ALERT_EVENTS = frozenset(
+    {
+        "link_lost",
+        "link_restored",
+        "heartbeat_lost",
+        "heartbeat_restored",
+        "failsafe_hold",
+        "failsafe_land",
+        "failsafe_rtl",
+        "leader_lost",
+        "leader_virtual",
+        "leader_promoted",
+        "formation_without",
+        "formation_reformed",
+        "graph_split",
+        "fail_silent",
+        "geofence_breach",
+        "failsafe_abort",
+        "end_unreachable",
+        "abort",
+        "takeoff_refused",
+        "landing_spread",
+        "reform_failed",
+        "no_geofence",
+    }
+)
 
 
 def alert_line(record: dict[str, Any]) -> str:
@@ -77,8 +96,12 @@ class EventLog(_PeriodicallyFlushed):
     ``on_alert`` is called with every record of :data:`ALERT_EVENTS` as it is written (the
     operator's console), after the record is in the file's buffer."""
 
-    def __init__(self, path: Path, flush_period_s: float = 1.0,
-                 on_alert: Callable[[dict[str, Any]], None] | None = None) -> None:
+    def __init__(
+        self,
+        path: Path,
+        flush_period_s: float = 1.0,
+        on_alert: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
         super().__init__(path.open("a", encoding="utf-8"), flush_period_s)
         self.path = path
         self.count = 0

@@ -23,8 +23,18 @@ import numpy as np
 from gcs_formation.laws.base import Recording
 
 TIMESERIES_COLUMNS = (
-    "t_s", "vehicle_id", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s",
-    "sp_vn_m_s", "sp_ve_m_s", "sp_vd_m_s", "formation_error_m",
+    "t_s",
+    "vehicle_id",
+    "north_m",
+    "east_m",
+    "down_m",
+    "vn_m_s",
+    "ve_m_s",
+    "vd_m_s",
+    "sp_vn_m_s",
+    "sp_ve_m_s",
+    "sp_vd_m_s",
+    "formation_error_m",
 )
 TIMESERIES_HEADER = ",".join(TIMESERIES_COLUMNS) + "\n"
 #: printf format of one CSV line: time to 0.1 ms, SI values to 1e-6
@@ -51,8 +61,12 @@ def sample_rows(t_s: np.ndarray, period_s: float | None) -> np.ndarray:
 
 
 def format_timeseries_rows(
-    t_s: np.ndarray, vehicle_ids: Sequence[int], pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
-    vel_sp_ned_m_s: np.ndarray, formation_error_m: np.ndarray,
+    t_s: np.ndarray,
+    vehicle_ids: Sequence[int],
+    pos_ned_m: np.ndarray,
+    vel_ned_m_s: np.ndarray,
+    vel_sp_ned_m_s: np.ndarray,
+    formation_error_m: np.ndarray,
 ) -> str:
     """CSV lines (no header) of K samples: times (K,) [s], states and setpoints (K, n, 3)
     [m, m/s], errors (K, n) [m]; one line per vehicle per sample, in vehicle order."""
@@ -76,8 +90,14 @@ def write_timeseries_csv(rec: Recording, path: Path, period_s: float | None = No
     the previous file (e.g. the one ``fly`` wrote while flying), never half of this one.
     """
     rows = sample_rows(rec.t_s, period_s)
-    text = format_timeseries_rows(rec.t_s[rows], rec.vehicle_ids, rec.pos_ned_m[rows], rec.vel_ned_m_s[rows],
-                                  rec.vel_sp_ned_m_s[rows], rec.formation_error_m[rows])
+    text = format_timeseries_rows(
+        rec.t_s[rows],
+        rec.vehicle_ids,
+        rec.pos_ned_m[rows],
+        rec.vel_ned_m_s[rows],
+        rec.vel_sp_ned_m_s[rows],
+        rec.formation_error_m[rows],
+    )
     tmp = path.with_name(path.name + ".tmp")
     with tmp.open("w", encoding="utf-8", newline="") as fh:
         fh.write(TIMESERIES_HEADER + text)
@@ -119,8 +139,13 @@ class TimeseriesAppender:
         return range(self.next_index, n_samples, self._step)
 
     def append(
-        self, indices: range, t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
-        vel_sp_ned_m_s: np.ndarray, formation_error_m: np.ndarray,
+        self,
+        indices: range,
+        t_s: np.ndarray,
+        pos_ned_m: np.ndarray,
+        vel_ned_m_s: np.ndarray,
+        vel_sp_ned_m_s: np.ndarray,
+        formation_error_m: np.ndarray,
     ) -> int:
         """Append the samples ``indices`` (from :meth:`due`), as in :func:`format_timeseries_rows`;
         returns the number of data rows written. Not flushed: call :meth:`flush`."""
@@ -130,8 +155,11 @@ class TimeseriesAppender:
             self._fh = self.path.open("w", encoding="utf-8", newline="")
             self._fh.write(TIMESERIES_HEADER)
         # one write of whole lines: a flush never leaves half a sample on disk
-        self._fh.write(format_timeseries_rows(t_s, self.vehicle_ids, pos_ned_m, vel_ned_m_s,
-                                              vel_sp_ned_m_s, formation_error_m))
+        self._fh.write(
+            format_timeseries_rows(
+                t_s, self.vehicle_ids, pos_ned_m, vel_ned_m_s, vel_sp_ned_m_s, formation_error_m
+            )
+        )
         self.next_index = indices[-1] + indices.step
         written = len(indices) * len(self.vehicle_ids)
         self.rows += written

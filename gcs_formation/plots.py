@@ -74,8 +74,9 @@ def plot_errors_and_velocities(rec: Recording, path: Path, title: str, tolerance
     fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
     labels = _labels(rec)
     for r in rec.follower_rows:
-        axes[0].semilogy(rec.t_s, np.maximum(rec.formation_error_m[:, r], 1e-6), label=labels[r],
-                         color=f"C{r % 10}")
+        axes[0].semilogy(
+            rec.t_s, np.maximum(rec.formation_error_m[:, r], 1e-6), label=labels[r], color=f"C{r % 10}"
+        )
     axes[0].axhline(tolerance_m, color="k", ls=":", lw=1, label="tolerance")
     axes[0].set_ylabel("formation error [m]")
     axes[0].legend(fontsize=7, ncol=3)
@@ -92,8 +93,9 @@ def plot_errors_and_velocities(rec: Recording, path: Path, title: str, tolerance
     plt.close(fig)
 
 
-def write_plots(rec: Recording, out_dir: Path, title: str, tolerance_m: float,
-                snapshot_times_s: list[float] | None) -> list[Path]:
+def write_plots(
+    rec: Recording, out_dir: Path, title: str, tolerance_m: float, snapshot_times_s: list[float] | None
+) -> list[Path]:
     """Write every plot into ``out_dir``; returns their paths."""
     paths = [out_dir / "trajectories.png", out_dir / "snapshots.png", out_dir / "errors_velocities.png"]
     plot_trajectories(rec, paths[0], title)

@@ -40,8 +40,12 @@ class RecordingBuilder:
     def rows(self, sl: slice) -> tuple[np.ndarray, ...]:
         """Samples ``sl`` stacked: t (k,), pos, vel, setpoints (k, n, 3), leader pos, vel (k, 3)."""
         return (
-            np.asarray(self._t[sl]), np.stack(self._pos[sl]), np.stack(self._vel[sl]),
-            np.stack(self._sp[sl]), np.stack(self._lead_pos[sl]), np.stack(self._lead_vel[sl]),
+            np.asarray(self._t[sl]),
+            np.stack(self._pos[sl]),
+            np.stack(self._vel[sl]),
+            np.stack(self._sp[sl]),
+            np.stack(self._lead_pos[sl]),
+            np.stack(self._lead_vel[sl]),
         )
 
     def latest_leader(self) -> tuple[np.ndarray, np.ndarray]:
@@ -49,8 +53,13 @@ class RecordingBuilder:
         return self._lead_pos[-1], self._lead_vel[-1]
 
     def append(
-        self, t_s: float, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray, vel_sp_ned_m_s: np.ndarray,
-        leader_pos_ned_m: np.ndarray, leader_vel_ned_m_s: np.ndarray,
+        self,
+        t_s: float,
+        pos_ned_m: np.ndarray,
+        vel_ned_m_s: np.ndarray,
+        vel_sp_ned_m_s: np.ndarray,
+        leader_pos_ned_m: np.ndarray,
+        leader_vel_ned_m_s: np.ndarray,
         diagnostics: dict[str, np.ndarray],
     ) -> None:
         """Add the sample at ``t_s``: fleet state (n, 3), setpoints (n, 3), leader (3,)."""
@@ -63,7 +72,8 @@ class RecordingBuilder:
         self._diag.append(diagnostics)
 
     def build(
-        self, law: FormationLaw,
+        self,
+        law: FormationLaw,
         formation_error: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
         | None = None,
     ) -> Recording:
@@ -79,9 +89,14 @@ class RecordingBuilder:
             k: np.stack([d[k] for d in self._diag]) for k in keys if all(k in d for d in self._diag)
         }
         return Recording(
-            vehicle_ids=self.vehicle_ids, follower_rows=self.follower_rows, t_s=t,
-            pos_ned_m=pos, vel_ned_m_s=vel, vel_sp_ned_m_s=np.stack(self._sp),
-            leader_pos_ned_m=lead_pos, leader_vel_ned_m_s=lead_vel,
+            vehicle_ids=self.vehicle_ids,
+            follower_rows=self.follower_rows,
+            t_s=t,
+            pos_ned_m=pos,
+            vel_ned_m_s=vel,
+            vel_sp_ned_m_s=np.stack(self._sp),
+            leader_pos_ned_m=lead_pos,
+            leader_vel_ned_m_s=lead_vel,
             formation_error_m=(formation_error or law.formation_error_m)(t, pos, vel, lead_pos, lead_vel),
             diagnostics=diagnostics,
         )

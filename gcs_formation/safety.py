@@ -339,8 +339,13 @@ class SeparationShield:
         lim = self.limits
         uniform = all(
             np.array_equal(np.broadcast_to(a[:1], a.shape), a, equal_nan=True)
-            for a in (lim.vel_min_ned_m_s, lim.vel_max_ned_m_s, lim.max_speed_m_s,
-                      lim.tan_max_sideslip, lim.forward_axis)
+            for a in (
+                lim.vel_min_ned_m_s,
+                lim.vel_max_ned_m_s,
+                lim.max_speed_m_s,
+                lim.tan_max_sideslip,
+                lim.forward_axis,
+            )
         )
         n = lim.max_speed_m_s.size
         accel = np.asarray(self.max_accel_m_s2, dtype=float)
@@ -353,7 +358,9 @@ class SeparationShield:
             "_triu": np.triu_indices(n, k=1) if n <= _KDTREE_FROM else None,
             "_turn_gain": np.where(
                 np.zeros(n, dtype=bool) if self.turning is None else np.asarray(self.turning, dtype=bool),
-                np.asarray(self.tau_s, dtype=float).max(axis=1), 0.0),
+                np.asarray(self.tau_s, dtype=float).max(axis=1),
+                0.0,
+            ),
         }
         for key, value in const.items():
             object.__setattr__(self, key, value)
@@ -361,7 +368,10 @@ class SeparationShield:
     # ------------------------------------------------------------------ pieces
 
     def braking_velocity(
-        self, setpoints: np.ndarray, active: np.ndarray, vel_ned_m_s: np.ndarray | None = None,
+        self,
+        setpoints: np.ndarray,
+        active: np.ndarray,
+        vel_ned_m_s: np.ndarray | None = None,
     ) -> np.ndarray:
         """Common braking velocity c (3,) [m/s], inside every active vehicle's Pi: the mean
         of the active setpoints or, when there are obstacles (rows not commanded, with a
@@ -397,8 +407,13 @@ class SeparationShield:
         return limit_rate(prev, target, self.max_accel_m_s2 * self.period_s)
 
     def _plan(
-        self, pos: np.ndarray, vel: np.ndarray, sp: np.ndarray, c: np.ndarray,
-        target: np.ndarray, active: np.ndarray,
+        self,
+        pos: np.ndarray,
+        vel: np.ndarray,
+        sp: np.ndarray,
+        c: np.ndarray,
+        target: np.ndarray,
+        active: np.ndarray,
     ) -> _Plan:
         """Plans for all n rows: active rows hold ``sp`` then brake toward ``target``;
         obstacles keep their measured velocity."""
@@ -416,15 +431,23 @@ class SeparationShield:
         margin = np.where(ramping, 0.25 * a_max * T * T, 0.0)
         if self._turn_gain.any():
             margin = margin + self._turn_gain * (
-                _turn_excess(vel, sp) + _turn_excess(sp, np.where(active[:, None], target, vel)))
+                _turn_excess(vel, sp) + _turn_excess(sp, np.where(active[:, None], target, vel))
+            )
         drift = np.where(active[:, None], target - c, 0.0)
         moving_obstacle = ~active & (np.linalg.norm(vh, axis=1) > 1e-12)
         endless = moving_obstacle | (np.abs(drift).max(axis=1) > 1e-12)
         settle = np.where(active, t0 + ramp + _SETTLE_TAUS * tau.max(axis=1), 0.0)
         return _Plan(
-            p=np.asarray(pos, dtype=float), vh=vh, sh=sh, tau=tau,
-            t0=np.where(active, t0, _OBSTACLE_HOLD_S), ramp=np.where(active, ramp, 0.0),
-            margin=np.where(active, margin, 0.0), drift=drift, settle=settle, endless=endless,
+            p=np.asarray(pos, dtype=float),
+            vh=vh,
+            sh=sh,
+            tau=tau,
+            t0=np.where(active, t0, _OBSTACLE_HOLD_S),
+            ramp=np.where(active, ramp, 0.0),
+            margin=np.where(active, margin, 0.0),
+            drift=drift,
+            settle=settle,
+            endless=endless,
         )
 
     def _pairs(self, pos: np.ndarray, reach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -446,8 +469,13 @@ class SeparationShield:
     # ------------------------------------------------------------------ the shield
 
     def apply(
-        self, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray, nominal_ned_m_s: np.ndarray,
-        previous_ned_m_s: np.ndarray, c_previous_m_s: np.ndarray | None, active: np.ndarray,
+        self,
+        pos_ned_m: np.ndarray,
+        vel_ned_m_s: np.ndarray,
+        nominal_ned_m_s: np.ndarray,
+        previous_ned_m_s: np.ndarray,
+        c_previous_m_s: np.ndarray | None,
+        active: np.ndarray,
         start_level: np.ndarray | None = None,
     ) -> ShieldResult:
         """Certified setpoints for the ``active`` rows (n, 3) [m/s].
@@ -477,7 +505,12 @@ class SeparationShield:
         return self._certify(*args, c_previous_m_s, active, start_level)
 
     def _clear(
-        self, pos: np.ndarray, vel: np.ndarray, nominal: np.ndarray, c: np.ndarray, active: np.ndarray,
+        self,
+        pos: np.ndarray,
+        vel: np.ndarray,
+        nominal: np.ndarray,
+        c: np.ndarray,
+        active: np.ndarray,
     ) -> bool:
         """Fast path: True if no pair can come within d_min whatever the manoeuvre, by the
         path-length bound of :meth:`_Plan.reach_m` with the law's setpoints (every row
@@ -490,14 +523,14 @@ class SeparationShield:
         # Hold for T then settle: |vmax| T + tau_max |vmax|, |vmax|^2 <= |v - c|^2 + |s - c|^2
         # (vmax: the larger of the two per axis). NaN anywhere fails the test below.
         reach = np.sqrt(np.einsum("ij,ij->i", dv, dv) + np.einsum("ij,ij->i", sh, sh)) * (
-            self.period_s + self._tau_max)
+            self.period_s + self._tau_max
+        )
         if self._accel_finite.any():
             speed = np.sqrt(np.einsum("ij,ij->i", sh, sh))
             a = self._accel
             ramping = self._accel_finite & (a * self.period_s < speed)
             safe_a = np.where(ramping, a, 1.0)
-            reach = reach + np.where(ramping, 0.5 * speed * speed / safe_a
-                                     + 0.25 * a * self.period_s**2, 0.0)
+            reach = reach + np.where(ramping, 0.5 * speed * speed / safe_a + 0.25 * a * self.period_s**2, 0.0)
         if self._turn_gain.any():
             to_c = _turn_excess(nominal, np.broadcast_to(c, nominal.shape))
             reach = reach + self._turn_gain * (_turn_excess(vel, nominal) + to_c)
@@ -510,8 +543,14 @@ class SeparationShield:
         return bool(far.all())
 
     def _certify(
-        self, pos: np.ndarray, vel: np.ndarray, nominal: np.ndarray, prev: np.ndarray,
-        c: np.ndarray, active: np.ndarray, start_level: np.ndarray | None,
+        self,
+        pos: np.ndarray,
+        vel: np.ndarray,
+        nominal: np.ndarray,
+        prev: np.ndarray,
+        c: np.ndarray,
+        active: np.ndarray,
+        start_level: np.ndarray | None,
         max_level: int = 1 + len(_BLENDS),
     ) -> ShieldResult:
         """Search the candidates (levels) until every pair is certified under braking
@@ -567,8 +606,14 @@ class SeparationShield:
         return ShieldResult(out, level, np.asarray(c, dtype=float), certified)
 
     def _slide(
-        self, pos: np.ndarray, nominal: np.ndarray, prev: np.ndarray, bi: np.ndarray,
-        bj: np.ndarray, rows: np.ndarray, active: np.ndarray,
+        self,
+        pos: np.ndarray,
+        nominal: np.ndarray,
+        prev: np.ndarray,
+        bi: np.ndarray,
+        bj: np.ndarray,
+        rows: np.ndarray,
+        active: np.ndarray,
     ) -> np.ndarray:
         """Level-1 candidates for ``rows``: the nominal setpoint with the closing part of
         each failing pair's relative setpoint removed (shared by the active members), back
@@ -638,7 +683,11 @@ def _outside_band(pos_ned_m: np.ndarray, min_alt_m: float, max_alt_m: float) -> 
 
 
 def _clamp_altitude(
-    pos_ned_m: np.ndarray, v: np.ndarray, min_alt_m: float, max_alt_m: float, horizon_s: float,
+    pos_ned_m: np.ndarray,
+    v: np.ndarray,
+    min_alt_m: float,
+    max_alt_m: float,
+    horizon_s: float,
     return_speed_m_s: float,
 ) -> None:
     """In place: the climb rate -vd keeps the altitude in [min, max] over the horizon (a
@@ -730,15 +779,21 @@ class SetpointShaper:
         self.period_s = mission.timing.law_period_s
         shield_hold_s = max(self.period_s, hold_s or 0.0)
         self.max_accel_m_s2 = np.array(
-            [np.inf if v.limits.max_accel_m_s2 is None else v.limits.max_accel_m_s2
-             for v in mission.vehicles], dtype=float)
+            [
+                np.inf if v.limits.max_accel_m_s2 is None else v.limits.max_accel_m_s2
+                for v in mission.vehicles
+            ],
+            dtype=float,
+        )
         self._rate_limited = bool(np.isfinite(self.max_accel_m_s2).any())
         cfg = mission.safety
         self.separation = (
             SeparationShield(
-                cfg.min_separation_m, shield_hold_s,
+                cfg.min_separation_m,
+                shield_hold_s,
                 np.array([shield_lag_s(v) for v in mission.vehicles]).reshape(n, 3),
-                self.max_accel_m_s2, self.limits,
+                self.max_accel_m_s2,
+                self.limits,
                 np.array([isinstance(v.model, PointMass3DOFModelConfig) for v in mission.vehicles]),
             )
             if cfg.min_separation_m is not None
@@ -750,8 +805,12 @@ class SetpointShaper:
         # Lag that turns a feed-forward into a setpoint offset: the first-order model's
         # tau (the models that ignore feed-forward get 0, so folding changes nothing).
         self._ff_lag = np.array(
-            [v.model.tau_s if isinstance(v.model, FirstOrderModelConfig) else (0.0, 0.0, 0.0)
-             for v in mission.vehicles], dtype=float).reshape(n, 3)
+            [
+                v.model.tau_s if isinstance(v.model, FirstOrderModelConfig) else (0.0, 0.0, 0.0)
+                for v in mission.vehicles
+            ],
+            dtype=float,
+        ).reshape(n, 3)
         self.separation_corrections = 0
         self.separation_uncertified = 0
         self.fence_clamps = 0
@@ -768,8 +827,12 @@ class SetpointShaper:
         return self._rows_limits
 
     def shape(
-        self, pos_ned_m: np.ndarray, command: np.ndarray, rows: np.ndarray,
-        vel_ned_m_s: np.ndarray | None = None, accel_ff_ned_m_s2: np.ndarray | None = None,
+        self,
+        pos_ned_m: np.ndarray,
+        command: np.ndarray,
+        rows: np.ndarray,
+        vel_ned_m_s: np.ndarray | None = None,
+        accel_ff_ned_m_s2: np.ndarray | None = None,
     ) -> np.ndarray:
         """Shape the setpoints of ``rows`` (the vehicles we command) in place and return them.
 
@@ -810,7 +873,8 @@ class SetpointShaper:
                 self._c = self.separation.braking_velocity(previous, active, vel)
             nominal = np.where(active[:, None], command, 0.0)
             result = self.separation.apply(
-                pos_ned_m, vel, nominal, previous, self._c, active, self._level - 1)
+                pos_ned_m, vel, nominal, previous, self._c, active, self._level - 1
+            )
             self._c = result.c_m_s
             self._level = result.level
             self.separation_uncertified += int(not result.certified)

@@ -79,8 +79,9 @@ class SharedSimClock:
             see the silence.
     """
 
-    def __init__(self, path: Path, speedup: float, *, wait_cap_wall_s: float = 0.5,
-                 stale_after_wall_s: float = 1.0) -> None:
+    def __init__(
+        self, path: Path, speedup: float, *, wait_cap_wall_s: float = 0.5, stale_after_wall_s: float = 1.0
+    ) -> None:
         self.path = Path(path)
         self.speedup = float(speedup)
         self.wait_cap_wall_s = wait_cap_wall_s
@@ -193,5 +194,9 @@ class SharedSimClock:
     def counters(self) -> dict[str, float]:
         """Pauses for ``fly`` and slips of the simulator so far, with their wall seconds."""
         pauses, paused, slips, slipped = _COUNTERS.unpack_from(self._map, _OFF_COUNTERS)
-        return {"paused_for_gcs": int(pauses), "paused_wall_s": round(paused, 4),
-                "slipped": int(slips), "slipped_wall_s": round(slipped, 4)}
+        return {
+            "paused_for_gcs": int(pauses),
+            "paused_wall_s": round(paused, 4),
+            "slipped": int(slips),
+            "slipped_wall_s": round(slipped, 4),
+        }

@@ -37,7 +37,9 @@ class SimulationResult:
 
 
 def simulate(
-    mission: Mission, *, law: FormationLaw | None = None,
+    mission: Mission,
+    *,
+    law: FormationLaw | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> SimulationResult:
     """Run ``mission`` offline and return the recording and metrics.
@@ -62,7 +64,8 @@ def simulate(
         if mission.leader.profile is None:
             raise SimulationError(
                 f"{mission.name}: the leader is external (flown by a pilot) and has no profile "
-                "to stand in for the pilot offline; give leader.profile to simulate it")
+                "to stand in for the pilot offline; give leader.profile to simulate it"
+            )
         lag = velocity_lag_s(mission.vehicles[leader_row])
         scripted = ScriptedLeader(mission.leader.profile, np.where(lag > 0, lag, period))
     else:
@@ -104,10 +107,17 @@ def simulate(
         if leader_row is not None:
             leader_seen = LeaderSample(meas_pos[leader_row], meas_vel[leader_row], true_leader.accel_ned_m_s2)
         leader_up, neighbor_up = link_status(mission, t)
-        out = law.step(LawInput(
-            t_s=t, pos_ned_m=meas_pos, vel_ned_m_s=meas_vel, leader=leader_seen,
-            leader_link_up=leader_up, neighbor_link_up=neighbor_up, relative_measurement=relative,
-        ))
+        out = law.step(
+            LawInput(
+                t_s=t,
+                pos_ned_m=meas_pos,
+                vel_ned_m_s=meas_vel,
+                leader=leader_seen,
+                leader_link_up=leader_up,
+                neighbor_link_up=neighbor_up,
+                relative_measurement=relative,
+            )
+        )
         command = np.array(out.vel_sp_ned_m_s, dtype=float)
         if scripted is not None and leader_row is not None:
             command[leader_row] = scripted.command(t, true_pos[leader_row], true_vel[leader_row])
@@ -117,8 +127,9 @@ def simulate(
         # With the shield or an acceleration limit on, the feed-forward is in the setpoint.
         accel_ff = None if shaper.folds_feedforward else out.accel_ff_ned_m_s2
 
-        recorder.append(t, true_pos, true_vel, command, true_leader.pos_ned_m,
-                        true_leader.vel_ned_m_s, out.diagnostics)
+        recorder.append(
+            t, true_pos, true_vel, command, true_leader.pos_ned_m, true_leader.vel_ned_m_s, out.diagnostics
+        )
         if progress is not None and k % report_every == 0:
             progress(k / (n_samples - 1) if n_samples > 1 else 1.0)
         if k == n_samples - 1:

@@ -19,8 +19,14 @@ NAN = math.nan
 class GcsClient:
     """GCS side of one link (system id 255, component 190 like MAVProxy)."""
 
-    def __init__(self, link: Link, target_system: int, addr: Addr | None = None,
-                 src_system: int = 255, src_component: int = 190) -> None:
+    def __init__(
+        self,
+        link: Link,
+        target_system: int,
+        addr: Addr | None = None,
+        src_system: int = 255,
+        src_component: int = 190,
+    ) -> None:
         self.link = link
         self.addr = addr
         self.target = target_system
@@ -33,9 +39,20 @@ class GcsClient:
     def command(self, command: int, *params: float, target_system: int | None = None) -> None:
         """COMMAND_LONG with up to 7 params (missing ones are 0)."""
         p = [*params, *([0.0] * (7 - len(params)))]
-        self.send("COMMAND_LONG", target_system=self.target if target_system is None else target_system,
-                  target_component=1, command=command, confirmation=0, param1=p[0], param2=p[1],
-                  param3=p[2], param4=p[3], param5=p[4], param6=p[5], param7=p[6])
+        self.send(
+            "COMMAND_LONG",
+            target_system=self.target if target_system is None else target_system,
+            target_component=1,
+            command=command,
+            confirmation=0,
+            param1=p[0],
+            param2=p[1],
+            param3=p[2],
+            param4=p[3],
+            param5=p[4],
+            param6=p[5],
+            param7=p[6],
+        )
 
     def setpoint(self, sp: Setpoint, target_system: int | None = None) -> None:
         name, fields = setpoint_fields(sp, self.target if target_system is None else target_system)

@@ -47,9 +47,9 @@ class LinkFaults:
     loss_up: float = 0.0
     loss_down: float = 0.0
     latency_s: float = 0.0
-    jitter_s: float = 0.0          # uniform extra delay in [0, jitter_s]
-    duplicate: float = 0.0         # probability a datagram is delivered twice
-    reorder: float = 0.0           # probability a datagram is held back by reorder_delay_s
+    jitter_s: float = 0.0  # uniform extra delay in [0, jitter_s]
+    duplicate: float = 0.0  # probability a datagram is delivered twice
+    reorder: float = 0.0  # probability a datagram is held back by reorder_delay_s
     reorder_delay_s: float = 0.05
     blackouts: tuple[BlackoutWindow, ...] = field(default_factory=tuple)
     die_at_s: float | None = None
@@ -123,8 +123,12 @@ class Wind:
     gust_tau_s: float = 3.0
 
     def __post_init__(self) -> None:
-        for name, lo, hi in (("speed_m_s", 0.0, 50.0), ("from_deg", -360.0, 360.0),
-                             ("gust_std_m_s", 0.0, 20.0), ("gust_tau_s", 0.1, 600.0)):
+        for name, lo, hi in (
+            ("speed_m_s", 0.0, 50.0),
+            ("from_deg", -360.0, 360.0),
+            ("gust_std_m_s", 0.0, 20.0),
+            ("gust_tau_s", 0.1, 600.0),
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and lo <= v <= hi):
                 raise FormationError(f"wind {name} must be in [{lo:g}, {hi:g}], got {v}")
@@ -142,8 +146,12 @@ class Wind:
 
     def params(self) -> dict[str, float]:
         """The stub parameters that carry this wind."""
-        return {"SIM_WIND_SPD": self.speed_m_s, "SIM_WIND_DIR": self.from_deg,
-                "SIM_WIND_TURB": self.gust_std_m_s, "SIM_WIND_T": self.gust_tau_s}
+        return {
+            "SIM_WIND_SPD": self.speed_m_s,
+            "SIM_WIND_DIR": self.from_deg,
+            "SIM_WIND_TURB": self.gust_std_m_s,
+            "SIM_WIND_T": self.gust_tau_s,
+        }
 
     @property
     def is_calm(self) -> bool:

@@ -99,8 +99,8 @@ class FleetStats:
 
     steps: int = 0
     late_steps: int = 0
-    max_lateness_s: float = 0.0   # wall seconds a step ran after it was due, worst case
-    catchup_steps: int = 0        # steps run back to back because the loop was behind
+    max_lateness_s: float = 0.0  # wall seconds a step ran after it was due, worst case
+    catchup_steps: int = 0  # steps run back to back because the loop was behind
     #: real-time steps by how many step periods late they ran: "0" (< 1), "1", "2-3", "4-7", ...
     lag_steps: dict[str, int] = field(default_factory=dict)
     datagrams_in: int = 0
@@ -150,12 +150,21 @@ class Fleet:
     """
 
     def __init__(
-        self, flavour: str, specs: Sequence[VehicleSpec], *, transport: str = "udp",
-        physics_hz: float = 50.0, seed: int = 0, bind_host: str = "127.0.0.1",
-        gcs_addrs: Sequence[Addr] | None = None, vehicle_ports: Sequence[int] | None = None,
+        self,
+        flavour: str,
+        specs: Sequence[VehicleSpec],
+        *,
+        transport: str = "udp",
+        physics_hz: float = 50.0,
+        seed: int = 0,
+        bind_host: str = "127.0.0.1",
+        gcs_addrs: Sequence[Addr] | None = None,
+        vehicle_ports: Sequence[int] | None = None,
         faults: LinkFaults | dict[int, LinkFaults] | None = None,
-        memory_latency_s: float = 0.0, allow_duplicate_ids: bool = False,
-        late_after_steps: float = 1.0, signing: SigningSetup | None = None,
+        memory_latency_s: float = 0.0,
+        allow_duplicate_ids: bool = False,
+        late_after_steps: float = 1.0,
+        signing: SigningSetup | None = None,
         wind: Wind | dict[int, Wind] | None = None,
     ) -> None:
         ids = [s.sysid for s in specs]
@@ -184,10 +193,14 @@ class Fleet:
         wall_epoch = time.time()
         self.vehicles: list[SimVehicle] = []
         for row, spec in enumerate(specs):
-            send = (lambda data, row=row: self._queue(row, data)) if self._coalesce else \
-                (lambda data, row=row: self._emit(row, data))
-            v = make_vehicle(flavour, spec, self.phys, row, send, seed=seed, wall_epoch_s=wall_epoch,
-                             signing=signing)
+            send = (
+                (lambda data, row=row: self._queue(row, data))
+                if self._coalesce
+                else (lambda data, row=row: self._emit(row, data))
+            )
+            v = make_vehicle(
+                flavour, spec, self.phys, row, send, seed=seed, wall_epoch_s=wall_epoch, signing=signing
+            )
             v.on_interval_change = self._interval_changed
             v.call_at = self._call_at
             self.vehicles.append(v)
@@ -222,22 +235,31 @@ class Fleet:
             self.clock = ManualClock(0.0)
             for spec in specs:
                 client, vehicle_end = memory_link_pair(
-                    self.clock, latency_s=memory_latency_s, seed=seed + spec.sysid,
-                    names=(f"gcs{spec.sysid}", f"vehicle{spec.sysid}"))
+                    self.clock,
+                    latency_s=memory_latency_s,
+                    seed=seed + spec.sysid,
+                    names=(f"gcs{spec.sysid}", f"vehicle{spec.sysid}"),
+                )
                 self._client.append(client)
                 self._mem.append(vehicle_end)
         else:
             self._epoll = select.epoll()
             try:
                 for i, spec in enumerate(specs):
-                    port = (vehicle_ports[i] if vehicle_ports is not None
-                            else default_vehicle_port(flavour, spec.sysid))
+                    port = (
+                        vehicle_ports[i]
+                        if vehicle_ports is not None
+                        else default_vehicle_port(flavour, spec.sysid)
+                    )
                     link = UdpLink((bind_host, port))
                     self._udp.append(link)
                     self._row_of_fd[link.fileno()] = i
                     self._epoll.register(link.fileno(), select.EPOLLIN)
-                    gcs = gcs_addrs[i] if gcs_addrs is not None else (
-                        "127.0.0.1", default_gcs_port(flavour, spec.sysid))
+                    gcs = (
+                        gcs_addrs[i]
+                        if gcs_addrs is not None
+                        else ("127.0.0.1", default_gcs_port(flavour, spec.sysid))
+                    )
                     self._peers.append(_Peers(gcs))
             except BaseException:
                 self.close()
@@ -498,8 +520,12 @@ class Fleet:
         """Ask :meth:`run` (possibly in another thread) to return."""
         self._stop.set()
 
-    def run(self, duration_s: float | None = None, speedup: float = 1.0,
-            shared_clock: SharedSimClock | None = None) -> FleetStats:
+    def run(
+        self,
+        duration_s: float | None = None,
+        speedup: float = 1.0,
+        shared_clock: SharedSimClock | None = None,
+    ) -> FleetStats:
         """Real time x ``speedup`` over UDP until :meth:`stop` or ``duration_s`` simulated s.
 
         The loop wakes every :attr:`steps_per_wake` steps (at least :attr:`min_wake_s` of
@@ -579,8 +605,9 @@ class Fleet:
         stats.busy_s += time.thread_time() - cpu0
         return stats
 
-    def _hold_for_gcs(self, shared_clock: SharedSimClock, slack_wall_s: float,
-                      clock: Callable[[], float]) -> float:
+    def _hold_for_gcs(
+        self, shared_clock: SharedSimClock, slack_wall_s: float, clock: Callable[[], float]
+    ) -> float:
         """Wall seconds spent waiting for a ``fly`` whose promise to be running is broken
         (by more than ``slack_wall_s``, for at most the clock's wait cap), taking in
         datagrams meanwhile; 0.0 when it kept its promise."""

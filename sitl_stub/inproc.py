@@ -141,15 +141,31 @@ def fly_in_memory(
     mission = mission or load_mission(mission_path)
     f = mission.flight
     args = build_parser().parse_args(
-        ["--mission", str(mission_path), "--autopilot", f.autopilot, HOME, "--warmup", f"{f.stub_warmup_s:g}",
-         *stub_args]
+        [
+            "--mission",
+            str(mission_path),
+            "--autopilot",
+            f.autopilot,
+            HOME,
+            "--warmup",
+            f"{f.stub_warmup_s:g}",
+            *stub_args,
+        ]
     )
     specs = specs_from_args(args)
     if wind is None:
         wind = wind_from_args(args, [s.sysid for s in specs]) or None
     hz = max(50.0, mission.timing.stream_rate_hz, f.telemetry_rate_hz)
-    fleet = Fleet(f.autopilot, specs, transport="memory", physics_hz=hz, faults=faults,
-                  allow_duplicate_ids=True, seed=args.seed, wind=wind)
+    fleet = Fleet(
+        f.autopilot,
+        specs,
+        transport="memory",
+        physics_hz=hz,
+        faults=faults,
+        allow_duplicate_ids=True,
+        seed=args.seed,
+        wind=wind,
+    )
     recorder = _TruthRecorder() if record_truth else None
     fleet.on_step = recorder
     router = FleetRouter()

@@ -49,7 +49,9 @@ class StubProcess:
         self.args = list(args)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "sitl_stub", *self.args],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
         )
         self.lines: list[str] = []
         self.port_map: list[dict[str, object]] = []
@@ -61,7 +63,7 @@ class StubProcess:
                 break
             self.lines.append(line.rstrip("\n"))
             if line.startswith("PORTMAP "):
-                self.port_map = json.loads(line[len("PORTMAP "):])
+                self.port_map = json.loads(line[len("PORTMAP ") :])
                 break
         if not self.port_map:
             self.stop()

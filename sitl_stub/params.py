@@ -48,74 +48,77 @@ class Param:
     hi: float = math.inf
 
 
-def _p(name: str, value: float, ptype: int = REAL32, lo: float = -math.inf,
-       hi: float = math.inf) -> Param:
+def _p(name: str, value: float, ptype: int = REAL32, lo: float = -math.inf, hi: float = math.inf) -> Param:
     return Param(name, float(value), ptype, lo, hi)
 
 
-def _sim_params(tau_xy_s: float, tau_z_s: float, warmup_s: float, pos_kp: float,
-                speed_max_m_s: float) -> list[Param]:
+def _sim_params(
+    tau_xy_s: float, tau_z_s: float, warmup_s: float, pos_kp: float, speed_max_m_s: float
+) -> list[Param]:
     return [
-        _p("SIM_TAU_N", tau_xy_s, lo=0.0, hi=30.0),     # velocity lag per NED axis [s]; 0 = perfect
+        _p("SIM_TAU_N", tau_xy_s, lo=0.0, hi=30.0),  # velocity lag per NED axis [s]; 0 = perfect
         _p("SIM_TAU_E", tau_xy_s, lo=0.0, hi=30.0),
         _p("SIM_TAU_D", tau_z_s, lo=0.0, hi=30.0),
-        _p("SIM_WARMUP", warmup_s, lo=0.0, hi=600.0),   # boot until EKF/GPS ready [s]
-        _p("SIM_POS_KP", pos_kp, lo=0.01, hi=10.0),     # position-hold gain [1/s]
+        _p("SIM_WARMUP", warmup_s, lo=0.0, hi=600.0),  # boot until EKF/GPS ready [s]
+        _p("SIM_POS_KP", pos_kp, lo=0.01, hi=10.0),  # position-hold gain [1/s]
         _p("SIM_SPEED_MAX", speed_max_m_s, lo=0.0, hi=1000.0),  # airframe top speed [m/s]; 0 = none
-        _p("SIM_WIND_SPD", 0.0, lo=0.0, hi=50.0),       # constant wind [m/s]
-        _p("SIM_WIND_DIR", 0.0, lo=-360.0, hi=360.0),   # direction the wind comes FROM [deg]
-        _p("SIM_WIND_TURB", 0.0, lo=0.0, hi=20.0),      # gust std [m/s]
-        _p("SIM_WIND_T", 3.0, lo=0.1, hi=600.0),        # gust correlation time [s]
-        _p("SIM_POS_NOISE", 0.0, lo=0.0, hi=100.0),     # white noise on reported position [m]
+        _p("SIM_WIND_SPD", 0.0, lo=0.0, hi=50.0),  # constant wind [m/s]
+        _p("SIM_WIND_DIR", 0.0, lo=-360.0, hi=360.0),  # direction the wind comes FROM [deg]
+        _p("SIM_WIND_TURB", 0.0, lo=0.0, hi=20.0),  # gust std [m/s]
+        _p("SIM_WIND_T", 3.0, lo=0.1, hi=600.0),  # gust correlation time [s]
+        _p("SIM_POS_NOISE", 0.0, lo=0.0, hi=100.0),  # white noise on reported position [m]
     ]
 
 
-def ardupilot_params(sysid: int, tau_s: tuple[float, float, float] = (0.5, 0.5, 0.5),
-                     warmup_s: float = 40.0) -> list[Param]:
+def ardupilot_params(
+    sysid: int, tau_s: tuple[float, float, float] = (0.5, 0.5, 0.5), warmup_s: float = 40.0
+) -> list[Param]:
     """ArduCopter subset. Defaults as ArduCopter 4.7 SITL: 40 s of EKF/GPS warm-up, a GUIDED
     velocity step 95 % done after 1.6 s (tau 0.5 s; tests/real_sitl/test_wire_facts.py)."""
     return [
         _p("SYSID_THISMAV", sysid, INT32, 1, 255),
-        _p("GUID_TIMEOUT", 3.0, lo=0.1, hi=5.0),        # s, velocity target lifetime
-        _p("WPNAV_SPEED", 1000.0, lo=10, hi=2000),      # cm/s, horizontal position-control speed
-        _p("WPNAV_SPEED_UP", 250.0, lo=10, hi=1000),    # cm/s, climb
-        _p("WPNAV_SPEED_DN", 150.0, lo=10, hi=500),     # cm/s, descent
-        _p("LAND_SPEED", 50.0, lo=30, hi=200),          # cm/s, final descent below 10 m
-        _p("RTL_ALT", 1500.0, lo=200, hi=300000),       # cm above home
-        _p("DISARM_DELAY", 10, INT32, 0, 127),          # s landed & armed before auto-disarm
-        _p("ARMING_CHECK", 1, INT32, 0, 0x7FFFFFFF),    # 0 = skip pre-arm checks
+        _p("GUID_TIMEOUT", 3.0, lo=0.1, hi=5.0),  # s, velocity target lifetime
+        _p("WPNAV_SPEED", 1000.0, lo=10, hi=2000),  # cm/s, horizontal position-control speed
+        _p("WPNAV_SPEED_UP", 250.0, lo=10, hi=1000),  # cm/s, climb
+        _p("WPNAV_SPEED_DN", 150.0, lo=10, hi=500),  # cm/s, descent
+        _p("LAND_SPEED", 50.0, lo=30, hi=200),  # cm/s, final descent below 10 m
+        _p("RTL_ALT", 1500.0, lo=200, hi=300000),  # cm above home
+        _p("DISARM_DELAY", 10, INT32, 0, 127),  # s landed & armed before auto-disarm
+        _p("ARMING_CHECK", 1, INT32, 0, 0x7FFFFFFF),  # 0 = skip pre-arm checks
         _p("FS_GCS_ENABLE", 0, INT32, 0, 7),
         _p("FS_GCS_TIMEOUT", 5.0, lo=2, hi=120),
         *_sim_params_tau(tau_s, warmup_s, 0.4, ARDUPILOT_SPEED_MAX_M_S),
     ]
 
 
-def _sim_params_tau(tau_s: tuple[float, float, float], warmup_s: float, kp: float,
-                    speed_max_m_s: float) -> list[Param]:
+def _sim_params_tau(
+    tau_s: tuple[float, float, float], warmup_s: float, kp: float, speed_max_m_s: float
+) -> list[Param]:
     out = _sim_params(tau_s[0], tau_s[2], warmup_s, kp, speed_max_m_s)
     out[1].value = float(tau_s[1])
     return out
 
 
-def px4_params(sysid: int, tau_s: tuple[float, float, float] = (2.5, 2.5, 1.0),
-               warmup_s: float = 1.0) -> list[Param]:
+def px4_params(
+    sysid: int, tau_s: tuple[float, float, float] = (2.5, 2.5, 1.0), warmup_s: float = 1.0
+) -> list[Param]:
     """PX4 subset; the SIH quad answers offboard velocity with a ~2-3 s time constant."""
     return [
         _p("MAV_SYS_ID", sysid, INT32, 1, 255),
-        _p("COM_OF_LOSS_T", 1.0, lo=0.0, hi=60.0),      # s, offboard signal lost after
+        _p("COM_OF_LOSS_T", 1.0, lo=0.0, hi=60.0),  # s, offboard signal lost after
         # 0 Position, 1 Altitude, 2 Manual (all need RC: without RC they become Return),
         # 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm
         _p("COM_OBL_RC_ACT", 0, INT32, 0, 7),
         _p("MIS_TAKEOFF_ALT", 2.5, lo=0.0, hi=1000.0),  # m above home
-        _p("MPC_XY_VEL_MAX", 12.0, lo=0.0, hi=20.0),    # m/s, truncates every velocity setpoint
-        _p("MPC_XY_CRUISE", 5.0, lo=3.0, hi=20.0),      # m/s, horizontal speed of auto modes
-        _p("MPC_Z_VEL_MAX_UP", 3.0, lo=0.5, hi=8.0),    # m/s
-        _p("MPC_Z_VEL_MAX_DN", 1.5, lo=0.5, hi=4.0),    # m/s
-        _p("MPC_TKO_SPEED", 1.5, lo=1.0, hi=5.0),       # m/s
-        _p("MPC_LAND_SPEED", 0.7, lo=0.6, hi=2.0),      # m/s
-        _p("RTL_RETURN_ALT", 60.0, lo=0.0, hi=150.0),   # m above home
-        _p("RTL_MIN_DIST", 10.0, lo=0.5, hi=100.0),     # m: closer than this, return at current alt
-        _p("COM_DISARM_LAND", 2.0, lo=-1.0, hi=20.0),   # s after landing
+        _p("MPC_XY_VEL_MAX", 12.0, lo=0.0, hi=20.0),  # m/s, truncates every velocity setpoint
+        _p("MPC_XY_CRUISE", 5.0, lo=3.0, hi=20.0),  # m/s, horizontal speed of auto modes
+        _p("MPC_Z_VEL_MAX_UP", 3.0, lo=0.5, hi=8.0),  # m/s
+        _p("MPC_Z_VEL_MAX_DN", 1.5, lo=0.5, hi=4.0),  # m/s
+        _p("MPC_TKO_SPEED", 1.5, lo=1.0, hi=5.0),  # m/s
+        _p("MPC_LAND_SPEED", 0.7, lo=0.6, hi=2.0),  # m/s
+        _p("RTL_RETURN_ALT", 60.0, lo=0.0, hi=150.0),  # m above home
+        _p("RTL_MIN_DIST", 10.0, lo=0.5, hi=100.0),  # m: closer than this, return at current alt
+        _p("COM_DISARM_LAND", 2.0, lo=-1.0, hi=20.0),  # s after landing
         _p("COM_DISARM_PRFLT", 10.0, lo=-1.0, hi=20.0),  # s armed without takeoff
         *_sim_params_tau(tau_s, warmup_s, 0.3, 0.0),
     ]

@@ -88,15 +88,17 @@ class FleetPhysics:
     after the last step; ``pos_ned_m`` the position.
     """
 
-    def __init__(self, n: int, tau_s: np.ndarray, pos_ned_m: np.ndarray | None = None,
-                 seed: int = 0) -> None:
+    def __init__(self, n: int, tau_s: np.ndarray, pos_ned_m: np.ndarray | None = None, seed: int = 0) -> None:
         self.n = n
         pos = np.zeros((n, 3)) if pos_ned_m is None else np.array(pos_ned_m, dtype=float)
         # The airframe's speed bound is applied here (see the module docstring), so the
         # shared model runs unbounded and does not project its state.
         self.model = FirstOrderVelocityModel(
-            pos, np.zeros((n, 3)), np.maximum(np.asarray(tau_s, dtype=float), _MIN_TAU_S),
-            _Unbounded(*vars(VelocityLimits.unbounded(n)).values()), project_state=False,
+            pos,
+            np.zeros((n, 3)),
+            np.maximum(np.asarray(tau_s, dtype=float), _MIN_TAU_S),
+            _Unbounded(*vars(VelocityLimits.unbounded(n)).values()),
+            project_state=False,
         )
         self.axis_mode = np.zeros((n, 3), dtype=np.int8)
         self.pos_t = pos.copy()
@@ -150,8 +152,9 @@ class FleetPhysics:
         self.speed_max_m_s[row] = min(speed_m_s, SANITY_SPEED_M_S) if ok else SANITY_SPEED_M_S
         self._cap2[row] = self.speed_max_m_s[row] ** 2
 
-    def set_wind(self, row: int, speed_m_s: float, from_deg: float, gust_std_m_s: float,
-                 gust_tau_s: float) -> None:
+    def set_wind(
+        self, row: int, speed_m_s: float, from_deg: float, gust_std_m_s: float, gust_tau_s: float
+    ) -> None:
         """Wind of ``row`` from now on: mean ``speed_m_s`` [m/s] blowing *from* ``from_deg``
         [deg, 0 = North, 90 = East], gusts of std ``gust_std_m_s`` [m/s] and correlation time
         ``gust_tau_s`` [s] (see the module docstring). The change itself is a disturbance."""
@@ -161,8 +164,9 @@ class FleetPhysics:
         self.gust_tau_s[row] = max(gust_tau_s, 1e-3)
         if gust_std_m_s == 0.0:
             self._gust[row] = 0.0  # gusts off now, not after a slow exponential fade
-        self._wind_on = bool(self.gust_std.any() or self.wind_mean.any() or self.dist.any()
-                             or self._wind_prev.any())
+        self._wind_on = bool(
+            self.gust_std.any() or self.wind_mean.any() or self.dist.any() or self._wind_prev.any()
+        )
 
     # ---------------------------------------------------------------- step
     def step(self, dt_s: float) -> None:
@@ -238,8 +242,7 @@ class FleetPhysics:
         e *= decay
         e[np.abs(e) < 1e-12] = 0.0  # let a disturbance die out, so the wind step can stop
         self.dist = e
-        self._wind_on = bool(self.gust_std.any() or self.wind_mean.any() or e.any()
-                             or wind.any())
+        self._wind_on = bool(self.gust_std.any() or self.wind_mean.any() or e.any() or wind.any())
 
     def _yaw_step(self, dt_s: float) -> None:
         ym = self.yaw_mode

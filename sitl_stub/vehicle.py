@@ -75,7 +75,7 @@ ID_VFR_HUD, ID_AUTOPILOT_VERSION, ID_EKF_STATUS_REPORT = 74, 148, 193
 
 # SYS_STATUS sensor bits: gyro, accel, mag, baro, GPS, rate/attitude/yaw/z/xy control,
 # motor outputs, AHRS, and the pre-arm-check bit whose *health* means "armable".
-_SENSORS = (1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | 0x200000)
+_SENSORS = 1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | 0x200000
 PREARM_BIT = 0x10000000
 MAX_HELD_MESSAGES = 10_000  # messages kept while the autopilot is busy; more are dropped
 _GPS_BIT = 32
@@ -86,12 +86,29 @@ SIGNING_TEXT_PERIOD_S = 1.0  # at most one "refused" STATUSTEXT per this [s, sim
 EKF_READY_FLAGS = 1 | 2 | 4 | 8 | 16 | 32 | 256 | 512
 EKF_CONST_POS_MODE = 128
 
-_C = {name: message_class(name) for name in (
-    "HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME", "GPS_RAW_INT", "ATTITUDE", "LOCAL_POSITION_NED",
-    "GLOBAL_POSITION_INT", "VFR_HUD", "HOME_POSITION", "EXTENDED_SYS_STATE",
-    "EKF_STATUS_REPORT", "AUTOPILOT_VERSION", "STATUSTEXT", "COMMAND_ACK", "TIMESYNC",
-    "PARAM_VALUE", "MISSION_COUNT", "MESSAGE_INTERVAL",
-)}
+_C = {
+    name: message_class(name)
+    for name in (
+        "HEARTBEAT",
+        "SYS_STATUS",
+        "SYSTEM_TIME",
+        "GPS_RAW_INT",
+        "ATTITUDE",
+        "LOCAL_POSITION_NED",
+        "GLOBAL_POSITION_INT",
+        "VFR_HUD",
+        "HOME_POSITION",
+        "EXTENDED_SYS_STATE",
+        "EKF_STATUS_REPORT",
+        "AUTOPILOT_VERSION",
+        "STATUSTEXT",
+        "COMMAND_ACK",
+        "TIMESYNC",
+        "PARAM_VALUE",
+        "MISSION_COUNT",
+        "MESSAGE_INTERVAL",
+    )
+}
 
 
 def _finite(*values: float) -> bool:
@@ -124,23 +141,29 @@ class VehicleCounters:
     wrong_target: int = 0
     unhandled_type: int = 0
     sp_applied: int = 0
-    sp_ignored_mode: int = 0     # valid setpoint outside GUIDED/OFFBOARD (silently ignored)
+    sp_ignored_mode: int = 0  # valid setpoint outside GUIDED/OFFBOARD (silently ignored)
     sp_bad_frame: int = 0
     sp_bad_mask: int = 0
     sp_nonfinite: int = 0
     cmd_bad_params: int = 0
     cmd_unsupported: int = 0
     param_unknown: int = 0
-    held_dropped: int = 0        # arrived while the autopilot was busy, beyond MAX_HELD_MESSAGES
+    held_dropped: int = 0  # arrived while the autopilot was busy, beyond MAX_HELD_MESSAGES
     # signing on (the codec also counts these in codec.bad_signature, so not in `invalid`)
-    rejected_unsigned: int = 0       # unsigned frame while signatures are required
+    rejected_unsigned: int = 0  # unsigned frame while signatures are required
     rejected_bad_signature: int = 0  # signed with another key, or altered
-    rejected_replay: int = 0         # genuine signature, replayed or stale timestamp
+    rejected_replay: int = 0  # genuine signature, replayed or stale timestamp
 
     @property
     def invalid(self) -> int:
-        return (self.wrong_target + self.sp_bad_frame + self.sp_bad_mask + self.sp_nonfinite
-                + self.cmd_bad_params + self.param_unknown)
+        return (
+            self.wrong_target
+            + self.sp_bad_frame
+            + self.sp_bad_mask
+            + self.sp_nonfinite
+            + self.cmd_bad_params
+            + self.param_unknown
+        )
 
 
 # Streams a flavour sends without being asked, {msg id: interval [s]} in simulated time.
@@ -150,15 +173,31 @@ ARDUPILOT_DEFAULT_INTERVALS: dict[int, float] = {ID_HEARTBEAT: 1.0}
 # real offboard port 14540 runs "onboard" mode at higher rates, e.g. ATTITUDE 100 Hz; ask
 # with SET_MESSAGE_INTERVAL when you need more.)
 PX4_DEFAULT_INTERVALS: dict[int, float] = {
-    ID_HEARTBEAT: 1.0, ID_SYS_STATUS: 1.0, ID_GPS_RAW_INT: 1.0, ID_ATTITUDE: 1 / 15,
-    ID_GLOBAL_POSITION_INT: 1 / 5, ID_LOCAL_POSITION_NED: 1.0, ID_VFR_HUD: 1 / 4,
-    ID_HOME_POSITION: 2.0, ID_EXTENDED_SYS_STATE: 1.0,
+    ID_HEARTBEAT: 1.0,
+    ID_SYS_STATUS: 1.0,
+    ID_GPS_RAW_INT: 1.0,
+    ID_ATTITUDE: 1 / 15,
+    ID_GLOBAL_POSITION_INT: 1 / 5,
+    ID_LOCAL_POSITION_NED: 1.0,
+    ID_VFR_HUD: 1 / 4,
+    ID_HOME_POSITION: 2.0,
+    ID_EXTENDED_SYS_STATE: 1.0,
 }
-STREAMABLE = frozenset({
-    ID_HEARTBEAT, ID_SYS_STATUS, ID_SYSTEM_TIME, ID_GPS_RAW_INT, ID_ATTITUDE,
-    ID_LOCAL_POSITION_NED, ID_GLOBAL_POSITION_INT, ID_VFR_HUD, ID_HOME_POSITION,
-    ID_EXTENDED_SYS_STATE, ID_EKF_STATUS_REPORT,
-})
+STREAMABLE = frozenset(
+    {
+        ID_HEARTBEAT,
+        ID_SYS_STATUS,
+        ID_SYSTEM_TIME,
+        ID_GPS_RAW_INT,
+        ID_ATTITUDE,
+        ID_LOCAL_POSITION_NED,
+        ID_GLOBAL_POSITION_INT,
+        ID_VFR_HUD,
+        ID_HOME_POSITION,
+        ID_EXTENDED_SYS_STATE,
+        ID_EKF_STATUS_REPORT,
+    }
+)
 
 
 class SimVehicle:
@@ -173,9 +212,17 @@ class SimVehicle:
     PARAM_DEFAULTS: Callable[..., list[Param]]
     PARAM_BYTEWISE = False
 
-    def __init__(self, spec: VehicleSpec, phys: ph.FleetPhysics, row: int,
-                 send: Callable[[bytes], None], *, seed: int = 0,
-                 wall_epoch_s: float = 0.0, signing: SigningSetup | None = None) -> None:
+    def __init__(
+        self,
+        spec: VehicleSpec,
+        phys: ph.FleetPhysics,
+        row: int,
+        send: Callable[[bytes], None],
+        *,
+        seed: int = 0,
+        wall_epoch_s: float = 0.0,
+        signing: SigningSetup | None = None,
+    ) -> None:
         self.spec = spec
         self.sysid = spec.sysid
         self.home = spec.home
@@ -208,7 +255,7 @@ class SimVehicle:
         self.armed_at = 0.0
         self.took_off = False
         self.failsafe = False
-        self.task: str = ""        # "", "takeoff", "land", "rtl_climb", "rtl_return"
+        self.task: str = ""  # "", "takeoff", "land", "rtl_climb", "rtl_return"
         self.task_alt_m = 0.0
         self.disarm_at: float | None = None
         self.alive = True
@@ -248,8 +295,7 @@ class SimVehicle:
         self.phys.set_speed_max(r, p["SIM_SPEED_MAX"])
         self._warmup_s = p["SIM_WARMUP"]
         self._pos_noise_m = p["SIM_POS_NOISE"]
-        self.phys.set_wind(r, p["SIM_WIND_SPD"], p["SIM_WIND_DIR"], p["SIM_WIND_TURB"],
-                           p["SIM_WIND_T"])
+        self.phys.set_wind(r, p["SIM_WIND_SPD"], p["SIM_WIND_DIR"], p["SIM_WIND_TURB"], p["SIM_WIND_T"])
 
     @property
     def warmup_s(self) -> float:
@@ -282,17 +328,17 @@ class SimVehicle:
             return
         self._text_id = self._text_id % 65535 + 1
         for seq, i in enumerate(range(0, len(raw), 50)):
-            self.send_msg(_C["STATUSTEXT"](severity, raw[i:i + 50], self._text_id, seq))
+            self.send_msg(_C["STATUSTEXT"](severity, raw[i : i + 50], self._text_id, seq))
         if len(raw) % 50 == 0:  # the receiver needs a short chunk to know the text ended
             self.send_msg(_C["STATUSTEXT"](severity, b"", self._text_id, seq + 1))
 
-    def ack(self, command: int, result: int, src: Any, text: str | None = None,
-            severity: int = SEV_CRITICAL) -> None:
+    def ack(
+        self, command: int, result: int, src: Any, text: str | None = None, severity: int = SEV_CRITICAL
+    ) -> None:
         """COMMAND_ACK to the sender, preceded by a STATUSTEXT explaining a refusal."""
         if text:
             self.statustext(severity, text)
-        self.send_msg(_C["COMMAND_ACK"](command, result, 0, 0, src.get_srcSystem(),
-                                        src.get_srcComponent()))
+        self.send_msg(_C["COMMAND_ACK"](command, result, 0, 0, src.get_srcSystem(), src.get_srcComponent()))
 
     def handle_datagram(self, data: bytes, now: float) -> None:
         """Decode one datagram and act on every valid message in it. Never raises.
@@ -386,15 +432,19 @@ class SimVehicle:
 
     def _on_mission_request_list(self, msg: Any) -> None:
         # no missions on the stub: answer "0 items" so GCS tools finish their sync
-        self.send_msg(_C["MISSION_COUNT"](msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                          getattr(msg, "mission_type", 0)))
+        self.send_msg(
+            _C["MISSION_COUNT"](
+                msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)
+            )
+        )
 
     def _param_value(self, index: int) -> None:
         p = self.params.at(index)
         if p is None:
             return
-        self.send_msg(_C["PARAM_VALUE"](p.name.encode(), self.params.wire_value(p), p.ptype,
-                                        len(self.params), index))
+        self.send_msg(
+            _C["PARAM_VALUE"](p.name.encode(), self.params.wire_value(p), p.ptype, len(self.params), index)
+        )
 
     def _on_param_request_list(self, msg: Any) -> None:
         for i in range(len(self.params)):
@@ -436,8 +486,7 @@ class SimVehicle:
         """Flavour hook (e.g. SYSID_THISMAV changes the system id)."""
 
     def _on_command_long(self, msg: Any) -> None:
-        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
-                  msg.param7)
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         self._command(msg.command, params, msg)
 
     def _on_command_int(self, msg: Any) -> None:
@@ -447,14 +496,17 @@ class SimVehicle:
     def _on_request_data_stream(self, msg: Any) -> None:
         """Legacy stream groups; PX4 does not implement it (overridden there)."""
         groups = {
-            2: (ID_SYS_STATUS, ID_GPS_RAW_INT),                   # EXTENDED_STATUS
-            6: (ID_GLOBAL_POSITION_INT, ID_LOCAL_POSITION_NED),   # POSITION
-            10: (ID_ATTITUDE,),                                   # EXTRA1
-            11: (ID_VFR_HUD,),                                    # EXTRA2
+            2: (ID_SYS_STATUS, ID_GPS_RAW_INT),  # EXTENDED_STATUS
+            6: (ID_GLOBAL_POSITION_INT, ID_LOCAL_POSITION_NED),  # POSITION
+            10: (ID_ATTITUDE,),  # EXTRA1
+            11: (ID_VFR_HUD,),  # EXTRA2
             12: (ID_EKF_STATUS_REPORT, ID_SYSTEM_TIME, ID_EXTENDED_SYS_STATE),  # EXTRA3
         }
-        ids = [i for g in groups.values() for i in g] if msg.req_stream_id == 0 \
+        ids = (
+            [i for g in groups.values() for i in g]
+            if msg.req_stream_id == 0
             else list(groups.get(msg.req_stream_id, ()))
+        )
         rate = msg.req_message_rate
         for mid in ids:
             self._set_interval(mid, 1.0 / rate if (msg.start_stop and rate > 0) else 0.0)
@@ -488,12 +540,12 @@ class SimVehicle:
                 return
             iv = self.intervals.get(int(p[0]))
             self.ack(cmd, RESULT_ACCEPTED, src)
-            self.send_msg(_C["MESSAGE_INTERVAL"](int(p[0]) & 0xFFFF,
-                                                 -1 if iv is None else int(iv * 1e6)))
-        elif cmd in (CMD_REQUEST_MESSAGE, CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-                     CMD_GET_HOME_POSITION):
-            mid = {CMD_REQUEST_AUTOPILOT_CAPABILITIES: ID_AUTOPILOT_VERSION,
-                   CMD_GET_HOME_POSITION: ID_HOME_POSITION}.get(cmd, p[0])
+            self.send_msg(_C["MESSAGE_INTERVAL"](int(p[0]) & 0xFFFF, -1 if iv is None else int(iv * 1e6)))
+        elif cmd in (CMD_REQUEST_MESSAGE, CMD_REQUEST_AUTOPILOT_CAPABILITIES, CMD_GET_HOME_POSITION):
+            mid = {
+                CMD_REQUEST_AUTOPILOT_CAPABILITIES: ID_AUTOPILOT_VERSION,
+                CMD_GET_HOME_POSITION: ID_HOME_POSITION,
+            }.get(cmd, p[0])
             if not _finite(mid):
                 self.ack(cmd, RESULT_DENIED, src)
                 return
@@ -544,8 +596,9 @@ class SimVehicle:
         x, y, z = self.phys.pos_ned_m[self.row].tolist()
         return x, y, z
 
-    def _set_axes(self, modes: tuple[int, int, int], pos_t: Any = None, vel_t: Any = None,
-                  acc_t: Any = None) -> None:
+    def _set_axes(
+        self, modes: tuple[int, int, int], pos_t: Any = None, vel_t: Any = None, acc_t: Any = None
+    ) -> None:
         ph_ = self.phys
         r = self.row
         ph_.axis_mode[r] = modes
@@ -634,8 +687,11 @@ class SimVehicle:
         elif self.task == "rtl_climb" and abs(-z - self.task_alt_m) < 0.5:
             self.task = "rtl_return"
             self._set_axes((ph.POS, ph.POS, ph.POS), pos_t=(0.0, 0.0, z))
-        elif self.task == "rtl_return" and math.hypot(x, y) < 1.0 \
-                and float(self.phys.vel_ned_m_s[r, 0] ** 2 + self.phys.vel_ned_m_s[r, 1] ** 2) < 0.04:
+        elif (
+            self.task == "rtl_return"
+            and math.hypot(x, y) < 1.0
+            and float(self.phys.vel_ned_m_s[r, 0] ** 2 + self.phys.vel_ned_m_s[r, 1] ** 2) < 0.04
+        ):
             self._start_land((0.0, 0.0))
         elif self.task == "land":
             self._update_land_speed()
@@ -667,9 +723,13 @@ class SimVehicle:
         self.alive = False
 
     # ------------------------------------------------------------ setpoints
-    def _frame_to_local(self, frame: int, pos: tuple[float, float, float] | None,
-                        vel: tuple[float, float, float] | None,
-                        acc: tuple[float, float, float] | None) -> tuple[Any, Any, Any]:
+    def _frame_to_local(
+        self,
+        frame: int,
+        pos: tuple[float, float, float] | None,
+        vel: tuple[float, float, float] | None,
+        acc: tuple[float, float, float] | None,
+    ) -> tuple[Any, Any, Any]:
         """Convert a local-frame setpoint into the vehicle's LOCAL_NED (ArduPilot semantics).
 
         LOCAL_NED (1): position from the EKF origin. LOCAL_OFFSET_NED (7): position offset from
@@ -712,8 +772,11 @@ class SimVehicle:
         else:
             pos_raw = (msg.x, msg.y, msg.z)
         groups: dict[str, tuple[tuple[bool, bool, bool], tuple[float, float, float]]] = {}
-        for name, shift, vals in (("pos", 0, pos_raw), ("vel", 3, (msg.vx, msg.vy, msg.vz)),
-                                  ("acc", 6, (msg.afx, msg.afy, msg.afz))):
+        for name, shift, vals in (
+            ("pos", 0, pos_raw),
+            ("vel", 3, (msg.vx, msg.vy, msg.vz)),
+            ("acc", 6, (msg.afx, msg.afy, msg.afz)),
+        ):
             used = tuple(not (mask >> (shift + i)) & 1 for i in range(3))
             if any(used):
                 if not _finite(*(v for v, u in zip(vals, used, strict=True) if u)):
@@ -740,12 +803,14 @@ class SimVehicle:
             frame_local = 1
         else:
             frame_local = 1 if is_global else frame
-        lp, lv, la = self._frame_to_local(frame_local, p, vel[1] if vel else None,
-                                          acc[1] if acc else None)
+        lp, lv, la = self._frame_to_local(frame_local, p, vel[1] if vel else None, acc[1] if acc else None)
         return {
-            "pos": lp, "pos_used": pos[0] if pos else (False,) * 3,
-            "vel": lv, "vel_used": vel[0] if vel else (False,) * 3,
-            "acc": la, "acc_used": acc[0] if acc else (False,) * 3,
+            "pos": lp,
+            "pos_used": pos[0] if pos else (False,) * 3,
+            "vel": lv,
+            "vel_used": vel[0] if vel else (False,) * 3,
+            "acc": la,
+            "acc_used": acc[0] if acc else (False,) * 3,
             "yaw": msg.yaw if use_yaw else None,
             "yaw_rate": msg.yaw_rate if use_rate else None,
         }
@@ -842,8 +907,9 @@ class SimVehicle:
         return None if builder is None else builder(self)
 
     def _b_heartbeat(self) -> Any:
-        return _C["HEARTBEAT"](MAV_TYPE_QUADROTOR, self.AUTOPILOT, self.base_mode(),
-                               self.custom_mode(), self.system_status(), 3)
+        return _C["HEARTBEAT"](
+            MAV_TYPE_QUADROTOR, self.AUTOPILOT, self.base_mode(), self.custom_mode(), self.system_status(), 3
+        )
 
     def sensor_bits(self) -> tuple[int, int, int]:
         """SYS_STATUS (present, enabled, health) sensor bits."""
@@ -867,8 +933,15 @@ class SimVehicle:
         c, s = math.cos(yaw), math.sin(yaw)
         fwd, right = c * a[0] + s * a[1], -s * a[0] + c * a[1]
         rate = self.phys.yaw_rate_t[r] if self.phys.yaw_mode[r] == 2 else 0.0
-        return _C["ATTITUDE"](self.time_boot_ms(), math.atan2(right, 9.80665),
-                              -math.atan2(fwd, 9.80665), yaw, 0.0, 0.0, float(rate))
+        return _C["ATTITUDE"](
+            self.time_boot_ms(),
+            math.atan2(right, 9.80665),
+            -math.atan2(fwd, 9.80665),
+            yaw,
+            0.0,
+            0.0,
+            float(rate),
+        )
 
     def _b_ekf_status_report(self) -> Any:
         flags = EKF_READY_FLAGS if self.ready else (1 | EKF_CONST_POS_MODE)
@@ -893,8 +966,16 @@ class SimVehicle:
         g = ned_to_geodetic((x, y, z), self.home)
         hdg_cdeg = round(math.degrees(float(self.phys.yaw_rad[self.row])) * 100) % 36000
         return _C["GLOBAL_POSITION_INT"](
-            self.time_boot_ms(), round(g.lat_deg * 1e7), round(g.lon_deg * 1e7),
-            round(g.alt_m * 1000), round(-z * 1000), _cm(vn), _cm(ve), _cm(vd), hdg_cdeg)
+            self.time_boot_ms(),
+            round(g.lat_deg * 1e7),
+            round(g.lon_deg * 1e7),
+            round(g.alt_m * 1000),
+            round(-z * 1000),
+            _cm(vn),
+            _cm(ve),
+            _cm(vd),
+            hdg_cdeg,
+        )
 
     def _b_gps_raw_int(self) -> Any:
         if not self.gps_fix:
@@ -903,9 +984,18 @@ class SimVehicle:
         g = ned_to_geodetic((x, y, z), self.home)
         gs = math.hypot(vn, ve)
         cog = round(math.degrees(math.atan2(ve, vn)) * 100) % 36000 if gs > 0.1 else 0
-        return _C["GPS_RAW_INT"](int(self.now * 1e6), 3, round(g.lat_deg * 1e7),
-                                 round(g.lon_deg * 1e7), round(g.alt_m * 1000), 121, 200,
-                                 round(gs * 100), cog, 10)
+        return _C["GPS_RAW_INT"](
+            int(self.now * 1e6),
+            3,
+            round(g.lat_deg * 1e7),
+            round(g.lon_deg * 1e7),
+            round(g.alt_m * 1000),
+            121,
+            200,
+            round(gs * 100),
+            cog,
+            10,
+        )
 
     def _b_vfr_hud(self) -> Any | None:
         if not self.gps_fix:
@@ -913,16 +1003,32 @@ class SimVehicle:
         x, y, z, vn, ve, vd = self._estimate()
         g = ned_to_geodetic((x, y, z), self.home)
         yaw = float(self.phys.yaw_rad[self.row])
-        return _C["VFR_HUD"](math.hypot(vn, ve), math.hypot(vn, ve), int(math.degrees(yaw)) % 360,
-                             50 if self.armed else 0, g.alt_m, -vd)
+        return _C["VFR_HUD"](
+            math.hypot(vn, ve),
+            math.hypot(vn, ve),
+            int(math.degrees(yaw)) % 360,
+            50 if self.armed else 0,
+            g.alt_m,
+            -vd,
+        )
 
     def _b_home_position(self) -> Any | None:
         if not self.gps_fix:
             return None  # no origin yet: no home
         h = self.home
-        return _C["HOME_POSITION"](round(h.lat_deg * 1e7), round(h.lon_deg * 1e7),
-                                   round(h.alt_m * 1000), 0.0, 0.0, 0.0, (1.0, 0.0, 0.0, 0.0),
-                                   0.0, 0.0, 0.0, int(self.now * 1e6))
+        return _C["HOME_POSITION"](
+            round(h.lat_deg * 1e7),
+            round(h.lon_deg * 1e7),
+            round(h.alt_m * 1000),
+            0.0,
+            0.0,
+            0.0,
+            (1.0, 0.0, 0.0, 0.0),
+            0.0,
+            0.0,
+            0.0,
+            int(self.now * 1e6),
+        )
 
     def _b_autopilot_version(self) -> Any:
         return self._autopilot_version()
@@ -990,7 +1096,7 @@ COPTER_NOT_ARMABLE = frozenset({3, 6, 7, 9, 17, 21})
 COPTER_GUIDED_FLAG = frozenset({3, 4, 5, 6, 7, 16, 17, 21})
 MSG_ID_SET_MODE = 11
 
-_CAP = (1 | 2 | 4 | 8 | 128 | 256 | 8192)  # mission float/int, param float, COMMAND_INT,
+_CAP = 1 | 2 | 4 | 8 | 128 | 256 | 8192  # mission float/int, param float, COMMAND_INT,
 #                                             SET_POSITION_TARGET_LOCAL/GLOBAL, MAVLINK2
 _CAP_PARAM_BYTEWISE = 16
 _CAP_PARAM_C_CAST = 131072
@@ -1022,9 +1128,13 @@ class ArduPilotVehicle(SimVehicle):
         that use it (present always)."""
         present, enabled, health = super().sensor_bits()
         disabled = (0 if self.mode in COPTER_NEEDS_POSITION | {LAND} else _XY_CONTROL) | (
-            _Z_CONTROL | _XY_CONTROL if self.mode in COPTER_MANUAL else 0)
-        return (present | _AP_PRESENT_EXTRA, (enabled | _AP_ENABLED_EXTRA) & ~disabled,
-                health | _AP_PRESENT_EXTRA | _AP_PROXIMITY)
+            _Z_CONTROL | _XY_CONTROL if self.mode in COPTER_MANUAL else 0
+        )
+        return (
+            present | _AP_PRESENT_EXTRA,
+            (enabled | _AP_ENABLED_EXTRA) & ~disabled,
+            health | _AP_PRESENT_EXTRA | _AP_PROXIMITY,
+        )
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         self.mode = 0
@@ -1178,8 +1288,11 @@ class ArduPilotVehicle(SimVehicle):
 
     def _tick_flavour(self, now: float) -> None:
         r = self.row
-        if self.mode == GUIDED and self.last_vel_sp_t is not None \
-                and now - self.last_vel_sp_t > self.params["GUID_TIMEOUT"]:
+        if (
+            self.mode == GUIDED
+            and self.last_vel_sp_t is not None
+            and now - self.last_vel_sp_t > self.params["GUID_TIMEOUT"]
+        ):
             # GUID_TIMEOUT: zero the velocity/acceleration targets, keep position targets
             self.last_vel_sp_t = None
             modes = self.phys.axis_mode[r]
@@ -1191,14 +1304,30 @@ class ArduPilotVehicle(SimVehicle):
             self.braking = False
             self.hold()
         delay = self.params["DISARM_DELAY"]
-        if (self.armed and self.landed and self.task != "takeoff" and self.mode != LAND
-                and delay > 0 and now - max(self.landed_since, self.armed_at) > delay):
+        if (
+            self.armed
+            and self.landed
+            and self.task != "takeoff"
+            and self.mode != LAND
+            and delay > 0
+            and now - max(self.landed_since, self.armed_at) > delay
+        ):
             self._do_disarm()
 
     def _autopilot_version(self) -> Any:
-        return _C["AUTOPILOT_VERSION"](_CAP | _CAP_PARAM_C_CAST, (4 << 24) | (7 << 16), 0, 0, 0,
-                                       b"stub\0\0\0\0", b"\0" * 8, b"\0" * 8, 0, 0,
-                                       0x5354554200000000 + self.sysid)
+        return _C["AUTOPILOT_VERSION"](
+            _CAP | _CAP_PARAM_C_CAST,
+            (4 << 24) | (7 << 16),
+            0,
+            0,
+            0,
+            b"stub\0\0\0\0",
+            b"\0" * 8,
+            b"\0" * 8,
+            0,
+            0,
+            0x5354554200000000 + self.sysid,
+        )
 
 
 # =============================================================================== PX4
@@ -1208,15 +1337,27 @@ class ArduPilotVehicle(SimVehicle):
 _MAIN = {name: num for num, name in PX4_MAIN_MODES.items()}
 _SUB = {name: num for num, name in PX4_AUTO_SUB_MODES.items()}
 PX4_MANUAL, PX4_ALTCTL, PX4_POSCTL = _MAIN["MANUAL"], _MAIN["ALTCTL"], _MAIN["POSCTL"]
-PX4_AUTO, PX4_ACRO, PX4_OFFBOARD, PX4_STABILIZED = _MAIN["AUTO"], _MAIN["ACRO"], _MAIN["OFFBOARD"], \
-    _MAIN["STABILIZED"]
+PX4_AUTO, PX4_ACRO, PX4_OFFBOARD, PX4_STABILIZED = (
+    _MAIN["AUTO"],
+    _MAIN["ACRO"],
+    _MAIN["OFFBOARD"],
+    _MAIN["STABILIZED"],
+)
 SUB_TAKEOFF, SUB_LOITER, SUB_MISSION = _SUB["TAKEOFF"], _SUB["LOITER"], _SUB["MISSION"]
 SUB_RTL, SUB_LAND = _SUB["RTL"], _SUB["LAND"]
-PX4_MODES = {(PX4_MANUAL, 0): "Manual", (PX4_ALTCTL, 0): "Altitude", (PX4_POSCTL, 0): "Position",
-             (PX4_ACRO, 0): "Acro", (PX4_STABILIZED, 0): "Stabilized", (PX4_OFFBOARD, 0): "Offboard",
-             (PX4_AUTO, SUB_TAKEOFF): "Takeoff", (PX4_AUTO, SUB_LOITER): "Hold",
-             (PX4_AUTO, SUB_MISSION): "Mission", (PX4_AUTO, SUB_RTL): "Return",
-             (PX4_AUTO, SUB_LAND): "Land"}
+PX4_MODES = {
+    (PX4_MANUAL, 0): "Manual",
+    (PX4_ALTCTL, 0): "Altitude",
+    (PX4_POSCTL, 0): "Position",
+    (PX4_ACRO, 0): "Acro",
+    (PX4_STABILIZED, 0): "Stabilized",
+    (PX4_OFFBOARD, 0): "Offboard",
+    (PX4_AUTO, SUB_TAKEOFF): "Takeoff",
+    (PX4_AUTO, SUB_LOITER): "Hold",
+    (PX4_AUTO, SUB_MISSION): "Mission",
+    (PX4_AUTO, SUB_RTL): "Return",
+    (PX4_AUTO, SUB_LAND): "Land",
+}
 HOLD = (PX4_AUTO, SUB_LOITER)
 PX4_HEALTH_TEXT = "Arming denied: Resolve system health failures first"
 
@@ -1243,6 +1384,7 @@ class Px4Vehicle(SimVehicle):
         present = _PX4_PRESENT
         health = _PX4_HEALTH & ~(0 if self.gps_fix else _GPS_BIT) | (PREARM_BIT if self.ready else 0)
         return present, present | _AP_RC, health
+
     PARAM_BYTEWISE = True  # PX4 sends integer parameters' bits in the float field
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -1285,8 +1427,12 @@ class Px4Vehicle(SimVehicle):
     # ---------------------------------------------------------------- modes
     def _offboard_signal_ok(self) -> bool:
         """Setpoints arriving (gaps < 0.5 s, i.e. > 2 Hz) for more than 1 s."""
-        return (self.sp_last_t is not None and self.sp_stream_start is not None
-                and self.now - self.sp_last_t <= 0.5 and self.now - self.sp_stream_start > 1.0)
+        return (
+            self.sp_last_t is not None
+            and self.sp_stream_start is not None
+            and self.now - self.sp_last_t <= 0.5
+            and self.now - self.sp_stream_start > 1.0
+        )
 
     def _set_mode_command(self, p: tuple[float, ...]) -> tuple[int, str | None]:
         if not int(p[0]) & MAV_MODE_FLAG_CUSTOM:
@@ -1362,7 +1508,8 @@ class Px4Vehicle(SimVehicle):
                 return RESULT_TEMP_REJECTED, PX4_HEALTH_TEXT
             key = (self.main, self.sub if self.main == PX4_AUTO else 0)
             if key in ((PX4_AUTO, SUB_LAND), (PX4_AUTO, SUB_RTL)) or (
-                    self.main == PX4_OFFBOARD and not self._offboard_signal_ok()):
+                self.main == PX4_OFFBOARD and not self._offboard_signal_ok()
+            ):
                 return RESULT_TEMP_REJECTED, PX4_HEALTH_TEXT
         self._do_arm()
         if (self.main, self.sub) == (PX4_AUTO, SUB_TAKEOFF) and self.landed:
@@ -1435,14 +1582,23 @@ class Px4Vehicle(SimVehicle):
 
     def _tick_flavour(self, now: float) -> None:
         p = self.params
-        if self.main == PX4_OFFBOARD and (self.sp_last_t is None
-                                          or now - self.sp_last_t > p["COM_OF_LOSS_T"]):
+        if self.main == PX4_OFFBOARD and (
+            self.sp_last_t is None or now - self.sp_last_t > p["COM_OF_LOSS_T"]
+        ):
             self._offboard_lost()
         if self.armed and self.landed and self.main != PX4_OFFBOARD:
-            preflight = (not self.took_off and p["COM_DISARM_PRFLT"] > 0
-                         and self.task != "takeoff" and now - self.armed_at > p["COM_DISARM_PRFLT"])
-            after_landing = (self.took_off and p["COM_DISARM_LAND"] >= 0 and self.disarm_at is None
-                             and now - self.landed_since > max(p["COM_DISARM_LAND"], 0.0))
+            preflight = (
+                not self.took_off
+                and p["COM_DISARM_PRFLT"] > 0
+                and self.task != "takeoff"
+                and now - self.armed_at > p["COM_DISARM_PRFLT"]
+            )
+            after_landing = (
+                self.took_off
+                and p["COM_DISARM_LAND"] >= 0
+                and self.disarm_at is None
+                and now - self.landed_since > max(p["COM_DISARM_LAND"], 0.0)
+            )
             if preflight or after_landing:
                 self._do_disarm()
 
@@ -1462,13 +1618,29 @@ class Px4Vehicle(SimVehicle):
         self.failsafe = True
 
     def _autopilot_version(self) -> Any:
-        return _C["AUTOPILOT_VERSION"](_CAP | _CAP_PARAM_BYTEWISE, (1 << 24) | (16 << 16) | 255,
-                                       0, 0, 0, b"stub\0\0\0\0", b"\0" * 8, b"\0" * 8, 0, 0,
-                                       0x5354554200000000 + self.sysid)
+        return _C["AUTOPILOT_VERSION"](
+            _CAP | _CAP_PARAM_BYTEWISE,
+            (1 << 24) | (16 << 16) | 255,
+            0,
+            0,
+            0,
+            b"stub\0\0\0\0",
+            b"\0" * 8,
+            b"\0" * 8,
+            0,
+            0,
+            0x5354554200000000 + self.sysid,
+        )
 
 
-def make_vehicle(flavour: str, spec: VehicleSpec, phys: ph.FleetPhysics, row: int,
-                 send: Callable[[bytes], None], **kwargs: Any) -> SimVehicle:
+def make_vehicle(
+    flavour: str,
+    spec: VehicleSpec,
+    phys: ph.FleetPhysics,
+    row: int,
+    send: Callable[[bytes], None],
+    **kwargs: Any,
+) -> SimVehicle:
     """A vehicle of flavour ``ardupilot`` or ``px4``."""
     cls = {"ardupilot": ArduPilotVehicle, "px4": Px4Vehicle}.get(flavour)
     if cls is None:

@@ -44,10 +44,14 @@ def start_quick_start(tmp_path: Path, root: Path, *extra: str) -> tuple[subproce
     its console into ``fly.log``."""
     out = tmp_path / "out"
     with (tmp_path / "fly.log").open("wb") as log:
-        proc = subprocess.Popen(fly_command("fly", "missions/diamond.yaml", "--out", str(out), "--quiet",
-                                            *extra),
-                                cwd=root, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True)
+        proc = subprocess.Popen(
+            fly_command("fly", "missions/diamond.yaml", "--out", str(out), "--quiet", *extra),
+            cwd=root,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
     return proc, out
 
 
@@ -70,8 +74,13 @@ def last_csv_time_s(path: Path) -> float:
     return float(lines[-1].split(",")[0]) if len(lines) > 1 else -math.inf
 
 
-def wait_for(what: str, predicate: Any, timeout_s: float, proc: subprocess.Popen[bytes] | None = None,
-             poll_s: float = 0.05) -> Any:
+def wait_for(
+    what: str,
+    predicate: Any,
+    timeout_s: float,
+    proc: subprocess.Popen[bytes] | None = None,
+    poll_s: float = 0.05,
+) -> Any:
     """Poll ``predicate()`` until it is truthy (returned) or ``timeout_s`` passes (fail)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

@@ -15,8 +15,14 @@ MISSIONS = ROOT / "missions"
 #: (Z-T1 flown in memory: the same errors to 1e-4 m); they halve the simulated time of the
 #: back-stepping flights (134 -> 71 s, 229 -> 112 s), which fly at speed-up 4 and 8.
 QUICK_GROUND_FLIGHT: dict[str, Any] = {"stub_warmup_s": 1.0, "entry_speed_max_m_s": 10.0}
-QUICK_GROUND_STUB = ("--param", "WPNAV_SPEED_UP=500", "--param", "WPNAV_SPEED_DN=500",
-                     "--param", "LAND_SPEED=200")
+QUICK_GROUND_STUB = (
+    "--param",
+    "WPNAV_SPEED_UP=500",
+    "--param",
+    "WPNAV_SPEED_DN=500",
+    "--param",
+    "LAND_SPEED=200",
+)
 
 
 def small_backstepping() -> dict[str, Any]:
@@ -25,8 +31,11 @@ def small_backstepping() -> dict[str, Any]:
         "schema_version": 1,
         "name": "bs_small",
         "vehicles": [
-            {"id": i, "initial": {"position_ned_m": [-10.0 * i, 5.0 * i, -10.0], "speed_m_s": 10.0},
-             "model": {"kind": "point_mass_3dof"}}
+            {
+                "id": i,
+                "initial": {"position_ned_m": [-10.0 * i, 5.0 * i, -10.0], "speed_m_s": 10.0},
+                "model": {"kind": "point_mass_3dof"},
+            }
             for i in (1, 2, 3)
         ],
         "leader": {"virtual": {"speed_m_s": 12.0}},
@@ -45,10 +54,14 @@ def small_pigeon(n: int = 5) -> dict[str, Any]:
         "schema_version": 1,
         "name": "pigeon_small",
         "vehicles": [
-            {"id": i + 1,
-             "initial": {"position_ned_m": [7.5 * ((i + 1) // 2) * (1 if i % 2 else -1) * (i > 0), 0.0, 0.0],
-                         "velocity_ned_m_s": [0.0, 3.0 if i == 0 else 0.0, 0.0]},
-             "model": {"kind": "first_order", "tau_s": [1.0, 1.0, 1.0]}}
+            {
+                "id": i + 1,
+                "initial": {
+                    "position_ned_m": [7.5 * ((i + 1) // 2) * (1 if i % 2 else -1) * (i > 0), 0.0, 0.0],
+                    "velocity_ned_m_s": [0.0, 3.0 if i == 0 else 0.0, 0.0],
+                },
+                "model": {"kind": "first_order", "tau_s": [1.0, 1.0, 1.0]},
+            }
             for i in range(n)
         ],
         "leader": {"vehicle_id": 1, "profile": {"kind": "stages", "stages": [{"accel_ned_m_s2": [0, 0, 0]}]}},

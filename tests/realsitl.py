@@ -51,8 +51,14 @@ def mission_file(tmp_path: Path, name: str, **sections: dict[str, Any]) -> Path:
 def fly_real(path: Path, simulator: str, binary: Path, out: Path, speedup: float) -> Flown:
     """Fly the mission at ``path`` on ``simulator`` in this process (as ``fly --simulator``)."""
     mission = load_mission(path)
-    opts = FlyOptions(out_dir=out, speedup=speedup, plots=False, simulator=simulator, sitl_binary=binary,
-                      alert=lambda _line: None)
+    opts = FlyOptions(
+        out_dir=out,
+        speedup=speedup,
+        plots=False,
+        simulator=simulator,
+        sitl_binary=binary,
+        alert=lambda _line: None,
+    )
     result, metrics = fly_mission(mission, path, opts)
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     assert result.controller is not None, result.error

@@ -21,16 +21,26 @@ from gcs_formation.autopilots.base import (
 )
 
 COPTER_MODES = {
-    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
-    7: "CIRCLE", 9: "LAND", 16: "POSHOLD", 17: "BRAKE", 20: "GUIDED_NOGPS", 21: "SMART_RTL",
+    0: "STABILIZE",
+    1: "ACRO",
+    2: "ALT_HOLD",
+    3: "AUTO",
+    4: "GUIDED",
+    5: "LOITER",
+    6: "RTL",
+    7: "CIRCLE",
+    9: "LAND",
+    16: "POSHOLD",
+    17: "BRAKE",
+    20: "GUIDED_NOGPS",
+    21: "SMART_RTL",
     23: "FOLLOW",
 }
 GUIDED, LOITER, RTL, LAND, BRAKE = 4, 5, 6, 9, 17
 
 
 def _mode(custom_mode: int, name: str) -> CommandSpec:
-    return command(MAV_CMD_DO_SET_MODE, f"set mode {name}", MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                   custom_mode)
+    return command(MAV_CMD_DO_SET_MODE, f"set mode {name}", MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
 
 
 class ArduPilotCopter:
@@ -56,8 +66,9 @@ class ArduPilotCopter:
 
     def takeoff(self, alt_above_home_m: float, home_alt_amsl_m: float) -> CommandSpec:
         # ArduPilot's param7 is the altitude above home.
-        return command(MAV_CMD_NAV_TAKEOFF, f"take off to {alt_above_home_m:g} m", 0, 0, 0, 0, 0, 0,
-                       alt_above_home_m)
+        return command(
+            MAV_CMD_NAV_TAKEOFF, f"take off to {alt_above_home_m:g} m", 0, 0, 0, 0, 0, 0, alt_above_home_m
+        )
 
     def hold(self) -> CommandSpec:
         return _mode(BRAKE, "BRAKE")

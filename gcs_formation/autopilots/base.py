@@ -43,8 +43,9 @@ def command(cmd: int, purpose: str, *params: float) -> CommandSpec:
 
 def message_interval(msg_id: int, rate_hz: float) -> CommandSpec:
     """MAV_CMD_SET_MESSAGE_INTERVAL for ``msg_id`` at ``rate_hz`` (interval in us)."""
-    return command(MAV_CMD_SET_MESSAGE_INTERVAL, f"stream message {msg_id} at {rate_hz:g} Hz",
-                   msg_id, 1e6 / rate_hz)
+    return command(
+        MAV_CMD_SET_MESSAGE_INTERVAL, f"stream message {msg_id} at {rate_hz:g} Hz", msg_id, 1e6 / rate_hz
+    )
 
 
 @dataclass(frozen=True)
@@ -62,9 +63,12 @@ class StreamRequest:
 
 #: the messages a GCS needs, by id
 STREAM_NAMES = {
-    MSG_SYS_STATUS: "SYS_STATUS", MSG_GPS_RAW_INT: "GPS_RAW_INT",
-    MSG_LOCAL_POSITION_NED: "LOCAL_POSITION_NED", MSG_GLOBAL_POSITION_INT: "GLOBAL_POSITION_INT",
-    MSG_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE", MSG_HOME_POSITION: "HOME_POSITION",
+    MSG_SYS_STATUS: "SYS_STATUS",
+    MSG_GPS_RAW_INT: "GPS_RAW_INT",
+    MSG_LOCAL_POSITION_NED: "LOCAL_POSITION_NED",
+    MSG_GLOBAL_POSITION_INT: "GLOBAL_POSITION_INT",
+    MSG_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE",
+    MSG_HOME_POSITION: "HOME_POSITION",
 }
 #: a map GCS (QGroundControl, MAVProxy) places the vehicles from GLOBAL_POSITION_INT; the
 #: control loop runs on LOCAL_POSITION_NED, so this rate need not follow the telemetry rate
@@ -75,13 +79,19 @@ def gcs_streams(position_rate_hz: float) -> list[StreamRequest]:
     """What a GCS needs from every autopilot: status, GPS and extended state at 2 Hz;
     LOCAL_POSITION_NED at ``position_rate_hz``, GLOBAL_POSITION_INT at up to 5 Hz, home at
     0.5 Hz (it moves when ArduPilot arms)."""
-    rates = {MSG_SYS_STATUS: 2.0, MSG_GPS_RAW_INT: 2.0, MSG_EXTENDED_SYS_STATE: 2.0,
-             MSG_LOCAL_POSITION_NED: position_rate_hz,
-             MSG_GLOBAL_POSITION_INT: min(position_rate_hz, GLOBAL_POSITION_RATE_HZ),
-             MSG_HOME_POSITION: 0.5}
+    rates = {
+        MSG_SYS_STATUS: 2.0,
+        MSG_GPS_RAW_INT: 2.0,
+        MSG_EXTENDED_SYS_STATE: 2.0,
+        MSG_LOCAL_POSITION_NED: position_rate_hz,
+        MSG_GLOBAL_POSITION_INT: min(position_rate_hz, GLOBAL_POSITION_RATE_HZ),
+        MSG_HOME_POSITION: 0.5,
+    }
     positional = {MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT, MSG_HOME_POSITION}
-    return [StreamRequest(m, STREAM_NAMES[m], r, message_interval(m, r), m in positional)
-            for m, r in rates.items()]
+    return [
+        StreamRequest(m, STREAM_NAMES[m], r, message_interval(m, r), m in positional)
+        for m, r in rates.items()
+    ]
 
 
 def arm(force: bool = False) -> CommandSpec:

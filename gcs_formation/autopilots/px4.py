@@ -24,8 +24,16 @@ from gcs_formation.autopilots.base import (
     gcs_streams,
 )
 
-MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
-              7: "STABILIZED", 8: "RATTITUDE"}
+MAIN_MODES = {
+    1: "MANUAL",
+    2: "ALTCTL",
+    3: "POSCTL",
+    4: "AUTO",
+    5: "ACRO",
+    6: "OFFBOARD",
+    7: "STABILIZED",
+    8: "RATTITUDE",
+}
 AUTO_SUB = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
 OFFBOARD = (6, 0)
 HOLD = (4, 3)
@@ -34,7 +42,6 @@ LAND = (4, 6)
 RTL = (4, 5)
 COM_OBL_RC_ACT_HOLD = 5.0
 _INT32_PARAMS = {"COM_OBL_RC_ACT", "MAV_SYS_ID", "COM_RC_IN_MODE", "NAV_DLL_ACT", "NAV_RCL_ACT"}
-
 
 
 def int_param_on_wire(value: int) -> float:
@@ -55,8 +62,9 @@ def split_mode(mode: int) -> tuple[int, int]:
 
 
 def _mode(main_sub: tuple[int, int], name: str) -> CommandSpec:
-    return command(MAV_CMD_DO_SET_MODE, f"set mode {name}", MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                   main_sub[0], main_sub[1])
+    return command(
+        MAV_CMD_DO_SET_MODE, f"set mode {name}", MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main_sub[0], main_sub[1]
+    )
 
 
 class Px4:
@@ -85,8 +93,17 @@ class Px4:
 
     def takeoff(self, alt_above_home_m: float, home_alt_amsl_m: float) -> CommandSpec:
         # PX4's param7 is AMSL (observed: home 489.4 m, param7 499.4 climbed to 9.9 m).
-        return command(MAV_CMD_NAV_TAKEOFF, f"take off to {alt_above_home_m:g} m", 0, 0, 0,
-                       float("nan"), float("nan"), float("nan"), home_alt_amsl_m + alt_above_home_m)
+        return command(
+            MAV_CMD_NAV_TAKEOFF,
+            f"take off to {alt_above_home_m:g} m",
+            0,
+            0,
+            0,
+            float("nan"),
+            float("nan"),
+            float("nan"),
+            home_alt_amsl_m + alt_above_home_m,
+        )
 
     def hold(self) -> CommandSpec:
         return _mode(HOLD, "AUTO.LOITER (Hold)")

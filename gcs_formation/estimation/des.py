@@ -23,7 +23,10 @@ import numpy as np
 
 
 def holt_update(
-    level: np.ndarray, trend: np.ndarray, y: np.ndarray, alpha: np.ndarray | float,
+    level: np.ndarray,
+    trend: np.ndarray,
+    y: np.ndarray,
+    alpha: np.ndarray | float,
     lam: np.ndarray | float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One (B1)/(B2) step: return the new ``(level, trend)``; inputs are not modified.
@@ -53,9 +56,7 @@ class HoltDes:
     ``S <- S + b``, which is the DES one-step forecast; it does not count toward (B4).
     """
 
-    def __init__(
-        self, alpha: np.ndarray | float, lam: np.ndarray | float, k: int | None = None
-    ) -> None:
+    def __init__(self, alpha: np.ndarray | float, lam: np.ndarray | float, k: int | None = None) -> None:
         alpha_arr = np.atleast_1d(np.asarray(alpha, dtype=float))
         lam_arr = np.atleast_1d(np.asarray(lam, dtype=float))
         size = k if k is not None else max(alpha_arr.size, lam_arr.size)

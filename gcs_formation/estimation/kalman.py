@@ -25,7 +25,10 @@ from filterpy.kalman import KalmanFilter
 
 
 def constant_velocity_filter(
-    period_s: float, accel_sigma_m_s2: float, position_sigma_m: float, columns: int = 1,
+    period_s: float,
+    accel_sigma_m_s2: float,
+    position_sigma_m: float,
+    columns: int = 1,
 ) -> KalmanFilter:
     """A filterpy CV filter for one axis, with ``columns`` signals sharing its covariance.
 
@@ -52,9 +55,7 @@ class KalmanLeaderEstimator:
         k: number of followers.
     """
 
-    def __init__(
-        self, period_s: float, accel_sigma_m_s2: float, position_sigma_m: float, k: int
-    ) -> None:
+    def __init__(self, period_s: float, accel_sigma_m_s2: float, position_sigma_m: float, k: int) -> None:
         self.k = k
         self.kf = constant_velocity_filter(period_s, accel_sigma_m_s2, position_sigma_m, 2 * k)
         self.initialised = False

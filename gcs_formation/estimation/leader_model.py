@@ -47,8 +47,12 @@ class LeaderModelEstimator:
     """
 
     def __init__(
-        self, tau_s: tuple[float, float] | np.ndarray, gain_1_s: tuple[float, float] | np.ndarray,
-        leader_yaw_rad: float, period_s: float, k: int,
+        self,
+        tau_s: tuple[float, float] | np.ndarray,
+        gain_1_s: tuple[float, float] | np.ndarray,
+        leader_yaw_rad: float,
+        period_s: float,
+        k: int,
     ) -> None:
         tau = np.asarray(tau_s, dtype=float).reshape(2)
         gain = np.asarray(gain_1_s, dtype=float).reshape(2)
@@ -72,10 +76,10 @@ class LeaderModelEstimator:
         self._s_gain, self._s_decay = float(gain[0]), float(decay[0])
         self._s_disp_u, self._s_disp_v = float(self._disp_u[0]), float(self._disp_v[0])
         self._ones = np.ones(k, dtype=complex)
-        self._pos = np.zeros(k, dtype=complex)     # P_m, NED
-        self._vel = np.zeros(k, dtype=complex)     # V_m, leader body
-        self._error = np.zeros(k, dtype=complex)   # last e_m, NED
-        self._input = np.zeros(k, dtype=complex)   # last U_m, leader body
+        self._pos = np.zeros(k, dtype=complex)  # P_m, NED
+        self._vel = np.zeros(k, dtype=complex)  # V_m, leader body
+        self._error = np.zeros(k, dtype=complex)  # last e_m, NED
+        self._input = np.zeros(k, dtype=complex)  # last U_m, leader body
         self.initialised = False
 
     # (k, 2) float views of the complex state: column 0 = x (North / forward), 1 = y.
@@ -110,7 +114,9 @@ class LeaderModelEstimator:
         return self._input.view(float).reshape(self.k, 2)
 
     def step(
-        self, leader_pos_est_ned_m: np.ndarray, leader_vel_rx_ned_m_s: np.ndarray,
+        self,
+        leader_pos_est_ned_m: np.ndarray,
+        leader_vel_rx_ned_m_s: np.ndarray,
         link_up: np.ndarray,
     ) -> np.ndarray:
         """One sample of (B12)-(B16); returns V_L_hat (k, 2), NED [m/s].

@@ -104,15 +104,16 @@ class BacksteppingParams:
     min_speed_cmd_m_s: float = 0.01
 
     @staticmethod
-    def from_config(
-        cfg: BacksteppingFormation, sample_time_s: float | None = None
-    ) -> BacksteppingParams:
+    def from_config(cfg: BacksteppingFormation, sample_time_s: float | None = None) -> BacksteppingParams:
         return BacksteppingParams(
-            alpha_1_s=cfg.alpha_1_s, lambda_speed_1_s=cfg.lambda_speed_1_s,
+            alpha_1_s=cfg.alpha_1_s,
+            lambda_speed_1_s=cfg.lambda_speed_1_s,
             lambda_flight_path_1_s=cfg.lambda_flight_path_1_s,
             lambda_course_1_s=cfg.lambda_course_1_s,
             model_tau_s=cast("tuple[float, float, float]", tuple(cfg.model_tau_s)),
-            feedforward=cfg.feedforward, inner_loop=cfg.inner_loop, tau_ap_s=cfg.tau_ap_s,
+            feedforward=cfg.feedforward,
+            inner_loop=cfg.inner_loop,
+            tau_ap_s=cfg.tau_ap_s,
             sample_time_s=sample_time_s,
         )
 
@@ -145,8 +146,11 @@ class DesiredStates:
 
 
 def desired_states(
-    u_neu_m_s: np.ndarray, u_dot_neu_m_s2: np.ndarray, *,
-    hold_course_rad: np.ndarray | None = None, hold_flight_path_rad: np.ndarray | None = None,
+    u_neu_m_s: np.ndarray,
+    u_dot_neu_m_s2: np.ndarray,
+    *,
+    hold_course_rad: np.ndarray | None = None,
+    hold_flight_path_rad: np.ndarray | None = None,
     eps_m_s: float = 1e-6,
 ) -> DesiredStates:
     """(Z8): v_d = |u|, gamma_d = atan2(u_z, h), chi_d = atan2(u_y, u_x), h = |u_xy|, and
@@ -172,16 +176,17 @@ def desired_states(
     course = np.where(ok_h, np.arctan2(uy, ux), hold_c)
     course_rate = np.where(ok_h, (ux * dy - uy * dx) / h_safe**2, 0.0)
     fpa = np.where(ok_n, np.arctan2(uz, h), hold_g)
-    fpa_rate = np.where(
-        ok_h & ok_n, (dz * h**2 - uz * (ux * dx + uy * dy)) / (n_safe**2 * h_safe), 0.0
-    )
+    fpa_rate = np.where(ok_h & ok_n, (dz * h**2 - uz * (ux * dx + uy * dy)) / (n_safe**2 * h_safe), 0.0)
     speed_rate = np.where(ok_n, (ux * dx + uy * dy + uz * dz) / n_safe, 0.0)
     return DesiredStates(norm, fpa, course, speed_rate, fpa_rate, course_rate)
 
 
 def backstepping_commands(
-    speed_m_s: np.ndarray, flight_path_rad: np.ndarray, course_rad: np.ndarray,
-    desired: DesiredStates, gain_s: tuple[float, float, float] | np.ndarray,
+    speed_m_s: np.ndarray,
+    flight_path_rad: np.ndarray,
+    course_rad: np.ndarray,
+    desired: DesiredStates,
+    gain_s: tuple[float, float, float] | np.ndarray,
     lambda_1_s: tuple[float, float, float] | np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(Z9): x_c = x + g_x (dx_d - lambda_x e_x) for x = v, gamma, chi.
@@ -229,9 +234,7 @@ class BacksteppingLaw:
 
     name = "backstepping"
 
-    def __init__(
-        self, params: BacksteppingParams, offsets_ned_m: np.ndarray, coupling: Coupling
-    ) -> None:
+    def __init__(self, params: BacksteppingParams, offsets_ned_m: np.ndarray, coupling: Coupling) -> None:
         self.params = params
         self.offsets_ned_m = np.array(offsets_ned_m, dtype=float).reshape(-1, 3)
         self.coupling = coupling
@@ -325,15 +328,15 @@ class BacksteppingLaw:
         pos = np.asarray(inp.pos_ned_m, dtype=float) * _NEU
         vel = np.asarray(inp.vel_ned_m_s, dtype=float) * _NEU
         lead_pos, lead_vel, lead_acc = self._leader_views(inp)
-        delta = pos - lead_pos - self._offsets_neu            # (Z3)
-        delta_dot = vel - lead_vel                            # offsets are constant
+        delta = pos - lead_pos - self._offsets_neu  # (Z3)
+        delta_dot = vel - lead_vel  # offsets are constant
         if not self._started:
             self._last_delta, self._last_delta_dot = delta, delta_dot
         eps, eps_dot = self._couple(delta, delta_dot, inp.neighbor_link_up)  # (Z4)
         alpha = prm.alpha_1_s
         if prm.feedforward:
-            u = lead_vel - alpha * eps                        # (Z5)
-            u_dot = lead_acc - alpha * eps_dot                # (Z7)
+            u = lead_vel - alpha * eps  # (Z5)
+            u_dot = lead_acc - alpha * eps_dot  # (Z7)
         else:
             u = -alpha * eps
             u_dot = -alpha * eps_dot
@@ -348,18 +351,21 @@ class BacksteppingLaw:
             if not self._started:
                 self._hold_course, self._hold_fpa = course.copy(), fpa.copy()
             desired = desired_states(
-                u, u_dot, hold_course_rad=self._hold_course, hold_flight_path_rad=self._hold_fpa,
+                u,
+                u_dot,
+                hold_course_rad=self._hold_course,
+                hold_flight_path_rad=self._hold_fpa,
                 eps_m_s=prm.singular_eps_m_s,
             )
             self._hold_course, self._hold_fpa = desired.course_rad, desired.flight_path_rad
             v_c, g_c, c_c, errors = backstepping_commands(
                 speed, fpa, course, desired, self._gain, self._lambda
             )
-            diagnostics["speed_cmd_m_s"] = v_c                # before the floor
+            diagnostics["speed_cmd_m_s"] = v_c  # before the floor
             vel_sp = speed_course_fpa_to_vel_ned(np.maximum(v_c, prm.min_speed_cmd_m_s), c_c, g_c)
             diagnostics["inner_errors"] = errors
         elif prm.inner_loop == "lead":
-            vel_sp = (u + prm.tau_ap_s * u_dot) * _NEU       # (S2) with lambda = 1/tau_ap
+            vel_sp = (u + prm.tau_ap_s * u_dot) * _NEU  # (S2) with lambda = 1/tau_ap
             diagnostics["speed_cmd_m_s"] = np.linalg.norm(vel_sp, axis=1)
         else:
             vel_sp = u * _NEU
@@ -371,16 +377,18 @@ class BacksteppingLaw:
     # ------------------------------------------------------------------ evaluation
 
     def formation_error_m(
-        self, t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
-        leader_pos_ned_m: np.ndarray, leader_vel_ned_m_s: np.ndarray,
+        self,
+        t_s: np.ndarray,
+        pos_ned_m: np.ndarray,
+        vel_ned_m_s: np.ndarray,
+        leader_pos_ned_m: np.ndarray,
+        leader_vel_ned_m_s: np.ndarray,
     ) -> np.ndarray:
         """||delta_i|| = ||p_i - p_r - Delta_i|| (3-D) [m], (K, n) from (K, n, 3) and (K, 3)."""
         delta = pos_ned_m - leader_pos_ned_m[:, None, :] - self.offsets_ned_m[None, :, :]
         return np.linalg.norm(delta, axis=-1)
 
-    def relative_measurement(
-        self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray
-    ) -> np.ndarray | None:
+    def relative_measurement(self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray) -> np.ndarray | None:
         """No onboard relative sensing: neighbours and the leader are heard over the link."""
         return None
 

@@ -95,16 +95,18 @@ class FormationLaw(Protocol):
         ...
 
     def formation_error_m(
-        self, t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
-        leader_pos_ned_m: np.ndarray, leader_vel_ned_m_s: np.ndarray,
+        self,
+        t_s: np.ndarray,
+        pos_ned_m: np.ndarray,
+        vel_ned_m_s: np.ndarray,
+        leader_pos_ned_m: np.ndarray,
+        leader_vel_ned_m_s: np.ndarray,
     ) -> np.ndarray:
         """Distance of each vehicle from its desired place, (K, n) [m], vectorised over K
         samples of true states (K, n, 3) and leader states (K, 3); 0 for a fleet leader."""
         ...
 
-    def relative_measurement(
-        self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray
-    ) -> np.ndarray | None:
+    def relative_measurement(self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray) -> np.ndarray | None:
         """Noise-free onboard relative sensing from true positions, or None if unused."""
         ...
 

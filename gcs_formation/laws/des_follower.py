@@ -40,11 +40,11 @@ _TWO_PI = 2.0 * math.pi
 
 #: Columns of the per-sample diagnostics, all (n, ...) with NaN in the leader row.
 DIAGNOSTIC_KEYS = (
-    "e_hat_body_m",            # (n, 2) filtered error e_hat (B5), follower body [m]
-    "model_error_ned_m",       # (n, 2) e_m (B12): camera leader position - model position, NED [m]
-    "model_input_body_m_s",    # (n, 2) U_m (B13), leader body [m/s] (leader_model only)
+    "e_hat_body_m",  # (n, 2) filtered error e_hat (B5), follower body [m]
+    "model_error_ned_m",  # (n, 2) e_m (B12): camera leader position - model position, NED [m]
+    "model_input_body_m_s",  # (n, 2) U_m (B13), leader body [m/s] (leader_model only)
     "leader_vel_est_ned_m_s",  # (n, 2) V_L_hat (B16), NED [m/s]
-    "c_n",                     # (n,) 1.0 if a fresh leader message arrived this sample
+    "c_n",  # (n,) 1.0 if a fresh leader message arrived this sample
 )
 
 
@@ -120,18 +120,28 @@ def params_from_mission(mission: Mission) -> DesFollowerParams:
         sp = rotate_ned_to_body(rel, yaw[follower_rows])
     gain = f.estimator_gain_1_s or tuple(1.0 / t for t in f.leader_model_tau_s)
     return DesFollowerParams(
-        n=n, leader_row=leader_row, follower_rows=follower_rows, yaw_rad=yaw,
-        setpoints_body_m=sp, camera_offset_m=np.asarray(f.camera_offset_m, dtype=float),
+        n=n,
+        leader_row=leader_row,
+        follower_rows=follower_rows,
+        yaw_rad=yaw,
+        setpoints_body_m=sp,
+        camera_offset_m=np.asarray(f.camera_offset_m, dtype=float),
         alpha=np.array([f.alpha_range, f.alpha_bearing]),
         lam=np.array([f.lambda_range, f.lambda_bearing]),
-        forecast_steps=f.forecast_steps, a_y=f.a_y, v_max_m_s=np.asarray(f.v_max_m_s, dtype=float),
-        d_max_m=np.asarray(f.d_max_m, dtype=float), use_prediction=f.use_prediction,
-        estimator=f.estimator, model_tau_s=np.asarray(f.leader_model_tau_s, dtype=float),
+        forecast_steps=f.forecast_steps,
+        a_y=f.a_y,
+        v_max_m_s=np.asarray(f.v_max_m_s, dtype=float),
+        d_max_m=np.asarray(f.d_max_m, dtype=float),
+        use_prediction=f.use_prediction,
+        estimator=f.estimator,
+        model_tau_s=np.asarray(f.leader_model_tau_s, dtype=float),
         model_gain_1_s=np.asarray(gain, dtype=float),
         kalman_accel_sigma_m_s2=f.kalman_accel_noise_m_s2,
         kalman_position_sigma_m=f.kalman_position_noise_m,
-        altitude_ref_m=f.altitude_ref_m, altitude_gain_1_s=f.altitude_gain_1_s,
-        altitude_rate_max_m_s=f.altitude_rate_max_m_s, period_s=mission.timing.law_period_s,
+        altitude_ref_m=f.altitude_ref_m,
+        altitude_gain_1_s=f.altitude_gain_1_s,
+        altitude_rate_max_m_s=f.altitude_rate_max_m_s,
+        period_s=mission.timing.law_period_s,
     )
 
 
@@ -153,7 +163,10 @@ def saturation(eps: np.ndarray, v_m: np.ndarray | float, d_m: np.ndarray | float
 
 
 def formation_action(
-    eps_body_m: np.ndarray, v_max_m_s: np.ndarray, d_max_m: np.ndarray, a_y: float,
+    eps_body_m: np.ndarray,
+    v_max_m_s: np.ndarray,
+    d_max_m: np.ndarray,
+    a_y: float,
 ) -> np.ndarray:
     """(B9) Gamma of the errors eps (k, 2) body [m] -> (k, 2) body [m/s].
 
@@ -185,8 +198,7 @@ class DesFollowerLaw:
         # A contiguous follower block (the usual "leader first") is indexed by a slice, which
         # numpy serves as a view instead of a fancy-index copy.
         contiguous = nf > 0 and np.array_equal(rows, np.arange(rows[0], rows[0] + nf))
-        self._fsel: slice | np.ndarray = (
-            slice(int(rows[0]), int(rows[0]) + nf) if contiguous else rows)
+        self._fsel: slice | np.ndarray = slice(int(rows[0]), int(rows[0]) + nf) if contiguous else rows
         self._cos_all = np.cos(p.yaw_rad)
         # 2.8: each follower holds its fixed yaw delta_i (mask 2503 on the wire).
         self._yaw_sp = np.where(np.arange(p.n) == p.leader_row, np.nan, p.yaw_rad)
@@ -201,12 +213,14 @@ class DesFollowerLaw:
         self._kalman: KalmanLeaderEstimator | None = None
         if p.estimator == "leader_model":
             self._model = LeaderModelEstimator(
-                p.model_tau_s, p.model_gain_1_s, p.leader_yaw_rad, p.period_s, nf)
+                p.model_tau_s, p.model_gain_1_s, p.leader_yaw_rad, p.period_s, nf
+            )
         elif p.estimator == "kalman":
             from gcs_formation.estimation.kalman import KalmanLeaderEstimator  # filterpy: lazy
 
             self._kalman = KalmanLeaderEstimator(
-                p.period_s, p.kalman_accel_sigma_m_s2, p.kalman_position_sigma_m, nf)
+                p.period_s, p.kalman_accel_sigma_m_s2, p.kalman_position_sigma_m, nf
+            )
         elif p.estimator not in ("off", "hold_last"):
             raise ValueError(f"unknown estimator {p.estimator!r}")
         self._last_rx = np.zeros(nf, dtype=complex)  # hold_last: last received V_L, NED
@@ -222,9 +236,7 @@ class DesFollowerLaw:
 
     # ------------------------------------------------------------------ sensing
 
-    def relative_measurement(
-        self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray
-    ) -> np.ndarray:
+    def relative_measurement(self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray) -> np.ndarray:
         """Noise-free camera (range [m], bearing [rad]) of the leader per row, (n, 2).
 
         Inputs are NED positions (n, 3) and (3,) [m]. The bearing is in (-pi, pi], in the
@@ -328,17 +340,21 @@ class DesFollowerLaw:
         flat = diag.view(float)
         c_n = self._row_nan.copy()
         c_n[fsel] = link
-        return LawOutput(vel_sp_ned_m_s=out, yaw_rad=self._yaw_sp, diagnostics={
-            "e_hat_body_m": flat[:, 0:2], "model_error_ned_m": flat[:, 2:4],
-            "model_input_body_m_s": flat[:, 4:6], "leader_vel_est_ned_m_s": flat[:, 6:8],
-            "c_n": c_n,
-        })
+        return LawOutput(
+            vel_sp_ned_m_s=out,
+            yaw_rad=self._yaw_sp,
+            diagnostics={
+                "e_hat_body_m": flat[:, 0:2],
+                "model_error_ned_m": flat[:, 2:4],
+                "model_input_body_m_s": flat[:, 4:6],
+                "leader_vel_est_ned_m_s": flat[:, 6:8],
+                "c_n": c_n,
+            },
+        )
 
     # ------------------------------------------------------------------ evaluation
 
-    def formation_error_body_m(
-        self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray
-    ) -> np.ndarray:
+    def formation_error_body_m(self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray) -> np.ndarray:
         """True errors e = rho_i - p_SP,i, (K, n, 2) in each follower's body frame [m].
 
         ``rho_i = R(delta_i)^T (P_L - P_i)`` is the leader relative to i's CoG, which equals
@@ -356,8 +372,12 @@ class DesFollowerLaw:
         return err
 
     def formation_error_m(
-        self, t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
-        leader_pos_ned_m: np.ndarray, leader_vel_ned_m_s: np.ndarray,
+        self,
+        t_s: np.ndarray,
+        pos_ned_m: np.ndarray,
+        vel_ned_m_s: np.ndarray,
+        leader_pos_ned_m: np.ndarray,
+        leader_vel_ned_m_s: np.ndarray,
     ) -> np.ndarray:
         """|e| per vehicle and sample, (K, n) [m]; 0 for the leader (see formation_error_body_m)."""
         err = self.formation_error_body_m(pos_ned_m, leader_pos_ned_m)
@@ -400,7 +420,8 @@ class DesFollowerLaw:
         lead_v = rec.leader_vel_ned_m_s[:, :2]
         v_err = np.linalg.norm(diag["leader_vel_est_ned_m_s"][:, rows] - lead_v[:, None], axis=-1)
         out["leader_vel_est_rms_error_link_lost_m_s"] = (
-            float(np.sqrt(np.mean(v_err[lost] ** 2))) if lost.any() else None)
+            float(np.sqrt(np.mean(v_err[lost] ** 2))) if lost.any() else None
+        )
         out["formation_error_max_link_lost_m"] = _max(rec.formation_error_m[:, rows][lost])
 
         starts: list[float] = []

@@ -58,7 +58,10 @@ def laplacian(adjacency: Matrix, *, sparse: bool | None = None) -> Matrix:
 
 
 def pinning_matrix(
-    n: int, pinned_rows: Sequence[int], gains: Sequence[float] | float = 1.0, *,
+    n: int,
+    pinned_rows: Sequence[int],
+    gains: Sequence[float] | float = 1.0,
+    *,
     sparse: bool = False,
 ) -> Matrix:
     """B = diag(b_i): ``b_i`` = gain for the rows that receive the leader, 0 elsewhere."""
@@ -66,9 +69,7 @@ def pinning_matrix(
     return sp.csr_matrix(sp.diags(b)) if sparse else np.diag(b)
 
 
-def pinning_gains(
-    n: int, pinned_rows: Sequence[int], gains: Sequence[float] | float = 1.0
-) -> np.ndarray:
+def pinning_gains(n: int, pinned_rows: Sequence[int], gains: Sequence[float] | float = 1.0) -> np.ndarray:
     """The diagonal (n,) of B."""
     b = np.zeros(n)
     rows = np.asarray(list(pinned_rows), dtype=int)
@@ -79,8 +80,11 @@ def pinning_gains(
 
 
 def coupling_matrix(
-    adjacency: Matrix | Sequence[Sequence[float]], pinned_rows: Sequence[int],
-    gains: Sequence[float] | float = 1.0, *, sparse: bool = False,
+    adjacency: Matrix | Sequence[Sequence[float]],
+    pinned_rows: Sequence[int],
+    gains: Sequence[float] | float = 1.0,
+    *,
+    sparse: bool = False,
 ) -> Matrix:
     """L + B, dense or CSR."""
     a = adjacency_matrix(adjacency, sparse=sparse)
@@ -100,13 +104,9 @@ def lambda_min(matrix: Matrix) -> float:
     """
     n = matrix.shape[0]
     if sp.issparse(matrix) and n > _DENSE_EIG_MAX_N:
-        vals = spla.eigs(sp.csr_matrix(matrix, dtype=float), k=1, which="SR",
-                         return_eigenvectors=False)
+        vals = spla.eigs(sp.csr_matrix(matrix, dtype=float), k=1, which="SR", return_eigenvectors=False)
         return float(np.min(vals.real))
-    dense = (
-        cast("sp.spmatrix", matrix).toarray() if sp.issparse(matrix)
-        else np.asarray(matrix, dtype=float)
-    )
+    dense = cast("sp.spmatrix", matrix).toarray() if sp.issparse(matrix) else np.asarray(matrix, dtype=float)
     return float(np.min(np.linalg.eigvals(dense).real))
 
 
@@ -147,8 +147,11 @@ class Coupling:
 
     @staticmethod
     def build(
-        adjacency: Matrix | Sequence[Sequence[float]], pinned_rows: Sequence[int],
-        gains: Sequence[float] | float = 1.0, *, sparse: bool = False,
+        adjacency: Matrix | Sequence[Sequence[float]],
+        pinned_rows: Sequence[int],
+        gains: Sequence[float] | float = 1.0,
+        *,
+        sparse: bool = False,
     ) -> Coupling:
         """From an adjacency (i receives from j) and the pinned rows."""
         a = sp.coo_matrix(adjacency_matrix(adjacency, sparse=True))
@@ -157,8 +160,11 @@ class Coupling:
         degree = np.bincount(a.row, weights=a.data, minlength=n)
         return Coupling(
             matrix=coupling_matrix(a.tocsr(), pinned_rows, gains, sparse=sparse),
-            edge_rows=a.row.astype(np.intp), edge_cols=a.col.astype(np.intp),
-            edge_weights=a.data.astype(float), diagonal=degree + b, pinning=b,
+            edge_rows=a.row.astype(np.intp),
+            edge_cols=a.col.astype(np.intp),
+            edge_weights=a.data.astype(float),
+            diagonal=degree + b,
+            pinning=b,
         )
 
     def apply(self, x: np.ndarray) -> np.ndarray:

@@ -61,9 +61,7 @@ def side_signs(literal_sides: bool = False) -> tuple[float, float]:
     return (1.0, -1.0) if literal_sides else (-1.0, 1.0)
 
 
-def slot_offsets_hq_m(
-    n: int, spacing_m: float, angle_rad: float, literal_sides: bool = False
-) -> np.ndarray:
+def slot_offsets_hq_m(n: int, spacing_m: float, angle_rad: float, literal_sides: bool = False) -> np.ndarray:
     """Slot offsets (n, 2) [m] of positions 1..n from the leader, as (along h, along q).
 
     Position p sits at kappa * d * (cos(theta) h + sigma_p sin(theta) q) (D6); the leader's
@@ -74,8 +72,10 @@ def slot_offsets_hq_m(
     for p in range(2, n + 1):
         kappa = rank_of(p)
         sigma = sigma_even if p % 2 == 0 else sigma_odd
-        out[p - 1] = (kappa * spacing_m * math.cos(angle_rad),
-                      kappa * spacing_m * sigma * math.sin(angle_rad))
+        out[p - 1] = (
+            kappa * spacing_m * math.cos(angle_rad),
+            kappa * spacing_m * sigma * math.sin(angle_rad),
+        )
     return out
 
 

@@ -90,10 +90,19 @@ class PigeonApfParams:
         """Parameters from a mission's ``formation`` block."""
         g, s = cfg.gains, cfg.slots
         return PigeonApfParams(
-            k_p=g.k_p, k_v=g.k_v, k_h=g.k_h, k_1=g.k_1, k_2=g.k_2, w_leader_1_s=g.w_leader,
-            zeta_xy_1_m2=g.zeta_xy_1_m2, zeta_z=g.zeta_z, mass_kg=g.mass_kg,
-            min_distance_m=g.min_distance_m, spacing_m=s.spacing_m,
-            angle_rad=math.radians(s.angle_deg), variant=cfg.variant,
+            k_p=g.k_p,
+            k_v=g.k_v,
+            k_h=g.k_h,
+            k_1=g.k_1,
+            k_2=g.k_2,
+            w_leader_1_s=g.w_leader,
+            zeta_xy_1_m2=g.zeta_xy_1_m2,
+            zeta_z=g.zeta_z,
+            mass_kg=g.mass_kg,
+            min_distance_m=g.min_distance_m,
+            spacing_m=s.spacing_m,
+            angle_rad=math.radians(s.angle_deg),
+            variant=cfg.variant,
             literal_sides=s.literal_sides,
         )
 
@@ -216,8 +225,8 @@ class PigeonApfLaw:
             raise ValueError(f"{mission.name}: pigeon_apf needs a fleet leader")
         ids = list(mission.vehicle_ids)
         row = {vid: k for k, vid in enumerate(ids)}
-        order_ids = list(f.order) if f.order is not None else (
-            [leader_id] + [v for v in ids if v != leader_id]
+        order_ids = (
+            list(f.order) if f.order is not None else ([leader_id] + [v for v in ids if v != leader_id])
         )
         order_rows = [row[v] for v in order_ids]
         params = PigeonApfParams.from_config(f)
@@ -233,12 +242,16 @@ class PigeonApfLaw:
         if isinstance(profile, StagesProfile) and len(profile.stages) > 1:
             window_end = profile.stages[0].until_s  # the straight first stage
         return PigeonApfLaw(
-            len(ids), params, order_rows=order_rows, superiors_rows=rows_sup,
+            len(ids),
+            params,
+            order_rows=order_rows,
+            superiors_rows=rows_sup,
             tau_ned_s=np.array([velocity_lag_s(v) for v in mission.vehicles]),
             law_period_s=mission.timing.law_period_s,
             limits=VelocityLimits.stack([limits_from_config(v.limits) for v in mission.vehicles]),
             formation_tolerance_m=mission.timing.formation_tolerance_m,
-            formation_window_end_s=window_end, vehicle_ids=ids,
+            formation_window_end_s=window_end,
+            vehicle_ids=ids,
         )
 
     def reset(self) -> None:
@@ -317,10 +330,8 @@ class PigeonApfLaw:
         vel_sum = self._weight_sum[:, None] * vel - np.einsum("nm,nmk->nk", w, held[..., 3:])
         z_sum = np.einsum("nm,nm->n", w, gap[..., 2])
         force = np.empty((self.n, 3))
-        force[:, :2] = p.k_1 * (-p.k_p * grad_xy - p.k_v * vel_sum[:, :2]
-                                - p.w_leader_1_s * dv_leader[:, :2])
-        force[:, 2] = p.k_2 * (-p.k_h * z_sum - p.k_v * vel_sum[:, 2]
-                               - p.w_leader_1_s * dv_leader[:, 2])
+        force[:, :2] = p.k_1 * (-p.k_p * grad_xy - p.k_v * vel_sum[:, :2] - p.w_leader_1_s * dv_leader[:, :2])
+        force[:, 2] = p.k_2 * (-p.k_h * z_sum - p.k_v * vel_sum[:, 2] - p.w_leader_1_s * dv_leader[:, 2])
 
         # (D6)/(D8): slots from the leader's position and course; hold the last course
         # while the leader has no horizontal speed (atan2(0, 0) would snap it to North).
@@ -330,10 +341,12 @@ class PigeonApfLaw:
         if self._slot_rows.any():
             rows = self._slot_rows
             damp = p.k_v + p.w_leader_1_s
-            force[rows, :2] = -(p.k_p * p.zeta_xy * (pos[rows, :2] - slot[rows, :2])
-                                + damp * dv_leader[rows, :2])
-            force[rows, 2] = -(p.k_h * p.zeta_z * (pos[rows, 2] - lead_pos[rows, 2])
-                               + damp * dv_leader[rows, 2])
+            force[rows, :2] = -(
+                p.k_p * p.zeta_xy * (pos[rows, :2] - slot[rows, :2]) + damp * dv_leader[rows, :2]
+            )
+            force[rows, 2] = -(
+                p.k_h * p.zeta_z * (pos[rows, 2] - lead_pos[rows, 2]) + damp * dv_leader[rows, 2]
+            )
 
         command = vel + self._tau_over_m * force  # (D5)
         command[lead] = np.nan
@@ -350,21 +363,25 @@ class PigeonApfLaw:
     # ----------------------------------------------------------------- metrics
 
     def formation_error_m(
-        self, t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
-        leader_pos_ned_m: np.ndarray, leader_vel_ned_m_s: np.ndarray,
+        self,
+        t_s: np.ndarray,
+        pos_ned_m: np.ndarray,
+        vel_ned_m_s: np.ndarray,
+        leader_pos_ned_m: np.ndarray,
+        leader_vel_ned_m_s: np.ndarray,
     ) -> np.ndarray:
         """e_slot per row (K, n) [m]: horizontal distance to the slot X*,i built from the
         leader's true position and course at each sample; 0 for the leader."""
-        slot = self.slots_paper_m(ned_to_paper(np.asarray(leader_pos_ned_m, dtype=float)),
-                                  ned_to_paper(np.asarray(leader_vel_ned_m_s, dtype=float)))
+        slot = self.slots_paper_m(
+            ned_to_paper(np.asarray(leader_pos_ned_m, dtype=float)),
+            ned_to_paper(np.asarray(leader_vel_ned_m_s, dtype=float)),
+        )
         pos = ned_to_paper(np.asarray(pos_ned_m, dtype=float))
         err = np.hypot(pos[..., 0] - slot[..., 0], pos[..., 1] - slot[..., 1])
         err[..., self.leader_row] = 0.0
         return err
 
-    def relative_measurement(
-        self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray
-    ) -> np.ndarray | None:
+    def relative_measurement(self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray) -> np.ndarray | None:
         """The law uses broadcast states only: no onboard relative sensing."""
         return None
 
@@ -400,8 +417,11 @@ class PigeonApfLaw:
         order = self.order_rows
         north = rec.pos_ned_m[..., 0]
         lead = north[:, order[0]]
-        asym = (np.abs(np.abs(north[:, order[1]] - lead) - np.abs(north[:, order[2]] - lead))
-                if self.n >= 3 else np.zeros_like(t))
+        asym = (
+            np.abs(np.abs(north[:, order[1]] - lead) - np.abs(north[:, order[2]] - lead))
+            if self.n >= 3
+            else np.zeros_like(t)
+        )
         k_end = int(np.argmin(np.abs(t - t_end)))
         e_z = np.abs(rec.pos_ned_m[:, followers, 2] - rec.pos_ned_m[:, [self.leader_row], 2])
 

@@ -111,8 +111,9 @@ def reformed_mission(
         doc["formation"].update(_des_geometry(mission, leader_id, survivors))
     else:
         raise ValueError(f"formation law {f.law!r} has no fleet leader to promote")
-    doc["faults"]["comm_loss"] = [w for w in (_window_among(w, survivors) for w in doc["faults"]["comm_loss"])
-                                  if w is not None]
+    doc["faults"]["comm_loss"] = [
+        w for w in (_window_among(w, survivors) for w in doc["faults"]["comm_loss"]) if w is not None
+    ]
     fs = doc["failsafe"]
     if fs.get("succession") is not None:
         fs["succession"] = [v for v in fs["succession"] if v in survivors]
@@ -165,10 +166,12 @@ def _shifted_profile(mission: Mission, new_pos: np.ndarray, shift: np.ndarray, n
         rel = new_pos[:2] - np.asarray(profile.center_ne_m, dtype=float)
         doc["radius_m"] = max(float(math.hypot(rel[0], rel[1])), 1e-3)
     elif isinstance(profile, StraightLinesProfile):
-        left = profile.waypoints[min(next_waypoint, len(profile.waypoints) - 1):]
+        left = profile.waypoints[min(next_waypoint, len(profile.waypoints) - 1) :]
         doc["waypoints"] = [
-            {**w.model_dump(mode="python"),
-             "position_ned_m": tuple(float(x) for x in np.asarray(w.position_ned_m) + shift)}
+            {
+                **w.model_dump(mode="python"),
+                "position_ned_m": tuple(float(x) for x in np.asarray(w.position_ned_m) + shift),
+            }
             for w in left
         ]
     return doc

@@ -60,19 +60,26 @@ class CodecStats:
     bytes_sent: int = 0
     frames_received: int = 0
     bytes_received: int = 0
-    bad_crc: int = 0          # frame-shaped but checksum wrong (includes unknown CRC extra)
-    bad_frame: int = 0        # other malformed frames (length, flags, payload)
+    bad_crc: int = 0  # frame-shaped but checksum wrong (includes unknown CRC extra)
+    bad_frame: int = 0  # other malformed frames (length, flags, payload)
     garbage_bytes_runs: int = 0  # runs of bytes that do not start a frame
-    truncated: int = 0        # datagram ended inside a frame
-    unknown_id: int = 0       # valid frame of a message id the dialect does not know
-    decode_errors: int = 0    # anything else pymavlink raised
-    bad_signature: int = 0    # signing on: unsigned (if required), wrongly signed or replayed
+    truncated: int = 0  # datagram ended inside a frame
+    unknown_id: int = 0  # valid frame of a message id the dialect does not know
+    decode_errors: int = 0  # anything else pymavlink raised
+    bad_signature: int = 0  # signing on: unsigned (if required), wrongly signed or replayed
 
     @property
     def invalid(self) -> int:
         """Total invalid inputs seen."""
-        return (self.bad_crc + self.bad_frame + self.garbage_bytes_runs + self.truncated
-                + self.unknown_id + self.decode_errors + self.bad_signature)
+        return (
+            self.bad_crc
+            + self.bad_frame
+            + self.garbage_bytes_runs
+            + self.truncated
+            + self.unknown_id
+            + self.decode_errors
+            + self.bad_signature
+        )
 
 
 class MavCodec:

@@ -63,10 +63,10 @@ MASK_YAW = 1 << 10
 MASK_YAW_RATE = 1 << 11
 MASK_ALL = MASK_POSITION | MASK_VELOCITY | MASK_ACCEL | MASK_YAW | MASK_YAW_RATE  # 3583
 
-MASK_VELOCITY_ONLY = MASK_ALL & ~MASK_VELOCITY          # 3527
-MASK_VELOCITY_YAW = MASK_VELOCITY_ONLY & ~MASK_YAW      # 2503
+MASK_VELOCITY_ONLY = MASK_ALL & ~MASK_VELOCITY  # 3527
+MASK_VELOCITY_YAW = MASK_VELOCITY_ONLY & ~MASK_YAW  # 2503
 MASK_VELOCITY_YAW_RATE = MASK_VELOCITY_ONLY & ~MASK_YAW_RATE  # 1479
-MASK_POSITION_ONLY = MASK_ALL & ~MASK_POSITION          # 3576
+MASK_POSITION_ONLY = MASK_ALL & ~MASK_POSITION  # 3576
 
 Vec3 = tuple[float, float, float]
 
@@ -125,8 +125,12 @@ def setpoint_fields(
         "target_component": int(target_component),
         "coordinate_frame": int(sp.frame),
         "type_mask": type_mask_for(sp),
-        "vx": float(vel[0]), "vy": float(vel[1]), "vz": float(vel[2]),
-        "afx": float(acc[0]), "afy": float(acc[1]), "afz": float(acc[2]),
+        "vx": float(vel[0]),
+        "vy": float(vel[1]),
+        "vz": float(vel[2]),
+        "afx": float(acc[0]),
+        "afy": float(acc[1]),
+        "afz": float(acc[2]),
         "yaw": float(sp.yaw_rad or 0.0),
         "yaw_rate": float(sp.yaw_rate_rad_s or 0.0),
     }
@@ -146,9 +150,7 @@ def setpoint_from_fields(fields: Any) -> Setpoint:
     axes as NaN so the caller can decide (ArduPilot ignores such messages, PX4 flies the
     given axes).
     """
-    get: Callable[[str], Any] = (
-        fields.get if isinstance(fields, dict) else (lambda k: getattr(fields, k))
-    )
+    get: Callable[[str], Any] = fields.get if isinstance(fields, dict) else (lambda k: getattr(fields, k))
     mask = int(get("type_mask"))
     frame = int(get("coordinate_frame"))
     glob = "lat_int" in fields if isinstance(fields, dict) else hasattr(fields, "lat_int")
@@ -252,19 +254,33 @@ def telemetry_from_msg(msg: Any) -> Telemetry | None:
     kind = msg.get_type()
     sysid = msg.get_srcSystem()
     if kind == "HEARTBEAT":
-        return Heartbeat(sysid, msg.get_srcComponent(), msg.type, msg.autopilot, msg.base_mode,
-                         msg.custom_mode, msg.system_status)
+        return Heartbeat(
+            sysid,
+            msg.get_srcComponent(),
+            msg.type,
+            msg.autopilot,
+            msg.base_mode,
+            msg.custom_mode,
+            msg.system_status,
+        )
     if kind == "LOCAL_POSITION_NED":
-        return LocalPosition(sysid, msg.time_boot_ms / 1e3, (msg.x, msg.y, msg.z),
-                             (msg.vx, msg.vy, msg.vz))
+        return LocalPosition(sysid, msg.time_boot_ms / 1e3, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
     if kind == "GLOBAL_POSITION_INT":
         hdg = None if msg.hdg == 65535 else math.radians(msg.hdg / 100.0)
-        return GlobalPosition(sysid, msg.time_boot_ms / 1e3, msg.lat / 1e7, msg.lon / 1e7,
-                              msg.alt / 1e3, msg.relative_alt / 1e3,
-                              (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0), hdg)
+        return GlobalPosition(
+            sysid,
+            msg.time_boot_ms / 1e3,
+            msg.lat / 1e7,
+            msg.lon / 1e7,
+            msg.alt / 1e3,
+            msg.relative_alt / 1e3,
+            (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0),
+            hdg,
+        )
     if kind == "HOME_POSITION":
-        return HomePosition(sysid, msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3,
-                            (msg.x, msg.y, msg.z))
+        return HomePosition(
+            sysid, msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3, (msg.x, msg.y, msg.z)
+        )
     if kind == "COMMAND_ACK":
         return CommandAck(sysid, msg.command, msg.result)
     if kind == "STATUSTEXT":

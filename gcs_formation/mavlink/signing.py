@@ -125,8 +125,10 @@ class SigningKey:
     def from_passphrase(cls, passphrase: str, source: str = "passphrase") -> SigningKey:
         """SHA-256 of the UTF-8 passphrase, as ArduPilot/MAVProxy ``signing setup``."""
         if len(passphrase) < MIN_PASSPHRASE_CHARS:
-            raise SigningKeyError(f"signing passphrase from {source} is too short "
-                                  f"({len(passphrase)} characters, at least {MIN_PASSPHRASE_CHARS})")
+            raise SigningKeyError(
+                f"signing passphrase from {source} is too short "
+                f"({len(passphrase)} characters, at least {MIN_PASSPHRASE_CHARS})"
+            )
         return cls(hashlib.sha256(passphrase.encode("utf-8")).digest(), source)
 
     def secret_bytes(self) -> bytes:
@@ -333,11 +335,11 @@ def frame_timestamp(frame: bytes | bytearray | memoryview) -> int:
 class SignatureStats:
     """What a :class:`SignatureVerifier` saw, frame by frame."""
 
-    good: int = 0                    # signed, valid, fresh
-    unsigned_accepted: int = 0       # unsigned, let through (signatures not required)
-    rejected_unsigned: int = 0       # unsigned while signatures are required
+    good: int = 0  # signed, valid, fresh
+    unsigned_accepted: int = 0  # unsigned, let through (signatures not required)
+    rejected_unsigned: int = 0  # unsigned while signatures are required
     rejected_bad_signature: int = 0  # signed with another key, or altered
-    rejected_replay: int = 0         # valid signature, but replayed or stale timestamp
+    rejected_replay: int = 0  # valid signature, but replayed or stale timestamp
 
 
 class SignatureVerifier:
@@ -467,10 +469,17 @@ class SigningSetup:
 
     def apply(self, codec: Any, on_reject: Callable[[str, int], None] | None = None) -> None:
         """Sign everything ``codec`` sends and verify what it decodes."""
-        codec.enable_signing(self.key, link_id=self.link_id, clock=self.clock,
-                             require_signed=self.require_signed, on_reject=on_reject)
+        codec.enable_signing(
+            self.key,
+            link_id=self.link_id,
+            clock=self.clock,
+            require_signed=self.require_signed,
+            on_reject=on_reject,
+        )
 
     def describe(self) -> str:
         """One line for logs: source, fingerprint, link id, policy (never the key)."""
-        return (f"key {self.key.fingerprint} from {self.key.source}, link id {self.link_id}, "
-                f"unsigned input {'refused' if self.require_signed else 'accepted'}")
+        return (
+            f"key {self.key.fingerprint} from {self.key.source}, link id {self.link_id}, "
+            f"unsigned input {'refused' if self.require_signed else 'accepted'}"
+        )

@@ -92,19 +92,29 @@ def check_mission(m: Mission) -> list[tuple[str, str]]:
             p0 = v.initial.position_ned_m
             entry = [p - u * run_up for p, u in zip(p0, v.initial.velocity(), strict=True)]
             if fence.breached(np_array([p0, entry])).any():
-                problems.append((f"vehicles[{k}].initial.position_ned_m",
-                                 "a start (and run-up entry point) inside safety.geofence"))
+                problems.append(
+                    (
+                        f"vehicles[{k}].initial.position_ned_m",
+                        "a start (and run-up entry point) inside safety.geofence",
+                    )
+                )
     policy = m.failsafe.leader_loss
     if policy in ("virtual", "promote") and (leader_id is None or m.leader.external):
         problems.append(("failsafe.leader_loss", f"'{policy}' needs a scripted fleet leader"))
     if policy in ("virtual", "promote") and m.safety.min_separation_m is None:
         # the formation flies on past the lost leader, which holds where it was lost (on the
         # promoted leader's path): only the separation shield keeps the survivors off it
-        problems.append(("failsafe.leader_loss", f"'{policy}' flies on past the lost leader: "
-                         "set safety.min_separation_m so the shield keeps every vehicle clear of it"))
+        problems.append(
+            (
+                "failsafe.leader_loss",
+                f"'{policy}' flies on past the lost leader: "
+                "set safety.min_separation_m so the shield keeps every vehicle clear of it",
+            )
+        )
     if policy == "promote" and len(m.vehicles) < 3:
-        problems.append(("failsafe.leader_loss",
-                         "'promote' needs at least 3 vehicles (a new leader and a follower)"))
+        problems.append(
+            ("failsafe.leader_loss", "'promote' needs at least 3 vehicles (a new leader and a follower)")
+        )
     succession = m.failsafe.succession
     if succession is not None:
         if policy != "promote":

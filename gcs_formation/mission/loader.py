@@ -64,8 +64,9 @@ class _MissionLoader(yaml.SafeLoader):
                 except TypeError:
                     continue  # unhashable: the base class reports it
                 if duplicate:
-                    raise ConstructorError(None, None, f"duplicate key {_REPR.repr(key)}",
-                                           key_node.start_mark)
+                    raise ConstructorError(
+                        None, None, f"duplicate key {_REPR.repr(key)}", key_node.start_mark
+                    )
         return super().construct_mapping(node, deep=deep)
 
     def construct_object(self, node: Any, deep: bool = False) -> Any:
@@ -176,30 +177,38 @@ def _check_size(data: Any, file: str) -> None:
             continue
         if isinstance(node, bool) and not (loc and isinstance(loc[-1], str) and loc[-1] in booleans):
             raise MissionConfigError(
-                file, format_key_path(loc, data),
+                file,
+                format_key_path(loc, data),
                 f"expected a number or a name, got {node} (YAML reads true/false/yes/no/on/off "
-                "as booleans; quote the word if you mean it)")
+                "as booleans; quote the word if you mean it)",
+            )
         if isinstance(node, dict):
             flag = next((k for k in node if isinstance(k, bool)), None)
             if flag is not None:
                 raise MissionConfigError(
-                    file, format_key_path((*loc, str(flag)), data),
+                    file,
+                    format_key_path((*loc, str(flag)), data),
                     f"expected an id or a name as key, got the boolean {flag} (YAML reads "
-                    "true/false/yes/no/on/off as booleans)")
+                    "true/false/yes/no/on/off as booleans)",
+                )
         count += 1
         if count > _MAX_VALUES:
             raise MissionConfigError(  # named at its top-level key: where the alias sits
-                file, format_key_path(loc[:1], data),
+                file,
+                format_key_path(loc[:1], data),
                 f"the document expands to more than {_MAX_VALUES} values (YAML aliases?); "
-                "a mission has a few hundred")
+                "a mission has a few hundred",
+            )
         if not isinstance(node, (dict, list)):
             continue
         if id(node) in on_path:
             raise MissionConfigError(
-                file, format_key_path(loc, data), "a YAML alias inside itself (the document is cyclic)")
+                file, format_key_path(loc, data), "a YAML alias inside itself (the document is cyclic)"
+            )
         if len(loc) > _MAX_DEPTH:
             raise MissionConfigError(
-                file, format_key_path(loc[:_MAX_DEPTH], data), f"nested deeper than {_MAX_DEPTH} levels")
+                file, format_key_path(loc[:_MAX_DEPTH], data), f"nested deeper than {_MAX_DEPTH} levels"
+            )
         on_path.add(id(node))
         stack.append((node, loc, True))
         items = node.items() if isinstance(node, dict) else enumerate(node)
@@ -233,14 +242,13 @@ def parse_mission(data: Any, file: str) -> Mission:
     if data is None:
         raise MissionConfigError(file, "", "the file is empty; expected a mapping with schema_version: 1")
     if not isinstance(data, dict):
-        raise MissionConfigError(
-            file, "", f"expected a mapping at the top level, got {type(data).__name__}"
-        )
+        raise MissionConfigError(file, "", f"expected a mapping at the top level, got {type(data).__name__}")
     _check_size(data, file)
     odd = [k for k in data if not isinstance(k, str)]
     if odd:  # a model's keys are names; pydantic would not say which key is wrong
         raise MissionConfigError(
-            file, _shown(odd[0]), "unknown key (keys are names; not part of mission schema v1)")
+            file, _shown(odd[0]), "unknown key (keys are names; not part of mission schema v1)"
+        )
     try:
         mission = Mission.model_validate(data)
     except ValidationError as exc:
@@ -254,12 +262,18 @@ def parse_mission(data: Any, file: str) -> Mission:
             # Items missing from a fixed-length list (a Vec3 given two numbers): one error
             # per missing index; say how many the list needs.
             need = 1 + max(
-                int(e_loc[-1]) for e in errors if e["type"] == "missing"
+                int(e_loc[-1])
+                for e in errors
+                if e["type"] == "missing"
                 for e_loc in [_strip_union_tags(tuple(e["loc"]), data)]
-                if e_loc[:-1] == loc[:-1] and isinstance(e_loc[-1], int))
-            given = sum(1 for e in errors if e["type"] == "missing"
-                        and _strip_union_tags(tuple(e["loc"]), data)[:-1] == loc[:-1])
-            errors = errors[given - 1:]  # the missing items are one problem
+                if e_loc[:-1] == loc[:-1] and isinstance(e_loc[-1], int)
+            )
+            given = sum(
+                1
+                for e in errors
+                if e["type"] == "missing" and _strip_union_tags(tuple(e["loc"]), data)[:-1] == loc[:-1]
+            )
+            errors = errors[given - 1 :]  # the missing items are one problem
             expected = f"expected at least {need} item(s), got {_shown(first.get('input'))}"
             loc = loc[:-1]
         path = format_key_path(loc, data)
@@ -281,15 +295,18 @@ def load_mission(path: str | Path) -> Mission:
     except OSError as exc:
         reason = exc.strerror or str(exc)
         raise MissionConfigError(
-            file, "", f"cannot read the file: {exc.__class__.__name__}: {reason}") from None
+            file, "", f"cannot read the file: {exc.__class__.__name__}: {reason}"
+        ) from None
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         line = raw.count(b"\n", 0, exc.start) + 1
         column = exc.start - (raw.rfind(b"\n", 0, exc.start) + 1) + 1  # in bytes
         raise MissionConfigError(
-            file, f"line {line}, column {column}",
-            f"not UTF-8 text (byte 0x{raw[exc.start]:02x}); save the file as UTF-8") from None
+            file,
+            f"line {line}, column {column}",
+            f"not UTF-8 text (byte 0x{raw[exc.start]:02x}); save the file as UTF-8",
+        ) from None
     try:
         data = yaml.load(text, Loader=_MissionLoader)  # a SafeLoader subclass
     except yaml.reader.ReaderError as exc:  # a character YAML does not allow (NUL, ...)
@@ -297,8 +314,10 @@ def load_mission(path: str | Path) -> Mission:
         line = text.count("\n", 0, pos) + 1
         column = pos - (text.rfind("\n", 0, pos) + 1) + 1
         raise MissionConfigError(
-            file, f"line {line}, column {column}",
-            f"invalid YAML: character {ord(text[pos]):#06x} is not allowed") from None
+            file,
+            f"line {line}, column {column}",
+            f"invalid YAML: character {ord(text[pos]):#06x} is not allowed",
+        ) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""

@@ -663,11 +663,13 @@ class SigningConfig(StrictModel):
     """
 
     key_file: str | None = Field(
-        None, min_length=1,
+        None,
+        min_length=1,
         description="Key file path (no unit); relative paths are relative to the mission file.",
     )
     key_env: str | None = Field(
-        None, pattern=r"^[A-Za-z_][A-Za-z0-9_]*$",
+        None,
+        pattern=r"^[A-Za-z_][A-Za-z0-9_]*$",
         description="Name of the environment variable holding the key (no unit).",
     )
     link_id: int = Field(
@@ -701,9 +703,11 @@ class LinkFaultsConfig(StrictModel):
     loss_up: Probability | None = Field(None, description="GCS->vehicle loss (default: loss).")
     loss_down: Probability | None = Field(None, description="Vehicle->GCS loss (default: loss).")
     latency_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = Field(
-        0.0, description="One-way delay, each way [s, simulated time].")
+        0.0, description="One-way delay, each way [s, simulated time]."
+    )
     jitter_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = Field(
-        0.0, description="Extra uniform delay in [0, jitter_s] [s].")
+        0.0, description="Extra uniform delay in [0, jitter_s] [s]."
+    )
     seed: int = Field(0, ge=0, description="Seed of the loss and jitter draws (no unit).")
 
     @property

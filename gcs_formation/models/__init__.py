@@ -38,7 +38,8 @@ def limits_from_config(cfg: VelocityLimitsConfig) -> VelocityLimits:
     lo = [(-np.inf if x is None else x) for x in cfg.vel_min_ned_m_s]
     hi = [(np.inf if x is None else x) for x in cfg.vel_max_ned_m_s]
     return VelocityLimits(
-        np.array([lo], dtype=float), np.array([hi], dtype=float),
+        np.array([lo], dtype=float),
+        np.array([hi], dtype=float),
         np.array([np.inf if cfg.max_speed_m_s is None else cfg.max_speed_m_s]),
         np.array([np.inf if cfg.max_sideslip_rad is None else math.tan(cfg.max_sideslip_rad)]),
         np.array([0 if cfg.forward_axis == "north" else 1]),
@@ -76,10 +77,13 @@ class FleetModel:
                 project = all(c.project_state for c in cfgs if isinstance(c, FirstOrderModelConfig))
                 model: object = FirstOrderVelocityModel(pos, lim.project(vel), tau, lim, project)
             elif kind == "point_mass_3dof":
-                tau = np.array([
-                    (c.tau_speed_s, c.tau_flight_path_s, c.tau_course_s)
-                    for c in cfgs if isinstance(c, PointMass3DOFModelConfig)
-                ])
+                tau = np.array(
+                    [
+                        (c.tau_speed_s, c.tau_flight_path_s, c.tau_course_s)
+                        for c in cfgs
+                        if isinstance(c, PointMass3DOFModelConfig)
+                    ]
+                )
                 model = PointMass3DOFModel(pos, vel, tau, lim)
             else:
                 assert all(isinstance(c, PerfectModelConfig) for c in cfgs)

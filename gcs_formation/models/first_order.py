@@ -24,8 +24,12 @@ class FirstOrderVelocityModel:
     """
 
     def __init__(
-        self, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray, tau_s: np.ndarray,
-        limits: VelocityLimits, project_state: bool = True,
+        self,
+        pos_ned_m: np.ndarray,
+        vel_ned_m_s: np.ndarray,
+        tau_s: np.ndarray,
+        limits: VelocityLimits,
+        project_state: bool = True,
     ) -> None:
         self.pos_ned_m = np.array(pos_ned_m, dtype=float).reshape(-1, 3)
         self.vel_ned_m_s = np.array(vel_ned_m_s, dtype=float).reshape(-1, 3)
@@ -36,7 +40,9 @@ class FirstOrderVelocityModel:
         self.project_state = project_state
 
     def step(
-        self, vel_sp_ned_m_s: np.ndarray, dt_s: float,
+        self,
+        vel_sp_ned_m_s: np.ndarray,
+        dt_s: float,
         accel_ff_ned_m_s2: np.ndarray | None = None,
     ) -> None:
         command = np.asarray(vel_sp_ned_m_s, dtype=float)

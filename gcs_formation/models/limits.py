@@ -37,8 +37,11 @@ class VelocityLimits:
     @staticmethod
     def unbounded(k: int) -> VelocityLimits:
         return VelocityLimits(
-            np.full((k, 3), -np.inf), np.full((k, 3), np.inf), np.full(k, np.inf),
-            np.full(k, np.inf), np.zeros(k, dtype=int),
+            np.full((k, 3), -np.inf),
+            np.full((k, 3), np.inf),
+            np.full(k, np.inf),
+            np.full(k, np.inf),
+            np.zeros(k, dtype=int),
         )
 
     @staticmethod
@@ -54,8 +57,11 @@ class VelocityLimits:
     def subset(self, rows: np.ndarray | list[int]) -> VelocityLimits:
         rows = np.asarray(rows, dtype=int)
         return VelocityLimits(
-            self.vel_min_ned_m_s[rows], self.vel_max_ned_m_s[rows], self.max_speed_m_s[rows],
-            self.tan_max_sideslip[rows], self.forward_axis[rows],
+            self.vel_min_ned_m_s[rows],
+            self.vel_max_ned_m_s[rows],
+            self.max_speed_m_s[rows],
+            self.tan_max_sideslip[rows],
+            self.forward_axis[rows],
         )
 
     def project(self, vel_ned_m_s: np.ndarray) -> np.ndarray:

@@ -20,7 +20,9 @@ class PerfectTrackingModel:
         self.limits = limits
 
     def step(
-        self, vel_sp_ned_m_s: np.ndarray, dt_s: float,
+        self,
+        vel_sp_ned_m_s: np.ndarray,
+        dt_s: float,
         accel_ff_ned_m_s2: np.ndarray | None = None,
     ) -> None:
         command = self.limits.project(np.asarray(vel_sp_ned_m_s, dtype=float))

@@ -22,7 +22,10 @@ class PointMass3DOFModel:
     """k vehicles; ``tau_s`` is (k, 3) = (tau_v, tau_gamma, tau_chi) in seconds."""
 
     def __init__(
-        self, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray, tau_s: np.ndarray,
+        self,
+        pos_ned_m: np.ndarray,
+        vel_ned_m_s: np.ndarray,
+        tau_s: np.ndarray,
         limits: VelocityLimits,
     ) -> None:
         self.pos_ned_m = np.array(pos_ned_m, dtype=float).reshape(-1, 3)
@@ -37,9 +40,7 @@ class PointMass3DOFModel:
     def vel_ned_m_s(self) -> np.ndarray:
         return speed_course_fpa_to_vel_ned(self.speed_m_s, self.course_rad, self.flight_path_rad)
 
-    def _derivative(
-        self, state: np.ndarray, command: np.ndarray
-    ) -> np.ndarray:
+    def _derivative(self, state: np.ndarray, command: np.ndarray) -> np.ndarray:
         v, gamma, chi = state[:, 3], state[:, 4], state[:, 5]
         d = np.empty_like(state)
         d[:, 0:3] = speed_course_fpa_to_vel_ned(v, chi, gamma)
@@ -49,15 +50,15 @@ class PointMass3DOFModel:
         return d
 
     def step(
-        self, vel_sp_ned_m_s: np.ndarray, dt_s: float,
+        self,
+        vel_sp_ned_m_s: np.ndarray,
+        dt_s: float,
         accel_ff_ned_m_s2: np.ndarray | None = None,
     ) -> None:
         sp = self.limits.project(np.asarray(vel_sp_ned_m_s, dtype=float).reshape(-1, 3))
         speed_c, course_c, fpa_c = vel_ned_to_speed_course_fpa(sp)
         command = np.stack([speed_c, fpa_c, course_c], axis=1)
-        state = np.column_stack(
-            [self.pos_ned_m, self.speed_m_s, self.flight_path_rad, self.course_rad]
-        )
+        state = np.column_stack([self.pos_ned_m, self.speed_m_s, self.flight_path_rad, self.course_rad])
         k1 = self._derivative(state, command)
         k2 = self._derivative(state + 0.5 * dt_s * k1, command)
         k3 = self._derivative(state + 0.5 * dt_s * k2, command)

@@ -219,8 +219,14 @@ class FormationController:
         if self.scripted is None or current.leader_id is None:
             raise ValueError("re-forming needs a scripted fleet leader")
         rows_now = np.array([self.ids.index(v) for v in current.mission.vehicle_ids], dtype=int)
-        derived = reformed_mission(current.mission, leader_id, lost_ids, fleet.pos_ned_m[rows_now],
-                                   fleet.vel_ned_m_s[rows_now], self.scripted.next_waypoint)
+        derived = reformed_mission(
+            current.mission,
+            leader_id,
+            lost_ids,
+            fleet.pos_ned_m[rows_now],
+            fleet.vel_ned_m_s[rows_now],
+            self.scripted.next_waypoint,
+        )
         law = build_law(derived)
         rows = np.array([self.ids.index(v) for v in derived.vehicle_ids], dtype=int)
         epoch = LawEpoch(derived, law, rows, leader_id, self.next_sample * self.period_s, len(self.recorder))
@@ -288,7 +294,11 @@ class FormationController:
         return out, command
 
     def _with_leader(
-        self, t_s: float, vel_sp: np.ndarray, fleet: FleetObservation, accel_ff: np.ndarray | None = None,
+        self,
+        t_s: float,
+        vel_sp: np.ndarray,
+        fleet: FleetObservation,
+        accel_ff: np.ndarray | None = None,
         real: FleetObservation | None = None,
     ) -> np.ndarray:
         """The law's setpoints plus the scripted leader's (from ``fleet``, which has a
@@ -356,8 +366,12 @@ class FormationController:
         return FleetSetpoints(rows, self._command[rows], accel, yaw)
 
     def formation_error_m(
-        self, t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
-        leader_pos_ned_m: np.ndarray | None = None, leader_vel_ned_m_s: np.ndarray | None = None,
+        self,
+        t_s: np.ndarray,
+        pos_ned_m: np.ndarray,
+        vel_ned_m_s: np.ndarray,
+        leader_pos_ned_m: np.ndarray | None = None,
+        leader_vel_ned_m_s: np.ndarray | None = None,
     ) -> np.ndarray:
         """Formation error (K, n) [m] of states (K, n, 3) at mission times (K,), each sample
         measured by the law of its epoch (NaN for a vehicle outside that epoch's
@@ -382,7 +396,8 @@ class FormationController:
             else:
                 lead_pos, lead_vel = leader_pos_ned_m[sel], leader_vel_ned_m_s[sel]
             err[np.ix_(sel, epoch.rows)] = epoch.law.formation_error_m(
-                t[sel], pos_ned_m[sel][:, epoch.rows], vel_ned_m_s[sel][:, epoch.rows], lead_pos, lead_vel)
+                t[sel], pos_ned_m[sel][:, epoch.rows], vel_ned_m_s[sel][:, epoch.rows], lead_pos, lead_vel
+            )
         return err
 
     def recording(self) -> Recording:
@@ -401,8 +416,13 @@ class FormationController:
             metrics["law_metrics"] = first_law.law_metrics(epochs[0][1])
             tolerance_m = self.mission.timing.formation_tolerance_m
             metrics["epochs"] = [
-                {"leader": e.leader_id, "vehicles": list(e.mission.vehicle_ids), "t_start_s": e.t_start_s,
-                 **core_metrics(sub, tolerance_m), "law_metrics": e.law.law_metrics(sub)}
+                {
+                    "leader": e.leader_id,
+                    "vehicles": list(e.mission.vehicle_ids),
+                    "t_start_s": e.t_start_s,
+                    **core_metrics(sub, tolerance_m),
+                    "law_metrics": e.law.law_metrics(sub),
+                }
                 for e, sub in epochs
             ]
         return metrics
@@ -419,20 +439,32 @@ class FormationController:
                 continue
             rows = epoch.rows
             local_followers = np.array(
-                [k for k, r in enumerate(rows.tolist()) if self.ids[r] != epoch.leader_id], dtype=int)
+                [k for k, r in enumerate(rows.tolist()) if self.ids[r] != epoch.leader_id], dtype=int
+            )
             if len(self.epochs) == 1:
                 local_followers = rec.follower_rows
 
             def cut(a_: np.ndarray, rows_: np.ndarray = rows, lo: int = a, hi: int = b) -> np.ndarray:
                 return a_[lo:hi][:, rows_] if a_.ndim >= 2 and a_.shape[1] == self.n else a_[lo:hi]
 
-            out.append((epoch, replace(
-                rec, vehicle_ids=tuple(self.ids[r] for r in rows.tolist()), follower_rows=local_followers,
-                t_s=rec.t_s[a:b], pos_ned_m=cut(rec.pos_ned_m), vel_ned_m_s=cut(rec.vel_ned_m_s),
-                vel_sp_ned_m_s=cut(rec.vel_sp_ned_m_s), leader_pos_ned_m=rec.leader_pos_ned_m[a:b],
-                leader_vel_ned_m_s=rec.leader_vel_ned_m_s[a:b], formation_error_m=cut(rec.formation_error_m),
-                diagnostics={k: cut(v) for k, v in rec.diagnostics.items()},
-            )))
+            out.append(
+                (
+                    epoch,
+                    replace(
+                        rec,
+                        vehicle_ids=tuple(self.ids[r] for r in rows.tolist()),
+                        follower_rows=local_followers,
+                        t_s=rec.t_s[a:b],
+                        pos_ned_m=cut(rec.pos_ned_m),
+                        vel_ned_m_s=cut(rec.vel_ned_m_s),
+                        vel_sp_ned_m_s=cut(rec.vel_sp_ned_m_s),
+                        leader_pos_ned_m=rec.leader_pos_ned_m[a:b],
+                        leader_vel_ned_m_s=rec.leader_vel_ned_m_s[a:b],
+                        formation_error_m=cut(rec.formation_error_m),
+                        diagnostics={k: cut(v) for k, v in rec.diagnostics.items()},
+                    ),
+                )
+            )
         return out
 
 
@@ -453,5 +485,6 @@ def _scatter(out: LawOutput, rows: np.ndarray, n: int) -> LawOutput:
 
     vel = full(out.vel_sp_ned_m_s)
     assert vel is not None
-    return LawOutput(vel, full(out.accel_ff_ned_m_s2), full(out.yaw_rad),
-                     {k: full(v) for k, v in out.diagnostics.items()})  # type: ignore[misc]
+    return LawOutput(
+        vel, full(out.accel_ff_ned_m_s2), full(out.yaw_rad), {k: full(v) for k, v in out.diagnostics.items()}
+    )  # type: ignore[misc]

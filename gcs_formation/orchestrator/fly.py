@@ -183,18 +183,23 @@ def _plan(mission: Mission, opts: FlyOptions) -> tuple[str, dict[int, str], floa
     if kind == "none":
         missing = [v for v in mission.vehicle_ids if v not in connections]
         if missing:
-            raise LinkError(f"no connection for vehicles {missing}: give --connect ID=URL "
-                            "or flight.connections")
+            raise LinkError(
+                f"no connection for vehicles {missing}: give --connect ID=URL or flight.connections"
+            )
         if opts.link_faults or f.link_faults:
-            raise LinkError("flight.link_faults are simulated: they apply to a simulator "
-                            "(flight.simulator), never to --connect / flight.connections links")
+            raise LinkError(
+                "flight.link_faults are simulated: they apply to a simulator "
+                "(flight.simulator), never to --connect / flight.connections links"
+            )
     # A simulator is flown at its speed-up; real vehicles at 1.
     speedup = opts.speedup or (f.speedup if kind != "none" else 1.0)
     return kind, connections, speedup
 
 
 def fly_mission(
-    mission: Mission, mission_path: Path, opts: FlyOptions,
+    mission: Mission,
+    mission_path: Path,
+    opts: FlyOptions,
     on_tick: Callable[[FlightRunner], None] | None = None,
 ) -> tuple[FlightResult, dict[str, Any]]:
     """Fly ``mission`` and write its outputs into ``opts.out_dir``; returns the result and metrics.
@@ -220,8 +225,11 @@ def fly_mission(
     faults = opts.link_faults or f.link_faults
     alert = opts.alert or (lambda line: print(line, file=sys.stderr, flush=True))
     with contextlib.ExitStack() as resources:  # whatever happens, everything opened is closed
-        events = EventLog(out / "events.jsonl", flush_period_s=FLUSH_PERIOD_S,
-                          on_alert=lambda record: alert(alert_line(record)))
+        events = EventLog(
+            out / "events.jsonl",
+            flush_period_s=FLUSH_PERIOD_S,
+            on_alert=lambda record: alert(alert_line(record)),
+        )
         resources.callback(events.close)
         tlog = TlogWriter(out / "flight.tlog", flush_period_s=FLUSH_PERIOD_S)
         resources.callback(tlog.close)
@@ -236,28 +244,61 @@ def fly_mission(
             if forward is not None:
                 forward.send(data)
 
-        router_kw: dict[str, Any] = {"on_raw": on_raw if forward else None,
-                                     "on_frame": lambda fr, _t: tlog.write(fr)}
+        router_kw: dict[str, Any] = {
+            "on_raw": on_raw if forward else None,
+            "on_frame": lambda fr, _t: tlog.write(fr),
+        }
         router = FleetRouter(**router_kw) if signing is None else _SigningRouter(signing, **router_kw)
         resources.callback(router.close)
-        events.write("start", 0.0, mission=mission.name, simulator=kind, embedded=kind == "embedded",
-                     speedup=speedup, fast_crc=fast_crc_active(),
-                     signing=signing.describe() if signing else None)
+        events.write(
+            "start",
+            0.0,
+            mission=mission.name,
+            simulator=kind,
+            embedded=kind == "embedded",
+            speedup=speedup,
+            fast_crc=fast_crc_active(),
+            signing=signing.describe() if signing else None,
+        )
         if not fast_crc_active():
-            print("warning: pymavlink's fast CRC (fastcrc) is not active: MAVLink encode/decode "
-                  "is several times slower; `pip install fastcrc`", file=sys.stderr)
-        result, simulation = _fly_on(mission, mission_path, opts, kind, connections, speedup,
-                                     (*stub_signing, *opts.stub_args), faults, router, tlog, events,
-                                     live, on_tick)
+            print(
+                "warning: pymavlink's fast CRC (fastcrc) is not active: MAVLink encode/decode "
+                "is several times slower; `pip install fastcrc`",
+                file=sys.stderr,
+            )
+        result, simulation = _fly_on(
+            mission,
+            mission_path,
+            opts,
+            kind,
+            connections,
+            speedup,
+            (*stub_signing, *opts.stub_args),
+            faults,
+            router,
+            tlog,
+            events,
+            live,
+            on_tick,
+        )
         metrics = _write_outputs(mission, opts, result, kind, speedup, simulation, started)
         events.write("end", 0.0, ok=result.ok, error=result.error)
     return result, metrics
 
 
 def _fly_on(
-    mission: Mission, mission_path: Path, opts: FlyOptions, kind: str, connections: dict[int, str],
-    speedup: float, stub_args: tuple[str, ...], faults: LinkFaultsConfig | None, router: FleetRouter,
-    tlog: TlogWriter, events: EventLog, live: _LiveTimeseries,
+    mission: Mission,
+    mission_path: Path,
+    opts: FlyOptions,
+    kind: str,
+    connections: dict[int, str],
+    speedup: float,
+    stub_args: tuple[str, ...],
+    faults: LinkFaultsConfig | None,
+    router: FleetRouter,
+    tlog: TlogWriter,
+    events: EventLog,
+    live: _LiveTimeseries,
     on_tick: Callable[[FlightRunner], None] | None,
 ) -> tuple[FlightResult, dict[str, float] | None]:
     """Start the simulator (if any), open the links and fly; the simulator is stopped and
@@ -276,13 +317,25 @@ def _fly_on(
         if kind != "embedded" and mission.safety.geofence is None:
             # the stub flies the mission's own plant; real firmware flies an airframe the law
             # was not tuned for, and a transient the law does not bound can reach the ground
-            events.write("no_geofence", 0.0, simulator=kind,
-                         why="no safety.geofence: nothing of ours keeps these vehicles above "
-                             "a floor or inside an area (the autopilots' own fences are theirs)")
+            events.write(
+                "no_geofence",
+                0.0,
+                simulator=kind,
+                why="no safety.geofence: nothing of ours keeps these vehicles above "
+                "a floor or inside an area (the autopilots' own fences are theirs)",
+            )
         try:
             if kind != "none":
-                sim = start_simulator(kind, mission, mission_path, out_dir=opts.out_dir, speedup=speedup,
-                                      binary=opts.sitl_binary, stub_args=stub_args, link_faults=faults)
+                sim = start_simulator(
+                    kind,
+                    mission,
+                    mission_path,
+                    out_dir=opts.out_dir,
+                    speedup=speedup,
+                    binary=opts.sitl_binary,
+                    stub_args=stub_args,
+                    link_faults=faults,
+                )
                 for vid in mission.vehicle_ids:
                     link_of[vid] = router.add_link(_TeeLink(sim.links[vid], tlog))
                 origin = origin or sim.origin
@@ -322,8 +375,17 @@ def _fly_on(
                     on_tick(r)
                 events.maybe_flush()
 
-            runner = FlightRunner(mission, router, link_of, clock=clock, idle=idle, events=events,
-                                  on_tick=tick, speedup=speedup, timebase=timebase)
+            runner = FlightRunner(
+                mission,
+                router,
+                link_of,
+                clock=clock,
+                idle=idle,
+                events=events,
+                on_tick=tick,
+                speedup=speedup,
+                timebase=timebase,
+            )
             events.flush_hooks.append(lambda: live.update(runner.controller))
             if origin is not None:
                 runner.origin = origin
@@ -342,8 +404,15 @@ def _fly_on(
     return result, simulation
 
 
-def _write_outputs(mission: Mission, opts: FlyOptions, result: FlightResult, kind: str, speedup: float,
-                   simulation: dict[str, float] | None, started_s: float) -> dict[str, Any]:
+def _write_outputs(
+    mission: Mission,
+    opts: FlyOptions,
+    result: FlightResult,
+    kind: str,
+    speedup: float,
+    simulation: dict[str, float] | None,
+    started_s: float,
+) -> dict[str, Any]:
     """timeseries.csv, plots and metrics.json from the whole recording; the metrics."""
     out = opts.out_dir
     metrics: dict[str, Any] = {}
@@ -354,16 +423,28 @@ def _write_outputs(mission: Mission, opts: FlyOptions, result: FlightResult, kin
         if opts.plots and mission.outputs.plots:
             from gcs_formation.plots import write_plots
 
-            write_plots(rec, out, f"{mission.name} (flown)", mission.timing.formation_tolerance_m,
-                        mission.outputs.snapshot_times_s)
-    metrics.update({
-        "mission": mission.name, "flown": True, "ok": result.ok, "error": result.error,
-        "speedup": speedup, "simulator": kind, "embedded_simulator": kind == "embedded",
-        "counters": result.counters,
-        # how often the embedded simulator held time for us / slipped (gcs_formation.simclock)
-        "simulation_clock": simulation,
-        "vehicles": {str(v): r.__dict__ for v, r in result.reports.items()},
-        "wall_time_s": round(time.monotonic() - started_s, 3),
-    })
+            write_plots(
+                rec,
+                out,
+                f"{mission.name} (flown)",
+                mission.timing.formation_tolerance_m,
+                mission.outputs.snapshot_times_s,
+            )
+    metrics.update(
+        {
+            "mission": mission.name,
+            "flown": True,
+            "ok": result.ok,
+            "error": result.error,
+            "speedup": speedup,
+            "simulator": kind,
+            "embedded_simulator": kind == "embedded",
+            "counters": result.counters,
+            # how often the embedded simulator held time for us / slipped (gcs_formation.simclock)
+            "simulation_clock": simulation,
+            "vehicles": {str(v): r.__dict__ for v, r in result.reports.items()},
+            "wall_time_s": round(time.monotonic() - started_s, 3),
+        }
+    )
     write_metrics_json(metrics, out / "metrics.json")
     return metrics

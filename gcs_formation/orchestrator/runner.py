@@ -227,12 +227,16 @@ class FlightRunner:
     def _follow_vehicle_time(self, now_s: float) -> None:
         """Feed the timebase each vehicle's newest position stamp; log a rate change."""
         assert self.timebase is not None
-        stamps = [(vid, s._local_fields[0] * 1e-3, s.local_at_s) for vid, s in self.sessions.items()
-                  if s._local_fields is not None]
+        stamps = [
+            (vid, s._local_fields[0] * 1e-3, s.local_at_s)
+            for vid, s in self.sessions.items()
+            if s._local_fields is not None
+        ]
         rate = self.timebase.observe(stamps)
         if rate is not None:
-            self.events.write("clock_rate", self._t(now_s), rate=round(rate, 5),
-                              adjustments=self.timebase.adjustments)
+            self.events.write(
+                "clock_rate", self._t(now_s), rate=round(rate, 5), adjustments=self.timebase.adjustments
+            )
 
     def _stream_tick(self, now_s: float) -> None:
         """Called at the stream rate: the formation tick, or the entry/hold setpoints."""
@@ -282,8 +286,14 @@ class FlightRunner:
                 except VehicleCommandError as exc:
                     if keep_going:
                         self.reports[vid].error = str(exc)
-                        self.events.write("vehicle_failed", self._t(now), vehicle=vid, phase=phase,
-                                          error=str(exc), status_text=exc.status_text)
+                        self.events.write(
+                            "vehicle_failed",
+                            self._t(now),
+                            vehicle=vid,
+                            phase=phase,
+                            error=str(exc),
+                            status_text=exc.status_text,
+                        )
                         self.events.flush()
                         failed = failed or exc
                         del plans[vid]
@@ -300,8 +310,9 @@ class FlightRunner:
                     self.events.flush()
                     raise
                 if finished is not None:
-                    self.events.write("step_done", self._t(now), vehicle=vid, step=finished.describe,
-                                      sends=finished.sends)
+                    self.events.write(
+                        "step_done", self._t(now), vehicle=vid, step=finished.describe, sends=finished.sends
+                    )
             self._cycle(now + 0.02)
         if failed is not None:
             raise failed
@@ -392,8 +403,10 @@ class FlightRunner:
             "fail_silent", self._t(now_s), late_s=round(late_s, 3), margin_s=self.stall_margin_s
         )
         self.events.flush()
-        raise FailsafeAbort(f"control loop stalled {late_s:.2f} s (margin "
-                            f"{self.stall_margin_s:g} s): stopped streaming", "land")
+        raise FailsafeAbort(
+            f"control loop stalled {late_s:.2f} s (margin {self.stall_margin_s:g} s): stopped streaming",
+            "land",
+        )
 
     def _heard_s(self, s: VehicleSession) -> float:
         """When the vehicle's newest position was taken [s]: the ladder's clock. (A fresh
@@ -414,8 +427,12 @@ class FlightRunner:
             stale = now_s - s.heartbeat_at_s > timeout_s
             if stale != (vid in self._heartbeat_stale):
                 (self._heartbeat_stale.add if stale else self._heartbeat_stale.discard)(vid)
-                self.events.write("heartbeat_lost" if stale else "heartbeat_restored", self._t(now_s),
-                                  vehicle=vid, age_s=round(now_s - s.heartbeat_at_s, 3))
+                self.events.write(
+                    "heartbeat_lost" if stale else "heartbeat_restored",
+                    self._t(now_s),
+                    vehicle=vid,
+                    age_s=round(now_s - s.heartbeat_at_s, 3),
+                )
 
     def _watchdog(self, now_s: float) -> None:
         """Per-vehicle ladder: ok -> predict -> hold -> land/RTL (mission.failsafe).
@@ -467,8 +484,13 @@ class FlightRunner:
             if vid in self._breached or vid in self.out_of_formation:
                 continue
             self._breached.add(vid)
-            self.events.write("geofence_breach", self._t(now_s), vehicle=vid, action=action,
-                              pos_ned_m=[round(float(x), 3) for x in obs.pos_ned_m[r]])
+            self.events.write(
+                "geofence_breach",
+                self._t(now_s),
+                vehicle=vid,
+                action=action,
+                pos_ned_m=[round(float(x), 3) for x in obs.pos_ned_m[r]],
+            )
             self.events.flush()
             if action == "report" or vid in self.observed_only:
                 continue
@@ -517,8 +539,12 @@ class FlightRunner:
             r = self.ids.index(leader)
             obs = self.observe(now_s)
             self.controller.carry_on_with_virtual_leader(obs.pos_ned_m[r], obs.vel_ned_m_s[r])
-            self.events.write("leader_virtual", self._t(now_s), lost=leader,
-                              pos_ned_m=[round(float(x), 3) for x in obs.pos_ned_m[r]])
+            self.events.write(
+                "leader_virtual",
+                self._t(now_s),
+                lost=leader,
+                pos_ned_m=[round(float(x), 3) for x in obs.pos_ned_m[r]],
+            )
             self.events.flush()
             return
         why = ""
@@ -529,8 +555,9 @@ class FlightRunner:
         self.events.write("leader_lost", self._t(now_s), vehicle=leader, policy=policy)
         self.events.flush()
         action = "hold" if policy == "promote" else policy  # a promotion that could not be made
-        raise FailsafeAbort(f"leader {leader} lost: policy '{policy}'" + (f", {why}: holding" if why else ""),
-                            action)
+        raise FailsafeAbort(
+            f"leader {leader} lost: policy '{policy}'" + (f", {why}: holding" if why else ""), action
+        )
 
     def _promote(self, lost: int, now_s: float) -> str:
         """Hand the lead to the first survivor of the succession (one whose link is up
@@ -547,9 +574,15 @@ class FlightRunner:
         except ValueError as exc:  # never a traceback mid-flight: the policy falls back to hold
             self.events.write("reform_failed", self._t(now_s), leader=new, error=str(exc))
             return f"no formation behind vehicle {new} ({exc})"
-        self.events.write("leader_promoted", self._t(now_s), lost=lost, leader=new,
-                          vehicles=list(epoch.mission.vehicle_ids), from_t_s=round(epoch.t_start_s, 6),
-                          **formation_summary(epoch.mission, epoch.law))
+        self.events.write(
+            "leader_promoted",
+            self._t(now_s),
+            lost=lost,
+            leader=new,
+            vehicles=list(epoch.mission.vehicle_ids),
+            from_t_s=round(epoch.t_start_s, 6),
+            **formation_summary(epoch.mission, epoch.law),
+        )
         self.events.flush()
         return ""
 
@@ -569,16 +602,26 @@ class FlightRunner:
         except ValueError as exc:  # the survivors fly on in the old hierarchy, and we say so
             self.events.write("reform_failed", self._t(now_s), leader=leader, error=str(exc))
             return
-        self.events.write("formation_reformed", self._t(now_s), lost=lost, leader=leader,
-                          vehicles=list(epoch.mission.vehicle_ids), from_t_s=round(epoch.t_start_s, 6),
-                          **formation_summary(epoch.mission, epoch.law))
+        self.events.write(
+            "formation_reformed",
+            self._t(now_s),
+            lost=lost,
+            leader=leader,
+            vehicles=list(epoch.mission.vehicle_ids),
+            from_t_s=round(epoch.t_start_s, 6),
+            **formation_summary(epoch.mission, epoch.law),
+        )
         self.events.flush()
 
     def _on_follower_lost(self, vid: int, now_s: float) -> None:
         """The formation goes on without ``vid`` (the law sees it as never heard); for a
         communication graph, check the survivors still hear a pinned vehicle."""
-        self.events.write("formation_without", self._t(now_s), vehicle=vid,
-                          survivors=[v for v in self.ids if v not in self.out_of_formation])
+        self.events.write(
+            "formation_without",
+            self._t(now_s),
+            vehicle=vid,
+            survivors=[v for v in self.ids if v not in self.out_of_formation],
+        )
         f = self.mission.formation
         if isinstance(f, PigeonFormation):
             self._reform_pigeon(vid, now_s)
@@ -596,8 +639,9 @@ class FlightRunner:
         self.events.write("graph_split", self._t(now_s), lost=vid, cut_off=cut_off, policy=policy)
         self.events.flush()
         if policy != "continue":
-            raise FailsafeAbort(f"vehicle {vid} lost: {cut_off} no longer hear a pinned vehicle; "
-                                f"policy '{policy}'", policy)
+            raise FailsafeAbort(
+                f"vehicle {vid} lost: {cut_off} no longer hear a pinned vehicle; policy '{policy}'", policy
+            )
 
     def observe(self, now_s: float) -> FleetObservation:
         """The fleet in the mission frame (rows in mission order), predicted to ``now_s``.
@@ -675,8 +719,11 @@ class FlightRunner:
             s, adapter = self.sessions[vid], self.adapters[vid]
             # staggered RTL altitudes, so vehicles returning together do not meet
             rtl_alt_m = fs.rtl_altitude_base_m + row * fs.rtl_altitude_step_m
-            params = {} if vid in self.observed_only else {
-                **adapter.setup_params(), **adapter.rtl_altitude_params(rtl_alt_m)}
+            params = (
+                {}
+                if vid in self.observed_only
+                else {**adapter.setup_params(), **adapter.rtl_altitude_params(rtl_alt_m)}
+            )
             # parameters first: they are taken at once, while streams of positions wait for
             # the autopilot's EKF (a real ArduCopter: ~40 s after boot)
             steps: list[Step] = [
@@ -761,7 +808,8 @@ class FlightRunner:
             raise VehicleCommandError(
                 f"vehicles {a} and {b} stand {gap:.2f} m apart, closer than safety.min_separation_m "
                 f"({self.mission.safety.min_separation_m:g} m): their takeoffs could touch; nothing "
-                "was armed (place them further apart)")
+                "was armed (place them further apart)"
+            )
         timeout = self.flight.setup_timeout_s
         plans = {}
         for r, vid in enumerate(self.ids):
@@ -902,8 +950,10 @@ class FlightRunner:
         return setpoints
 
     def _goto(
-        self, targets_ned_m: np.ndarray,
-        setpoints: Callable[[FleetObservation, np.ndarray], dict[int, Setpoint]], gain_1_s: float,
+        self,
+        targets_ned_m: np.ndarray,
+        setpoints: Callable[[FleetObservation, np.ndarray], dict[int, Setpoint]],
+        gain_1_s: float,
     ) -> Callable[[float], dict[int, Setpoint]]:
         """Stream command flying every row toward ``targets_ned_m`` (n, 3), mission frame."""
         vmax = self.flight.entry_speed_max_m_s
@@ -919,8 +969,11 @@ class FlightRunner:
         acceleration limit kept): what the safety layer shapes the entry flight within."""
         vmax = self.flight.entry_speed_max_m_s
         vehicles = [
-            v.model_copy(update={"limits": VelocityLimitsConfig(
-                max_speed_m_s=vmax, max_accel_m_s2=v.limits.max_accel_m_s2)})
+            v.model_copy(
+                update={
+                    "limits": VelocityLimitsConfig(max_speed_m_s=vmax, max_accel_m_s2=v.limits.max_accel_m_s2)
+                }
+            )
             for v in self.mission.vehicles
         ]
         return self.mission.model_copy(update={"vehicles": vehicles})
@@ -975,17 +1028,23 @@ class FlightRunner:
         now = self.clock()
         obs = self.observe(now)
         sessions = self._row_sessions()
-        airborne = [r for r, s in enumerate(sessions)
-                    if s is not None and s.armed and math.isfinite(self._heard_s(s))]
+        airborne = [
+            r for r, s in enumerate(sessions) if s is not None and s.armed and math.isfinite(self._heard_s(s))
+        ]
         close = self._close_columns(airborne, obs.pos_ned_m)
         if not close:
             return
-        movable = {self.ids[r] for r in airborne
-                   if self.ids[r] not in self.out_of_formation and self.ids[r] not in self.observed_only
-                   and self._silence_s(sessions[r], now) <= self.flight.link_timeout_s}  # type: ignore[arg-type]
+        movable = {
+            self.ids[r]
+            for r in airborne
+            if self.ids[r] not in self.out_of_formation
+            and self.ids[r] not in self.observed_only
+            and self._silence_s(sessions[r], now) <= self.flight.link_timeout_s
+        }  # type: ignore[arg-type]
         movers = sorted({v for pair in close for v in pair[:2] if v in movable}, key=self.ids.index)
-        self.events.write("landing_spread", self._t(now), pairs=[[a, b, round(g, 3)] for a, b, g in close],
-                          moving=movers)
+        self.events.write(
+            "landing_spread", self._t(now), pairs=[[a, b, round(g, 3)] for a, b, g in close], moving=movers
+        )
         if not movers:
             return
         targets = obs.pos_ned_m.copy()
@@ -1005,8 +1064,9 @@ class FlightRunner:
 
         gap = float(np.linalg.norm(obs.pos_ned_m[rows, :2] - targets[rows, :2], axis=1).max())
         try:
-            self.pump_until(spread, 30.0 + 3.0 * gap / self.flight.entry_speed_max_m_s,
-                            "flying apart before landing")
+            self.pump_until(
+                spread, 30.0 + 3.0 * gap / self.flight.entry_speed_max_m_s, "flying apart before landing"
+            )
         except LinkTimeout as exc:  # land anyway: never leave the vehicles in the air
             self.events.write("landing_spread_incomplete", self._t(self.clock()), error=str(exc))
         finally:
@@ -1032,12 +1092,16 @@ class FlightRunner:
                 continue
             if self._silence_s(s, self.clock()) > self.flight.link_timeout_s:
                 # unreachable: its ladder already told it to hold/land and its own failsafe acts
-                self.events.write("end_unreachable", self._t(self.clock()), vehicle=vid,
-                                  failsafe=self.rung.get(vid))
+                self.events.write(
+                    "end_unreachable", self._t(self.clock()), vehicle=vid, failsafe=self.rung.get(vid)
+                )
                 continue
             spec = {"land": ad.land(), "rtl": ad.rtl(), "hold": ad.hold()}[action]
-            steps: list[Step] = [CommandStep(spec, cast(_Check, lambda v, a=ad, c=spec: _in_mode(v, a, c)),
-                                             self.flight.setup_timeout_s)]
+            steps: list[Step] = [
+                CommandStep(
+                    spec, cast(_Check, lambda v, a=ad, c=spec: _in_mode(v, a, c)), self.flight.setup_timeout_s
+                )
+            ]
             if action != "hold":
                 steps.append(
                     # disarmed, not only on the ground: ArduCopter and PX4 report ON_GROUND
@@ -1092,8 +1156,11 @@ class FlightRunner:
         lost = [v for v, r in self.rung.items() if r in ("hold", "land", "rtl")]
         if ok and lost:  # the formation flew on, but a lost vehicle is never a clean mission
             ok = False
-            error = f"vehicle {', '.join(map(str, lost))} lost during the formation (failsafe: " + ", ".join(
-                self.rung[v] for v in lost) + ")"
+            error = (
+                f"vehicle {', '.join(map(str, lost))} lost during the formation (failsafe: "
+                + ", ".join(self.rung[v] for v in lost)
+                + ")"
+            )
         self.events.flush()
         counters = {
             "late_stream_ticks": self.late_stream_ticks,
@@ -1109,8 +1176,9 @@ class FlightRunner:
             "failsafe_rungs": {str(v): r for v, r in self.rung.items() if r != "ok"},
             "fail_silent": self.fail_silent,
             # our clock's rate at the end [simulated s per wall s], when it followed the vehicles'
-            "vehicle_clock": None if self.timebase is None else {
-                "rate": round(self.timebase.rate, 5), "adjustments": self.timebase.adjustments},
+            "vehicle_clock": None
+            if self.timebase is None
+            else {"rate": round(self.timebase.rate, 5), "adjustments": self.timebase.adjustments},
         }
         return FlightResult(ok, self.controller, self.reports, counters, error)
 

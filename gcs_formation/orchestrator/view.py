@@ -61,8 +61,11 @@ class LiveView:
             obs = runner.observe(now)
             lead_pos, lead_vel = ctrl.recorder.latest_leader()
             last = ctrl.formation_error_m(
-                np.array([ctrl.mission_time_s(now)]), obs.pos_ned_m[None], obs.vel_ned_m_s[None],
-                lead_pos[None], lead_vel[None],
+                np.array([ctrl.mission_time_s(now)]),
+                obs.pos_ned_m[None],
+                obs.vel_ned_m_s[None],
+                lead_pos[None],
+                lead_vel[None],
             )
             errors = {vid: float(last[0, r]) for r, vid in enumerate(runner.ids)}
         for vid in runner.ids:

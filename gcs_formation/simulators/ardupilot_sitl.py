@@ -86,8 +86,17 @@ def free_instances(count: int) -> list[int]:
     return found
 
 
-def _command_line(exe: Path, defaults: str, speedup: float, instance: int, sysid: int, home: GeoPoint,
-                  yaw_deg: float, serial0_port: int, serial1: str) -> list[str]:
+def _command_line(
+    exe: Path,
+    defaults: str,
+    speedup: float,
+    instance: int,
+    sysid: int,
+    home: GeoPoint,
+    yaw_deg: float,
+    serial0_port: int,
+    serial1: str,
+) -> list[str]:
     return [
         str(exe), "--model", "+", "--speedup", f"{speedup:g}", "--defaults", defaults,
         "-I", str(instance), "--wipe", "--sysid", str(sysid),
@@ -96,9 +105,16 @@ def _command_line(exe: Path, defaults: str, speedup: float, instance: int, sysid
     ]  # fmt: skip
 
 
-def start(mission: Mission, out_dir: Path, speedup: float, *, binary: Path | str | None = None,
-          origin: GeoPoint | None = None, observer: bool = False,
-          link_faults: LinkFaultsConfig | None = None) -> SimulatorRun:
+def start(
+    mission: Mission,
+    out_dir: Path,
+    speedup: float,
+    *,
+    binary: Path | str | None = None,
+    origin: GeoPoint | None = None,
+    observer: bool = False,
+    link_faults: LinkFaultsConfig | None = None,
+) -> SimulatorRun:
     """Start one ArduCopter SITL per mission vehicle, each streaming to a link we bind.
 
     Args:
@@ -141,11 +157,25 @@ def start(mission: Mission, out_dir: Path, speedup: float, *, binary: Path | str
             if observer:
                 observers[v.id] = UdpLink(("127.0.0.1", 0))
                 serial1 = f"udpclient:127.0.0.1:{cast(UdpLink, observers[v.id]).local_addr[1]}"
-            args = _command_line(exe, f"{defaults},{extra}", speedup, inst, v.mavlink_system_id, homes[v.id],
-                                 v.initial.yaw_deg, port, serial1)
+            args = _command_line(
+                exe,
+                f"{defaults},{extra}",
+                speedup,
+                inst,
+                v.mavlink_system_id,
+                homes[v.id],
+                v.initial.yaw_deg,
+                port,
+                serial1,
+            )
             workdir = root / f"vehicle-{v.id}"
-            child = ChildProcess(f"ArduCopter SITL of vehicle {v.id}", args, workdir,
-                                 workdir / "arducopter.log", stop_signal=signal.SIGTERM)
+            child = ChildProcess(
+                f"ArduCopter SITL of vehicle {v.id}",
+                args,
+                workdir,
+                workdir / "arducopter.log",
+                stop_signal=signal.SIGTERM,
+            )
             children.append(child)
             child.start()
     except (OSError, FormationError) as exc:
@@ -155,13 +185,16 @@ def start(mission: Mission, out_dir: Path, speedup: float, *, binary: Path | str
         if isinstance(exc, FormationError):
             raise
         raise FormationError(f"ArduCopter SITL: cannot start {exe}: {exc}") from exc
-    sitls = children[-len(links):]
-    info.update({
-        "pids": {v: c.pid for v, c in zip(links, sitls, strict=True)},
-        "ports": dict(zip(links, ours, strict=True)),
-        "dirs": {v: str(c.workdir) for v, c in zip(links, sitls, strict=True)},
-    })
+    sitls = children[-len(links) :]
+    info.update(
+        {
+            "pids": {v: c.pid for v, c in zip(links, sitls, strict=True)},
+            "ports": dict(zip(links, ours, strict=True)),
+            "dirs": {v: str(c.workdir) for v, c in zip(links, sitls, strict=True)},
+        }
+    )
     if observer:
         info["observer_ports"] = {v: cast(UdpLink, link).local_addr[1] for v, link in observers.items()}
-    return SimulatorRun("ardupilot_sitl", links, children, origin, speedup, info=info,
-                        observer_links=observers)
+    return SimulatorRun(
+        "ardupilot_sitl", links, children, origin, speedup, info=info, observer_links=observers
+    )

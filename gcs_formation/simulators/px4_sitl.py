@@ -100,8 +100,15 @@ def _environment(home: GeoPoint, speedup: float, sysid: int, instance: int) -> d
     return env
 
 
-def start(mission: Mission, out_dir: Path, speedup: float, *, binary: Path | str | None = None,
-          origin: GeoPoint | None = None, link_faults: LinkFaultsConfig | None = None) -> SimulatorRun:
+def start(
+    mission: Mission,
+    out_dir: Path,
+    speedup: float,
+    *,
+    binary: Path | str | None = None,
+    origin: GeoPoint | None = None,
+    link_faults: LinkFaultsConfig | None = None,
+) -> SimulatorRun:
     """Start one PX4 SIH SITL per mission vehicle, each streaming to a link we bind.
 
     Args:
@@ -119,8 +126,10 @@ def start(mission: Mission, out_dir: Path, speedup: float, *, binary: Path | str
     exe = find_binary(binary, BINARY_ENV, "PX4 SITL", HOW_TO_BUILD)
     etc = exe.parent.parent / "etc"
     if not (etc / "init.d-posix" / "rcS").is_file():
-        raise FormationError(f"PX4 SITL: {etc} is not PX4's etc directory (no init.d-posix/rcS); "
-                             "the binary must be bin/px4 of a px4_sitl build")
+        raise FormationError(
+            f"PX4 SITL: {etc} is not PX4's etc directory (no init.d-posix/rcS); "
+            "the binary must be bin/px4 of a px4_sitl build"
+        )
     origin = origin or mission_origin(mission) or DEFAULT_ORIGIN
     homes = vehicle_homes(mission, origin)
     root = out_dir / "sitl"
@@ -141,10 +150,15 @@ def start(mission: Mission, out_dir: Path, speedup: float, *, binary: Path | str
         for v, inst in zip(mission.vehicles, instances, strict=True):
             workdir = root / f"vehicle-{v.id}"
             shutil.rmtree(workdir, ignore_errors=True)  # no parameters.bson of an earlier run
-            child = ChildProcess(f"PX4 SITL of vehicle {v.id}", [str(exe), "-i", str(inst), "-d", str(etc)],
-                                 workdir, workdir / "px4.log", stop_signal=signal.SIGINT,
-                                 env=_environment(homes[v.id], speedup, v.mavlink_system_id, inst),
-                                 after_stop=cast("Callable[[], None]", lambda i=inst: _remove_leftovers(i)))
+            child = ChildProcess(
+                f"PX4 SITL of vehicle {v.id}",
+                [str(exe), "-i", str(inst), "-d", str(etc)],
+                workdir,
+                workdir / "px4.log",
+                stop_signal=signal.SIGINT,
+                env=_environment(homes[v.id], speedup, v.mavlink_system_id, inst),
+                after_stop=cast("Callable[[], None]", lambda i=inst: _remove_leftovers(i)),
+            )
             children.append(child)
             child.start()
     except (OSError, FormationError) as exc:
@@ -154,11 +168,13 @@ def start(mission: Mission, out_dir: Path, speedup: float, *, binary: Path | str
         if isinstance(exc, FormationError):
             raise
         raise FormationError(f"PX4 SITL: cannot start {exe}: {exc}") from exc
-    sitls = children[-len(links):]
-    info.update({
-        "instances": dict(zip(links, instances, strict=True)),
-        "pids": {v: c.pid for v, c in zip(links, sitls, strict=True)},
-        "ports": {v: cast(UdpLink, link).local_addr[1] for v, link in links.items()},
-        "dirs": {v: str(c.workdir) for v, c in zip(links, sitls, strict=True)},
-    })
+    sitls = children[-len(links) :]
+    info.update(
+        {
+            "instances": dict(zip(links, instances, strict=True)),
+            "pids": {v: c.pid for v, c in zip(links, sitls, strict=True)},
+            "ports": {v: cast(UdpLink, link).local_addr[1] for v, link in links.items()},
+            "dirs": {v: str(c.workdir) for v, c in zip(links, sitls, strict=True)},
+        }
+    )
     return SimulatorRun("px4_sitl", links, children, origin, speedup, info=info)

@@ -22,8 +22,9 @@ from gcs_formation.simulators.processes import ChildProcess
 START_TIMEOUT_S = 15.0
 
 
-def start_relay(vehicle_ports: list[int], gcs_ports: list[int], faults: LinkFaultsConfig,
-                workdir: Path, speedup: float) -> tuple[ChildProcess, list[int]]:
+def start_relay(
+    vehicle_ports: list[int], gcs_ports: list[int], faults: LinkFaultsConfig, workdir: Path, speedup: float
+) -> tuple[ChildProcess, list[int]]:
     """Start one relay: vehicle ``k`` sends to ``vehicle_ports[k]`` (0: any free port) and
     is relayed to our ``127.0.0.1:gcs_ports[k]``. Returns the process and the vehicle-side
     ports it bound, in order.
@@ -37,17 +38,27 @@ def start_relay(vehicle_ports: list[int], gcs_ports: list[int], faults: LinkFaul
     args = [sys.executable, "-m", "sitl_stub.relay"]
     for vport, gport in zip(vehicle_ports, gcs_ports, strict=True):
         args += ["--pair", f"{vport}:127.0.0.1:{gport}"]
-    args += ["--loss-up", f"{faults.loss_up_p:g}", "--loss-down", f"{faults.loss_down_p:g}",
-             "--latency", f"{faults.latency_s / speedup:g}", "--jitter", f"{faults.jitter_s / speedup:g}",
-             "--seed", str(faults.seed)]
-    child = ChildProcess("the link-fault relay", args, workdir, workdir / "relay.log",
-                         stop_signal=signal.SIGTERM)
+    args += [
+        "--loss-up",
+        f"{faults.loss_up_p:g}",
+        "--loss-down",
+        f"{faults.loss_down_p:g}",
+        "--latency",
+        f"{faults.latency_s / speedup:g}",
+        "--jitter",
+        f"{faults.jitter_s / speedup:g}",
+        "--seed",
+        str(faults.seed),
+    ]
+    child = ChildProcess(
+        "the link-fault relay", args, workdir, workdir / "relay.log", stop_signal=signal.SIGTERM
+    )
     child.start()
     deadline = time.monotonic() + START_TIMEOUT_S
     while time.monotonic() < deadline:
         for line in child.log_path.read_text(encoding="utf-8", errors="replace").splitlines():
             if line.startswith("RELAY "):
-                return child, [int(p) for p in json.loads(line[len("RELAY "):])["ports"]]
+                return child, [int(p) for p in json.loads(line[len("RELAY ") :])["ports"]]
         if child.exit_code() is not None:
             break
         time.sleep(0.02)

@@ -78,15 +78,17 @@ def _templates(sysid: int, rng: random.Random) -> list[bytes]:
     msgs = [
         v2.MAVLink_heartbeat_message(2, 3, 217, 4, 4, 3),
         v2.MAVLink_local_position_ned_message(123_456, -95.0, 3.5, -10.0, 0.1, 1.0, 0.0),
-        v2.MAVLink_global_position_int_message(123_456, -353_632_610, 1_491_652_300, 594_000, 10_000,
-                                               10, 100, 0, 9_000),
+        v2.MAVLink_global_position_int_message(
+            123_456, -353_632_610, 1_491_652_300, 594_000, 10_000, 10, 100, 0, 9_000
+        ),
         v2.MAVLink_sys_status_message(0x3FFFFF, 0x3FFFFF, 0x3FFFFF, 200, 12_600, -1, 90, 0, 0, 0, 0, 0, 0),
         v2.MAVLink_attitude_message(123_456, 0.01, -0.02, 1.57, 0.0, 0.0, 0.0),
         v2.MAVLink_command_ack_message(176, 0),
         v2.MAVLink_statustext_message(6, b"PreArm: hostile test template"),
         v2.MAVLink_param_value_message(b"GUID_TIMEOUT", 3.0, 9, 600, 17),
-        v2.MAVLink_home_position_message(-353_632_610, 1_491_652_300, 584_000, 0, 0, 0,
-                                         [1.0, 0.0, 0.0, 0.0], 0, 0, 0),
+        v2.MAVLink_home_position_message(
+            -353_632_610, 1_491_652_300, 584_000, 0, 0, 0, [1.0, 0.0, 0.0, 0.0], 0, 0, 0
+        ),
         v2.MAVLink_vfr_hud_message(1.0, 1.0, 90, 50, 10.0, 0.0),
         v2.MAVLink_extended_sys_state_message(0, 2),
     ]
@@ -97,8 +99,11 @@ def _gcs_frames(rng: random.Random) -> list[bytes]:
     """Frames a GCS sends (system 255): setpoints, commands."""
     mav = v2.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=GCS_COMPONENT_ID)
     return [
-        bytes(v2.MAVLink_set_position_target_local_ned_message(
-            1000, 2, 1, 1, 3527, 0, 0, 0, 1.0, 0.5, 0.0, 0, 0, 0, 0, 0).pack(mav)),
+        bytes(
+            v2.MAVLink_set_position_target_local_ned_message(
+                1000, 2, 1, 1, 3527, 0, 0, 0, 1.0, 0.5, 0.0, 0, 0, 0, 0, 0
+            ).pack(mav)
+        ),
         bytes(v2.MAVLink_command_long_message(2, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav)),
     ]
 
@@ -181,8 +186,11 @@ def make_flood(sysids: list[int], n: int = N_DATAGRAMS, seed: int = SEED) -> Flo
     gcs = _gcs_frames(rng)
     flood = Flood()
     # our decoder, one per (socket, sender) as in the router: the exact expected count
-    replica = {(i, k): PeerDecoder(MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID, datagram_mode=True))
-               for i in range(len(sysids)) for k in range(N_SENDERS)}
+    replica = {
+        (i, k): PeerDecoder(MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID, datagram_mode=True))
+        for i in range(len(sysids))
+        for k in range(N_SENDERS)
+    }
     foreign_ids = [s for s in range(1, 255) if s not in sysids]
     while len(flood.datagrams) < n:
         link = rng.randrange(len(sysids))
@@ -203,8 +211,11 @@ def make_flood(sysids: list[int], n: int = N_DATAGRAMS, seed: int = SEED) -> Flo
             data = _foreign_frame(rng, sysid)
         else:
             kind = "mixed"
-            parts = [_foreign_frame(rng, rng.choice(foreign_ids)),
-                     _mutate(rng, rng.choice(templates[own]))[1], rng.randbytes(rng.randint(1, 30))]
+            parts = [
+                _foreign_frame(rng, rng.choice(foreign_ids)),
+                _mutate(rng, rng.choice(templates[own]))[1],
+                rng.randbytes(rng.randint(1, 30)),
+            ]
             rng.shuffle(parts)
             data = b"".join(parts)
         valid = reference_decode(data)
@@ -281,16 +292,25 @@ def test_fly_keeps_the_formation_under_100k_hostile_datagrams_and_counts_them(tm
         sim = wait_for("simulator_started", lambda: first_event(events_path, "simulator_started"), 20.0, proc)
         ports = [int(p) for p in sim["ports"]]
         assert len(ports) == n
-        wait_for("formation_start", lambda: any(
-            e["event"] == "formation_start" for e in read_events(events_path)), 60.0, proc)
-        wait_for(f"mission time {FLOOD_FROM_MISSION_S:g} s",
-                 lambda: last_csv_time_s(csv_path) >= FLOOD_FROM_MISSION_S, 30.0, proc)
+        wait_for(
+            "formation_start",
+            lambda: any(e["event"] == "formation_start" for e in read_events(events_path)),
+            60.0,
+            proc,
+        )
+        wait_for(
+            f"mission time {FLOOD_FROM_MISSION_S:g} s",
+            lambda: last_csv_time_s(csv_path) >= FLOOD_FROM_MISSION_S,
+            30.0,
+            proc,
+        )
         drops_before = udp_drops(ports)
         sent_s = send_flood(flood, ports, FLOOD_WALL_S)
         drops = udp_drops(ports) - drops_before  # read while fly still holds the sockets
         flood_end_mission_s = last_csv_time_s(csv_path)
-        assert proc.wait(timeout=max(1.0, 85.0 - (time.monotonic() - t0))) == 0, \
-            (tmp_path / "fly.log").read_text()[-3000:]
+        assert proc.wait(timeout=max(1.0, 85.0 - (time.monotonic() - t0))) == 0, (
+            tmp_path / "fly.log"
+        ).read_text()[-3000:]
     finally:
         end_fly(proc, out, sim)  # fly stops its stub; this only acts if fly did not get to
 
@@ -307,8 +327,11 @@ def test_fly_keeps_the_formation_under_100k_hostile_datagrams_and_counts_them(tm
     assert sum(c["unexpected_systems"].values()) == flood.foreign_frames
     assert all(k.startswith("link") for k in c["unexpected_systems"])
     # ... nor did it take our setpoints elsewhere: the stub applied every one we sent
-    stats = next(json.loads(ln[len("STATS "):]) for ln in (out / "stub.log").read_text().splitlines()
-                 if ln.startswith("STATS "))
+    stats = next(
+        json.loads(ln[len("STATS ") :])
+        for ln in (out / "stub.log").read_text().splitlines()
+        if ln.startswith("STATS ")
+    )
     sent = sum(c["setpoints_sent"].values())
     assert stats["sp_applied"] + stats["sp_ignored_mode"] == sent, (stats, sent)
     # B-T2 still holds, through the flood
@@ -324,15 +347,17 @@ def test_fly_keeps_the_formation_under_100k_hostile_datagrams_and_counts_them(tm
     # see gcs_formation.simclock) for under 10 % of the flood
     assert metrics["simulation_clock"]["paused_wall_s"] <= 0.1 * FLOOD_WALL_S, metrics["simulation_clock"]
     unexpected = sum(c["unexpected_systems"].values())
-    print(f"\n{N_DATAGRAMS} datagrams ({dict(flood.kinds)}; drawn again: {dict(flood.drawn_again)}) made in "
-          f"{made_s:.1f} s, sent in {sent_s:.2f} s wall from mission {FLOOD_FROM_MISSION_S:g} s to "
-          f"{flood_end_mission_s:.1f} s; invalid datagrams {flood.invalid}, empty {flood.empty}, "
-          f"foreign frames {flood.foreign_frames}; counted invalid_datagrams {c['invalid_datagrams']} "
-          f"(expected {flood.expected_counted}), unexpected_systems {unexpected}; kernel drops {drops}; "
-          f"late_stream_ticks {c['late_stream_ticks']}; B-T2 max error from 48 s {band:.4f} m (under "
-          f"the flood {under_attack:.4f} m); simulator held time {metrics['simulation_clock']}; "
-          f"fly wall {metrics['wall_time_s']:.1f} s, "
-          f"test {time.monotonic() - t0:.1f} s")
+    print(
+        f"\n{N_DATAGRAMS} datagrams ({dict(flood.kinds)}; drawn again: {dict(flood.drawn_again)}) made in "
+        f"{made_s:.1f} s, sent in {sent_s:.2f} s wall from mission {FLOOD_FROM_MISSION_S:g} s to "
+        f"{flood_end_mission_s:.1f} s; invalid datagrams {flood.invalid}, empty {flood.empty}, "
+        f"foreign frames {flood.foreign_frames}; counted invalid_datagrams {c['invalid_datagrams']} "
+        f"(expected {flood.expected_counted}), unexpected_systems {unexpected}; kernel drops {drops}; "
+        f"late_stream_ticks {c['late_stream_ticks']}; B-T2 max error from 48 s {band:.4f} m (under "
+        f"the flood {under_attack:.4f} m); simulator held time {metrics['simulation_clock']}; "
+        f"fly wall {metrics['wall_time_s']:.1f} s, "
+        f"test {time.monotonic() - t0:.1f} s"
+    )
     assert time.monotonic() - t0 < 90.0
 
 
@@ -375,8 +400,14 @@ def _router_with_vehicle(signing: bool) -> tuple[Any, Any, socket.socket, socket
     return router, router.vehicles[(index, 1)], vehicle, attacker, codec
 
 
-_HB = {"type": 2, "autopilot": 3, "base_mode": 217, "custom_mode": 4, "system_status": 4,
-       "mavlink_version": 3}  # an armed ArduCopter in GUIDED
+_HB = {
+    "type": 2,
+    "autopilot": 3,
+    "base_mode": 217,
+    "custom_mode": 4,
+    "system_status": 4,
+    "mavlink_version": 3,
+}  # an armed ArduCopter in GUIDED
 
 
 def _poll_until(router: Any, done: Any, timeout_s: float = 2.0) -> None:

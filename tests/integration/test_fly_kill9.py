@@ -77,15 +77,25 @@ def test_kill9_mid_formation_logs_readable_and_vehicles_stop_by_their_own_timeou
         events_path, csv_path, tlog_path = out / "events.jsonl", out / "timeseries.csv", out / "flight.tlog"
         sim = wait_for("simulator_started", lambda: first_event(events_path, "simulator_started"), 20.0, proc)
         form = wait_for("formation_start", lambda: first_event(events_path, "formation_start"), 60.0, proc)
-        wait_for(f"{KILL_AFTER_MISSION_S:g} s of timeseries",
-                 lambda: last_csv_time_s(csv_path) >= KILL_AFTER_MISSION_S, 30.0, proc)
+        wait_for(
+            f"{KILL_AFTER_MISSION_S:g} s of timeseries",
+            lambda: last_csv_time_s(csv_path) >= KILL_AFTER_MISSION_S,
+            30.0,
+            proc,
+        )
         # Worst case for the logs: kill just before the next flush, not right after one.
         # A flush shows as timeseries.csv growing; aim 90 % of a flush period after one.
         size = csv_path.stat().st_size
-        grew = wait_for("a flush of timeseries.csv", lambda: csv_path.stat().st_size != size and time.time(),
-                        5.0, proc, poll_s=0.005)
-        wait_for("the moment to kill", lambda: time.time() >= grew + 0.9 * FLUSH_PERIOD_S, 5.0, proc,
-                 poll_s=0.005)
+        grew = wait_for(
+            "a flush of timeseries.csv",
+            lambda: csv_path.stat().st_size != size and time.time(),
+            5.0,
+            proc,
+            poll_s=0.005,
+        )
+        wait_for(
+            "the moment to kill", lambda: time.time() >= grew + 0.9 * FLUSH_PERIOD_S, 5.0, proc, poll_s=0.005
+        )
         assert proc.poll() is None
         kill_wall = time.time()
         os.kill(proc.pid, signal.SIGKILL)
@@ -136,14 +146,19 @@ def test_kill9_mid_formation_logs_readable_and_vehicles_stop_by_their_own_timeou
         assert any(f[7] | f[8] << 8 | f[9] << 16 == 84 for _, f in records[-50:])
 
         # ---- the orphaned stub: talk to vehicle 2 as a new GCS; it stops by GUID_TIMEOUT
-        assert sim is not None and is_our_stub(int(sim["pid"]), sim["ports"]), \
+        assert sim is not None and is_our_stub(int(sim["pid"]), sim["ports"]), (
             "the embedded stub died with the orchestrator"
-        portmap = next(json.loads(ln[len("PORTMAP "):]) for ln in (out / "stub.log").read_text().splitlines()
-                       if ln.startswith("PORTMAP "))
+        )
+        portmap = next(
+            json.loads(ln[len("PORTMAP ") :])
+            for ln in (out / "stub.log").read_text().splitlines()
+            if ln.startswith("PORTMAP ")
+        )
         host, _, port = next(r["vehicle"] for r in portmap if r["sysid"] == 2).rpartition(":")
         assert host == "127.0.0.1"
-        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=254,
-                                          source_component=190, dialect="ardupilotmega")
+        conn = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{port}", source_system=254, source_component=190, dialect="ardupilotmega"
+        )
         guid_timeout_s = 3.0  # ArduCopter's default, the stub's too (sitl_stub/params.py)
         deadline = kill_wall + guid_timeout_s / speedup + 5.0  # wall: timeout plus braking and margin
         samples_v: list[tuple[float, float]] = []  # (wall, speed)
@@ -160,7 +175,7 @@ def test_kill9_mid_formation_logs_readable_and_vehicles_stop_by_their_own_timeou
             if m.get_type() == "HEARTBEAT":
                 heartbeat = m
             else:
-                samples_v.append((time.time(), math.sqrt(m.vx ** 2 + m.vy ** 2 + m.vz ** 2)))
+                samples_v.append((time.time(), math.sqrt(m.vx**2 + m.vy**2 + m.vz**2)))
                 if samples_v[-1][1] < 0.1 and stopped_at is None:
                     stopped_at = samples_v[-1][0]
             if stopped_at is not None and heartbeat is not None and time.time() > stopped_at + 1.0:
@@ -176,12 +191,14 @@ def test_kill9_mid_formation_logs_readable_and_vehicles_stop_by_their_own_timeou
         assert heartbeat is not None
         assert heartbeat.custom_mode == COPTER_GUIDED, heartbeat  # its own timeout, not a mode change
         assert heartbeat.base_mode & MAV_MODE_FLAG_SAFETY_ARMED, heartbeat
-        print(f"\nkill -9 at mission t={t_kill:.2f} s ({kill_wall - form['wall']:.2f} s wall after "
-              f"formation_start); csv to {t[-1]:.2f} s (gap {csv_gap_s / speedup:.2f} s wall), tlog gap "
-              f"{tlog_gap_s:.2f} s wall, {len(events)} events, {len(records)} tlog frames; flush period "
-              f"{FLUSH_PERIOD_S:g} s; vehicle 2 < 0.1 m/s {stop_after_s:.2f} s wall after the kill "
-              f"(GUID_TIMEOUT {guid_timeout_s / speedup:.2f} s wall); "
-              f"test {time.monotonic() - started:.1f} s")
+        print(
+            f"\nkill -9 at mission t={t_kill:.2f} s ({kill_wall - form['wall']:.2f} s wall after "
+            f"formation_start); csv to {t[-1]:.2f} s (gap {csv_gap_s / speedup:.2f} s wall), tlog gap "
+            f"{tlog_gap_s:.2f} s wall, {len(events)} events, {len(records)} tlog frames; flush period "
+            f"{FLUSH_PERIOD_S:g} s; vehicle 2 < 0.1 m/s {stop_after_s:.2f} s wall after the kill "
+            f"(GUID_TIMEOUT {guid_timeout_s / speedup:.2f} s wall); "
+            f"test {time.monotonic() - started:.1f} s"
+        )
     finally:
         if conn is not None:
             conn.close()

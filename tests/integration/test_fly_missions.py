@@ -53,8 +53,9 @@ def fly(name: str, out: Path, speedup: float, duration_s: float | None = None, *
     if duration_s is not None:
         timing = mission.timing.model_copy(update={"duration_s": duration_s})
         mission = mission.model_copy(update={"timing": timing})
-    result, metrics = fly_mission(mission, path, FlyOptions(out_dir=out, speedup=speedup, plots=False,
-                                                            stub_args=QUICK_GROUND_STUB))
+    result, metrics = fly_mission(
+        mission, path, FlyOptions(out_dir=out, speedup=speedup, plots=False, stub_args=QUICK_GROUND_STUB)
+    )
     assert result.ok, result.error
     assert result.controller is not None
     return Flown(mission, result, metrics, result.controller.recording(), out)
@@ -91,9 +92,23 @@ def diamond(tmp_path_factory: pytest.TempPathFactory) -> Flown:
     out = tmp_path_factory.mktemp("diamond")
     readme = (ROOT / "README.md").read_text()
     assert "gcs-formation fly missions/diamond.yaml" in readme
-    proc = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "fly", "missions/diamond.yaml",
-                           "--quiet", "--out", str(out)], cwd=ROOT, capture_output=True, text=True,
-                          timeout=300, check=False)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gcs_formation.cli",
+            "fly",
+            "missions/diamond.yaml",
+            "--quiet",
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return flown_from_files(load_mission(MISSIONS / "diamond.yaml"), out)
 
@@ -105,10 +120,17 @@ def flown_from_files(mission: Mission, out: Path) -> Flown:
     n = len(mission.vehicles)
     rows = table.reshape(-1, n, table.shape[1])
     rec = Recording(
-        vehicle_ids=mission.vehicle_ids, follower_rows=np.arange(1, n), t_s=rows[:, 0, 0],
-        pos_ned_m=rows[:, :, 2:5], vel_ned_m_s=rows[:, :, 5:8], vel_sp_ned_m_s=rows[:, :, 8:11],
-        leader_pos_ned_m=rows[:, 0, 2:5], leader_vel_ned_m_s=rows[:, 0, 5:8],
-        formation_error_m=rows[:, :, 11], diagnostics={})
+        vehicle_ids=mission.vehicle_ids,
+        follower_rows=np.arange(1, n),
+        t_s=rows[:, 0, 0],
+        pos_ned_m=rows[:, :, 2:5],
+        vel_ned_m_s=rows[:, :, 5:8],
+        vel_sp_ned_m_s=rows[:, :, 8:11],
+        leader_pos_ned_m=rows[:, 0, 2:5],
+        leader_vel_ned_m_s=rows[:, 0, 5:8],
+        formation_error_m=rows[:, :, 11],
+        diagnostics={},
+    )
     reports = {int(v): VehicleReport(**r) for v, r in metrics["vehicles"].items()}
     result = FlightResult(metrics["ok"], None, reports, metrics["counters"], metrics["error"])
     return Flown(mission, result, metrics, rec, out)
@@ -123,8 +145,10 @@ def test_readme_quick_start_outputs(diamond: Flown) -> None:
     assert set(clock) == {"paused_for_gcs", "paused_wall_s", "slipped", "slipped_wall_s"}
     assert clock["paused_wall_s"] <= 0.05 * diamond.metrics["wall_time_s"], clock
     header = (diamond.out / "timeseries.csv").read_text().splitlines()[0]
-    assert header == ("t_s,vehicle_id,north_m,east_m,down_m,vn_m_s,ve_m_s,vd_m_s,"
-                      "sp_vn_m_s,sp_ve_m_s,sp_vd_m_s,formation_error_m")
+    assert header == (
+        "t_s,vehicle_id,north_m,east_m,down_m,vn_m_s,ve_m_s,vd_m_s,"
+        "sp_vn_m_s,sp_ve_m_s,sp_vd_m_s,formation_error_m"
+    )
     for png in ("trajectories.png", "snapshots.png", "errors_velocities.png"):
         assert (diamond.out / png).stat().st_size > 10_000
 
@@ -142,19 +166,37 @@ def test_diamond_shared_frame_from_homes_tens_of_metres_apart(diamond: Flown) ->
     # recording is in the mission frame, so t = 0 must match the mission's initial positions.
     initial = np.array([v.initial.position_ned_m for v in diamond.mission.vehicles])
     assert np.abs(diamond.rec.pos_ned_m[0] - initial).max() < 0.5
-    homes = [e for e in map(json.loads, (diamond.out / "events.jsonl").read_text().splitlines())
-             if e["event"] == "discovered"]
+    homes = [
+        e
+        for e in map(json.loads, (diamond.out / "events.jsonl").read_text().splitlines())
+        if e["event"] == "discovered"
+    ]
     assert len({e["addr"] for e in homes}) == 4  # four vehicles, four sockets
 
 
 def test_diamond_tlog_reads_with_mavlogdump(diamond: Flown) -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", "SET_POSITION_TARGET_LOCAL_NED",
-         str(diamond.out / "flight.tlog")], capture_output=True, text=True, timeout=120, check=False)
+        [
+            sys.executable,
+            "-m",
+            "pymavlink.tools.mavlogdump",
+            "--types",
+            "SET_POSITION_TARGET_LOCAL_NED",
+            str(diamond.out / "flight.tlog"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     if "No module named" in proc.stderr:
-        proc = subprocess.run(["mavlogdump.py", "--types", "SET_POSITION_TARGET_LOCAL_NED",
-                               str(diamond.out / "flight.tlog")], capture_output=True, text=True,
-                              timeout=120, check=False)
+        proc = subprocess.run(
+            ["mavlogdump.py", "--types", "SET_POSITION_TARGET_LOCAL_NED", str(diamond.out / "flight.tlog")],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=False,
+        )
     assert proc.returncode == 0, proc.stderr[-2000:]
     lines = [ln for ln in proc.stdout.splitlines() if "SET_POSITION_TARGET_LOCAL_NED" in ln]
     sent = sum(diamond.metrics["counters"]["setpoints_sent"].values())
@@ -170,8 +212,13 @@ def test_diamond_tlog_places_every_vehicle_on_a_map(diamond: Flown) -> None:
     """GLOBAL_POSITION_INT is in the tlog for every vehicle (what a map GCS and pymavlink's
     mavtogpx read), and the geometry it gives matches the recorded positions."""
     tlog = diamond.out / "flight.tlog"
-    proc = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavtogpx", "--type", "GLOBAL_POSITION_INT",
-                           str(tlog)], capture_output=True, text=True, timeout=120, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pymavlink.tools.mavtogpx", "--type", "GLOBAL_POSITION_INT", str(tlog)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     points = (diamond.out / "flight.tlog.gpx").read_text().count("<trkpt ")
     reader = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
@@ -185,13 +232,19 @@ def test_diamond_tlog_places_every_vehicle_on_a_map(diamond: Flown) -> None:
     assert all(n >= 4.0 * flight_s for n in count.values()), count  # >= 4 Hz of the 5 asked
     # each vehicle's global track passes through where the recording has it at the end of
     # the formation (NED about the mission origin): both frames agree
-    origin = next(json.loads(ln) for ln in (diamond.out / "events.jsonl").read_text().splitlines()
-                  if '"event": "origin"' in ln)
+    origin = next(
+        json.loads(ln)
+        for ln in (diamond.out / "events.jsonl").read_text().splitlines()
+        if '"event": "origin"' in ln
+    )
     rec = diamond.rec
     for row, vid in enumerate(rec.vehicle_ids):
         north_m = np.radians(np.array(tracks[vid])[:, 0] - origin["lat_deg"]) * 6_371_000.0
-        east_m = (np.radians(np.array(tracks[vid])[:, 1] - origin["lon_deg"]) * 6_371_000.0
-                  * math.cos(math.radians(origin["lat_deg"])))
+        east_m = (
+            np.radians(np.array(tracks[vid])[:, 1] - origin["lon_deg"])
+            * 6_371_000.0
+            * math.cos(math.radians(origin["lat_deg"]))
+        )
         miss_m = np.hypot(north_m - rec.pos_ned_m[-1, row, 0], east_m - rec.pos_ned_m[-1, row, 1]).min()
         assert miss_m < 0.5, (vid, miss_m)
 
@@ -245,8 +298,12 @@ def test_commloss_b_t3_rides_through_the_lost_link(commloss: Flown) -> None:
     assert np.nanmean(c_n[(t >= 10) & (t < 399)]) >= 0.999
     assert_flight_hygiene(commloss)
     # (a) steady windows and (c) recovery within 0.01 m, both widened 2x
-    worst = {"(a) 150-200 s": peak(150, 200), "(a) 350-400 s": peak(350, 400),
-             "(c) 424-600 s": peak(424, 600), "(c) 624-800 s": peak(624, 800)}
+    worst = {
+        "(a) 150-200 s": peak(150, 200),
+        "(a) 350-400 s": peak(350, 400),
+        "(c) 424-600 s": peak(424, 600),
+        "(c) 624-800 s": peak(624, 800),
+    }
     assert max(worst.values()) <= 2 * 0.01, worst
 
 
@@ -273,20 +330,21 @@ def test_pigeon_d_t1_flown(pigeon: Flown) -> None:
     d = 7.5
     lm = pigeon.metrics["law_metrics"]
     t_form = lm["t_form_s"]
-    assert t_form is not None and 30.0 * 0.8 <= t_form <= 50.0 * 1.2           # (a)
-    assert _e_slot_max(pigeon.rec, t_form) <= 2 * 0.1 * d                       # (b)
-    assert pigeon.metrics["final_formation_error_m"] <= 2 * 0.01 * d            # (c)
+    assert t_form is not None and 30.0 * 0.8 <= t_form <= 50.0 * 1.2  # (a)
+    assert _e_slot_max(pigeon.rec, t_form) <= 2 * 0.1 * d  # (b)
+    assert pigeon.metrics["final_formation_error_m"] <= 2 * 0.01 * d  # (c)
     after = pigeon.rec.t_s >= t_form
-    assert _asymmetry(pigeon.rec)[after].max() <= 2 * 0.01                      # (d)
-    assert lm["max_e_z_m"] <= 2 * 1.0                                           # (e)
-    assert_flight_hygiene(pigeon)                                               # (f) setpoints in Pi
+    assert _asymmetry(pigeon.rec)[after].max() <= 2 * 0.01  # (d)
+    assert lm["max_e_z_m"] <= 2 * 1.0  # (e)
+    assert_flight_hygiene(pigeon)  # (f) setpoints in Pi
 
 
 @pytest.fixture(scope="module")
 def pigeon_original(tmp_path_factory: pytest.TempPathFactory) -> Flown:
     # D-T2 compares the asymmetry at t = 50 s only: 70 s of the 300 s mission are enough
-    return fly("pigeon_v5_original", tmp_path_factory.mktemp("pigeon_original"), speedup=25.0,
-               duration_s=70.0)
+    return fly(
+        "pigeon_v5_original", tmp_path_factory.mktemp("pigeon_original"), speedup=25.0, duration_s=70.0
+    )
 
 
 def test_pigeon_d_t2_original_loses_symmetry_when_flown(pigeon: Flown, pigeon_original: Flown) -> None:
@@ -325,9 +383,9 @@ def test_backstepping_z_t1_flown(backstepping: Flown) -> None:
     err = rec.formation_error_m.max(axis=1)
     e0 = err[0]
     k = int(np.argmin(np.abs(rec.t_s - 3.0 * 1.2)))
-    assert err[k] <= 2 * 0.10 * e0                                               # (a)
-    assert err[int(np.argmin(np.abs(rec.t_s - 10.0)))] <= 2 * 0.2                  # (b)
-    assert abs(lm["log_slope_5_15_1_s"] / lm["expected_rate_1_s"] - 1.0) <= 0.2    # (c)
+    assert err[k] <= 2 * 0.10 * e0  # (a)
+    assert err[int(np.argmin(np.abs(rec.t_s - 10.0)))] <= 2 * 0.2  # (b)
+    assert abs(lm["log_slope_5_15_1_s"] / lm["expected_rate_1_s"] - 1.0) <= 0.2  # (c)
     assert_flight_hygiene(backstepping)
     # (b) floor at 20 s, widened 2x. Flown 0.009 m vs 5e-4 offline: the stub flies the Z1
     # model as a per-axis lag and the setpoints are held for a stream period (10 ms).

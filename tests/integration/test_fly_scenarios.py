@@ -44,8 +44,20 @@ def _with(mission: Mission, **parts: object) -> Mission:
 
 
 def _start_stub(mission_path: Path, speedup: float, ports: list[int], *extra: str) -> StubProcess:
-    return StubProcess(["--mission", str(mission_path), "--speedup", f"{speedup:g}", HOME,
-                        "--gcs", ",".join(f"127.0.0.1:{p}" for p in ports), "--warmup", "3", *extra])
+    return StubProcess(
+        [
+            "--mission",
+            str(mission_path),
+            "--speedup",
+            f"{speedup:g}",
+            HOME,
+            "--gcs",
+            ",".join(f"127.0.0.1:{p}" for p in ports),
+            "--warmup",
+            "3",
+            *extra,
+        ]
+    )
 
 
 class Pilot(threading.Thread):
@@ -53,8 +65,9 @@ class Pilot(threading.Thread):
 
     def __init__(self, addr: tuple[str, int], speedup: float) -> None:
         super().__init__(daemon=True)
-        self.conn = mavutil.mavlink_connection(f"udpout:{addr[0]}:{addr[1]}", source_system=201,
-                                               dialect="ardupilotmega")
+        self.conn = mavutil.mavlink_connection(
+            f"udpout:{addr[0]}:{addr[1]}", source_system=201, dialect="ardupilotmega"
+        )
         self.speedup = speedup
         self.stop = threading.Event()
         self.flying = threading.Event()
@@ -73,14 +86,15 @@ class Pilot(threading.Thread):
     def run(self) -> None:
         try:
             self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
-            self._until_ack(176, 1, 4)            # GUIDED
-            self._until_ack(400, 1)               # arm
+            self._until_ack(176, 1, 4)  # GUIDED
+            self._until_ack(400, 1)  # arm
             self._until_ack(22, 0, 0, 0, 0, 0, 0, 10.0)  # take off to 10 m
             time.sleep(12.0 / self.speedup)
             self.flying.set()
             while not self.stop.is_set():
                 self.conn.mav.set_position_target_local_ned_send(
-                    0, 1, 1, 1, 3527, 0, 0, 0, 0.0, 1.0, 0.0, 0, 0, 0, 0, 0)
+                    0, 1, 1, 1, 3527, 0, 0, 0, 0.0, 1.0, 0.0, 0, 0, 0, 0, 0
+                )
                 self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
                 time.sleep(0.05)
         except Exception as exc:  # reported by the test, never swallowed
@@ -90,9 +104,12 @@ class Pilot(threading.Thread):
 def test_external_leader_is_observed_not_commanded(tmp_path: Path) -> None:
     path = MISSIONS / "diamond.yaml"
     base = load_mission(path)
-    mission = _with(base, leader=base.leader.model_copy(update={"external": True, "profile": None}),
-                    timing=base.timing.model_copy(update={"duration_s": 100.0}),
-                    flight=base.flight.model_copy(update=QUICK_GROUND_FLIGHT))
+    mission = _with(
+        base,
+        leader=base.leader.model_copy(update={"external": True, "profile": None}),
+        timing=base.timing.model_copy(update={"duration_s": 100.0}),
+        flight=base.flight.model_copy(update=QUICK_GROUND_FLIGHT),
+    )
     speedup = 8.0
     # All four vehicles stream to ONE port: the router tells them apart by system id.
     port = free_udp_port()
@@ -101,8 +118,9 @@ def test_external_leader_is_observed_not_commanded(tmp_path: Path) -> None:
         pilot = Pilot(stub.vehicle_addr(1), speedup)
         pilot.start()
         connections = {vid: f"udpin:127.0.0.1:{port}" for vid in mission.vehicle_ids}
-        result, _ = fly_mission(mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup,
-                                                          connections=connections, plots=False))
+        result, _ = fly_mission(
+            mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup, connections=connections, plots=False)
+        )
         pilot.stop.set()
         pilot.join(timeout=5)
     assert pilot.error is None, pilot.error
@@ -120,8 +138,9 @@ def test_external_leader_is_observed_not_commanded(tmp_path: Path) -> None:
     while (m := log.recv_match(type=["SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG"])) is not None:
         if m.get_srcSystem() != 255:
             continue
-        if m.target_system == 1 and (m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
-                                     or m.command in (176, 400, 22, 21, 20)):
+        if m.target_system == 1 and (
+            m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" or m.command in (176, 400, 22, 21, 20)
+        ):
             to_leader += 1
         elif m.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
             followers += 1
@@ -140,8 +159,7 @@ def test_vehicle_that_never_gets_ready_fails_clearly_and_others_land(tmp_path: P
     with _start_stub(path, speedup, ports) as stub:
         # vehicle 3's EKF never gets ready: set through the parameter protocol, as a user would
         host, port = stub.vehicle_addr(3)
-        conn = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=202,
-                                          dialect="ardupilotmega")
+        conn = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=202, dialect="ardupilotmega")
         for _ in range(20):
             conn.mav.param_set_send(3, 1, b"SIM_WARMUP", 600.0, 9)
             echo = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
@@ -150,8 +168,9 @@ def test_vehicle_that_never_gets_ready_fails_clearly_and_others_land(tmp_path: P
         else:
             pytest.fail("the stub never echoed SIM_WARMUP")
         connections = {vid: f"udpin:127.0.0.1:{p}" for vid, p in zip(mission.vehicle_ids, ports, strict=True)}
-        result, metrics = fly_mission(mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup,
-                                                                connections=connections, plots=False))
+        result, metrics = fly_mission(
+            mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup, connections=connections, plots=False)
+        )
     assert not result.ok
     assert result.error is not None and result.error.startswith("vehicle 3: ")
     # No GPS/EKF: the vehicle cannot give a home, so it never reaches arming; the error says
@@ -172,8 +191,11 @@ def test_vehicle_that_never_gets_ready_fails_clearly_and_others_land(tmp_path: P
 def test_px4_flavour_flies_the_diamond(tmp_path: Path) -> None:
     path = MISSIONS / "diamond.yaml"
     base = load_mission(path)
-    mission = _with(base, flight=base.flight.model_copy(update={"autopilot": "px4"}),
-                    timing=base.timing.model_copy(update={"duration_s": 60.0}))
+    mission = _with(
+        base,
+        flight=base.flight.model_copy(update={"autopilot": "px4"}),
+        timing=base.timing.model_copy(update={"duration_s": 60.0}),
+    )
     forward = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a QGC/MAVProxy stand-in
     forward.bind(("127.0.0.1", 0))
     forward.settimeout(0.2)
@@ -190,9 +212,16 @@ def test_px4_flavour_flies_the_diamond(tmp_path: Path) -> None:
     listener = threading.Thread(target=listen, daemon=True)
     listener.start()
     try:
-        result, _ = fly_mission(mission, path, FlyOptions(
-            out_dir=tmp_path, speedup=5.0, plots=False,
-            gcs_forward=f"udpout:127.0.0.1:{forward.getsockname()[1]}"))
+        result, _ = fly_mission(
+            mission,
+            path,
+            FlyOptions(
+                out_dir=tmp_path,
+                speedup=5.0,
+                plots=False,
+                gcs_forward=f"udpout:127.0.0.1:{forward.getsockname()[1]}",
+            ),
+        )
     finally:
         done.set()
         listener.join(timeout=2)
@@ -202,8 +231,12 @@ def test_px4_flavour_flies_the_diamond(tmp_path: Path) -> None:
     # --gcs-forward: a watcher saw every vehicle's telemetry (decoded by pymavlink, not by us)
     watcher = mavutil.mavlink.MAVLink(None)
     watcher.robust_parsing = True
-    systems = {m.get_srcSystem() for d in heard for m in (watcher.parse_buffer(d) or [])
-               if m.get_type() == "GLOBAL_POSITION_INT"}
+    systems = {
+        m.get_srcSystem()
+        for d in heard
+        for m in (watcher.parse_buffer(d) or [])
+        if m.get_type() == "GLOBAL_POSITION_INT"
+    }
     assert systems == {1, 2, 3, 4}
     rec = result.controller.recording()  # type: ignore[union-attr]
     assert rec.formation_error_m[rec.t_s >= 48.0][:, rec.follower_rows].max() <= 2 * 0.05
@@ -220,16 +253,33 @@ def _sigint_default() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-@pytest.mark.parametrize(("sig", "said"), [(signal.SIGINT, "interrupted by the operator (Ctrl-C)"),
-                                         (signal.SIGTERM, "interrupted by SIGTERM")])
+@pytest.mark.parametrize(
+    ("sig", "said"),
+    [(signal.SIGINT, "interrupted by the operator (Ctrl-C)"), (signal.SIGTERM, "interrupted by SIGTERM")],
+)
 def test_ctrl_c_or_sigterm_holds_then_lands_every_vehicle(tmp_path: Path, sig: int, said: str) -> None:
     """SIGTERM (what timeout, systemd and CI send) is Ctrl-C: hold, land, write the outputs,
     stop the embedded stub and remove its clock file."""
     clock_files = set(Path(tempfile.gettempdir()).glob("gcs-formation-clock-*"))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "gcs_formation.cli", "fly", "missions/diamond.yaml", "--quiet",
-         "--speedup", "5", "--out", str(tmp_path)], cwd=ROOT, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default)
+        [
+            sys.executable,
+            "-m",
+            "gcs_formation.cli",
+            "fly",
+            "missions/diamond.yaml",
+            "--quiet",
+            "--speedup",
+            "5",
+            "--out",
+            str(tmp_path),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_sigint_default,
+    )
     events = tmp_path / "events.jsonl"
     try:
         wait_for("formation_start", lambda: first_event(events, "formation_start"), 120.0, proc)
@@ -262,12 +312,20 @@ def test_a_dead_leader_is_replaced_over_udp_and_the_operator_is_told(
     # about 25 s into the formation (set-up, the quick take-off and entry take about 25 s)
     path = MISSIONS / "diamond.yaml"
     base = load_mission(path)
-    mission = _with(base, timing=base.timing.model_copy(update={"duration_s": 60.0}),
-                    failsafe=base.failsafe.model_copy(update={"leader_loss": "promote"}),
-                    safety=base.safety.model_copy(update={"min_separation_m": 2.0}),
-                    flight=base.flight.model_copy(update=QUICK_GROUND_FLIGHT))
-    result, metrics = fly_mission(mission, path, FlyOptions(
-        out_dir=tmp_path, speedup=5.0, plots=False, stub_args=(*QUICK_GROUND_STUB, "--die", "1:50")))
+    mission = _with(
+        base,
+        timing=base.timing.model_copy(update={"duration_s": 60.0}),
+        failsafe=base.failsafe.model_copy(update={"leader_loss": "promote"}),
+        safety=base.safety.model_copy(update={"min_separation_m": 2.0}),
+        flight=base.flight.model_copy(update=QUICK_GROUND_FLIGHT),
+    )
+    result, metrics = fly_mission(
+        mission,
+        path,
+        FlyOptions(
+            out_dir=tmp_path, speedup=5.0, plots=False, stub_args=(*QUICK_GROUND_STUB, "--die", "1:50")
+        ),
+    )
     events = [json.loads(ln) for ln in (tmp_path / "events.jsonl").read_text().splitlines()]
     (promoted,) = [e for e in events if e["event"] == "leader_promoted"]
     assert promoted["lost"] == 1 and promoted["leader"] == 2 and promoted["vehicles"] == [2, 3, 4]
@@ -306,8 +364,11 @@ def test_a_descheduled_fly_costs_no_simulated_time(tmp_path: Path) -> None:
     assert metrics["counters"]["fail_silent"] is False
     # the stub held simulated time for us through (nearly all of) the stall, and said so
     assert metrics["simulation_clock"]["paused_wall_s"] >= 0.8 * stall_wall_s, metrics["simulation_clock"]
-    held = [float(ln.split()[-3]) for ln in (out / "stub.log").read_text().splitlines()
-            if "held time for the GCS" in ln]
+    held = [
+        float(ln.split()[-3])
+        for ln in (out / "stub.log").read_text().splitlines()
+        if "held time for the GCS" in ln
+    ]
     assert max(held) >= 0.8 * stall_wall_s * 1e3, held
     # and B-T2's band (<= 0.04 m from 48 s, test_fly_missions) held through it
     table = np.loadtxt(csv, delimiter=",", skiprows=1)

@@ -49,9 +49,7 @@ def zt3() -> dict[str, Any]:
 
 
 @pytest.fixture(params=["10ms", "1ms"])
-def z_t1(
-    request: pytest.FixtureRequest, zt1: dict[str, Any], zt1_1ms: dict[str, Any]
-) -> dict[str, Any]:
+def z_t1(request: pytest.FixtureRequest, zt1: dict[str, Any], zt1_1ms: dict[str, Any]) -> dict[str, Any]:
     return zt1 if request.param == "10ms" else zt1_1ms
 
 

@@ -28,7 +28,7 @@ from gcs_formation.mission.schema import Mission
 from gcs_formation.simulate import SimulationResult, simulate
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
-LINE_SP = np.array([[10.0, 0.0], [10.0, -10.0], [10.0, 10.0]])     # §2.6, yaw 0
+LINE_SP = np.array([[10.0, 0.0], [10.0, -10.0], [10.0, 10.0]])  # §2.6, yaw 0
 DIAMOND_SP = np.array([[20.0, 0.0], [10.0, -10.0], [10.0, 10.0]])  # §2.6, yaw 90 deg
 K_GAIN = 5.0  # K = 1/tau [1/s]
 
@@ -61,9 +61,9 @@ def scenario_mission(name: str) -> Mission:
 class Run:
     """What the tests read of one run; followers only (rows 1..3), follower 1 first."""
 
-    t: np.ndarray            # (K,) [s]
-    e_body: np.ndarray       # (K, 3, 2) true e = rho - p_SP, body [m], recomputed here
-    e_norm: np.ndarray       # (K, 3) |e| [m]
+    t: np.ndarray  # (K,) [s]
+    e_body: np.ndarray  # (K, 3, 2) true e = rho - p_SP, body [m], recomputed here
+    e_norm: np.ndarray  # (K, 3) |e| [m]
     model_error: np.ndarray  # (K, 3, 2) e_m, NED [m]
     metrics: dict[str, Any]
 
@@ -80,8 +80,7 @@ def _compact(res: SimulationResult, setpoints: np.ndarray) -> Run:
     e_norm = np.linalg.norm(e_body, axis=-1)
     # the law's own formation error must be the same quantity
     np.testing.assert_allclose(rec.formation_error_m[:, 1:], e_norm, atol=1e-9)
-    return Run(rec.t_s, e_body, e_norm, rec.diagnostics["model_error_ned_m"][:, 1:].copy(),
-               res.metrics)
+    return Run(rec.t_s, e_body, e_norm, rec.diagnostics["model_error_ned_m"][:, 1:].copy(), res.metrics)
 
 
 @pytest.fixture(scope="module")
@@ -179,19 +178,20 @@ def test_bt3a_steady_errors_with_link(commloss: Run, window: tuple[float, float]
     assert np.abs(commloss.e_body[commloss.window(*window)]).max() <= 0.01
 
 
-@pytest.mark.parametrize(("t0", "t1", "band"), [
-    (200.0, 400.0, 0.05),   # leader speeds up, link up (ref. 0.017)
-    (400.0, 600.0, 0.2),    # link lost (ref. 0.080)
-    (600.0, 800.1, 0.1),    # leader slows down without link (ref. 0.040)
-])
+@pytest.mark.parametrize(
+    ("t0", "t1", "band"),
+    [
+        (200.0, 400.0, 0.05),  # leader speeds up, link up (ref. 0.017)
+        (400.0, 600.0, 0.2),  # link lost (ref. 0.080)
+        (600.0, 800.1, 0.1),  # leader slows down without link (ref. 0.040)
+    ],
+)
 def test_bt3b_transient_peaks(commloss: Run, t0: float, t1: float, band: float) -> None:
     assert commloss.e_norm[commloss.window(t0, t1)].max() <= band
 
 
 @pytest.mark.parametrize(("t0", "t1"), [(400.0, 600.0), (600.0, 800.1)])
-def test_bt3c_reconverges_and_does_not_drift_without_link(
-    commloss: Run, t0: float, t1: float
-) -> None:
+def test_bt3c_reconverges_and_does_not_drift_without_link(commloss: Run, t0: float, t1: float) -> None:
     assert _settle_s(commloss, t0, t1, 0.01) <= 20.0  # ref. 10.7 s and 7.1 s
 
 
@@ -232,9 +232,7 @@ def test_bt3f_noise(noise: Run, window: tuple[float, float]) -> None:
 # ----------------------------------------------------------------------------- DES vs Kalman
 
 
-def test_kalman_estimator_keeps_the_formation_through_the_loss(
-    kalman: Run, kalman_noise: Run
-) -> None:
+def test_kalman_estimator_keeps_the_formation_through_the_loss(kalman: Run, kalman_noise: Run) -> None:
     for run in (kalman, kalman_noise):
         assert run.e_norm[run.window(400.0, 800.1)].max() <= 0.2
     # noise-free it reconverges without link, as the leader model does
@@ -242,10 +240,14 @@ def test_kalman_estimator_keeps_the_formation_through_the_loss(
 
 
 def test_des_vs_kalman_numbers(
-    commloss: Run, noise: Run, kalman: Run, kalman_noise: Run,
+    commloss: Run,
+    noise: Run,
+    kalman: Run,
+    kalman_noise: Run,
     record_property: Any,
 ) -> None:
     """Record the comparison (visible with -s and in the JUnit XML); no band here."""
+
     def v_hat_rms(run: Run) -> float:
         return float(run.metrics["law_metrics"]["leader_vel_est_rms_error_link_lost_m_s"])
 

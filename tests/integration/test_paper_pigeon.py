@@ -56,8 +56,7 @@ def _e_slot(rec: Recording) -> np.ndarray:
     worst = np.zeros(rec.t_s.size)
     for row in range(1, rec.pos_ned_m.shape[1]):
         kappa, sigma = (row + 1) // 2, (-1.0 if (row + 1) % 2 == 0 else 1.0)
-        slot = rec.leader_pos_ned_m[:, :2] + kappa * D_M * (
-            math.cos(THETA) * h + sigma * math.sin(THETA) * q)
+        slot = rec.leader_pos_ned_m[:, :2] + kappa * D_M * (math.cos(THETA) * h + sigma * math.sin(THETA) * q)
         worst = np.maximum(worst, np.linalg.norm(rec.pos_ned_m[:, row, :2] - slot, axis=-1))
     return worst
 
@@ -100,8 +99,7 @@ def test_dt1_mission_setup(enhanced: SimulationResult) -> None:
     rec = enhanced.recording
     assert rec.t_s[-1] == pytest.approx(300.0) and rec.t_s[1] - rec.t_s[0] == pytest.approx(0.5)
     # The law's formation error is the (D6) slot error recomputed here.
-    np.testing.assert_allclose(rec.formation_error_m[:, 1:].max(axis=1), _e_slot(rec),
-                               atol=1e-9)
+    np.testing.assert_allclose(rec.formation_error_m[:, 1:].max(axis=1), _e_slot(rec), atol=1e-9)
 
 
 def test_dt1_a_formation_time(enhanced: SimulationResult) -> None:
@@ -120,8 +118,10 @@ def test_dt1_b_c_slot_error_after_forming(enhanced: SimulationResult) -> None:
     assert t_form is not None
     after = e_slot[rec.t_s >= t_form]
     stage2 = e_slot[(rec.t_s >= 50.0) & (rec.t_s <= 150.0)]
-    print(f"\nD-T1 max e_slot after t_form = {after.max():.4f} m, in stage 2 = "
-          f"{stage2.max():.4f} m (ref 0.30), e_slot(300) = {e_slot[-1]:.3e} m")
+    print(
+        f"\nD-T1 max e_slot after t_form = {after.max():.4f} m, in stage 2 = "
+        f"{stage2.max():.4f} m (ref 0.30), e_slot(300) = {e_slot[-1]:.3e} m"
+    )
     assert after.max() <= 0.1 * D_M  # (b)
     assert e_slot[_at(rec, 300.0)] <= 0.01 * D_M  # (c)
     lm = enhanced.metrics["law_metrics"]
@@ -161,9 +161,7 @@ def test_dt1_f_limits_never_violated(enhanced: SimulationResult) -> None:
 # ----------------------------------------------------------------------------- D-T2
 
 
-def test_dt2_original_loses_symmetry(
-    original: SimulationResult, enhanced: SimulationResult
-) -> None:
+def test_dt2_original_loses_symmetry(original: SimulationResult, enhanced: SimulationResult) -> None:
     k = _at(original.recording, 50.0)
     a_orig = float(_asymmetry(original.recording)[k])
     a_enh = float(_asymmetry(enhanced.recording)[k])
@@ -181,8 +179,10 @@ def test_dt3_sway_manoeuvre(sway: SimulationResult) -> None:
     rec = sway.recording
     e_slot = _e_slot(rec)
     stage2 = (rec.t_s >= 50.0) & (rec.t_s <= 150.0)
-    print(f"\nD-T3 max e_slot 50-150 s = {e_slot[stage2].max():.3f} m (ref 2.6), "
-          f"e_slot(300) = {e_slot[_at(rec, 300.0)]:.3f} m")
+    print(
+        f"\nD-T3 max e_slot 50-150 s = {e_slot[stage2].max():.3f} m (ref 2.6), "
+        f"e_slot(300) = {e_slot[_at(rec, 300.0)]:.3f} m"
+    )
     assert e_slot[stage2].max() <= 0.5 * D_M
     assert e_slot[_at(rec, 300.0)] <= 0.1 * D_M
     # The manoeuvre rotated the course, so the slots moved with it.
@@ -194,13 +194,16 @@ def test_dt3_sway_manoeuvre(sway: SimulationResult) -> None:
 
 
 def test_dt4_total_variation_reported(
-    enhanced: SimulationResult, original: SimulationResult,
+    enhanced: SimulationResult,
+    original: SimulationResult,
     record_property: Callable[[str, object], None],
 ) -> None:
     tv_enh, tv_orig = _total_variation(enhanced.recording), _total_variation(original.recording)
-    print(f"\nD-T4 TV over [0, 50] s per follower (UAV2..5), m/s:\n"
-          f"  enhanced {np.round(tv_enh, 3).tolist()} total {tv_enh.sum():.3f}\n"
-          f"  original {np.round(tv_orig, 3).tolist()} total {tv_orig.sum():.3f}")
+    print(
+        f"\nD-T4 TV over [0, 50] s per follower (UAV2..5), m/s:\n"
+        f"  enhanced {np.round(tv_enh, 3).tolist()} total {tv_enh.sum():.3f}\n"
+        f"  original {np.round(tv_orig, 3).tolist()} total {tv_orig.sum():.3f}"
+    )
     record_property("dt4_tv_enhanced_m_s", tv_enh.round(4).tolist())
     record_property("dt4_tv_original_m_s", tv_orig.round(4).tolist())
     # Informational only (laws.md §1.7): just check the metric the law reports is this one.

@@ -35,8 +35,9 @@ KINDS = ("unsigned", "wrong_key", "stale")
 class Intruder(threading.Thread):
     """Another GCS on the network, pymavlink mavutil only, commanding every vehicle."""
 
-    def __init__(self, targets: dict[int, tuple[str, int]], period_s: float = 0.2,
-                 max_s: float = 120.0) -> None:
+    def __init__(
+        self, targets: dict[int, tuple[str, int]], period_s: float = 0.2, max_s: float = 120.0
+    ) -> None:
         super().__init__(daemon=True)
         self.period_s = period_s
         self.deadline = time.monotonic() + max_s  # stops by itself even if never told
@@ -48,13 +49,18 @@ class Intruder(threading.Thread):
             for kind in KINDS:
                 # it spoofs the real GCS's ids (255/190), except the wrong-key one
                 src = 250 if kind == "wrong_key" else 255
-                c = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=src,
-                                               source_component=190, dialect="ardupilotmega")
+                c = mavutil.mavlink_connection(
+                    f"udpout:{host}:{port}", source_system=src, source_component=190, dialect="ardupilotmega"
+                )
                 if kind == "wrong_key":
                     c.setup_signing(WRONG_KEY, sign_outgoing=True, link_id=0)
                 elif kind == "stale":  # the right key, timestamps of two minutes ago
-                    c.setup_signing(KEY.secret_bytes(), sign_outgoing=True, link_id=0,
-                                    initial_timestamp=signing_timestamp(time.time() - 120.0))
+                    c.setup_signing(
+                        KEY.secret_bytes(),
+                        sign_outgoing=True,
+                        link_id=0,
+                        initial_timestamp=signing_timestamp(time.time() - 120.0),
+                    )
                 self.conns.append((kind, sysid, c))
 
     def _attack(self, kind: str, k: int, c: mavutil.mavfile) -> None:
@@ -113,16 +119,19 @@ def _secrets() -> tuple[list[str], list[bytes]]:
     return texts, [raw, *(t.encode() for t in texts)]
 
 
-def test_signed_flight_shrugs_off_an_intruder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                              capfd: pytest.CaptureFixture[str]) -> None:
+def test_signed_flight_shrugs_off_an_intruder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]
+) -> None:
     monkeypatch.setenv(ENV, PASSPHRASE)  # the key reaches the stub by inheritance only
     monkeypatch.setenv("MAVLINK20", "1")  # mavutil speaks MAVLink 1 (never signed) without it
     path = MISSIONS / "diamond.yaml"
     base = load_mission(path)
-    mission = base.model_copy(update={
-        "timing": base.timing.model_copy(update={"duration_s": 60.0}),
-        "flight": base.flight.model_copy(update={"signing": SigningConfig(key_env=ENV)}),
-    })
+    mission = base.model_copy(
+        update={
+            "timing": base.timing.model_copy(update={"duration_s": 60.0}),
+            "flight": base.flight.model_copy(update={"signing": SigningConfig(key_env=ENV)}),
+        }
+    )
     state: dict[str, object] = {}
 
     def on_tick(runner: FlightRunner) -> None:
@@ -139,8 +148,9 @@ def test_signed_flight_shrugs_off_an_intruder(tmp_path: Path, monkeypatch: pytes
             state["intruder"] = intruder
 
     try:
-        result, metrics = fly_mission(mission, path, FlyOptions(out_dir=tmp_path, speedup=5.0, plots=False),
-                                      on_tick=on_tick)
+        result, metrics = fly_mission(
+            mission, path, FlyOptions(out_dir=tmp_path, speedup=5.0, plots=False), on_tick=on_tick
+        )
     finally:
         intruder = state.get("intruder")
         if isinstance(intruder, Intruder):
@@ -162,16 +172,21 @@ def test_signed_flight_shrugs_off_an_intruder(tmp_path: Path, monkeypatch: pytes
 
     # every forged frame was refused and counted by the stub
     log = (tmp_path / "stub.log").read_text()
-    stats = json.loads(next(ln for ln in log.splitlines() if ln.startswith("STATS "))[len("STATS "):])
+    stats = json.loads(next(ln for ln in log.splitlines() if ln.startswith("STATS "))[len("STATS ") :])
     assert all(n > 100 for n in intruder.sent.values()), intruder.sent
-    for kind, counter in (("unsigned", "rejected_unsigned"), ("wrong_key", "rejected_bad_signature"),
-                          ("stale", "rejected_replay")):
+    for kind, counter in (
+        ("unsigned", "rejected_unsigned"),
+        ("wrong_key", "rejected_bad_signature"),
+        ("stale", "rejected_replay"),
+    ):
         # every frame sent reached the running stub (loopback UDP; 5 % slack for a stalled
         # reader's overflowing socket buffer), and none was counted twice
         sent = intruder.sent[kind]
         assert 0.95 * sent <= stats[counter] <= sent, (kind, stats, intruder.sent)
-    assert stats["codec.bad_signature"] == stats["rejected_unsigned"] + stats["rejected_bad_signature"] \
-        + stats["rejected_replay"]
+    assert (
+        stats["codec.bad_signature"]
+        == stats["rejected_unsigned"] + stats["rejected_bad_signature"] + stats["rejected_replay"]
+    )
     assert not heard  # a vehicle answers whoever it accepts a frame from: nobody answered
     assert "signing on: key " + KEY.fingerprint in log
     events = [json.loads(ln) for ln in (tmp_path / "events.jsonl").read_text().splitlines()]

@@ -61,9 +61,22 @@ class Peer:
         p = [*params, *([0.0] * (7 - len(params)))]
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            self.send(self.msg("COMMAND_LONG", target_system=1, target_component=1, command=cmd,
-                               confirmation=0, param1=p[0], param2=p[1], param3=p[2],
-                               param4=p[3], param5=p[4], param6=p[5], param7=p[6]))
+            self.send(
+                self.msg(
+                    "COMMAND_LONG",
+                    target_system=1,
+                    target_component=1,
+                    command=cmd,
+                    confirmation=0,
+                    param1=p[0],
+                    param2=p[1],
+                    param3=p[2],
+                    param4=p[3],
+                    param5=p[4],
+                    param6=p[5],
+                    param7=p[6],
+                )
+            )
             try:
                 ack = self.wait("COMMAND_ACK", lambda m: m.command == cmd, 1.0)
             except AssertionError:
@@ -77,37 +90,118 @@ class Peer:
 def _storm(rng: random.Random, peer: Peer) -> list[bytes]:
     c = peer.codec
     valid = [
-        c.encode("HEARTBEAT", dict(type=6, autopilot=8, base_mode=0, custom_mode=0,
-                                   system_status=4, mavlink_version=3)),
+        c.encode(
+            "HEARTBEAT",
+            dict(type=6, autopilot=8, base_mode=0, custom_mode=0, system_status=4, mavlink_version=3),
+        ),
         c.encode(*setpoint_fields(Setpoint(vel_ned_m_s=(1.0, 2.0, 0.0)), 1)),
-        c.encode("COMMAND_LONG", dict(target_system=1, target_component=1, command=400,
-                                      confirmation=0, param1=1, param2=0, param3=0, param4=0,
-                                      param5=0, param6=0, param7=0)),
-        c.encode("PARAM_REQUEST_READ", dict(target_system=1, target_component=1,
-                                            param_id=b"GUID_TIMEOUT", param_index=-1)),
+        c.encode(
+            "COMMAND_LONG",
+            dict(
+                target_system=1,
+                target_component=1,
+                command=400,
+                confirmation=0,
+                param1=1,
+                param2=0,
+                param3=0,
+                param4=0,
+                param5=0,
+                param6=0,
+                param7=0,
+            ),
+        ),
+        c.encode(
+            "PARAM_REQUEST_READ",
+            dict(target_system=1, target_component=1, param_id=b"GUID_TIMEOUT", param_index=-1),
+        ),
     ]
     hostile_valid = [
         c.encode(*setpoint_fields(Setpoint(vel_ned_m_s=(math.nan, 0.0, 0.0)), 1)),
         c.encode(*setpoint_fields(Setpoint(vel_ned_m_s=(0.0, math.inf, 0.0)), 1)),
         c.encode(*setpoint_fields(Setpoint(pos=(math.nan, 1.0, -5.0)), 1)),
         c.encode(*setpoint_fields(Setpoint(vel_ned_m_s=(3.0, 0.0, 0.0)), 7)),  # other system
-        c.encode("COMMAND_LONG", dict(target_system=1, target_component=1, command=400,
-                                      confirmation=0, param1=math.nan, param2=0, param3=0,
-                                      param4=0, param5=0, param6=0, param7=0)),
-        c.encode("COMMAND_LONG", dict(target_system=1, target_component=1, command=176,
-                                      confirmation=0, param1=math.nan, param2=4, param3=0,
-                                      param4=0, param5=0, param6=0, param7=0)),
-        c.encode("COMMAND_LONG", dict(target_system=1, target_component=1, command=22,
-                                      confirmation=0, param1=0, param2=0, param3=0, param4=0,
-                                      param5=0, param6=0, param7=math.inf)),
-        c.encode("PARAM_SET", dict(target_system=1, target_component=1, param_id=b"GUID_TIMEOUT",
-                                   param_value=math.nan, param_type=9)),
-        c.encode("PARAM_SET", dict(target_system=1, target_component=1, param_id=b"\xff\xfeBOGUS",
-                                   param_value=1.0, param_type=9)),
+        c.encode(
+            "COMMAND_LONG",
+            dict(
+                target_system=1,
+                target_component=1,
+                command=400,
+                confirmation=0,
+                param1=math.nan,
+                param2=0,
+                param3=0,
+                param4=0,
+                param5=0,
+                param6=0,
+                param7=0,
+            ),
+        ),
+        c.encode(
+            "COMMAND_LONG",
+            dict(
+                target_system=1,
+                target_component=1,
+                command=176,
+                confirmation=0,
+                param1=math.nan,
+                param2=4,
+                param3=0,
+                param4=0,
+                param5=0,
+                param6=0,
+                param7=0,
+            ),
+        ),
+        c.encode(
+            "COMMAND_LONG",
+            dict(
+                target_system=1,
+                target_component=1,
+                command=22,
+                confirmation=0,
+                param1=0,
+                param2=0,
+                param3=0,
+                param4=0,
+                param5=0,
+                param6=0,
+                param7=math.inf,
+            ),
+        ),
+        c.encode(
+            "PARAM_SET",
+            dict(
+                target_system=1,
+                target_component=1,
+                param_id=b"GUID_TIMEOUT",
+                param_value=math.nan,
+                param_type=9,
+            ),
+        ),
+        c.encode(
+            "PARAM_SET",
+            dict(
+                target_system=1, target_component=1, param_id=b"\xff\xfeBOGUS", param_value=1.0, param_type=9
+            ),
+        ),
         c.encode("SET_MODE", dict(target_system=1, base_mode=1, custom_mode=0xFFFFFFFF)),
-        c.encode("COMMAND_LONG", dict(target_system=1, target_component=1, command=511,
-                                      confirmation=0, param1=1e30, param2=-5, param3=0,
-                                      param4=0, param5=0, param6=0, param7=0)),
+        c.encode(
+            "COMMAND_LONG",
+            dict(
+                target_system=1,
+                target_component=1,
+                command=511,
+                confirmation=0,
+                param1=1e30,
+                param2=-5,
+                param3=0,
+                param4=0,
+                param5=0,
+                param6=0,
+                param7=0,
+            ),
+        ),
     ]
     out = []
     for _ in range(N_DATAGRAMS):
@@ -134,14 +228,26 @@ def _storm(rng: random.Random, peer: Peer) -> list[bytes]:
 
 def test_hostile_datagrams_then_normal_flight():
     port = free_udp_port()
-    stub = StubProcess(["--vehicles", "1", "--gcs", f"127.0.0.1:{port}", "--speedup", str(SPEEDUP),
-                        "--warmup", "3", "--seed", "11"])
+    stub = StubProcess(
+        [
+            "--vehicles",
+            "1",
+            "--gcs",
+            f"127.0.0.1:{port}",
+            "--speedup",
+            str(SPEEDUP),
+            "--warmup",
+            "3",
+            "--seed",
+            "11",
+        ]
+    )
     peer = Peer(port, stub.vehicle_addr(1))
     try:
         peer.wait("HEARTBEAT", lambda m: True, 10)
         datagrams = _storm(random.Random(2024), peer)
         for i in range(0, N_DATAGRAMS, 1000):
-            for d in datagrams[i:i + 1000]:
+            for d in datagrams[i : i + 1000]:
                 peer.send(d)
             stamp = 10_000 + i
             peer.send(peer.msg("TIMESYNC", tc1=0, ts1=stamp))
@@ -170,8 +276,16 @@ def test_hostile_datagrams_then_normal_flight():
     assert code == 0
     stats = json.loads(next(line for line in stub.lines if line.startswith("STATS "))[6:])
     assert stats["datagrams_in"] >= N_DATAGRAMS
-    byte_level = sum(stats[k] for k in ("codec.bad_crc", "codec.bad_frame", "codec.truncated",
-                                        "codec.unknown_id", "codec.decode_errors"))
+    byte_level = sum(
+        stats[k]
+        for k in (
+            "codec.bad_crc",
+            "codec.bad_frame",
+            "codec.truncated",
+            "codec.unknown_id",
+            "codec.decode_errors",
+        )
+    )
     assert byte_level > 0.6 * N_DATAGRAMS  # random, mutated, truncated, unknown ids
     # in STABILIZE, ArduCopter drops setpoints before looking at them; in GUIDED the NaN ones
     # mixed into the flight were rejected as non-finite

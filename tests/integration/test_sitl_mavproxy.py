@@ -24,8 +24,10 @@ def _mavproxy() -> list[str]:
     try:
         import MAVProxy  # noqa: F401
     except ImportError:
-        pytest.skip("MAVProxy is not installed (pip install --no-deps mavproxy pyserial "
-                    "pynmeagps defusedxml); it is kept out of the dependencies")
+        pytest.skip(
+            "MAVProxy is not installed (pip install --no-deps mavproxy pyserial "
+            "pynmeagps defusedxml); it is kept out of the dependencies"
+        )
     if not Path(exe).exists():
         pytest.skip("MAVProxy module found but no mavproxy.py script")
     return [sys.executable, exe]
@@ -34,12 +36,14 @@ def _mavproxy() -> list[str]:
 def test_mavproxy_shows_mode_and_arming(tmp_path):
     cmd = _mavproxy()
     port = free_udp_port()
-    stub = StubProcess(["--vehicles", "1", "--gcs", f"127.0.0.1:{port}", "--warmup", "1",
-                        "--speedup", "2"])
+    stub = StubProcess(["--vehicles", "1", "--gcs", f"127.0.0.1:{port}", "--warmup", "1", "--speedup", "2"])
     proc = subprocess.Popen(
-        [*cmd, f"--master=udpin:127.0.0.1:{port}", "--non-interactive",
-         f"--state-basedir={tmp_path}"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True)
+        [*cmd, f"--master=udpin:127.0.0.1:{port}", "--non-interactive", f"--state-basedir={tmp_path}"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        text=True,
+    )
     lines: list[str] = []
 
     def read() -> None:

@@ -91,9 +91,24 @@ async def _fly_px4(port: int) -> dict:
 
 def test_mavsdk_flies_px4_stub_offboard_velocity():
     port = free_udp_port()
-    stub = StubProcess(["--vehicles", "1", "--autopilot", "px4", "--gcs", f"127.0.0.1:{port}",
-                        "--vehicle-port", "0", "--speedup", str(SPEEDUP), "--seed", "4",
-                        "--home", ",".join(map(str, HOME))])
+    stub = StubProcess(
+        [
+            "--vehicles",
+            "1",
+            "--autopilot",
+            "px4",
+            "--gcs",
+            f"127.0.0.1:{port}",
+            "--vehicle-port",
+            "0",
+            "--speedup",
+            str(SPEEDUP),
+            "--seed",
+            "4",
+            "--home",
+            ",".join(map(str, HOME)),
+        ]
+    )
     try:
         out = asyncio.run(asyncio.wait_for(_fly_px4(port), 120))
     finally:
@@ -118,14 +133,29 @@ async def _discover_ardupilot(port: int) -> dict:
         # ArduCopter streams nothing until asked: MAVSDK asks with SET_MESSAGE_INTERVAL
         await tel.set_rate_position(5.0)
         pos = await _first_valid_position(tel, 20.0)
-        return {"sysid": await system.get_system_id(), "type": Autopilot(await system.autopilot_type()).name,
-                "pos": pos}
+        return {
+            "sysid": await system.get_system_id(),
+            "type": Autopilot(await system.autopilot_type()).name,
+            "pos": pos,
+        }
 
 
 def test_mavsdk_discovers_ardupilot_stub_and_reads_telemetry():
     port = free_udp_port()
-    stub = StubProcess(["--vehicles", "1", "--gcs", f"127.0.0.1:{port}", "--speedup", str(SPEEDUP),
-                        "--warmup", "2", "--home", ",".join(map(str, HOME))])
+    stub = StubProcess(
+        [
+            "--vehicles",
+            "1",
+            "--gcs",
+            f"127.0.0.1:{port}",
+            "--speedup",
+            str(SPEEDUP),
+            "--warmup",
+            "2",
+            "--home",
+            ",".join(map(str, HOME)),
+        ]
+    )
     try:
         out = asyncio.run(asyncio.wait_for(_discover_ardupilot(port), 60))
     finally:

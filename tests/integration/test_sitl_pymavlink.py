@@ -45,10 +45,23 @@ def _command(conn, cmd, *params, deadline, sysid=1):
 
 def test_pymavlink_guided_takeoff_and_velocity():
     port = free_udp_port()
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
-                                      source_component=190)
-    stub = StubProcess(["--vehicles", "1", "--gcs", f"127.0.0.1:{port}", "--speedup", str(SPEEDUP),
-                        "--warmup", "4", "--seed", "3", "--duration", "400"])
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    stub = StubProcess(
+        [
+            "--vehicles",
+            "1",
+            "--gcs",
+            f"127.0.0.1:{port}",
+            "--speedup",
+            str(SPEEDUP),
+            "--warmup",
+            "4",
+            "--seed",
+            "3",
+            "--duration",
+            "400",
+        ]
+    )
     try:
         deadline = time.monotonic() + 60
         hb = conn.wait_heartbeat(timeout=10)
@@ -73,11 +86,11 @@ def test_pymavlink_guided_takeoff_and_velocity():
         while time.monotonic() - t_start < 8.0 / SPEEDUP * 1.0 + 6.0 / SPEEDUP:
             now = time.monotonic()
             if now >= next_send:
-                conn.mav.set_position_target_local_ned_send(0, 1, 1, 1, 3527, 0, 0, 0, *cmd,
-                                                            0, 0, 0, 0, 0)
+                conn.mav.set_position_target_local_ned_send(0, 1, 1, 1, 3527, 0, 0, 0, *cmd, 0, 0, 0, 0, 0)
                 next_send += period
-            m = conn.recv_match(type="LOCAL_POSITION_NED", blocking=True,
-                                timeout=max(0.0, next_send - time.monotonic()))
+            m = conn.recv_match(
+                type="LOCAL_POSITION_NED", blocking=True, timeout=max(0.0, next_send - time.monotonic())
+            )
             if m is not None:
                 last = m
         assert last is not None
@@ -92,11 +105,11 @@ def test_pymavlink_guided_takeoff_and_velocity():
 
 def test_three_vehicles_each_on_its_own_port_and_speedup():
     ports = [free_udp_port() for _ in range(3)]
-    conns = [mavutil.mavlink_connection(f"udpin:127.0.0.1:{p}", source_system=255)
-             for p in ports]
+    conns = [mavutil.mavlink_connection(f"udpin:127.0.0.1:{p}", source_system=255) for p in ports]
     speedup = 4.0
-    stub = StubProcess(["--vehicles", "3", "--gcs", ",".join(f"127.0.0.1:{p}" for p in ports),
-                        "--speedup", str(speedup)])
+    stub = StubProcess(
+        ["--vehicles", "3", "--gcs", ",".join(f"127.0.0.1:{p}" for p in ports), "--speedup", str(speedup)]
+    )
     try:
         for k, conn in enumerate(conns, start=1):
             hb = conn.wait_heartbeat(timeout=10)

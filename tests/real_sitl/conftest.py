@@ -49,5 +49,3 @@ def arducopter() -> Path:
 def px4() -> Path:
     """The PX4 SITL binary (skips the test without one)."""
     return _binary(px4_sitl.BINARY_ENV, "PX4 SITL")
-
-

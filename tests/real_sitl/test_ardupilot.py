@@ -25,9 +25,23 @@ AP_SPEEDUP = 5.0  # 4 instances at 5x leave a core to fly them on these 2 cores
 def test_diamond_flies_with_one_command_and_every_instance_stops(arducopter: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     done = subprocess.run(
-        fly_command("fly", "missions/diamond.yaml", "--simulator", "ardupilot_sitl", "--sitl-binary",
-                    str(arducopter), "--quiet", "--no-plots", "--out", str(out)),
-        cwd=ROOT, capture_output=True, text=True, timeout=600)
+        fly_command(
+            "fly",
+            "missions/diamond.yaml",
+            "--simulator",
+            "ardupilot_sitl",
+            "--sitl-binary",
+            str(arducopter),
+            "--quiet",
+            "--no-plots",
+            "--out",
+            str(out),
+        ),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     assert "no_geofence: simulator=ardupilot_sitl why=no safety.geofence" in done.stderr  # told
     metrics = json.loads((out / "metrics.json").read_text())
@@ -40,8 +54,10 @@ def test_diamond_flies_with_one_command_and_every_instance_stops(arducopter: Pat
     # B-T2 from the written timeseries: the followers 60-120 s (flown at the mission's own 4x)
     rows = np.genfromtxt(out / "timeseries.csv", delimiter=",", names=True)
     late = rows[(rows["t_s"] >= 60.0) & (rows["t_s"] <= 120.0) & (rows["vehicle_id"] != 1)]
-    print(f"\nB-T2 on ArduCopter: 60-120 s max {late['formation_error_m'].max():.3f} m, "
-          f"mean {late['formation_error_m'].mean():.3f} m, final {metrics['final_formation_error_m']:.3f} m")
+    print(
+        f"\nB-T2 on ArduCopter: 60-120 s max {late['formation_error_m'].max():.3f} m, "
+        f"mean {late['formation_error_m'].mean():.3f} m, final {metrics['final_formation_error_m']:.3f} m"
+    )
     assert late.size > 100
     assert late["formation_error_m"].max() <= 0.2
 
@@ -50,38 +66,51 @@ def test_setup_and_flight_survive_30_percent_loss_200_ms_from_boot(arducopter: P
     """A lossy relay (30 % each way, 200 ms simulated) between us and every instance from
     its boot: setup is resent until verified, the diamond flies and lands."""
     faults = {"link_faults": {"loss": 0.3, "latency_s": 0.2, "seed": 3}}
-    f = fly_real(mission_file(tmp_path, "diamond", flight=faults), "ardupilot_sitl", arducopter,
-                 tmp_path / "out", AP_SPEEDUP)
+    f = fly_real(
+        mission_file(tmp_path, "diamond", flight=faults),
+        "ardupilot_sitl",
+        arducopter,
+        tmp_path / "out",
+        AP_SPEEDUP,
+    )
     assert f.result.ok, f.result.error
     relay = first(f.events, "simulator_started")["relay"]
     late = f.error_m(60.0, 120.0)
     done = [e for e in f.events if e["event"] == "step_done" and e["sends"]]
     resent = sum(e["sends"] - 1 for e in done)
-    print(f"\nB-T2 on ArduCopter through 30 %/200 ms: 60-120 s max {late.max():.3f} m, "
-          f"{resent} resends in {len(done)} setup steps (relay pid {relay['pid']})")
+    print(
+        f"\nB-T2 on ArduCopter through 30 %/200 ms: 60-120 s max {late.max():.3f} m, "
+        f"{resent} resends in {len(done)} setup steps (relay pid {relay['pid']})"
+    )
     assert all(r.final_landed for r in f.result.reports.values())
     assert resent > 0  # the loss was real: something had to be sent again
     assert late.max() <= 1.0
 
 
 def test_des_commloss_b_t3(arducopter: Path, tmp_path: Path) -> None:
-    f = fly_real(mission_file(tmp_path, "des_commloss"), "ardupilot_sitl", arducopter, tmp_path / "out",
-                 AP_SPEEDUP)
+    f = fly_real(
+        mission_file(tmp_path, "des_commloss"), "ardupilot_sitl", arducopter, tmp_path / "out", AP_SPEEDUP
+    )
     link_up = f.error_m(300.0, 400.0)
     lost = f.error_m(400.0, 800.0)
-    print(f"\nB-T3 on ArduCopter: 300-400 s max {link_up.max():.3f} m; leader lost 400-800 s "
-          f"max {lost.max():.3f} m, last 100 s max {f.error_m(700.0, 800.0).max():.3f} m")
+    print(
+        f"\nB-T3 on ArduCopter: 300-400 s max {link_up.max():.3f} m; leader lost 400-800 s "
+        f"max {lost.max():.3f} m, last 100 s max {f.error_m(700.0, 800.0).max():.3f} m"
+    )
     assert link_up.max() <= 0.2
     assert lost.max() <= 1.0
 
 
 def test_pigeon_v5_d_t1(arducopter: Path, tmp_path: Path) -> None:
-    f = fly_real(mission_file(tmp_path, "pigeon_v5"), "ardupilot_sitl", arducopter, tmp_path / "out",
-                 AP_SPEEDUP)
+    f = fly_real(
+        mission_file(tmp_path, "pigeon_v5"), "ardupilot_sitl", arducopter, tmp_path / "out", AP_SPEEDUP
+    )
     formed = f.metrics["formation_time_s"]
     final = f.error_m(290.0)
-    print(f"\nD-T1 on ArduCopter: formed at {formed} s, 290-300 s max {final.max():.3f} m, "
-          f"100-300 s max {f.error_m(100.0).max():.3f} m")
+    print(
+        f"\nD-T1 on ArduCopter: formed at {formed} s, 290-300 s max {final.max():.3f} m, "
+        f"100-300 s max {f.error_m(100.0).max():.3f} m"
+    )
     # not formed (0.1 d = 0.75 m) when this tier was added: 2.17 m at 290-300 s, 2.38 m over
     # 100-300 s, the outer followers 4 and 5 off by 1-2 m in steady flight while ArduCopter
     # reports 2.5 % less velocity than it is asked for (stub: formed, see README)
@@ -90,8 +119,9 @@ def test_pigeon_v5_d_t1(arducopter: Path, tmp_path: Path) -> None:
 
 
 def test_backstepping_3_z_t1(arducopter: Path, tmp_path: Path) -> None:
-    f = fly_real(MISSIONS / "backstepping_3_copter.yaml", "ardupilot_sitl", arducopter, tmp_path / "out",
-                 AP_SPEEDUP)
+    f = fly_real(
+        MISSIONS / "backstepping_3_copter.yaml", "ardupilot_sitl", arducopter, tmp_path / "out", AP_SPEEDUP
+    )
     err = np.nanmax(f.rec.formation_error_m[f.rec.t_s >= 15.0])
     final = f.metrics["final_formation_error_m"]
     print(f"\nZ-T1 (copter limits) on ArduCopter: 15-20 s max {err:.3f} m, final {final:.3f} m")

@@ -143,9 +143,7 @@ def test_arducopter_vehicles_brake_by_guid_timeout(arducopter: Path, tmp_path: P
             after = _stopped_after_s(samples, killed)
             assert after is not None, f"vehicle {sysid} still moving: {samples[-3:]}"
             # not before its timeout (no command stopped it), and within timeout + braking
-            print(
-                f"\nArduCopter vehicle {sysid} after kill -9: still {after * AP_SPEEDUP:.1f} s (vehicle)"
-            )
+            print(f"\nArduCopter vehicle {sysid} after kill -9: still {after * AP_SPEEDUP:.1f} s (vehicle)")
             assert 0.5 * guid_timeout_s / AP_SPEEDUP <= after <= (guid_timeout_s + 6.0) / AP_SPEEDUP, after
             assert samples[-1][2] == COPTER_GUIDED and samples[-1][3], samples[-1]  # its own timeout
     finally:

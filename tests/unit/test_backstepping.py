@@ -42,28 +42,41 @@ def u_of_t(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def law_input(
-    pos_ned: np.ndarray, vel_ned: np.ndarray, leader: LeaderSample, t_s: float = 0.0,
-    leader_up: np.ndarray | None = None, neighbor_up: np.ndarray | None = None,
+    pos_ned: np.ndarray,
+    vel_ned: np.ndarray,
+    leader: LeaderSample,
+    t_s: float = 0.0,
+    leader_up: np.ndarray | None = None,
+    neighbor_up: np.ndarray | None = None,
 ) -> LawInput:
     n = pos_ned.shape[0]
     return LawInput(
-        t_s=t_s, pos_ned_m=pos_ned, vel_ned_m_s=vel_ned, leader=leader,
+        t_s=t_s,
+        pos_ned_m=pos_ned,
+        vel_ned_m_s=vel_ned,
+        leader=leader,
         leader_link_up=np.ones(n, bool) if leader_up is None else leader_up,
         neighbor_link_up=np.ones((n, n), bool) if neighbor_up is None else neighbor_up,
     )
 
 
-LEADER = LeaderSample(
-    np.array([5.0, -3.0, -20.0]), np.array([11.0, 4.0, -1.5]), np.array([-0.1, 0.25, -0.2])
-)
+LEADER = LeaderSample(np.array([5.0, -3.0, -20.0]), np.array([11.0, 4.0, -1.5]), np.array([-0.1, 0.25, -0.2]))
 OFFSETS = np.array([[0.0, 0.0, 0.0], [-20.0, -20.0, 0.0], [-20.0, 20.0, 3.0]])
 
 
-def make_law(inner: str = "accel_ff", feedforward: bool = True, adjacency: np.ndarray = COMPLETE3,
-             pinned: tuple[int, ...] = (0,), offsets: np.ndarray = OFFSETS, sparse: bool = False,
-             sample_time_s: float | None = None) -> BacksteppingLaw:
+def make_law(
+    inner: str = "accel_ff",
+    feedforward: bool = True,
+    adjacency: np.ndarray = COMPLETE3,
+    pinned: tuple[int, ...] = (0,),
+    offsets: np.ndarray = OFFSETS,
+    sparse: bool = False,
+    sample_time_s: float | None = None,
+) -> BacksteppingLaw:
     params = BacksteppingParams(
-        inner_loop=inner, feedforward=feedforward, sample_time_s=sample_time_s  # type: ignore[arg-type]
+        inner_loop=inner,
+        feedforward=feedforward,
+        sample_time_s=sample_time_s,  # type: ignore[arg-type]
     )
     return BacksteppingLaw(params, offsets, Coupling.build(adjacency, list(pinned), sparse=sparse))
 
@@ -92,8 +105,9 @@ def test_z8_rates_match_finite_differences() -> None:
 def test_z8_singularities_hold_angles() -> None:
     u = np.array([[0.0, 0.0, 5.0], [0.0, 0.0, 0.0], [3.0, 4.0, 0.0]])
     du = np.array([[1.0, 2.0, 3.0], [1.0, 1.0, 1.0], [0.0, 1.0, 0.0]])
-    d = desired_states(u, du, hold_course_rad=np.array([0.7, -0.2, 9.0]),
-                       hold_flight_path_rad=np.array([0.1, 0.3, 9.0]))
+    d = desired_states(
+        u, du, hold_course_rad=np.array([0.7, -0.2, 9.0]), hold_flight_path_rad=np.array([0.1, 0.3, 9.0])
+    )
     assert d.course_rad[0] == 0.7 and d.course_rate_rad_s[0] == 0.0  # vertical u: chi held
     assert d.flight_path_rad[0] == pytest.approx(math.pi / 2)
     assert d.flight_path_rate_rad_s[0] == 0.0
@@ -129,7 +143,9 @@ def test_z9_inverts_the_z1_model(zoh: bool) -> None:
     v_c, g_c, c_c, errors = backstepping_commands(speed, fpa, course, d, gain, LAM)
     assert (v_c > 0).all() and (np.abs(g_c) < math.pi / 2).all()  # representable as a vector
     model = PointMass3DOFModel(
-        np.zeros((k, 3)), speed_course_fpa_to_vel_ned(speed, course, fpa), np.tile(TAU, (k, 1)),
+        np.zeros((k, 3)),
+        speed_course_fpa_to_vel_ned(speed, course, fpa),
+        np.tile(TAU, (k, 1)),
         VelocityLimits.unbounded(k),
     )
     model.step(speed_course_fpa_to_vel_ned(v_c, c_c, g_c), dt)
@@ -160,8 +176,9 @@ def random_state(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return pos, vel
 
 
-def expected_u(law: BacksteppingLaw, pos_ned: np.ndarray, vel_ned: np.ndarray,
-               leader: LeaderSample) -> tuple[np.ndarray, np.ndarray]:
+def expected_u(
+    law: BacksteppingLaw, pos_ned: np.ndarray, vel_ned: np.ndarray, leader: LeaderSample
+) -> tuple[np.ndarray, np.ndarray]:
     """(Z5), (Z7) written out in NED (the law is linear, so the frame does not matter)."""
     m = np.asarray(law.coupling.matrix.toarray() if law.coupling.is_sparse else law.coupling.matrix)
     delta = pos_ned - leader.pos_ned_m - law.offsets_ned_m
@@ -318,8 +335,7 @@ def test_sparse_equals_dense(inner: str) -> None:
     rng = np.random.default_rng(9)
     offsets = rng.normal(0.0, 20.0, (n, 3))
     dense = make_law(inner, adjacency=a, pinned=(0, 7), offsets=offsets, sample_time_s=0.01)
-    sparse = make_law(inner, adjacency=a, pinned=(0, 7), offsets=offsets, sparse=True,
-                      sample_time_s=0.01)
+    sparse = make_law(inner, adjacency=a, pinned=(0, 7), offsets=offsets, sparse=True, sample_time_s=0.01)
     down = np.ones((n, n), bool)
     down[1, 0] = down[5, 2] = False
     leader_up = np.ones(n, bool)

@@ -47,17 +47,28 @@ def _initial_pos(m: Mission) -> np.ndarray:
     return np.array([v.initial.position_ned_m for v in m.vehicles], dtype=float)
 
 
-def _step(law: DesFollowerLaw, pos: np.ndarray, v_rx: tuple[float, float], link: bool,
-          meas: np.ndarray | None = None, use_meas: bool = True) -> LawOutput:
+def _step(
+    law: DesFollowerLaw,
+    pos: np.ndarray,
+    v_rx: tuple[float, float],
+    link: bool,
+    meas: np.ndarray | None = None,
+    use_meas: bool = True,
+) -> LawOutput:
     n = pos.shape[0]
     if use_meas and meas is None:
         meas = law.relative_measurement(pos, pos[0])
-    return law.step(LawInput(
-        t_s=0.0, pos_ned_m=pos, vel_ned_m_s=np.zeros((n, 3)),
-        leader=LeaderSample(pos[0].copy(), np.array([v_rx[0], v_rx[1], 0.0]), np.zeros(3)),
-        leader_link_up=np.full(n, link), neighbor_link_up=np.ones((n, n), dtype=bool),
-        relative_measurement=meas,
-    ))
+    return law.step(
+        LawInput(
+            t_s=0.0,
+            pos_ned_m=pos,
+            vel_ned_m_s=np.zeros((n, 3)),
+            leader=LeaderSample(pos[0].copy(), np.array([v_rx[0], v_rx[1], 0.0]), np.zeros(3)),
+            leader_link_up=np.full(n, link),
+            neighbor_link_up=np.ones((n, n), dtype=bool),
+            relative_measurement=meas,
+        )
+    )
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -138,15 +149,16 @@ def test_formation_error_is_vectorised_and_uses_the_camera_definition() -> None:
 
 
 def test_saturation_and_formation_action_values() -> None:
-    assert_allclose(saturation(np.array([-30.0, -7.5, 0.0, 7.5, 30.0]), 3.0, 15.0),
-                    [-3.0, -1.5, 0.0, 1.5, 3.0])
+    assert_allclose(
+        saturation(np.array([-30.0, -7.5, 0.0, 7.5, 30.0]), 3.0, 15.0), [-3.0, -1.5, 0.0, 1.5, 3.0]
+    )
     eps = np.array([[3.0, 0.0], [0.0, 6.0], [30.0, 7.5], [-7.5, -30.0], [-2.0, 2.0]])
     gamma = formation_action(eps, V_MAX, D_MAX, 0.3)
     expected = [
-        [0.6, 0.0],                       # linear zone, gain V_m / D_m = 0.2 1/s
+        [0.6, 0.0],  # linear zone, gain V_m / D_m = 0.2 1/s
         [0.0, 1.2],
-        [3.0 * (1 - 0.3 * 0.5), 1.5],     # x saturated, attenuated by A_y |sigma_y|
-        [-1.5 * (1 - 0.3), -3.0],         # y saturated: the x action keeps 70 %
+        [3.0 * (1 - 0.3 * 0.5), 1.5],  # x saturated, attenuated by A_y |sigma_y|
+        [-1.5 * (1 - 0.3), -3.0],  # y saturated: the x action keeps 70 %
         [-0.4 * (1 - 0.3 * 2 / 15), 0.4],
     ]
     assert_allclose(gamma, expected, atol=1e-12)
@@ -157,8 +169,8 @@ def test_step_maps_the_law_to_ned_setpoints_with_altitude_hold() -> None:
     m = _mission("diamond")
     law = _law("diamond")
     pos = _initial_pos(m)
-    pos[1, 2] = -5.0    # 5 m high: climb at the 1 m/s limit (vD = -1)
-    pos[2, 2] = -10.5   # 10.5 m high: descend at 0.5 m/s
+    pos[1, 2] = -5.0  # 5 m high: climb at the 1 m/s limit (vD = -1)
+    pos[2, 2] = -10.5  # 10.5 m high: descend at 0.5 m/s
     v_rx = (0.2, 1.0)
     for _ in range(2):  # two equal samples: S = y exactly, so e_hat is the true error
         out = _step(law, pos, v_rx, True)
@@ -240,8 +252,14 @@ def test_use_prediction_feeds_the_forecast_error() -> None:
     assert not np.allclose(rho_tilde, rho_hat)
 
 
-def _fly(law: DesFollowerLaw, pos: np.ndarray, v: np.ndarray, samples: int, link: bool,
-         v_rx: tuple[float, float] | None = None) -> tuple[LawOutput, np.ndarray]:
+def _fly(
+    law: DesFollowerLaw,
+    pos: np.ndarray,
+    v: np.ndarray,
+    samples: int,
+    link: bool,
+    v_rx: tuple[float, float] | None = None,
+) -> tuple[LawOutput, np.ndarray]:
     """Translate the whole fleet at v (so the geometry is constant) for ``samples`` steps."""
     out = None
     for _ in range(samples):
@@ -262,11 +280,14 @@ def test_every_estimator_uses_the_message_while_the_link_is_up(estimator: str) -
     assert_allclose(out.diagnostics["leader_vel_est_ned_m_s"][1:], np.tile(v, (3, 1)), atol=0)
 
 
-@pytest.mark.parametrize(("estimator", "expected"), [
-    ("off", (0.0, 0.0)),           # ablation 1: no estimate
-    ("hold_last", (0.3, 0.3)),     # ablation 2: the last received velocity
-    ("leader_model", (0.3, 0.3)),  # R V_m, which equals V_L at the moment of the loss
-])
+@pytest.mark.parametrize(
+    ("estimator", "expected"),
+    [
+        ("off", (0.0, 0.0)),  # ablation 1: no estimate
+        ("hold_last", (0.3, 0.3)),  # ablation 2: the last received velocity
+        ("leader_model", (0.3, 0.3)),  # R V_m, which equals V_L at the moment of the loss
+    ],
+)
 def test_estimators_once_the_link_is_lost(estimator: str, expected: tuple[float, float]) -> None:
     """While the link is lost the broadcast velocity is ignored (here NaN)."""
     m = _mission()
@@ -344,8 +365,17 @@ def test_followers_hold_their_fixed_yaw_setpoint() -> None:
     mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "diamond.yaml")
     law = build_law(mission)
     pos = np.array([v.initial.position_ned_m for v in mission.vehicles])
-    out = law.step(LawInput(0.0, pos, np.zeros((4, 3)), LeaderSample(pos[0], np.zeros(3), np.zeros(3)),
-                            np.ones(4, bool), np.ones((4, 4), bool), law.relative_measurement(pos, pos[0])))
+    out = law.step(
+        LawInput(
+            0.0,
+            pos,
+            np.zeros((4, 3)),
+            LeaderSample(pos[0], np.zeros(3), np.zeros(3)),
+            np.ones(4, bool),
+            np.ones((4, 4), bool),
+            law.relative_measurement(pos, pos[0]),
+        )
+    )
     assert out.yaw_rad is not None
     assert np.isnan(out.yaw_rad[0])
     np.testing.assert_allclose(out.yaw_rad[1:], np.pi / 2)

@@ -77,12 +77,12 @@ def test_pure_twin_equals_class() -> None:
 
 @settings(max_examples=40, deadline=None)
 @given(
-    alpha=st.floats(0.01, 1.0), lam=st.floats(0.01, 1.0), dt=st.floats(1e-3, 10.0),
+    alpha=st.floats(0.01, 1.0),
+    lam=st.floats(0.01, 1.0),
+    dt=st.floats(1e-3, 10.0),
     seed=st.integers(0, 2**31 - 1),
 )
-def test_holt_twin_matches_gh_filter_property(
-    alpha: float, lam: float, dt: float, seed: int
-) -> None:
+def test_holt_twin_matches_gh_filter_property(alpha: float, lam: float, dt: float, seed: int) -> None:
     y = np.random.default_rng(seed).normal(size=50).cumsum()
     level, trend = y[1], y[1] - y[0]
     gh = GHFilter(x=y[1], dx=(y[1] - y[0]) / dt, dt=dt, g=alpha, h=alpha * lam)
@@ -126,8 +126,9 @@ def test_holt_rejects_factors_outside_unit_interval() -> None:
 T_E = 0.01
 
 
-def _run_model(model: LeaderModelEstimator, v_leader: np.ndarray, link: bool, seconds: float,
-               p0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _run_model(
+    model: LeaderModelEstimator, v_leader: np.ndarray, link: bool, seconds: float, p0: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Fly a constant-velocity leader past ``model``; return (V_L_hat, final leader position)."""
     k = model.k
     p = p0.copy()

@@ -65,7 +65,9 @@ def test_a_dying_follower_climbs_the_ladder_and_the_others_fly_on(tmp_path: Path
 
 def test_a_10_s_leader_blackout_rides_on_the_des_estimator(tmp_path: Path) -> None:
     path = _mission(
-        tmp_path, timing={"duration_s": 90.0}, outputs={"snapshot_times_s": [0.0, 90.0]},
+        tmp_path,
+        timing={"duration_s": 90.0},
+        outputs={"snapshot_times_s": [0.0, 90.0]},
         failsafe={"per_vehicle": {1: {"hold_after_s": 15.0, "final_after_s": 30.0}}},
     )
 
@@ -109,8 +111,13 @@ def _true_min_separation_m(f, t_from_s: float) -> float:
 
 
 def test_leader_lost_for_good_policy_virtual_carries_on_and_says_so(tmp_path: Path) -> None:
-    path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]},
-                    failsafe={"leader_loss": "virtual"}, safety={"min_separation_m": 2.0})
+    path = _mission(
+        tmp_path,
+        timing={"duration_s": 60.0},
+        outputs={"snapshot_times_s": [0.0, 60.0]},
+        failsafe={"leader_loss": "virtual"},
+        safety={"min_separation_m": 2.0},
+    )
 
     f = fly_in_memory(path, tmp_path, at_formation_start=_dies(0, 30.0), record_truth=True)
     (switch,) = _events(f, "leader_virtual")
@@ -126,8 +133,13 @@ def test_leader_lost_for_good_policy_virtual_carries_on_and_says_so(tmp_path: Pa
 
 
 def test_leader_lost_policy_promote_hands_the_lead_on_and_the_diamond_flies_on(tmp_path: Path) -> None:
-    path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]},
-                    failsafe={"leader_loss": "promote"}, safety={"min_separation_m": 2.0})
+    path = _mission(
+        tmp_path,
+        timing={"duration_s": 60.0},
+        outputs={"snapshot_times_s": [0.0, 60.0]},
+        failsafe={"leader_loss": "promote"},
+        safety={"min_separation_m": 2.0},
+    )
 
     f = fly_in_memory(path, tmp_path, at_formation_start=_dies(0, 30.0), record_truth=True)
     (switch,) = _events(f, "leader_promoted")
@@ -162,9 +174,14 @@ def test_leader_lost_policy_promote_hands_the_lead_on_and_the_diamond_flies_on(t
 
 def test_promote_re_derives_the_pigeon_hierarchy_and_the_v_re_forms(tmp_path: Path) -> None:
     # D-T1's V of five; the leader dies at 40 s, well before the heave of 50 s
-    path = _mission(tmp_path, "pigeon_v5", timing={"duration_s": 130.0},
-                    outputs={"snapshot_times_s": [0.0, 130.0]},
-                    failsafe={"leader_loss": "promote"}, safety={"min_separation_m": 2.0})
+    path = _mission(
+        tmp_path,
+        "pigeon_v5",
+        timing={"duration_s": 130.0},
+        outputs={"snapshot_times_s": [0.0, 130.0]},
+        failsafe={"leader_loss": "promote"},
+        safety={"min_separation_m": 2.0},
+    )
 
     f = fly_in_memory(path, tmp_path, at_formation_start=_dies(0, 40.0), record_truth=True)
     (switch,) = _events(f, "leader_promoted")
@@ -181,8 +198,9 @@ def test_promote_re_derives_the_pigeon_hierarchy_and_the_v_re_forms(tmp_path: Pa
 
 def test_a_lost_pigeon_follower_re_derives_the_hierarchy_about_the_same_leader(tmp_path: Path) -> None:
     # D-T1's V, formed; vehicle 2 (the North rank-1 follower, a superior of 4 and 5) dies at 60 s
-    path = _mission(tmp_path, "pigeon_v5", timing={"duration_s": 140.0},
-                    outputs={"snapshot_times_s": [0.0, 140.0]})
+    path = _mission(
+        tmp_path, "pigeon_v5", timing={"duration_s": 140.0}, outputs={"snapshot_times_s": [0.0, 140.0]}
+    )
 
     f = fly_in_memory(path, tmp_path, at_formation_start=_dies(1, 60.0), record_truth=True)
     (reformed,) = _events(f, "formation_reformed")
@@ -204,8 +222,13 @@ def test_a_lost_pigeon_follower_re_derives_the_hierarchy_about_the_same_leader(t
 
 
 def test_promote_with_no_formation_left_holds_everyone(tmp_path: Path) -> None:
-    path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]},
-                    failsafe={"leader_loss": "promote"}, safety={"min_separation_m": 2.0})
+    path = _mission(
+        tmp_path,
+        timing={"duration_s": 60.0},
+        outputs={"snapshot_times_s": [0.0, 60.0]},
+        failsafe={"leader_loss": "promote"},
+        safety={"min_separation_m": 2.0},
+    )
 
     def kill_three(runner, fleet, t0: float) -> None:
         for row, at_s in ((1, 10.0), (2, 10.0), (0, 20.0)):  # 2 and 3 first, then the leader
@@ -220,8 +243,12 @@ def test_promote_with_no_formation_left_holds_everyone(tmp_path: Path) -> None:
 
 
 def test_leader_lost_policy_hold_stops_everyone(tmp_path: Path) -> None:
-    path = _mission(tmp_path, timing={"duration_s": 60.0}, outputs={"snapshot_times_s": [0.0, 60.0]},
-                    failsafe={"leader_loss": "hold"})
+    path = _mission(
+        tmp_path,
+        timing={"duration_s": 60.0},
+        outputs={"snapshot_times_s": [0.0, 60.0]},
+        failsafe={"leader_loss": "hold"},
+    )
 
     f = fly_in_memory(path, tmp_path, at_formation_start=_dies(0, 30.0))
     assert _events(f, "leader_lost")[0]["policy"] == "hold"
@@ -280,9 +307,18 @@ def test_a_vehicle_outside_the_geofence_is_reported_and_held_the_others_fly_on(t
     # A 130 m cylinder holds the whole diamond; at t = 10 s vehicle 3 is thrown 60 m
     # outward (a position jump: GPS glitch, gust), outside the fence.
     path = _mission(
-        tmp_path, timing={"duration_s": 30.0}, outputs={"snapshot_times_s": [0.0, 30.0]},
-        safety={"geofence": {"center_ne_m": [-5.0, 0.0], "radius_m": 130.0, "min_alt_m": 0.0,
-                             "max_alt_m": 100.0, "breach_action": "hold"}},
+        tmp_path,
+        timing={"duration_s": 30.0},
+        outputs={"snapshot_times_s": [0.0, 30.0]},
+        safety={
+            "geofence": {
+                "center_ne_m": [-5.0, 0.0],
+                "radius_m": 130.0,
+                "min_alt_m": 0.0,
+                "max_alt_m": 100.0,
+                "breach_action": "hold",
+            }
+        },
     )
 
     def jump_at_10(runner, fleet, t0: float) -> None:
@@ -317,8 +353,12 @@ def test_a_convex_polygon_fence_clamps_setpoints_and_detects_breaches() -> None:
 
 
 def test_takeoff_is_refused_when_two_vehicles_stand_closer_than_the_separation(tmp_path: Path) -> None:
-    path = _mission(tmp_path, timing={"duration_s": 20.0}, outputs={"snapshot_times_s": [0.0, 20.0]},
-                    safety={"min_separation_m": 2.0})
+    path = _mission(
+        tmp_path,
+        timing={"duration_s": 20.0},
+        outputs={"snapshot_times_s": [0.0, 20.0]},
+        safety={"min_separation_m": 2.0},
+    )
     # vehicle 3's home 1.2 m from vehicle 2's (-95, -25): their vertical climbs could touch
     f = fly_in_memory(path, tmp_path, stub_args=("--offset", "3:-95.7,-24.0"))
     (refused,) = _events(f, "takeoff_refused")
@@ -331,8 +371,12 @@ def test_takeoff_is_refused_when_two_vehicles_stand_closer_than_the_separation(t
 def test_vehicles_over_one_another_fly_apart_before_they_land(tmp_path: Path) -> None:
     # at the end of the formation vehicle 3 is found 1 m beside and 6 m above vehicle 2 (put
     # there in the stub): landing straight down, it would come down on it
-    path = _mission(tmp_path, timing={"duration_s": 20.0}, outputs={"snapshot_times_s": [0.0, 20.0]},
-                    safety={"min_separation_m": 2.0})
+    path = _mission(
+        tmp_path,
+        timing={"duration_s": 20.0},
+        outputs={"snapshot_times_s": [0.0, 20.0]},
+        safety={"min_separation_m": 2.0},
+    )
 
     def stack_at_the_end(runner, fleet) -> None:
         finish = runner.finish
@@ -371,8 +415,13 @@ def test_a_promotion_that_cannot_be_built_falls_back_to_hold_and_says_why(
         raise ValueError("no mission for the survivors")
 
     monkeypatch.setattr(FormationController, "reform", broken)
-    path = _mission(tmp_path, timing={"duration_s": 40.0}, outputs={"snapshot_times_s": [0.0, 40.0]},
-                    failsafe={"leader_loss": "promote"}, safety={"min_separation_m": 2.0})
+    path = _mission(
+        tmp_path,
+        timing={"duration_s": 40.0},
+        outputs={"snapshot_times_s": [0.0, 40.0]},
+        failsafe={"leader_loss": "promote"},
+        safety={"min_separation_m": 2.0},
+    )
 
     f = fly_in_memory(path, tmp_path, at_formation_start=_dies(0, 20.0))
     (failed,) = _events(f, "reform_failed")

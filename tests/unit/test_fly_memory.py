@@ -56,8 +56,9 @@ def _entry_crossing(tmp_path: Path, separation_m: float | None):
     doc["safety"] = {"min_separation_m": separation_m}
     path = tmp_path / f"cross_{separation_m}.yaml"
     path.write_text(yaml.safe_dump(doc))
-    f = fly_in_memory(path, tmp_path, stub_args=("--offset", "3:-80,-16", "--offset", "4:-110,-14"),
-                      record_truth=True)
+    f = fly_in_memory(
+        path, tmp_path, stub_args=("--offset", "3:-80,-16", "--offset", "4:-110,-14"), record_truth=True
+    )
     distances, _ = f.truth.pair_distances_m()
     airborne = f.truth.pos_ned_m[:, :, 2].max(axis=1) < -1.0  # every vehicle off the ground
     return f, float(distances[airborne].min())

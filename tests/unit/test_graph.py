@@ -97,7 +97,10 @@ def test_mission_coupling_reuses_checks_adjacency() -> None:
     a = np.array(graph_adjacency(g, IDS), dtype=float)
     assert_allclose(c.matrix, laplacian(a) + pinning_matrix(3, [1]))
     assert sorted(zip(c.edge_rows.tolist(), c.edge_cols.tolist(), strict=True)) == [
-        (0, 2), (1, 0), (2, 0), (2, 1)
+        (0, 2),
+        (1, 0),
+        (2, 0),
+        (2, 1),
     ]
     assert_allclose(c.diagonal, [1.0, 2.0, 2.0])
     assert_allclose(c.pinning, [0.0, 1.0, 0.0])

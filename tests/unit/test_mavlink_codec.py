@@ -48,7 +48,7 @@ def test_stream_mode_keeps_partial_frames():
     data = _hb(enc) + _hb(enc)
     out = []
     for i in range(0, len(data), 5):
-        out += dec.decode(data[i:i + 5])
+        out += dec.decode(data[i : i + 5])
     assert len(out) == 2 and dec.stats.invalid == 0
 
 

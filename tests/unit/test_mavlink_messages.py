@@ -50,17 +50,24 @@ def _frame(seq: int, sysid: int, compid: int, msgid: int, payload: bytes, crc_ex
     return header + payload + struct.pack("<H", crc)
 
 
-@pytest.mark.parametrize(("sp", "mask"), [
-    (Setpoint(vel_ned_m_s=(1, 2, 3)), 3527),
-    (Setpoint(vel_ned_m_s=(1, 2, 3), yaw_rad=0.5), 2503),
-    (Setpoint(vel_ned_m_s=(1, 2, 3), yaw_rate_rad_s=0.5), 1479),
-    (Setpoint(pos=(1, 2, -3)), 3576),
-    (Setpoint(vel_ned_m_s=(1, 2, 3), accel_ff_ned_m_s2=(0, 0, 0)), 3079),
-])
+@pytest.mark.parametrize(
+    ("sp", "mask"),
+    [
+        (Setpoint(vel_ned_m_s=(1, 2, 3)), 3527),
+        (Setpoint(vel_ned_m_s=(1, 2, 3), yaw_rad=0.5), 2503),
+        (Setpoint(vel_ned_m_s=(1, 2, 3), yaw_rate_rad_s=0.5), 1479),
+        (Setpoint(pos=(1, 2, -3)), 3576),
+        (Setpoint(vel_ned_m_s=(1, 2, 3), accel_ff_ned_m_s2=(0, 0, 0)), 3079),
+    ],
+)
 def test_type_masks_match_laws_md(sp, mask):
     assert type_mask_for(sp) == mask
     assert (MASK_VELOCITY_ONLY, MASK_VELOCITY_YAW, MASK_VELOCITY_YAW_RATE, MASK_POSITION_ONLY) == (
-        3527, 2503, 1479, 3576)
+        3527,
+        2503,
+        1479,
+        3576,
+    )
 
 
 def test_velocity_setpoint_golden_bytes():
@@ -80,8 +87,7 @@ def test_global_setpoint_golden_bytes():
     assert name == "SET_POSITION_TARGET_GLOBAL_INT"
     frame = MavCodec(255, 190).encode(name, fields)
     assert frame.hex() == GOLDEN_GLOBAL_3576
-    payload = struct.pack("<Iii9fHBBB", 0, 473977419, 85455938, 10.0, 0, 0, 0, 0, 0, 0, 0, 0,
-                          3576, 2, 1, 6)
+    payload = struct.pack("<Iii9fHBBB", 0, 473977419, 85455938, 10.0, 0, 0, 0, 0, 0, 0, 0, 0, 3576, 2, 1, 6)
     assert frame == _frame(0, 255, 190, 86, payload, 5)
 
 
@@ -103,14 +109,17 @@ def test_sequence_numbers_are_per_codec():
     assert a.encode(name, fields)[4] == 255 and a.seq == 0
 
 
-@pytest.mark.parametrize("sp", [
-    Setpoint(vel_ned_m_s=(1.5, -0.25, 0.75)),
-    Setpoint(vel_ned_m_s=(1.0, 0.0, 0.0), yaw_rad=1.25),
-    Setpoint(vel_ned_m_s=(1.0, 0.0, 0.0), yaw_rate_rad_s=-0.5),
-    Setpoint(pos=(10.0, -5.0, -20.0)),
-    Setpoint(vel_ned_m_s=(1.0, 2.0, 0.0), accel_ff_ned_m_s2=(0.5, -0.5, 0.0), frame=8),
-    Setpoint(pos=(-35.3632621, 149.1652374, 30.0), frame=5),
-])
+@pytest.mark.parametrize(
+    "sp",
+    [
+        Setpoint(vel_ned_m_s=(1.5, -0.25, 0.75)),
+        Setpoint(vel_ned_m_s=(1.0, 0.0, 0.0), yaw_rad=1.25),
+        Setpoint(vel_ned_m_s=(1.0, 0.0, 0.0), yaw_rate_rad_s=-0.5),
+        Setpoint(pos=(10.0, -5.0, -20.0)),
+        Setpoint(vel_ned_m_s=(1.0, 2.0, 0.0), accel_ff_ned_m_s2=(0.5, -0.5, 0.0), frame=8),
+        Setpoint(pos=(-35.3632621, 149.1652374, 30.0), frame=5),
+    ],
+)
 def test_setpoint_roundtrip_through_the_wire(sp):
     name, fields = setpoint_fields(sp, 3, 1, 42)
     codec = MavCodec(255, 190)
@@ -128,8 +137,21 @@ def test_setpoint_roundtrip_through_the_wire(sp):
 
 
 def test_partial_mask_keeps_masked_axes_as_nan():
-    fields = {"type_mask": 3527 | 32, "coordinate_frame": 1, "x": 0, "y": 0, "z": 0,
-              "vx": 1.0, "vy": 2.0, "vz": 3.0, "afx": 0, "afy": 0, "afz": 0, "yaw": 0, "yaw_rate": 0}
+    fields = {
+        "type_mask": 3527 | 32,
+        "coordinate_frame": 1,
+        "x": 0,
+        "y": 0,
+        "z": 0,
+        "vx": 1.0,
+        "vy": 2.0,
+        "vz": 3.0,
+        "afx": 0,
+        "afy": 0,
+        "afz": 0,
+        "yaw": 0,
+        "yaw_rate": 0,
+    }
     sp = setpoint_from_fields(fields)
     assert sp.vel_ned_m_s[:2] == (1.0, 2.0) and math.isnan(sp.vel_ned_m_s[2])
 
@@ -139,13 +161,18 @@ def test_telemetry_translation():
 
     enc = MavCodec(7, 1)
     dec = MavCodec(255, 190)
-    frames = b"".join([
-        enc.pack(message_class("HEARTBEAT")(2, 12, 157, 6 << 16, 4, 3)),
-        enc.pack(message_class("LOCAL_POSITION_NED")(1500, 1.0, -2.0, -10.0, 0.5, 0.0, -0.1)),
-        enc.pack(message_class("GLOBAL_POSITION_INT")(2000, 473977419, 85455938, 498400, 10000,
-                                                      150, -20, 5, 9000)),
-        enc.pack(message_class("COMMAND_ACK")(400, 1)),
-    ])
+    frames = b"".join(
+        [
+            enc.pack(message_class("HEARTBEAT")(2, 12, 157, 6 << 16, 4, 3)),
+            enc.pack(message_class("LOCAL_POSITION_NED")(1500, 1.0, -2.0, -10.0, 0.5, 0.0, -0.1)),
+            enc.pack(
+                message_class("GLOBAL_POSITION_INT")(
+                    2000, 473977419, 85455938, 498400, 10000, 150, -20, 5, 9000
+                )
+            ),
+            enc.pack(message_class("COMMAND_ACK")(400, 1)),
+        ]
+    )
     hb, lp, gp, ack = [telemetry_from_msg(m) for m in dec.decode(frames)]
     assert isinstance(hb, Heartbeat) and hb.armed and hb.autopilot == 12 and hb.system_id == 7
     assert isinstance(lp, LocalPosition) and lp.pos_ned_m == (1.0, -2.0, -10.0)

@@ -112,10 +112,15 @@ def test_timeseries_csv_columns_rows_and_decimation(tmp_path: Path) -> None:
 def _random_recording(k: int, n: int = 4, seed: int = 0) -> Recording:
     rng = np.random.default_rng(seed)
     return Recording(
-        vehicle_ids=tuple(range(1, n + 1)), follower_rows=np.arange(1, n), t_s=np.arange(k) * 0.01,
-        pos_ned_m=rng.normal(size=(k, n, 3)) * 100.0, vel_ned_m_s=rng.normal(size=(k, n, 3)),
-        vel_sp_ned_m_s=rng.normal(size=(k, n, 3)), leader_pos_ned_m=rng.normal(size=(k, 3)),
-        leader_vel_ned_m_s=rng.normal(size=(k, 3)), formation_error_m=np.abs(rng.normal(size=(k, n))),
+        vehicle_ids=tuple(range(1, n + 1)),
+        follower_rows=np.arange(1, n),
+        t_s=np.arange(k) * 0.01,
+        pos_ned_m=rng.normal(size=(k, n, 3)) * 100.0,
+        vel_ned_m_s=rng.normal(size=(k, n, 3)),
+        vel_sp_ned_m_s=rng.normal(size=(k, n, 3)),
+        leader_pos_ned_m=rng.normal(size=(k, 3)),
+        leader_vel_ned_m_s=rng.normal(size=(k, 3)),
+        formation_error_m=np.abs(rng.normal(size=(k, n))),
         diagnostics={},
     )
 
@@ -139,14 +144,20 @@ def test_appended_timeseries_is_a_prefix_of_the_final_file(tmp_path: Path, perio
         n = min(k, n + int(rng.integers(1, 80)))
         due = app.due(n, rec.t_s[:2])
         idx = list(due)
-        app.append(due, rec.t_s[idx], rec.pos_ned_m[idx], rec.vel_ned_m_s[idx], rec.vel_sp_ned_m_s[idx],
-                   rec.formation_error_m[idx])
+        app.append(
+            due,
+            rec.t_s[idx],
+            rec.pos_ned_m[idx],
+            rec.vel_ned_m_s[idx],
+            rec.vel_sp_ned_m_s[idx],
+            rec.formation_error_m[idx],
+        )
         app.flush()
         got = live.read_text()
         assert want.startswith(got) and got.endswith("\n")
     app.close()
     got_lines, want_lines = live.read_text().splitlines(), want.splitlines()
-    missing = want_lines[len(got_lines):]
+    missing = want_lines[len(got_lines) :]
     assert len(missing) in (0, 4)  # the final write adds the last sample when it is off the step
     assert app.rows == len(got_lines) - 1
 
@@ -169,8 +180,15 @@ def test_live_timeseries_matches_the_final_write_with_a_real_law(tmp_path: Path)
         t = k * mission.timing.law_period_s
         lead = np.array([90.0 * np.cos(t / 90.0) - 95.0, 90.0 * np.sin(t / 90.0), -10.0])
         pos = lead + rng.normal(size=(len(ids), 3)) * 10.0
-        builder.append(t, pos, rng.normal(size=pos.shape), rng.normal(size=pos.shape), lead,
-                       np.array([-np.sin(t / 90.0), np.cos(t / 90.0), 0.0]), {})
+        builder.append(
+            t,
+            pos,
+            rng.normal(size=pos.shape),
+            rng.normal(size=pos.shape),
+            lead,
+            np.array([-np.sin(t / 90.0), np.cos(t / 90.0), 0.0]),
+            {},
+        )
         if k % 97 == 0:
             events.flush()  # what a failsafe (or the periodic flush) does
     events.flush()

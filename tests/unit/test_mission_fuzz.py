@@ -35,15 +35,44 @@ BASE_FILES = sorted(MISSIONS.glob("*.yaml"))
 BASES = [yaml.safe_load(p.read_text()) for p in BASE_FILES]
 TEXTS = [p.read_bytes() for p in BASE_FILES]
 SETTINGS = settings(
-    max_examples=400, deadline=None, derandomize=True,
+    max_examples=400,
+    deadline=None,
+    derandomize=True,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
 _POSITION = re.compile(r"^line \d+, column \d+$")
 
 WEIRD = [
-    float("nan"), float("inf"), -float("inf"), 1e308, -1e308, 10**30, -(10**30), -1, 0, -0.0, 1, 0.5,
-    255, 300, "", "ten", "NaN", "1e999", [], {}, [None], [[]], {"x": 1}, None, True, False,
-    [1.0, 2.0], [1.0, 2.0, 3.0, 4.0], {"kind": "quantum"}, "2001-13-45",
+    float("nan"),
+    float("inf"),
+    -float("inf"),
+    1e308,
+    -1e308,
+    10**30,
+    -(10**30),
+    -1,
+    0,
+    -0.0,
+    1,
+    0.5,
+    255,
+    300,
+    "",
+    "ten",
+    "NaN",
+    "1e999",
+    [],
+    {},
+    [None],
+    [[]],
+    {"x": 1},
+    None,
+    True,
+    False,
+    [1.0, 2.0],
+    [1.0, 2.0, 3.0, 4.0],
+    {"kind": "quantum"},
+    "2001-13-45",
 ]
 
 
@@ -79,8 +108,11 @@ def mutated_documents(draw: st.DrawFn) -> bytes:
     for _ in range(draw(st.integers(1, 3))):
         locs = _nodes(doc)
         loc = locs[draw(st.integers(0, len(locs) - 1))]
-        kind = draw(st.sampled_from(["delete", "replace", "replace", "unknown_key", "duplicate_id",
-                                     "deep", "grow", "typo"]))
+        kind = draw(
+            st.sampled_from(
+                ["delete", "replace", "replace", "unknown_key", "duplicate_id", "deep", "grow", "typo"]
+            )
+        )
         vehicles = doc.get("vehicles") if isinstance(doc, dict) else None
         if kind == "duplicate_id" and isinstance(vehicles, list) and len(vehicles) > 1:
             if isinstance(vehicles[0], dict) and isinstance(vehicles[-1], dict):  # not mutated away
@@ -92,9 +124,15 @@ def mutated_documents(draw: st.DrawFn) -> bytes:
         if kind == "delete":
             del parent[key]
         elif kind == "replace":
-            parent[key] = draw(st.one_of(
-                st.sampled_from(WEIRD), st.integers(), st.floats(), st.text(max_size=8),
-                st.lists(st.floats(allow_nan=False), max_size=4)))
+            parent[key] = draw(
+                st.one_of(
+                    st.sampled_from(WEIRD),
+                    st.integers(),
+                    st.floats(),
+                    st.text(max_size=8),
+                    st.lists(st.floats(allow_nan=False), max_size=4),
+                )
+            )
         elif kind == "unknown_key" and isinstance(parent, dict):
             parent[draw(st.sampled_from(["colour", "tau", "k_p_", "vehicle"]))] = 1
         elif kind == "deep":
@@ -112,8 +150,11 @@ def mangled_texts(draw: st.DrawFn) -> bytes:
     text = TEXTS[draw(st.integers(0, len(TEXTS) - 1))]
     lines = text.split(b"\n")
     k = draw(st.integers(0, len(lines) - 1))
-    kind = draw(st.sampled_from(["tab", "bytes", "truncate", "duplicate_key", "bomb", "cycle", "merge",
-                                 "garbage", "bom"]))
+    kind = draw(
+        st.sampled_from(
+            ["tab", "bytes", "truncate", "duplicate_key", "bomb", "cycle", "merge", "garbage", "bom"]
+        )
+    )
     if kind == "tab":
         lines[k] = b"\t" + lines[k]
     elif kind == "bytes":
@@ -133,10 +174,25 @@ def mangled_texts(draw: st.DrawFn) -> bytes:
     elif kind == "merge":
         lines += [b"base: &b {law: pigeon_apf}", b"formation2: {<<: *b, law: des_follower}"]
     elif kind == "garbage":
-        lines[k] = draw(st.sampled_from([
-            b"{{{", b"]: [", b"- - -", b": :", b"&", b"*nope", b"!!python/object:os.system x",
-            b"key: !!binary AAAA", b"key: !!set {a, b}", b"? [1, 2]\n: 3", b"when: 2001-13-45",
-            b"big: " + b"9" * 5000, b"name: yes"]))
+        lines[k] = draw(
+            st.sampled_from(
+                [
+                    b"{{{",
+                    b"]: [",
+                    b"- - -",
+                    b": :",
+                    b"&",
+                    b"*nope",
+                    b"!!python/object:os.system x",
+                    b"key: !!binary AAAA",
+                    b"key: !!set {a, b}",
+                    b"? [1, 2]\n: 3",
+                    b"when: 2001-13-45",
+                    b"big: " + b"9" * 5000,
+                    b"name: yes",
+                ]
+            )
+        )
     else:
         return b"\xef\xbb\xbf" + text
     return b"\n".join(lines)
@@ -144,11 +200,16 @@ def mangled_texts(draw: st.DrawFn) -> bytes:
 
 _scalars = st.one_of(st.none(), st.booleans(), st.integers(), st.floats(), st.text(max_size=10))
 random_yaml = st.recursive(
-    _scalars, lambda children: st.lists(children, max_size=4) | st.dictionaries(
-        st.one_of(st.text(max_size=8), st.integers()), children, max_size=4), max_leaves=20,
+    _scalars,
+    lambda children: (
+        st.lists(children, max_size=4)
+        | st.dictionaries(st.one_of(st.text(max_size=8), st.integers()), children, max_size=4)
+    ),
+    max_leaves=20,
 ).map(lambda doc: yaml.safe_dump(doc).encode())
-files = st.one_of(mutated_documents(), mutated_documents(), mangled_texts(), random_yaml,
-                  st.binary(max_size=200))
+files = st.one_of(
+    mutated_documents(), mutated_documents(), mangled_texts(), random_yaml, st.binary(max_size=200)
+)
 
 
 def _exists(doc: Any, key_path: str) -> bool:
@@ -166,7 +227,7 @@ def _exists(doc: Any, key_path: str) -> bool:
         if not hits:  # a missing key of a mapping, or a missing item of a list
             return isinstance(node, dict) or bool(re.fullmatch(r"\[\d+\]", rest))
         key, text = max(hits, key=lambda hit: len(hit[1]))
-        node, rest, first = node[key], rest[len(text):], False
+        node, rest, first = node[key], rest[len(text) :], False
     return True
 
 
@@ -201,8 +262,9 @@ def test_every_file_loads_or_gives_one_clear_error(content: bytes, tmp_path_fact
             if isinstance(doc, dict):
                 assert _exists(doc, exc.key_path), message
         else:  # file-level problems say what is wrong with the file as a whole
-            assert exc.key_path or re.search(
-                r"empty|mapping at the top level|cannot read", exc.expected), message
+            assert exc.key_path or re.search(r"empty|mapping at the top level|cannot read", exc.expected), (
+                message
+            )
         code, out, err = _run_cli(path)
         assert (code, out) == (2, ""), (code, out, err)
         assert err == f"error: {message}\n", err
@@ -225,8 +287,12 @@ def test_every_weird_value_in_a_number_slot_is_named(value: Any) -> None:
     doc = copy.deepcopy(BASES[0])
     doc.get("outputs", {}).pop("snapshot_times_s", None)
     doc["timing"]["duration_s"] = value
-    good = (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-            and value >= doc["timing"]["law_period_s"])
+    good = (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and value >= doc["timing"]["law_period_s"]
+    )
     try:
         parse_mission(doc, "w.yaml")
     except MissionConfigError as exc:

@@ -46,16 +46,48 @@ BROKEN = [
     ("wrong-type", "diamond", _set(["timing", "duration_s"], "long"), "timing.duration_s", "valid number"),
     ("unknown-top-key", "diamond", _set(["colour"], "red"), "colour", "unknown key"),
     ("unknown-nested-key", "diamond", _set(["formation", "gainz"], 1), "formation.gainz", "unknown key"),
-    ("offset-key-not-an-id", "backstepping", _set(["formation", "offsets_ned_m", "colour"], [0, 0, 0]),
-     "formation.offsets_ned_m.colour", "valid integer"),
+    (
+        "offset-key-not-an-id",
+        "backstepping",
+        _set(["formation", "offsets_ned_m", "colour"], [0, 0, 0]),
+        "formation.offsets_ned_m.colour",
+        "valid integer",
+    ),
     ("duplicate-id", "diamond", _set(["vehicles", 2, "id"], 2), "vehicles[2].id", "unique"),
     ("id-too-large", "diamond", _set(["vehicles", 0, "id"], 70000), "vehicles[0].id", "65535"),
-    ("fence-concave", "diamond",
-     _set(["safety"], {"geofence": {"polygon_ne_m": [[0, 0], [0, 10], [2, 2], [10, 0]], "min_alt_m": 0,
-                                   "max_alt_m": 50}}), "safety.geofence", "convex"),
-    ("fence-two-shapes", "diamond",
-     _set(["safety"], {"geofence": {"radius_m": 50, "polygon_ne_m": [[0, 0], [0, 10], [10, 0]],
-                                   "min_alt_m": 0, "max_alt_m": 50}}), "safety.geofence", "exactly one"),
+    (
+        "fence-concave",
+        "diamond",
+        _set(
+            ["safety"],
+            {
+                "geofence": {
+                    "polygon_ne_m": [[0, 0], [0, 10], [2, 2], [10, 0]],
+                    "min_alt_m": 0,
+                    "max_alt_m": 50,
+                }
+            },
+        ),
+        "safety.geofence",
+        "convex",
+    ),
+    (
+        "fence-two-shapes",
+        "diamond",
+        _set(
+            ["safety"],
+            {
+                "geofence": {
+                    "radius_m": 50,
+                    "polygon_ne_m": [[0, 0], [0, 10], [10, 0]],
+                    "min_alt_m": 0,
+                    "max_alt_m": 50,
+                }
+            },
+        ),
+        "safety.geofence",
+        "exactly one",
+    ),
     ("id-needs-system-id", "diamond", _set(["vehicles", 0, "id"], 300), "vehicles[0].system_id", "254"),
     ("id-zero", "diamond", _set(["vehicles", 3, "id"], 0), "vehicles[3].id", "greater than or equal to 1"),
     ("missing-leader", "diamond", _delete(["leader"]), "leader", "missing required key"),

@@ -21,16 +21,20 @@ from gcs_formation.models import (
 def _pigeon_limits(k: int) -> VelocityLimits:
     """laws.md (D3) bounds in NED: |vN| <= 0.35, vE in [1, 5], |vD| <= 0.4, psi_max 0.5 rad."""
     return VelocityLimits(
-        np.tile([-0.35, 1.0, -0.4], (k, 1)), np.tile([0.35, 5.0, 0.4], (k, 1)),
-        np.full(k, np.inf), np.full(k, math.tan(0.5)), np.ones(k, dtype=int),
+        np.tile([-0.35, 1.0, -0.4], (k, 1)),
+        np.tile([0.35, 5.0, 0.4], (k, 1)),
+        np.full(k, np.inf),
+        np.full(k, math.tan(0.5)),
+        np.ones(k, dtype=int),
     )
 
 
 def test_first_order_exact_step_matches_fine_euler() -> None:
     tau = np.array([[1.0, 0.5, 0.2]])
     command = np.array([[2.0, -1.0, 0.5]])
-    exact = FirstOrderVelocityModel(np.zeros((1, 3)), np.array([[0.5, 0.0, 0.0]]), tau,
-                                    VelocityLimits.unbounded(1))
+    exact = FirstOrderVelocityModel(
+        np.zeros((1, 3)), np.array([[0.5, 0.0, 0.0]]), tau, VelocityLimits.unbounded(1)
+    )
     exact.step(command, 0.5)
     v, p = np.array([0.5, 0.0, 0.0]), np.zeros(3)
     dt = 1e-5
@@ -54,8 +58,7 @@ def test_first_order_step_size_invariant_under_zoh() -> None:
 
 def test_first_order_respects_d3_limits() -> None:
     lim = _pigeon_limits(3)
-    model = FirstOrderVelocityModel(np.zeros((3, 3)), np.tile([0.0, 3.0, 0.0], (3, 1)),
-                                    np.ones((3, 3)), lim)
+    model = FirstOrderVelocityModel(np.zeros((3, 3)), np.tile([0.0, 3.0, 0.0], (3, 1)), np.ones((3, 3)), lim)
     rng = np.random.default_rng(1)
     for _ in range(200):
         model.step(rng.normal(0, 5, (3, 3)), 0.5)
@@ -66,19 +69,23 @@ def test_first_order_respects_d3_limits() -> None:
 def test_projection_clips_box_cone_and_speed() -> None:
     lim = _pigeon_limits(1)
     assert_allclose(lim.project(np.array([[2.0, 9.0, -3.0]])), [[0.35, 5.0, -0.4]])
-    cone = VelocityLimits(np.full((1, 3), -np.inf), np.full((1, 3), np.inf), np.array([np.inf]),
-                          np.array([0.5]), np.array([0]))
+    cone = VelocityLimits(
+        np.full((1, 3), -np.inf), np.full((1, 3), np.inf), np.array([np.inf]), np.array([0.5]), np.array([0])
+    )
     assert_allclose(cone.project(np.array([[2.0, 3.0, 0.0]])), [[2.0, 1.0, 0.0]])
-    speed = VelocityLimits(np.full((1, 3), -np.inf), np.full((1, 3), np.inf), np.array([5.0]),
-                           np.array([np.inf]), np.array([0]))
+    speed = VelocityLimits(
+        np.full((1, 3), -np.inf), np.full((1, 3), np.inf), np.array([5.0]), np.array([np.inf]), np.array([0])
+    )
     assert_allclose(np.linalg.norm(speed.project(np.array([[30.0, 40.0, 0.0]]))), 5.0)
 
 
 def test_accel_feedforward_is_flown_as_lead() -> None:
-    a = FirstOrderVelocityModel(np.zeros((1, 3)), np.zeros((1, 3)), np.full((1, 3), 0.5),
-                                VelocityLimits.unbounded(1))
-    b = FirstOrderVelocityModel(np.zeros((1, 3)), np.zeros((1, 3)), np.full((1, 3), 0.5),
-                                VelocityLimits.unbounded(1))
+    a = FirstOrderVelocityModel(
+        np.zeros((1, 3)), np.zeros((1, 3)), np.full((1, 3), 0.5), VelocityLimits.unbounded(1)
+    )
+    b = FirstOrderVelocityModel(
+        np.zeros((1, 3)), np.zeros((1, 3)), np.full((1, 3), 0.5), VelocityLimits.unbounded(1)
+    )
     a.step(np.array([[1.0, 0, 0]]), 0.1, np.array([[2.0, 0, 0]]))
     b.step(np.array([[2.0, 0, 0]]), 0.1)
     assert_allclose(a.vel_ned_m_s, b.vel_ned_m_s)
@@ -92,8 +99,9 @@ def test_perfect_model_flies_setpoint() -> None:
 
 
 def test_point_mass_speed_lag_and_straight_flight() -> None:
-    m = PointMass3DOFModel(np.zeros((1, 3)), np.array([[10.0, 0.0, 0.0]]), np.full((1, 3), 0.1),
-                           VelocityLimits.unbounded(1))
+    m = PointMass3DOFModel(
+        np.zeros((1, 3)), np.array([[10.0, 0.0, 0.0]]), np.full((1, 3), 0.1), VelocityLimits.unbounded(1)
+    )
     for _ in range(100):
         m.step(np.array([[12.0, 0.0, 0.0]]), 0.001)
     # v(t) = 12 - 2 exp(-t / 0.1) at t = 0.1 s
@@ -103,8 +111,9 @@ def test_point_mass_speed_lag_and_straight_flight() -> None:
 
 
 def test_point_mass_course_wraps_the_short_way() -> None:
-    m = PointMass3DOFModel(np.zeros((1, 3)), np.array([[-10.0, -0.1, 0.0]]), np.full((1, 3), 0.1),
-                           VelocityLimits.unbounded(1))
+    m = PointMass3DOFModel(
+        np.zeros((1, 3)), np.array([[-10.0, -0.1, 0.0]]), np.full((1, 3), 0.1), VelocityLimits.unbounded(1)
+    )
     start = float(m.course_rad[0])  # just past -pi... i.e. about -3.13 rad
     m.step(np.array([[-10.0, 0.1, 0.0]]), 0.01)  # target course about +3.13 rad: 0.02 rad away
     moved = abs(float(np.angle(np.exp(1j * (m.course_rad[0] - start)))))
@@ -152,11 +161,16 @@ def test_circle_leader_stays_on_circle_ccw() -> None:
 
 
 def test_stage_profile_accel_rule_s1_and_sine() -> None:
-    profile = StagesProfile.model_validate({"kind": "stages", "stages": [
-        {"until_s": 50, "accel_ned_m_s2": [0, 0, 0]},
-        {"until_s": 150, "accel_sine": {"amplitude_ned_m_s2": [0, 0, -1], "period_s": 100}},
-        {"velocity_ned_m_s": [0, 3, 0]},
-    ]})
+    profile = StagesProfile.model_validate(
+        {
+            "kind": "stages",
+            "stages": [
+                {"until_s": 50, "accel_ned_m_s2": [0, 0, 0]},
+                {"until_s": 150, "accel_sine": {"amplitude_ned_m_s2": [0, 0, -1], "period_s": 100}},
+                {"velocity_ned_m_s": [0, 3, 0]},
+            ],
+        }
+    )
     leader = ScriptedLeader(profile, np.ones(3))
     vel = np.array([0.0, 3.0, 0.0])
     assert_allclose(leader.command(10.0, np.zeros(3), vel), vel)
@@ -166,17 +180,24 @@ def test_stage_profile_accel_rule_s1_and_sine() -> None:
 
 
 def test_speed_bound_never_pushes_below_a_positive_lower_bound() -> None:
-    lim = VelocityLimits(np.array([[-0.35, 1.0, -0.4]]), np.array([[0.35, 5.0, 0.4]]), np.array([1.05]),
-                         np.array([np.inf]), np.array([1]))
+    lim = VelocityLimits(
+        np.array([[-0.35, 1.0, -0.4]]),
+        np.array([[0.35, 5.0, 0.4]]),
+        np.array([1.05]),
+        np.array([np.inf]),
+        np.array([1]),
+    )
     v = lim.project(np.array([[0.35, 1.0, 0.0]]))
     assert v[0, 1] >= 1.0
     assert np.linalg.norm(v) <= 1.05 + 1e-9
 
 
 def test_accel_feedforward_target_is_projected() -> None:
-    lim = VelocityLimits(np.full((1, 3), -1.0), np.full((1, 3), 1.0), np.array([np.inf]),
-                         np.array([np.inf]), np.array([0]))
-    m = FirstOrderVelocityModel(np.zeros((1, 3)), np.zeros((1, 3)), np.full((1, 3), 0.5), lim,
-                                project_state=False)
+    lim = VelocityLimits(
+        np.full((1, 3), -1.0), np.full((1, 3), 1.0), np.array([np.inf]), np.array([np.inf]), np.array([0])
+    )
+    m = FirstOrderVelocityModel(
+        np.zeros((1, 3)), np.zeros((1, 3)), np.full((1, 3), 0.5), lim, project_state=False
+    )
     m.step(np.array([[1.0, 0.0, 0.0]]), 10.0, np.array([[4.0, 0.0, 0.0]]))  # 1 + 0.5 * 4 = 3 > 1
     assert m.vel_ned_m_s[0, 0] == pytest.approx(1.0, abs=1e-6)

@@ -29,11 +29,18 @@ D_M = 7.5
 THETA = math.radians(150.0)
 
 
-def _input(pos_ned: np.ndarray, vel_ned: np.ndarray, leader_row: int = 0,
-           leader_up: np.ndarray | None = None, links: np.ndarray | None = None) -> LawInput:
+def _input(
+    pos_ned: np.ndarray,
+    vel_ned: np.ndarray,
+    leader_row: int = 0,
+    leader_up: np.ndarray | None = None,
+    links: np.ndarray | None = None,
+) -> LawInput:
     n = pos_ned.shape[0]
     return LawInput(
-        t_s=0.0, pos_ned_m=pos_ned, vel_ned_m_s=vel_ned,
+        t_s=0.0,
+        pos_ned_m=pos_ned,
+        vel_ned_m_s=vel_ned,
         leader=LeaderSample(pos_ned[leader_row], vel_ned[leader_row], np.zeros(3)),
         leader_link_up=np.ones(n, bool) if leader_up is None else leader_up,
         neighbor_link_up=np.ones((n, n), bool) if links is None else links,
@@ -51,7 +58,15 @@ def test_superiors_d1_n5() -> None:
 
 def test_superiors_d1_n9() -> None:
     assert default_superiors(9) == [
-        (), (1,), (1,), (1, 2, 3), (1, 2, 3), (2, 4, 5), (3, 4, 5), (4, 6, 7), (5, 6, 7),
+        (),
+        (1,),
+        (1,),
+        (1, 2, 3),
+        (1, 2, 3),
+        (2, 4, 5),
+        (3, 4, 5),
+        (4, 6, 7),
+        (5, 6, 7),
     ]
     assert [rank_of(p) for p in range(1, 10)] == [0, 1, 1, 2, 2, 3, 3, 4, 4]
 
@@ -122,8 +137,9 @@ def test_formation_error_at_table2_start() -> None:
     y = np.array([0.0, 7.5, -7.5, 15.0, -15.0])
     pos = np.zeros((1, 5, 3))
     pos[0, :, 0] = y  # NED North = paper y
-    err = law.formation_error_m(np.zeros(1), pos, np.zeros((1, 5, 3)), np.zeros((1, 3)),
-                                np.array([[0.0, 3.0, 0.0]]))
+    err = law.formation_error_m(
+        np.zeros(1), pos, np.zeros((1, 5, 3)), np.zeros((1, 3)), np.array([[0.0, 3.0, 0.0]])
+    )
     c, s = math.cos(THETA), math.sin(THETA)
     assert err[0, 0] == 0.0
     assert err[0, 1] == pytest.approx(math.hypot(D_M * c, 7.5 - D_M * s))
@@ -173,8 +189,12 @@ def test_potential_force_is_minus_kp_gradient(r: float) -> None:
 
 
 def _reference_step(
-    params: PigeonApfParams, order: list[int], superiors: list[list[int]],
-    pos_ned: np.ndarray, vel_ned: np.ndarray, tau_ned: np.ndarray,
+    params: PigeonApfParams,
+    order: list[int],
+    superiors: list[list[int]],
+    pos_ned: np.ndarray,
+    vel_ned: np.ndarray,
+    tau_ned: np.ndarray,
     seen: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]],
 ) -> np.ndarray:
     """laws.md (D5)-(D9) one vehicle at a time. ``seen[(i, j)]`` = the NED (pos, vel) of
@@ -208,10 +228,13 @@ def _reference_step(
             qv = np.array([math.cos(phi), -math.sin(phi)])
             a_h, a_q = slot_hq(i)
             X0 = X1[:2] + a_h * hv + a_q * qv
-            F[:2] = -(params.k_p * zeta * (X[:2] - X0) + (params.k_v + params.w_leader_1_s)
-                      * (V[:2] - V1[:2]))
-            F[2] = -(params.k_h * params.zeta_z * (X[2] - X1[2])
-                     + (params.k_v + params.w_leader_1_s) * (V[2] - V1[2]))
+            F[:2] = -(
+                params.k_p * zeta * (X[:2] - X0) + (params.k_v + params.w_leader_1_s) * (V[:2] - V1[:2])
+            )
+            F[2] = -(
+                params.k_h * params.zeta_z * (X[2] - X1[2])
+                + (params.k_v + params.w_leader_1_s) * (V[2] - V1[2])
+            )
         else:
             grad = np.zeros(2)
             vsum = np.zeros(3)
@@ -226,10 +249,12 @@ def _reference_step(
                 grad += 2.0 * (1.0 / r**2 - dij**2 / r**4) * rel
                 vsum += V - Vj
                 zsum += X[2] - Xj[2]
-            F[:2] = params.k_1 * (-params.k_p * grad - params.k_v * vsum[:2]
-                                  - params.w_leader_1_s * (V[:2] - V1[:2]))
-            F[2] = params.k_2 * (-params.k_h * zsum - params.k_v * vsum[2]
-                                 - params.w_leader_1_s * (V[2] - V1[2]))
+            F[:2] = params.k_1 * (
+                -params.k_p * grad - params.k_v * vsum[:2] - params.w_leader_1_s * (V[:2] - V1[:2])
+            )
+            F[2] = params.k_2 * (
+                -params.k_h * zsum - params.k_v * vsum[2] - params.w_leader_1_s * (V[2] - V1[2])
+            )
         tau = np.array([tau_ned[i, 1], tau_ned[i, 0], tau_ned[i, 2]])
         lvec = V + tau / params.mass_kg * F
         out[i] = [lvec[1], lvec[0], -lvec[2]]
@@ -262,8 +287,7 @@ def test_vectorised_step_matches_loop_reference_n7(variant: str, literal: bool) 
         for j in range(n):
             up = links[i, j] and (j != 3 or leader_up[i])
             seen[(i, j)] = (pos_b[j], vel_b[j]) if up else (pos_a[j], vel_a[j])
-    ref = _reference_step(params, order, [list(s) for s in law.superiors_rows],
-                          pos_b, vel_b, tau, seen)
+    ref = _reference_step(params, order, [list(s) for s in law.superiors_rows], pos_b, vel_b, tau, seen)
     assert_allclose(out.vel_sp_ned_m_s, ref, rtol=1e-12, atol=1e-12)
 
 

@@ -25,16 +25,28 @@ from gcs_formation.simulate import simulate
 D_MIN = 3.0
 
 
-def _shield(n: int, tau: float, accel: float = np.inf, period: float = 0.1,
-            speed: float = np.inf) -> SeparationShield:
+def _shield(
+    n: int, tau: float, accel: float = np.inf, period: float = 0.1, speed: float = np.inf
+) -> SeparationShield:
     limits = VelocityLimits.unbounded(n)
-    limits = VelocityLimits(limits.vel_min_ned_m_s, limits.vel_max_ned_m_s, np.full(n, speed),
-                            limits.tan_max_sideslip, limits.forward_axis)
+    limits = VelocityLimits(
+        limits.vel_min_ned_m_s,
+        limits.vel_max_ned_m_s,
+        np.full(n, speed),
+        limits.tan_max_sideslip,
+        limits.forward_axis,
+    )
     return SeparationShield(D_MIN, period, np.full((n, 3), tau), np.full(n, accel), limits)
 
 
-def _fly(shield: SeparationShield, pos: np.ndarray, vel: np.ndarray, want: np.ndarray,
-         steps: int, active: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+def _fly(
+    shield: SeparationShield,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    want: np.ndarray,
+    steps: int,
+    active: np.ndarray | None = None,
+) -> tuple[float, np.ndarray]:
     """First-order vehicles (the shield's tau) under the shield, held setpoints integrated
     exactly; returns the smallest separation on a fine grid inside every sample, and the
     setpoints sent."""
@@ -79,9 +91,18 @@ def test_braking_model_matches_the_staircase_within_its_margin(seed: int) -> Non
     ramp = 0.0 if one_step else speed / accel
     t0 = period if one_step else 0.5 * period
     margin = 0.0 if one_step else 0.25 * accel * period**2
-    plan = _Plan(p[None], v[None], s[None], tau[None], np.array([t0]), np.array([ramp]),
-                 np.array([margin]), np.zeros((1, 3)), np.array([t0 + ramp + 6 * tau.max()]),
-                 np.array([False]))
+    plan = _Plan(
+        p[None],
+        v[None],
+        s[None],
+        tau[None],
+        np.array([t0]),
+        np.array([ramp]),
+        np.array([margin]),
+        np.zeros((1, 3)),
+        np.array([t0 + ramp + 6 * tau.max()]),
+        np.array([False]),
+    )
     model = FirstOrderVelocityModel(p, v, tau, VelocityLimits.unbounded(1))
     sp = s[None].copy()
     times, track = [], []
@@ -253,8 +274,10 @@ def test_pigeon_mission_flies_as_with_separation_off_when_it_is_on() -> None:
     on = simulate(parse_mission(data, "on.yaml"))
     assert on.metrics["separation_corrections"] == 0
     np.testing.assert_array_equal(
-        on.recording.pos_ned_m, simulate(load_mission(MISSIONS / "pigeon_v5.yaml")).recording.pos_ned_m[
-            : on.recording.pos_ned_m.shape[0]]
+        on.recording.pos_ned_m,
+        simulate(load_mission(MISSIONS / "pigeon_v5.yaml")).recording.pos_ned_m[
+            : on.recording.pos_ned_m.shape[0]
+        ],
     )
 
 
@@ -266,10 +289,10 @@ def test_fence_clamps_outward_motion_and_returns_breaches() -> None:
     pos = np.array([[99.0, 0.0, -20.0], [120.0, 0.0, -20.0], [0.0, 0.0, -49.0], [0.0, 0.0, -3.0]])
     want = np.array([[5.0, 1.0, 0.0], [2.0, 0.0, 0.0], [0.0, 0.0, -3.0], [0.0, 0.0, 1.0]])
     v = fence.apply(pos, want)
-    assert v[0, 0] <= 0.5 + 1e-9 and v[0, 1] == 1.0      # may reach the wall within 2 s, no further
-    assert v[1, 0] <= -1.0 + 1e-9                          # outside: pointed back in
-    assert -v[2, 2] <= 0.5 + 1e-9                          # climb limited below the ceiling
-    assert -v[3, 2] >= 1.0 - 1e-9                          # below the floor: climbs back
+    assert v[0, 0] <= 0.5 + 1e-9 and v[0, 1] == 1.0  # may reach the wall within 2 s, no further
+    assert v[1, 0] <= -1.0 + 1e-9  # outside: pointed back in
+    assert -v[2, 2] <= 0.5 + 1e-9  # climb limited below the ceiling
+    assert -v[3, 2] >= 1.0 - 1e-9  # below the floor: climbs back
     np.testing.assert_array_equal(fence.breached(pos), [False, True, False, True])
 
 

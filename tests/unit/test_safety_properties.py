@@ -41,7 +41,10 @@ from gcs_formation.simulate import simulate
 D_MIN = 2.0
 SAMPLES = 100
 SETTINGS = settings(
-    max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow],
+    max_examples=25,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
 )
 
 
@@ -74,18 +77,30 @@ def fleets(draw: st.DrawFn, n_min: int, n_max: int) -> dict[str, Any]:
         others = np.delete(pos, [i, j], axis=0)
         if others.size == 0 or np.linalg.norm(others - candidate, axis=1).min() >= D_MIN * 1.05:
             pos[i] = candidate
-    kinds = [draw(st.sampled_from(["first_order", "first_order", "perfect"]))
-             for _ in range(n)]
-    tau = np.array([rng.uniform(0.05, 1.0, 3) if rng.random() < 0.3 else np.full(3, rng.uniform(0.05, 1.0))
-                    for _ in range(n)])
+    kinds = [draw(st.sampled_from(["first_order", "first_order", "perfect"])) for _ in range(n)]
+    tau = np.array(
+        [
+            rng.uniform(0.05, 1.0, 3) if rng.random() < 0.3 else np.full(3, rng.uniform(0.05, 1.0))
+            for _ in range(n)
+        ]
+    )
     tau[np.array(kinds) == "perfect"] = 0.0
     speed = rng.uniform(2.0, 10.0, n)
     accel = np.where(rng.random(n) < 0.7, rng.uniform(1.0, 15.0, n), np.inf)
     vel = rng.normal(0.0, 1.0, (n, 3)) * speed[:, None] * 0.4
     vel *= np.minimum(1.0, 0.8 * speed / np.maximum(np.linalg.norm(vel, axis=1), 1e-9))[:, None]
     vel = _recoverable(pos, vel, tau, accel, period, speed)
-    return {"n": n, "pos": pos, "vel": vel, "tau": tau, "kinds": kinds, "speed": speed,
-            "accel": accel, "period": period, "rng": rng}
+    return {
+        "n": n,
+        "pos": pos,
+        "vel": vel,
+        "tau": tau,
+        "kinds": kinds,
+        "speed": speed,
+        "accel": accel,
+        "period": period,
+        "rng": rng,
+    }
 
 
 def _reach_m(dv: np.ndarray, tau: np.ndarray, accel: np.ndarray, period: float) -> np.ndarray:
@@ -98,8 +113,9 @@ def _reach_m(dv: np.ndarray, tau: np.ndarray, accel: np.ndarray, period: float) 
     return speed * (tau.max(axis=1) + 2.0 * period) + slew + stair
 
 
-def _recoverable(pos: np.ndarray, vel: np.ndarray, tau: np.ndarray, accel: np.ndarray,
-                 period: float, speed: np.ndarray) -> np.ndarray:
+def _recoverable(
+    pos: np.ndarray, vel: np.ndarray, tau: np.ndarray, accel: np.ndarray, period: float, speed: np.ndarray
+) -> np.ndarray:
     """Scale the velocity spread about its mean until every pair can stop apart."""
     n = pos.shape[0]
     i, j = np.triu_indices(n, 1)
@@ -118,14 +134,21 @@ def _vehicles(f: dict[str, Any]) -> list[dict[str, Any]]:
     out = []
     for k in range(f["n"]):
         model: dict[str, Any] = (
-            {"kind": "perfect"} if f["kinds"][k] == "perfect"
-            else {"kind": "first_order", "tau_s": f["tau"][k].tolist()})
+            {"kind": "perfect"}
+            if f["kinds"][k] == "perfect"
+            else {"kind": "first_order", "tau_s": f["tau"][k].tolist()}
+        )
         limits: dict[str, Any] = {"max_speed_m_s": float(f["speed"][k])}
         if math.isfinite(f["accel"][k]):
             limits["max_accel_m_s2"] = float(f["accel"][k])
-        out.append({"id": k + 1, "model": model, "limits": limits,
-                    "initial": {"position_ned_m": f["pos"][k].tolist(),
-                                "velocity_ned_m_s": f["vel"][k].tolist()}})
+        out.append(
+            {
+                "id": k + 1,
+                "model": model,
+                "limits": limits,
+                "initial": {"position_ned_m": f["pos"][k].tolist(), "velocity_ned_m_s": f["vel"][k].tolist()},
+            }
+        )
     return out
 
 
@@ -145,14 +168,20 @@ def backstepping_mission(f: dict[str, Any], inner: str) -> dict[str, Any]:
     """Virtual leader at the origin, slow; offsets = the other vehicles' starts (a swap)."""
     goal = f["pos"][_crossing(f)]
     return {
-        "schema_version": 1, "name": "prop_backstepping", "vehicles": _vehicles(f),
+        "schema_version": 1,
+        "name": "prop_backstepping",
+        "vehicles": _vehicles(f),
         "leader": {"virtual": {"speed_m_s": 0.5, "course_rad": float(f["rng"].uniform(-3, 3))}},
         "formation": {
-            "law": "backstepping", "inner_loop": inner, "tau_ap_s": 0.3, "alpha_1_s": 1.0,
+            "law": "backstepping",
+            "inner_loop": inner,
+            "tau_ap_s": 0.3,
+            "alpha_1_s": 1.0,
             "offsets_ned_m": {k + 1: goal[k].tolist() for k in range(f["n"])},
             "graph": {"kind": "complete", "pinned": [1]},
         },
-        "timing": _timing(f), "safety": {"min_separation_m": D_MIN},
+        "timing": _timing(f),
+        "safety": {"min_separation_m": D_MIN},
     }
 
 
@@ -166,12 +195,20 @@ def pigeon_mission(f: dict[str, Any]) -> dict[str, Any]:
     f["vel"] = _recoverable(f["pos"], f["vel"], f["tau"], f["accel"], f["period"], f["speed"])
     vehicles = _vehicles(f)
     return {
-        "schema_version": 1, "name": "prop_pigeon", "vehicles": vehicles,
+        "schema_version": 1,
+        "name": "prop_pigeon",
+        "vehicles": vehicles,
         "leader": {"vehicle_id": 1, "profile": {"kind": "stages", "stages": [{"accel_ned_m_s2": [0, 0, 0]}]}},
-        "formation": {"law": "pigeon_apf", "slots": {
-            "spacing_m": float(rng.uniform(2.5, 8.0)), "angle_deg": float(rng.uniform(120.0, 170.0)),
-            "literal_sides": bool(rng.random() < 0.5)}},
-        "timing": _timing(f), "safety": {"min_separation_m": D_MIN},
+        "formation": {
+            "law": "pigeon_apf",
+            "slots": {
+                "spacing_m": float(rng.uniform(2.5, 8.0)),
+                "angle_deg": float(rng.uniform(120.0, 170.0)),
+                "literal_sides": bool(rng.random() < 0.5),
+            },
+        },
+        "timing": _timing(f),
+        "safety": {"min_separation_m": D_MIN},
     }
 
 
@@ -186,12 +223,24 @@ def des_mission(f: dict[str, Any]) -> dict[str, Any]:
         setpoints = {vid: (rel[vid - 1, :2] + [3.0, 0.0]).tolist() for vid in followers}
     waypoint = (f["pos"][0] + np.array([rng.uniform(-20, 20), rng.uniform(-20, 20), 0.0])).tolist()
     return {
-        "schema_version": 1, "name": "prop_des", "vehicles": _vehicles(f),
-        "leader": {"vehicle_id": 1, "profile": {"kind": "straight_lines", "waypoints": [
-            {"position_ned_m": waypoint, "speed_m_s": float(min(1.5, f["speed"][0]))}]}},
-        "formation": {"law": "des_follower", "setpoints_body_m": setpoints,
-                      "altitude_ref_m": float(-f["pos"][:, 2].mean()), "v_max_m_s": [2.0, 2.0]},
-        "timing": _timing(f), "safety": {"min_separation_m": D_MIN},
+        "schema_version": 1,
+        "name": "prop_des",
+        "vehicles": _vehicles(f),
+        "leader": {
+            "vehicle_id": 1,
+            "profile": {
+                "kind": "straight_lines",
+                "waypoints": [{"position_ned_m": waypoint, "speed_m_s": float(min(1.5, f["speed"][0]))}],
+            },
+        },
+        "formation": {
+            "law": "des_follower",
+            "setpoints_body_m": setpoints,
+            "altitude_ref_m": float(-f["pos"][:, 2].mean()),
+            "v_max_m_s": [2.0, 2.0],
+        },
+        "timing": _timing(f),
+        "safety": {"min_separation_m": D_MIN},
     }
 
 
@@ -239,8 +288,12 @@ def test_backstepping_on_3dof_point_masses_keeps_separation(f: dict[str, Any], t
     f["vel"] = _recoverable(f["pos"], f["vel"], f["tau"], f["accel"], f["period"], f["speed"])
     data = backstepping_mission(f, "backstepping")
     for v in data["vehicles"]:
-        v["model"] = {"kind": "point_mass_3dof", "tau_speed_s": tau, "tau_flight_path_s": tau,
-                      "tau_course_s": tau}
+        v["model"] = {
+            "kind": "point_mass_3dof",
+            "tau_speed_s": tau,
+            "tau_flight_path_s": tau,
+            "tau_course_s": tau,
+        }
     data["formation"]["model_tau_s"] = [tau, tau, tau]
     data["timing"]["integration_step_s"] = f["period"] / 10
     rec = simulate(parse_mission(data, "prop_3dof.yaml")).recording

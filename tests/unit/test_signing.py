@@ -48,8 +48,22 @@ HEX = "c0ffee00" * 8
 PASSPHRASE = "correct horse battery staple"
 HB = {"type": 6, "autopilot": 8, "base_mode": 0, "custom_mode": 0, "system_status": 4, "mavlink_version": 3}
 T_WALL = 1_760_000_000.0  # a fixed wall time [s since the Unix epoch]
-SP_NAMES = ("time_boot_ms", "type_mask", "coordinate_frame", "x", "y", "z", "vx", "vy", "vz",
-            "afx", "afy", "afz", "yaw", "yaw_rate")
+SP_NAMES = (
+    "time_boot_ms",
+    "type_mask",
+    "coordinate_frame",
+    "x",
+    "y",
+    "z",
+    "vx",
+    "vy",
+    "vz",
+    "afx",
+    "afy",
+    "afz",
+    "yaw",
+    "yaw_rate",
+)
 
 
 def secrets_of(key: SigningKey) -> list[str]:
@@ -163,11 +177,23 @@ def test_missing_sources_are_clear_errors(tmp_path, monkeypatch):
 
 
 def test_key_never_shows_itself():
-    keys = (SigningKey(RAW, "test"), SigningKey.from_passphrase(PASSPHRASE),
-            parse_signing_key(HEX.encode(), "x"))
+    keys = (
+        SigningKey(RAW, "test"),
+        SigningKey.from_passphrase(PASSPHRASE),
+        parse_signing_key(HEX.encode(), "x"),
+    )
     for key in keys:
-        texts = [repr(key), str(key), f"{key}", f"{key!r}", repr([key]), repr({"k": key}),
-                 repr(SigningSetup(key)), SigningSetup(key).describe(), repr(FrameSigner(key))]
+        texts = [
+            repr(key),
+            str(key),
+            f"{key}",
+            f"{key!r}",
+            repr([key]),
+            repr({"k": key}),
+            repr(SigningSetup(key)),
+            SigningSetup(key).describe(),
+            repr(FrameSigner(key)),
+        ]
         for t in texts:
             assert_no_secret(t, key)
         assert key.fingerprint in repr(key) and len(key.fingerprint) == 8
@@ -232,8 +258,22 @@ def test_fast_path_signed_setpoint_is_pymavlinks_sign_packet(link_id):
     ref = pymavlink_signer(RAW, signing_timestamp(T_WALL), link_id)
     cls = message_class("SET_POSITION_TARGET_LOCAL_NED")
     for k in range(300):
-        values = (k * 50, 3527 if k % 2 else 3015, 1 if k % 3 else 8, 0.5 * k, -1.0, -10.0, 1.0 + k,
-                  -2.0, 0.25, 0.01 * k, 0.0, -0.02, 0.1 * k, 0.0)
+        values = (
+            k * 50,
+            3527 if k % 2 else 3015,
+            1 if k % 3 else 8,
+            0.5 * k,
+            -1.0,
+            -10.0,
+            1.0 + k,
+            -2.0,
+            0.25,
+            0.01 * k,
+            0.0,
+            -0.02,
+            0.1 * k,
+            0.0,
+        )
         got = enc.encode(*values)
         want = cls(**sp_fields(values)).pack(ref)  # pymavlink: _pack + sign_packet
         ref.seq = (ref.seq + 1) % 256
@@ -251,8 +291,14 @@ def test_fast_path_defers_what_it_does_not_reproduce_and_still_signs():
     values = (1, 3527, 0, 0.0, 0.0, 0.0, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # frame 0: truncated
     got = SetpointEncoder(codec, 3, 1).encode(*values)
     assert got == message_class("SET_POSITION_TARGET_LOCAL_NED")(**sp_fields(values)).pack(ref)
-    hb = {"type": 6, "autopilot": 8, "base_mode": 0, "custom_mode": 0, "system_status": 4,
-          "mavlink_version": 3}
+    hb = {
+        "type": 6,
+        "autopilot": 8,
+        "base_mode": 0,
+        "custom_mode": 0,
+        "system_status": 4,
+        "mavlink_version": 3,
+    }
     ref.seq += 1
     assert FrameTemplate(codec, "HEARTBEAT", hb).encode() == message_class("HEARTBEAT")(**hb).pack(ref)
 
@@ -263,11 +309,34 @@ def test_our_signed_frames_pass_pymavlinks_check_signature():
     codec.enable_signing(key)  # real wall clock, like a flight
     frames = [
         SetpointEncoder(codec, 2, 1).encode(7, 3527, 1, 0, 0, 0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.1),
-        codec.encode("COMMAND_LONG", {"target_system": 2, "target_component": 1, "command": 400,
-                                      "confirmation": 0, "param1": 1.0, "param2": 0.0, "param3": 0.0,
-                                      "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}),
-        FrameTemplate(codec, "HEARTBEAT", {"type": 6, "autopilot": 8, "base_mode": 0, "custom_mode": 0,
-                                           "system_status": 4, "mavlink_version": 3}).encode(),
+        codec.encode(
+            "COMMAND_LONG",
+            {
+                "target_system": 2,
+                "target_component": 1,
+                "command": 400,
+                "confirmation": 0,
+                "param1": 1.0,
+                "param2": 0.0,
+                "param3": 0.0,
+                "param4": 0.0,
+                "param5": 0.0,
+                "param6": 0.0,
+                "param7": 0.0,
+            },
+        ),
+        FrameTemplate(
+            codec,
+            "HEARTBEAT",
+            {
+                "type": 6,
+                "autopilot": 8,
+                "base_mode": 0,
+                "custom_mode": 0,
+                "system_status": 4,
+                "mavlink_version": 3,
+            },
+        ).encode(),
     ]
     checker = pymavlink_receiver(key.secret_bytes())
     for f in frames:  # the third-party verifier, called directly
@@ -317,8 +386,13 @@ def test_verifier_refuses_unsigned_wrong_key_replayed_and_stale_frames():
     assert len(codec.decode(good)) == 1
     assert codec.decode(good) == []  # the same frame again: a replay
     assert codec.decode(stale) == []  # a new stream more than a minute old: a recording
-    assert rejected == [("unsigned", 0), ("bad_signature", 0), ("bad_signature", 0), ("replay", 0),
-                        ("replay", 0)]
+    assert rejected == [
+        ("unsigned", 0),
+        ("bad_signature", 0),
+        ("bad_signature", 0),
+        ("replay", 0),
+        ("replay", 0),
+    ]
     s = codec.verifier.stats  # type: ignore[union-attr]
     assert (s.good, s.rejected_unsigned, s.rejected_bad_signature, s.rejected_replay) == (1, 1, 2, 2)
     assert codec.stats.bad_signature == 5 and codec.stats.frames_received == 1
@@ -365,7 +439,7 @@ def test_frame_signer_matches_pymavlink_for_a_given_timestamp():
     mav = pymavlink_signer(RAW, 123_456_789_012, link_id=9)
     msg = message_class("COMMAND_LONG")(2, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
     want = bytes(msg.pack(mav))
-    unsigned_part = want[: -13]
+    unsigned_part = want[:-13]
     assert FrameSigner(key, 9).sign(unsigned_part, 123_456_789_012) == want
     link, low, high = struct.unpack("<BIH", want[-13:-6])
     assert (link, low | high << 32) == (9, 123_456_789_012)
@@ -378,8 +452,13 @@ def test_signing_config_needs_exactly_one_source():
     assert FlightConfig().signing is None
     assert SigningConfig(key_env="MAVLINK_KEY").link_id == 0
     assert SigningConfig(key_file="keys/fleet.key", link_id=3).key_file == "keys/fleet.key"
-    for bad in ({}, {"key_env": "A", "key_file": "b"}, {"key_env": "1BAD"}, {"key_env": "A", "link_id": 256},
-                {"key_env": "A", "key": "00" * 32}):
+    for bad in (
+        {},
+        {"key_env": "A", "key_file": "b"},
+        {"key_env": "1BAD"},
+        {"key_env": "A", "link_id": 256},
+        {"key_env": "A", "key": "00" * 32},
+    ):
         with pytest.raises(ValidationError):
             SigningConfig(**bad)
 
@@ -387,21 +466,62 @@ def test_signing_config_needs_exactly_one_source():
 def test_fly_cli_refuses_a_bad_key_as_bad_input_without_showing_it(tmp_path, monkeypatch):
     monkeypatch.setenv("SIGNING_TEST_SHORT", "abc")
     runner = CliRunner()
-    res = runner.invoke(cli, ["fly", str(MISSIONS / "diamond.yaml"), "--quiet", "--out", str(tmp_path),
-                              "--signing-key-env", "SIGNING_TEST_SHORT"])
+    res = runner.invoke(
+        cli,
+        [
+            "fly",
+            str(MISSIONS / "diamond.yaml"),
+            "--quiet",
+            "--out",
+            str(tmp_path),
+            "--signing-key-env",
+            "SIGNING_TEST_SHORT",
+        ],
+    )
     assert res.exit_code == 2 and "too short" in res.output and "abc" not in res.output
-    res = runner.invoke(cli, ["fly", str(MISSIONS / "diamond.yaml"), "--quiet", "--out", str(tmp_path),
-                              "--signing-key-env", "A", "--signing-key-file", "b"])
+    res = runner.invoke(
+        cli,
+        [
+            "fly",
+            str(MISSIONS / "diamond.yaml"),
+            "--quiet",
+            "--out",
+            str(tmp_path),
+            "--signing-key-env",
+            "A",
+            "--signing-key-file",
+            "b",
+        ],
+    )
     assert res.exit_code == 2 and "not both" in res.output
-    res = runner.invoke(cli, ["fly", str(MISSIONS / "diamond.yaml"), "--quiet", "--out", str(tmp_path),
-                              "--signing-key-file", str(tmp_path / "missing.key")])
+    res = runner.invoke(
+        cli,
+        [
+            "fly",
+            str(MISSIONS / "diamond.yaml"),
+            "--quiet",
+            "--out",
+            str(tmp_path),
+            "--signing-key-file",
+            str(tmp_path / "missing.key"),
+        ],
+    )
     assert res.exit_code == 2 and "does not exist" in res.output
 
 
 def test_stub_cli_signing_options(monkeypatch):
     monkeypatch.setenv("SIGNING_TEST_KEY", PASSPHRASE)
-    args = build_parser().parse_args(["--vehicles", "2", "--vehicle-port", "0", "--signing-key-env",
-                                      "SIGNING_TEST_KEY", "--require-signing"])
+    args = build_parser().parse_args(
+        [
+            "--vehicles",
+            "2",
+            "--vehicle-port",
+            "0",
+            "--signing-key-env",
+            "SIGNING_TEST_KEY",
+            "--require-signing",
+        ]
+    )
     fleet = fleet_from_args(args)
     try:
         assert fleet.signing is not None and fleet.signing.require_signed
@@ -421,8 +541,9 @@ def test_stub_cli_signing_options(monkeypatch):
 def signed_fleet(require: bool = True):
     key = SigningKey.from_passphrase(PASSPHRASE)
     spec = VehicleSpec(1, GeoPoint(47.0, 8.0, 400.0), None, {}, 1.0)
-    fleet = Fleet("ardupilot", [spec], transport="memory", seed=1,
-                  signing=SigningSetup(key, require_signed=require))
+    fleet = Fleet(
+        "ardupilot", [spec], transport="memory", seed=1, signing=SigningSetup(key, require_signed=require)
+    )
     gcs = GcsClient(fleet.client_link(1), 1)
     SigningSetup(key, link_id=1).apply(gcs.codec)  # the real GCS: same key
     intruder = MavCodec(255, 190)  # spoofs the GCS's ids, has no key
@@ -431,8 +552,16 @@ def signed_fleet(require: bool = True):
 
 def command_frame(codec: MavCodec, command: int, *params: float) -> bytes:
     p = [*params, *([0.0] * (7 - len(params)))]
-    return codec.encode("COMMAND_LONG", {"target_system": 1, "target_component": 1, "command": command,
-                                         "confirmation": 0, **{f"param{i + 1}": p[i] for i in range(7)}})
+    return codec.encode(
+        "COMMAND_LONG",
+        {
+            "target_system": 1,
+            "target_component": 1,
+            "command": command,
+            "confirmation": 0,
+            **{f"param{i + 1}": p[i] for i in range(7)},
+        },
+    )
 
 
 def test_stub_requiring_signatures_obeys_only_the_key_holder():
@@ -444,8 +573,12 @@ def test_stub_requiring_signatures_obeys_only_the_key_holder():
     link.send(command_frame(intruder, 176, 1, 4))
     link.send(command_frame(intruder, 400, 1, 21196))
     for _ in range(10):
-        link.send(intruder.encode("SET_POSITION_TARGET_LOCAL_NED", sp_fields(
-            (0, 3527, 1, 0.0, 0.0, 0.0, 5.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0), target=1)))
+        link.send(
+            intruder.encode(
+                "SET_POSITION_TARGET_LOCAL_NED",
+                sp_fields((0, 3527, 1, 0.0, 0.0, 0.0, 5.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0), target=1),
+            )
+        )
     link.send(intruder.encode("HEARTBEAT", HB))
     fleet.advance(0.5)
     assert not v.armed and v.mode == 0 and v.gcs_seen_at is None
@@ -458,8 +591,10 @@ def test_stub_requiring_signatures_obeys_only_the_key_holder():
     msgs = gcs.drain()
     assert gcs.acks(176) == [0]  # only ours was answered
     # one text at once, then one summary a second later (heartbeats are not reported)
-    assert gcs.texts() == ["Signing: refused unsigned COMMAND_LONG",
-                           "Signing: refused unsigned SET_POSITION_TARGET_LOCAL_NED (+10)"]
+    assert gcs.texts() == [
+        "Signing: refused unsigned COMMAND_LONG",
+        "Signing: refused unsigned SET_POSITION_TARGET_LOCAL_NED (+10)",
+    ]
     assert all(m.get_signed() for m in msgs)  # the stub signs its telemetry
     assert gcs.codec.stats.bad_signature == 0
 
@@ -487,9 +622,11 @@ def test_stub_refuses_wrong_key_and_replays_and_rate_limits_its_texts():
     texts = gcs.texts()
     # forged commands at 1.5, 1.9, 2.3 s and a replay at 2.8 s: texts at 1.5, 2.5 and 3.5 s,
     # never more than one per second
-    assert texts == ["Signing: refused bad-signature COMMAND_LONG",
-                     "Signing: refused bad-signature COMMAND_LONG (+1)",
-                     "Signing: refused replayed COMMAND_LONG"]
+    assert texts == [
+        "Signing: refused bad-signature COMMAND_LONG",
+        "Signing: refused bad-signature COMMAND_LONG (+1)",
+        "Signing: refused replayed COMMAND_LONG",
+    ]
     assert_no_secret(" ".join(texts), key)
 
 

@@ -20,8 +20,10 @@ SET_INTERVAL = 511
 
 
 def specs(n):
-    return [VehicleSpec(k, ned_to_geodetic((0.0, 5.0 * (k - 1), 0.0), HOME), warmup_s=1.0)
-            for k in range(1, n + 1)]
+    return [
+        VehicleSpec(k, ned_to_geodetic((0.0, 5.0 * (k - 1), 0.0), HOME), warmup_s=1.0)
+        for k in range(1, n + 1)
+    ]
 
 
 def raw(link):

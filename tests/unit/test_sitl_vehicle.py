@@ -22,8 +22,10 @@ VEL_ONLY = Setpoint
 
 
 def make(flavour="ardupilot", n=1, warmup=2.0, params=None, tau=None):
-    specs = [VehicleSpec(k, ned_to_geodetic((0.0, 9.0 * (k - 1), 0.0), HOME), tau,
-                         dict(params or {}), warmup) for k in range(1, n + 1)]
+    specs = [
+        VehicleSpec(k, ned_to_geodetic((0.0, 9.0 * (k - 1), 0.0), HOME), tau, dict(params or {}), warmup)
+        for k in range(1, n + 1)
+    ]
     fleet = Fleet(flavour, specs, transport="memory", seed=1)
     gcs = GcsClient(fleet.client_link(1), 1)
     return fleet, gcs
@@ -242,8 +244,14 @@ def test_ardupilot_speed_limits_guided_velocity_vs_position_control():
     vel = state(fleet)[1]
     assert (math.hypot(vel[0], vel[1]), vel[0], vel[2]) == pytest.approx((10.0, -10.0, 1.5), abs=0.02)
     # parameters change it: a faster airframe flies the 20 m/s target
-    gcs.send("PARAM_SET", target_system=1, target_component=1, param_id=b"SIM_SPEED_MAX",
-             param_value=25.0, param_type=9)
+    gcs.send(
+        "PARAM_SET",
+        target_system=1,
+        target_component=1,
+        param_id=b"SIM_SPEED_MAX",
+        param_value=25.0,
+        param_type=9,
+    )
     stream(fleet, gcs, 6.0, Setpoint(vel_ned_m_s=(20.0, 0.0, 0.0)))
     assert state(fleet)[1][0] == pytest.approx(20.0, abs=0.01)
 
@@ -278,10 +286,27 @@ def test_type_masks_and_frames():
     # frames the autopilot does not take and half-masked vectors are ignored
     before = v.counters.sp_applied
     gcs.setpoint(Setpoint(vel_ned_m_s=(1.0, 0.0, 0.0), frame=2))
-    gcs.send_raw("SET_POSITION_TARGET_LOCAL_NED", dict(
-        time_boot_ms=0, target_system=1, target_component=1, coordinate_frame=1,
-        type_mask=3527 | 32, x=0, y=0, z=0, vx=1, vy=1, vz=0, afx=0, afy=0, afz=0, yaw=0,
-        yaw_rate=0))
+    gcs.send_raw(
+        "SET_POSITION_TARGET_LOCAL_NED",
+        dict(
+            time_boot_ms=0,
+            target_system=1,
+            target_component=1,
+            coordinate_frame=1,
+            type_mask=3527 | 32,
+            x=0,
+            y=0,
+            z=0,
+            vx=1,
+            vy=1,
+            vz=0,
+            afx=0,
+            afy=0,
+            afz=0,
+            yaw=0,
+            yaw_rate=0,
+        ),
+    )
     fleet.advance(0.2)
     assert v.counters.sp_applied == before
     assert v.counters.sp_bad_frame == 1 and v.counters.sp_bad_mask == 1
@@ -303,8 +328,9 @@ def test_parameters_change_behaviour():
     fleet.advance(2.5)
     assert abs(state(fleet)[1][0]) < 0.3  # stopped after 1 s, not 3 s
     # a slower velocity lag over PARAM_SET
-    gcs.send("PARAM_SET", target_system=1, target_component=1, param_id=b"SIM_TAU_N",
-             param_value=3.0, param_type=9)
+    gcs.send(
+        "PARAM_SET", target_system=1, target_component=1, param_id=b"SIM_TAU_N", param_value=3.0, param_type=9
+    )
     run(fleet, gcs, 0.1)
     echo = gcs.last("PARAM_VALUE")
     assert echo.param_id == "SIM_TAU_N" and echo.param_value == pytest.approx(3.0)
@@ -321,12 +347,20 @@ def test_parameter_protocol():
     names = {m.param_id for m in values}
     assert {"SYSID_THISMAV", "GUID_TIMEOUT", "WPNAV_SPEED", "SIM_TAU_N"} <= names
     assert all(m.param_count == len(values) for m in values)
-    gcs.send("PARAM_REQUEST_READ", target_system=1, target_component=1,
-             param_id=b"GUID_TIMEOUT", param_index=-1)
-    gcs.send("PARAM_SET", target_system=1, target_component=1, param_id=b"NO_SUCH",
-             param_value=1.0, param_type=9)
-    gcs.send("PARAM_SET", target_system=1, target_component=1, param_id=b"GUID_TIMEOUT",
-             param_value=NAN, param_type=9)
+    gcs.send(
+        "PARAM_REQUEST_READ", target_system=1, target_component=1, param_id=b"GUID_TIMEOUT", param_index=-1
+    )
+    gcs.send(
+        "PARAM_SET", target_system=1, target_component=1, param_id=b"NO_SUCH", param_value=1.0, param_type=9
+    )
+    gcs.send(
+        "PARAM_SET",
+        target_system=1,
+        target_component=1,
+        param_id=b"GUID_TIMEOUT",
+        param_value=NAN,
+        param_type=9,
+    )
     run(fleet, gcs, 0.1)
     assert [m.param_value for m in gcs.of_type("PARAM_VALUE")[-2:]] == [3.0, 3.0]
     assert fleet.vehicle(1).counters.param_unknown == 1
@@ -355,7 +389,7 @@ def test_stream_intervals_in_simulated_time():
     fleet, gcs = make()
     run(fleet, gcs, 2.0)
     assert {m.get_type() for m in gcs.received} == {"HEARTBEAT"}  # Copter streams nothing else
-    gcs.command(SET_INTERVAL, 32, 50_000)   # 20 Hz
+    gcs.command(SET_INTERVAL, 32, 50_000)  # 20 Hz
     run(fleet, gcs, 0.05)
     n0 = len(gcs.of_type("LOCAL_POSITION_NED"))
     run(fleet, gcs, 5.0)
@@ -365,8 +399,14 @@ def test_stream_intervals_in_simulated_time():
     n1 = len(gcs.of_type("LOCAL_POSITION_NED"))
     run(fleet, gcs, 2.0)
     assert len(gcs.of_type("LOCAL_POSITION_NED")) == n1
-    gcs.send("REQUEST_DATA_STREAM", target_system=1, target_component=1, req_stream_id=2,
-             req_message_rate=4, start_stop=1)
+    gcs.send(
+        "REQUEST_DATA_STREAM",
+        target_system=1,
+        target_component=1,
+        req_stream_id=2,
+        req_message_rate=4,
+        start_stop=1,
+    )
     run(fleet, gcs, 5.0)
     assert len(gcs.of_type("SYS_STATUS")) == pytest.approx(20, abs=2)
     gcs.command(REQUEST_MESSAGE, 148)
@@ -438,7 +478,8 @@ def test_px4_heartbeat_and_custom_mode():
     hb = gcs.last("HEARTBEAT")
     assert hb.autopilot == 12 and hb.custom_mode == px4_hold_mode_value()
     assert {"SYS_STATUS", "GLOBAL_POSITION_INT", "ATTITUDE", "EXTENDED_SYS_STATE"} <= {
-        m.get_type() for m in gcs.received}
+        m.get_type() for m in gcs.received
+    }
 
 
 def test_px4_arming_refused_right_after_boot():
@@ -551,11 +592,18 @@ def test_px4_integer_params_are_bytewise():
     import struct
 
     fleet, gcs = make("px4", warmup=1.0)
-    gcs.send("PARAM_REQUEST_READ", target_system=1, target_component=1, param_id=b"MAV_SYS_ID",
-             param_index=-1)
+    gcs.send(
+        "PARAM_REQUEST_READ", target_system=1, target_component=1, param_id=b"MAV_SYS_ID", param_index=-1
+    )
     raw5 = struct.unpack("<f", struct.pack("<i", 5))[0]
-    gcs.send("PARAM_SET", target_system=1, target_component=1, param_id=b"COM_OBL_RC_ACT",
-             param_value=raw5, param_type=6)
+    gcs.send(
+        "PARAM_SET",
+        target_system=1,
+        target_component=1,
+        param_id=b"COM_OBL_RC_ACT",
+        param_value=raw5,
+        param_type=6,
+    )
     run(fleet, gcs, 0.1)
     sysid, _ = gcs.of_type("PARAM_VALUE")
     assert struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == 1

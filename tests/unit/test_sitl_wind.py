@@ -138,8 +138,12 @@ def _specs(n: int) -> list[VehicleSpec]:
 def test_wind_validates_and_parses() -> None:
     assert Wind.parse("5") == Wind(5.0)
     assert Wind.parse("5,270,1.5,2") == Wind(5.0, 270.0, 1.5, 2.0)
-    assert Wind(5.0, 270.0, 1.5).params() == {"SIM_WIND_SPD": 5.0, "SIM_WIND_DIR": 270.0,
-                                              "SIM_WIND_TURB": 1.5, "SIM_WIND_T": 3.0}
+    assert Wind(5.0, 270.0, 1.5).params() == {
+        "SIM_WIND_SPD": 5.0,
+        "SIM_WIND_DIR": 270.0,
+        "SIM_WIND_TURB": 1.5,
+        "SIM_WIND_T": 3.0,
+    }
     assert Wind().is_calm and not Wind(gust_std_m_s=1.0).is_calm
     for bad in ("", "a", "1,2,3,4,5"):
         with pytest.raises(FormationError):
@@ -155,8 +159,12 @@ def test_fleet_wind_per_vehicle_sets_the_sim_wind_parameters() -> None:
     try:
         v1, v2, v3 = fleet.vehicles
         assert v1.params["SIM_WIND_SPD"] == 0.0 and v3.params["SIM_WIND_TURB"] == 0.0
-        assert (v2.params["SIM_WIND_SPD"], v2.params["SIM_WIND_DIR"], v2.params["SIM_WIND_TURB"],
-                v2.params["SIM_WIND_T"]) == (6.0, 90.0, 1.0, 4.0)
+        assert (
+            v2.params["SIM_WIND_SPD"],
+            v2.params["SIM_WIND_DIR"],
+            v2.params["SIM_WIND_TURB"],
+            v2.params["SIM_WIND_T"],
+        ) == (6.0, 90.0, 1.0, 4.0)
         assert fleet.phys.wind_mean[1] == pytest.approx([0.0, -6.0, 0.0])  # from the East: towards West
         assert not fleet.phys.wind_mean[[0, 2]].any()
         fleet.set_wind(0, Wind(2.0))  # in flight: a gust front
@@ -174,14 +182,18 @@ def test_fleet_wind_per_vehicle_sets_the_sim_wind_parameters() -> None:
 def test_wind_command_line() -> None:
     p = build_parser()
     args = p.parse_args(["--vehicles", "3", "--wind", "5,270,1.5", "--wind", "8,0@2"])
-    assert wind_from_args(args, [1, 2, 3]) == {1: Wind(5.0, 270.0, 1.5), 2: Wind(8.0, 0.0),
-                                              3: Wind(5.0, 270.0, 1.5)}
+    assert wind_from_args(args, [1, 2, 3]) == {
+        1: Wind(5.0, 270.0, 1.5),
+        2: Wind(8.0, 0.0),
+        3: Wind(5.0, 270.0, 1.5),
+    }
     assert wind_from_args(p.parse_args(["--vehicles", "2", "--wind", "4@2"]), [1, 2]) == {2: Wind(4.0)}
     assert wind_from_args(p.parse_args(["--vehicles", "2"]), [1, 2]) == {}
     with pytest.raises(FormationError):
         wind_from_args(p.parse_args(["--vehicles", "2", "--wind", "4@x"]), [1, 2])
-    fleet = fleet_from_args(p.parse_args(["--vehicles", "2", "--vehicle-port", "0", "--seed", "4",
-                                          "--wind", "5,270,1.5,2@2"]))
+    fleet = fleet_from_args(
+        p.parse_args(["--vehicles", "2", "--vehicle-port", "0", "--seed", "4", "--wind", "5,270,1.5,2@2"])
+    )
     try:
         assert fleet.vehicle(1).params["SIM_WIND_SPD"] == 0.0
         assert fleet.vehicle(2).params["SIM_WIND_TURB"] == 1.5

@@ -59,8 +59,11 @@ def test_pigeon_promotion_re_derives_the_superiors_of_eq_2_among_the_survivors()
     # (D1) on the new order: 3 and 5 are rank 1 under 2; 4 follows 2, 3 and 5
     by_pos = default_superiors(4)
     ids = list(after.vehicle_ids)
-    assert [[ids[j] for j in law.superiors_rows[ids.index(v)]] for v in (3, 5, 4)] == [
-        [[2, 3, 5, 4][j - 1] for j in s] for s in by_pos[1:]] == [[2], [2], [2, 3, 5]]
+    assert (
+        [[ids[j] for j in law.superiors_rows[ids.index(v)]] for v in (3, 5, 4)]
+        == [[[2, 3, 5, 4][j - 1] for j in s] for s in by_pos[1:]]
+        == [[2], [2], [2, 3, 5]]
+    )
     summary = formation_summary(after, law)
     assert summary == {"order": [2, 3, 5, 4], "superiors": {"3": [2], "5": [2], "4": [2, 3, 5]}}
     # the velocity stages are the leader's plan whoever flies it
@@ -103,9 +106,13 @@ def test_circle_leader_is_promoted_onto_the_concentric_circle_through_it() -> No
 
 def test_straight_lines_are_shifted_by_the_new_leaders_offset_from_the_next_waypoint() -> None:
     doc = yaml.safe_load((MISSIONS / "diamond.yaml").read_text())
-    doc["leader"]["profile"] = {"kind": "straight_lines", "waypoints": [
-        {"position_ned_m": [50.0, 0.0, -10.0], "speed_m_s": 2.0},
-        {"position_ned_m": [50.0, 50.0, -10.0], "speed_m_s": 3.0}]}
+    doc["leader"]["profile"] = {
+        "kind": "straight_lines",
+        "waypoints": [
+            {"position_ned_m": [50.0, 0.0, -10.0], "speed_m_s": 2.0},
+            {"position_ned_m": [50.0, 50.0, -10.0], "speed_m_s": 3.0},
+        ],
+    }
     doc["failsafe"] = {"leader_loss": "promote"}
     doc["safety"] = {"min_separation_m": 2.0}
     m = parse_mission(doc, "x.yaml")
