@@ -212,8 +212,8 @@ def test_diamond_tlog_places_every_vehicle_on_a_map(diamond: Flown) -> None:
     """GLOBAL_POSITION_INT is in the tlog for every vehicle (what a map GCS and pymavlink's
     mavtogpx read), and the geometry it gives matches the recorded positions."""
     tlog = diamond.out / "flight.tlog"
-    proc = subprocess.run(
-        [sys.executable, "-m", "pymavlink.tools.mavtogpx", "--type", "GLOBAL_POSITION_INT", str(tlog)],
+    proc = subprocess.run(  # the log first: --type takes every argument after it
+        [sys.executable, "-m", "pymavlink.tools.mavtogpx", str(tlog), "--type", "GLOBAL_POSITION_INT"],
         capture_output=True,
         text=True,
         timeout=120,

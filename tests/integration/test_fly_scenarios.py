@@ -185,7 +185,9 @@ def test_vehicle_that_never_gets_ready_fails_clearly_and_others_land(tmp_path: P
     assert any(e["event"] == "vehicle_failed" and e["vehicle"] == 3 for e in events)
     assert metrics["ok"] is False
     # --connect vehicles and no safety.geofence: the operator is told at the start
-    assert events[0]["event"] == "no_geofence" and events[0]["simulator"] == "none"
+    warned = [i for i, e in enumerate(events) if e["event"] == "no_geofence"]
+    assert warned and events[warned[0]]["simulator"] == "none"
+    assert warned[0] < min(i for i, e in enumerate(events) if e["event"] == "step_done")  # before setup
 
 
 def test_px4_flavour_flies_the_diamond(tmp_path: Path) -> None:

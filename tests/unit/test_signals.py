@@ -4,13 +4,25 @@ from __future__ import annotations
 
 import os
 import signal
+from collections.abc import Iterator
 
 import pytest
 
 from gcs_formation.orchestrator.signals import STOP_SIGNALS, StopRequested, stop_on_signals
 
 
+@pytest.fixture
+def not_ignored() -> Iterator[None]:
+    """A harmless handler on every stop signal: a shell's background job (CI) starts with
+    SIGINT and SIGQUIT ignored, and stop_on_signals leaves ignored signals ignored."""
+    old = {s: signal.signal(s, lambda *_: None) for s in STOP_SIGNALS}
+    yield
+    for s, handler in old.items():
+        signal.signal(s, handler)
+
+
 @pytest.mark.parametrize("sig", STOP_SIGNALS, ids=lambda s: signal.Signals(s).name)
+@pytest.mark.usefixtures("not_ignored")
 def test_first_signal_stops_later_ones_are_reported_and_handlers_restored(sig: int) -> None:
     before = {s: signal.getsignal(s) for s in STOP_SIGNALS}
     repeats: list[str] = []
