@@ -9,6 +9,7 @@ pymavlink, talking to each ArduCopter on its SERIAL1 and to PX4 on its GCS link 
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import signal
@@ -17,6 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from flyproc import first_event, fly_command, wait_for
 from helpers import ROOT
@@ -97,7 +99,7 @@ def _watch(conns: dict[int, Any], until_s: float, request: Any = None) -> dict[i
                 modes[sysid] = (m.custom_mode, bool(m.base_mode & ARMED))
             elif sysid in modes:
                 speed = math.sqrt(m.vx**2 + m.vy**2 + m.vz**2)
-                seen[sysid].append((time.time(), speed, *modes[sysid]))
+                seen[sysid].append((time.time(), speed, *modes[sysid], m.x, m.y, m.z))
         if not got:
             time.sleep(0.002)
     return seen
@@ -170,21 +172,27 @@ def test_px4_vehicles_hold_by_offboard_loss(px4: Path, tmp_path: Path) -> None:
         killed = _kill_mid_formation(proc, out, PX4_SPEEDUP)
         # COM_OF_LOSS_T: 1 s (PX4's start-up script makes it 1 s x PX4_SIM_SPEED_FACTOR)
         loss_s = 1.0 * PX4_SPEEDUP
-        seen = _watch({v.mavlink_system_id: conn for v in mission.vehicles}, killed + 30.0)
+        watch_s = 20.0
+        seen = _watch({v.mavlink_system_id: conn for v in mission.vehicles}, killed + watch_s)
+        (tmp_path / "watch.json").write_text(json.dumps({"killed": killed, "samples": seen}))
         for sysid, samples in seen.items():
             assert samples, f"vehicle {sysid} not heard on the GCS link"
-            holding = [w for w, _, mode, armed in samples if mode == PX4_HOLD and armed]
+            holding = [s for s in samples if s[2] == PX4_HOLD and s[3]]
             assert holding, f"vehicle {sysid} never switched to Hold: {samples[-1]}"
-            switched = holding[0] - killed
+            switched = holding[0][0] - killed
             assert 0.5 * loss_s / PX4_SPEEDUP <= switched <= loss_s / PX4_SPEEDUP + 3.0, switched
-            after = _stopped_after_s(samples, killed)
-            trace = [(round(w - killed, 1), round(v, 2)) for w, v, *_ in samples[::20]]
-            assert after is not None, f"vehicle {sysid} still moving: {trace}"
+            # Hold brakes from formation speed (1 m/s), then holds a point. PX4 SIH reports
+            # 0.1-0.55 m/s in LOCAL_POSITION_NED meanwhile, while its position moves under
+            # 1.3 m in 15 s: held is judged by position, not by the reported speed
+            braked = [s for s in holding if s[0] >= holding[0][0] + 3.0]
+            assert braked, f"vehicle {sysid}: Hold lasted under 3 s"
+            north, east = np.array([s[4] for s in braked]), np.array([s[5] for s in braked])
+            wander_m = float(np.hypot(north - north[0], east - east[0]).max())
             print(
-                f"\nPX4 vehicle {sysid} after kill -9: Hold after {switched:.2f} s, still after {after:.1f} s"
+                f"\nPX4 vehicle {sysid} after kill -9: Hold after {switched:.2f} s, then within "
+                f"{wander_m:.2f} m of where it braked for {watch_s - switched - 3.0:.0f} s"
             )
-            # Hold brakes, then creeps back to where it switched (the slow part of SIH's
-            # velocity response): under 0.2 m/s for good within 30 s
+            assert wander_m <= 3.0, wander_m  # a vehicle flying on would be 10+ m away
     finally:
         conn.close()
         if proc is not None and proc.poll() is None:
