@@ -1,5 +1,6 @@
 """Formation metrics of a :class:`~gcs_formation.laws.base.Recording`, shared by
-``simulate`` and ``fly`` so both report the same numbers the same way."""
+``simulate`` and ``fly`` so both report the same numbers the same way. Each law's own paper
+metrics are in :mod:`gcs_formation.evaluation`."""
 
 from __future__ import annotations
 
@@ -57,12 +58,3 @@ def core_metrics(rec: Recording, tolerance_m: float) -> dict[str, Any]:
         "duration_s": float(rec.t_s[-1]),
         "samples": int(rec.t_s.size),
     }
-
-
-def log_slope_1_s(t_s: np.ndarray, value: np.ndarray, t0_s: float, t1_s: float) -> float:
-    """Least-squares decay rate -d ln(value)/dt on [t0, t1] [1/s] (positive for decay)."""
-    sel = (t_s >= t0_s) & (t_s <= t1_s) & (value > 0)
-    if sel.sum() < 2:
-        return float("nan")
-    slope = np.polyfit(t_s[sel], np.log(value[sel]), 1)[0]
-    return float(-slope)

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs_formation.evaluation import law_metrics
 from gcs_formation.laws.base import FormationLaw, Recording
 from gcs_formation.metrics import core_metrics
 from gcs_formation.mission.schema import Mission
@@ -103,9 +104,9 @@ class RecordingBuilder:
 
 
 def run_metrics(rec: Recording, mission: Mission, law: FormationLaw) -> dict[str, Any]:
-    """metrics.json content: the core metrics plus the law's own."""
+    """metrics.json content: the core metrics plus the law's own (:mod:`gcs_formation.evaluation`)."""
     metrics = core_metrics(rec, mission.timing.formation_tolerance_m)
     metrics["mission"] = mission.name
     metrics["law"] = mission.formation.law
-    metrics["law_metrics"] = law.law_metrics(rec)
+    metrics["law_metrics"] = law_metrics(law, rec)
     return metrics

@@ -56,9 +56,8 @@ from gcs_formation.frames import (
     vel_ned_to_speed_course_fpa,
     wrap_angle,
 )
-from gcs_formation.laws.base import LawInput, LawOutput, Recording
+from gcs_formation.laws.base import LawInput, LawOutput
 from gcs_formation.laws.graph import Coupling, mission_coupling, solve
-from gcs_formation.metrics import log_slope_1_s
 from gcs_formation.mission.schema import BacksteppingFormation, Mission
 from gcs_formation.mission.shapes import shape_offsets_frd
 
@@ -396,60 +395,3 @@ class BacksteppingLaw:
         """Static lag without feed-forward, |v_r| alpha^-1 (L + B)^-1 1, per vehicle (n,) [m]."""
         ones = np.ones(self.coupling.n)
         return leader_speed_m_s / self.params.alpha_1_s * solve(self.coupling.matrix, ones)
-
-    def law_metrics(self, rec: Recording) -> dict[str, float | list[float] | None]:
-        """laws.md 3.6 numbers: rates, decay checkpoints, steady lag, velocity consistency."""
-        t = rec.t_s
-        err = rec.formation_error_m
-        worst = err.max(axis=1)
-        t_end = float(t[-1])
-        lam = self.coupling.lambda_min()
-
-        def at(time_s: float, values: np.ndarray) -> np.ndarray | None:
-            if time_s > t_end + 1e-9:
-                return None
-            return values[int(np.argmin(np.abs(t - time_s)))]
-
-        def reached(fraction: float) -> float | None:
-            # First time after which max||delta|| stays at or below fraction * max||delta(0)||.
-            above = np.flatnonzero(worst > fraction * worst[0])
-            if above.size == 0:
-                return float(t[0])
-            return None if above[-1] == t.size - 1 else float(t[above[-1] + 1])
-
-        out: dict[str, float | list[float] | None] = {
-            "lambda_min": lam,
-            "expected_rate_1_s": self.params.alpha_1_s * lam,
-            "log_slope_5_15_1_s": log_slope_1_s(t, worst, 5.0, 15.0) if t_end >= 15.0 else None,
-            "max_error_0_m": float(worst[0]),
-        }
-        for time_s in (3.0, 10.0, 20.0):
-            w = at(time_s, worst)
-            key = f"{time_s:g}"
-            out[f"max_error_{key}s_m"] = None if w is None else float(w)
-            out[f"max_error_ratio_{key}s"] = None if w is None else float(w / worst[0])
-        for pct in (10, 5, 2):
-            out[f"time_to_{pct}pct_s"] = reached(pct / 100.0)
-        window = t >= t_end - 5.0
-        out["steady_lag_m"] = err[window].mean(axis=0).tolist()
-        if self.params.feedforward:
-            out["expected_steady_lag_m"] = None
-        else:
-            speed = float(np.linalg.norm(rec.leader_vel_ned_m_s[window], axis=1).mean())
-            out["expected_steady_lag_m"] = self.steady_lag_m(speed).tolist()
-        # Consistency with the leader at 10 s: |v_i - v_r|, |chi_i - chi_r|, |gamma_i - gamma_r|.
-        vel10, lead10 = at(10.0, rec.vel_ned_m_s), at(10.0, rec.leader_vel_ned_m_s)
-        if vel10 is None or lead10 is None:
-            for key in ("speed", "course", "flight_path"):
-                out[f"{key}_error_10s"] = None
-        else:
-            v, chi, gam = vel_ned_to_speed_course_fpa(vel10)
-            v_r, chi_r, gam_r = vel_ned_to_speed_course_fpa(lead10)
-            out["speed_error_10s"] = np.abs(v - v_r).tolist()
-            out["course_error_10s"] = np.abs(wrap_angle(chi - chi_r)).tolist()
-            out["flight_path_error_10s"] = np.abs(gam - gam_r).tolist()
-        if "speed_cmd_m_s" in rec.diagnostics:
-            cmd = rec.diagnostics["speed_cmd_m_s"]
-            out["max_speed_cmd_m_s"] = float(np.max(cmd))
-            out["min_speed_cmd_m_s"] = float(np.min(cmd))
-        return out

@@ -56,7 +56,7 @@ class LawInput:
 class LawOutput:
     """Velocity setpoints (n, 3) NED [m/s], optional acceleration feed-forward (n, 3) NED
     [m/s^2], optional yaw setpoints (n,) [rad from North toward East; NaN = let the
-    autopilot hold yaw], and per-sample diagnostics (each an array) the law's metrics use."""
+    autopilot hold yaw], and per-sample diagnostics (each an array) the paper metrics use."""
 
     vel_sp_ned_m_s: np.ndarray
     accel_ff_ned_m_s2: np.ndarray | None = None
@@ -86,7 +86,9 @@ class Recording:
 
 
 class FormationLaw(Protocol):
-    """What every law provides."""
+    """What every law provides. A law's own paper metrics of a finished run are not part of
+    it: :func:`gcs_formation.evaluation.law_metrics` computes them from the law and the
+    :class:`Recording`."""
 
     name: str
 
@@ -108,8 +110,4 @@ class FormationLaw(Protocol):
 
     def relative_measurement(self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray) -> np.ndarray | None:
         """Noise-free onboard relative sensing from true positions, or None if unused."""
-        ...
-
-    def law_metrics(self, rec: Recording) -> dict[str, float | list[float] | None]:
-        """The law's own metrics of laws.md (asymmetry, model error, log-slope...)."""
         ...

@@ -29,7 +29,7 @@ import numpy as np
 
 from gcs_formation.estimation.des import HoltDes, holt_forecast
 from gcs_formation.estimation.leader_model import LeaderModelEstimator
-from gcs_formation.laws.base import LawInput, LawOutput, Recording
+from gcs_formation.laws.base import LawInput, LawOutput
 from gcs_formation.mission.schema import DesFormation, Mission
 from gcs_formation.mission.shapes import shape_offsets_frd
 
@@ -382,75 +382,3 @@ class DesFollowerLaw:
         """|e| per vehicle and sample, (K, n) [m]; 0 for the leader (see formation_error_body_m)."""
         err = self.formation_error_body_m(pos_ned_m, leader_pos_ned_m)
         return np.hypot(err[..., 0], err[..., 1])
-
-    def law_metrics(self, rec: Recording) -> dict[str, float | list[float] | None]:
-        """Model-error and estimator statistics of a run (laws.md §2.7 (d), (e)).
-
-        * ``model_error_max_link_up_m`` / ``model_error_max_link_lost_m``: max |e_m| over the
-          follower samples with / without a fresh leader message, and
-          ``model_error_max_before_first_loss_m`` before the first lost sample (None for the
-          estimators without a model error: 'off', 'hold_last');
-        * per *loss segment* (all followers without link and the true leader velocity
-          constant for >= 10 s; in time order): ``loss_segment_start_s``/``_end_s``, the
-          mean e_m (NED, over followers) on the segment's last 50 s (or second half)
-          ``model_error_tail_mean_north_m``/``_east_m``, next to the steady state the theory
-          predicts, K^-1 V_L, ``model_error_theory_north_m``/``_east_m``;
-        * ``leader_vel_est_rms_error_link_lost_m_s``: RMS |V_L_hat - V_L| without link;
-        * ``formation_error_max_link_lost_m``: max |e| without link.
-        """
-        diag = rec.diagnostics
-        if "c_n" not in diag or rec.t_s.size == 0:
-            return {}
-        rows = self.params.follower_rows
-        link = diag["c_n"][:, rows] > 0.5
-        e_m = np.linalg.norm(diag["model_error_ned_m"][:, rows], axis=-1)
-        have_error = bool(np.isfinite(e_m).all())  # leader_model and kalman report one
-        have_model = self.params.estimator == "leader_model"
-
-        def _max(values: np.ndarray) -> float | None:
-            return float(values.max()) if values.size else None
-
-        lost = ~link
-        first_loss = int(np.argmax(lost.any(axis=1))) if lost.any() else rec.t_s.size
-        out: dict[str, float | list[float] | None] = {
-            "model_error_max_link_up_m": _max(e_m[link]) if have_error else None,
-            "model_error_max_before_first_loss_m": _max(e_m[:first_loss]) if have_error else None,
-            "model_error_max_link_lost_m": _max(e_m[lost]) if have_error else None,
-        }
-        lead_v = rec.leader_vel_ned_m_s[:, :2]
-        v_err = np.linalg.norm(diag["leader_vel_est_ned_m_s"][:, rows] - lead_v[:, None], axis=-1)
-        out["leader_vel_est_rms_error_link_lost_m_s"] = (
-            float(np.sqrt(np.mean(v_err[lost] ** 2))) if lost.any() else None
-        )
-        out["formation_error_max_link_lost_m"] = _max(rec.formation_error_m[:, rows][lost])
-
-        starts: list[float] = []
-        ends: list[float] = []
-        tails: list[np.ndarray] = []
-        theories: list[np.ndarray] = []
-        all_lost = lost.all(axis=1)
-        steady = np.r_[True, np.all(np.abs(np.diff(lead_v, axis=0)) < 1e-9, axis=1)]
-        ok = all_lost & steady
-        # maximal runs of consecutive samples where ok holds
-        edges = np.flatnonzero(np.diff(np.r_[0, ok.astype(np.int8), 0]))
-        for a, b in zip(edges[::2], edges[1::2], strict=True):
-            t0, t1 = float(rec.t_s[a]), float(rec.t_s[b - 1])
-            if t1 - t0 < 10.0:
-                continue
-            starts.append(t0)
-            ends.append(t1)
-            if not have_model:
-                continue
-            tail_from = max(t1 - 50.0, 0.5 * (t0 + t1))
-            sel = slice(a + int(np.searchsorted(rec.t_s[a:b], tail_from)), b)
-            mean = diag["model_error_ned_m"][sel][:, rows].mean(axis=(0, 1))
-            tails.append(mean)
-            theories.append(lead_v[a] / self.params.model_gain_1_s)  # e_m -> K^-1 V_L
-        out["loss_segment_start_s"] = starts
-        out["loss_segment_end_s"] = ends
-        if have_model:
-            out["model_error_tail_mean_north_m"] = [float(t[0]) for t in tails]
-            out["model_error_tail_mean_east_m"] = [float(t[1]) for t in tails]
-            out["model_error_theory_north_m"] = [float(t[0]) for t in theories]
-            out["model_error_theory_east_m"] = [float(t[1]) for t in theories]
-        return out

@@ -6,12 +6,14 @@ vehicle order. Pure numpy/scipy, no I/O.
 
 Dense ``numpy`` arrays are the default; ``sparse=True`` gives ``scipy.sparse`` CSR
 matrices, which keep a step O(edges) for large sparse fleets (ring, k-nearest, ...).
-The adjacency of a mission is built by :func:`gcs_formation.mission.checks.graph_adjacency`
-(the same function validation uses for the spanning-tree check), never re-implemented here.
+The adjacency of a mission's graph is built by :func:`graph_adjacency` only: the law's
+coupling, mission validation (:mod:`gcs_formation.mission.checks`, whose spanning-tree check
+uses :func:`unreachable_from_pinned`) and the flight runner all call it.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TypeAlias, cast
@@ -20,13 +22,50 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from gcs_formation.mission.checks import graph_adjacency
 from gcs_formation.mission.schema import GraphConfig
 
 Matrix: TypeAlias = np.ndarray | sp.csr_matrix
 
 # Above this size lambda_min uses the ARPACK path instead of a dense eigen-decomposition.
 _DENSE_EIG_MAX_N = 2000
+
+
+def graph_adjacency(graph: GraphConfig, order: list[int]) -> list[list[int]]:
+    """Adjacency a_ij (i receives from j) over ``order`` (vehicle ids), (n, n) of 0/1 as lists.
+
+    Rows and columns follow ``order``; edges naming a vehicle outside it, and self-loops, are
+    dropped (validation reports them).
+    """
+    n = len(order)
+    index = {vid: k for k, vid in enumerate(order)}
+    a = [[0] * n for _ in range(n)]
+    if graph.kind == "complete":
+        for i in range(n):
+            for j in range(n):
+                a[i][j] = int(i != j)
+    elif graph.kind == "ring":
+        for i in range(n):
+            if n > 1:
+                a[i][(i - 1) % n] = 1  # i receives from its predecessor: a21 = a32 = a13 = 1
+    else:
+        for i_id, j_id in graph.edges or []:
+            if i_id in index and j_id in index and i_id != j_id:
+                a[index[i_id]][index[j_id]] = 1
+    return a
+
+
+def unreachable_from_pinned(adjacency: list[list[int]], pinned_rows: list[int]) -> list[int]:
+    """Rows that no information path from a pinned row reaches (j -> i when a_ij = 1)."""
+    n = len(adjacency)
+    seen = set(pinned_rows)
+    queue = deque(pinned_rows)
+    while queue:
+        j = queue.popleft()
+        for i in range(n):
+            if adjacency[i][j] and i not in seen:
+                seen.add(i)
+                queue.append(i)
+    return [i for i in range(n) if i not in seen]
 
 
 def adjacency_matrix(

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs_formation.laws.base import LawInput, LawOutput, Recording
+from gcs_formation.laws.base import LawInput, LawOutput
 from gcs_formation.laws.hierarchy import Variant, default_superiors, rank_of, slot_offsets_hq_m
 from gcs_formation.mission.schema import Mission, PigeonFormation, StagesProfile
 from gcs_formation.models import VelocityLimits, limits_from_config, velocity_lag_s
@@ -119,7 +119,8 @@ class PigeonApfLaw:
         tau_ned_s: (n, 3) velocity time constants per NED axis [s] of (D5); values <= 0
             (perfect tracking) are replaced by ``law_period_s``. Default 1 s.
         law_period_s: the sample time used in place of a zero time constant [s].
-        limits: velocity set Pi of each row, only used by :meth:`law_metrics`.
+        limits: velocity set Pi of each row, only used by the paper evaluation
+            (:func:`gcs_formation.evaluation.pigeon_apf_metrics`).
         formation_tolerance_m: e_slot tolerance of t_form; default 0.1 d (laws.md §1.7).
         formation_window_end_s: t_form is the first time after which e_slot stays within
             tolerance up to this time (the end of the straight first stage); None = the
@@ -384,69 +385,3 @@ class PigeonApfLaw:
     def relative_measurement(self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray) -> np.ndarray | None:
         """The law uses broadcast states only: no onboard relative sensing."""
         return None
-
-    def law_metrics(self, rec: Recording) -> dict[str, float | list[float] | None]:
-        """laws.md §1.7 metrics.
-
-        * ``t_form_s``: first time after which e_slot <= tolerance holds up to
-          ``formation_window_end_s`` (None if not held at the window end);
-        * ``max_e_slot_after_form_m`` on [t_form, end], ``final_e_slot_m``;
-        * asymmetry a(t) = ||y2 - y1| - |y3 - y1|| (y = North, positions 2 and 3):
-          ``asymmetry_at_window_end_m``, ``max_asymmetry_after_form_m``;
-        * ``max_e_z_m``: max over time and followers of |z^i - z^1|;
-        * ``tv_vel_m_s``: total variation sum_k |V_k+1 - V_k| of each follower (follower
-          row order) over [0, window end] (D-T4, informational), ``tv_vel_total_m_s``;
-        * ``pi_violated`` and ``max_pi_violation_m_s`` over recorded states and setpoints.
-        """
-        t = rec.t_s
-        followers = rec.follower_rows
-        e_slot = rec.formation_error_m[:, followers].max(axis=1)
-        t_end = self.formation_window_end_s if self.formation_window_end_s is not None else t[-1]
-        window = t <= t_end + 1e-9
-        bad = np.flatnonzero(window & ~(e_slot <= self.formation_tolerance_m))
-        last_in_window = int(np.flatnonzero(window)[-1])
-        t_form: float | None
-        if bad.size == 0:
-            t_form = float(t[0])
-        elif bad[-1] >= last_in_window:
-            t_form = None
-        else:
-            t_form = float(t[bad[-1] + 1])
-        after = t >= t_form if t_form is not None else np.zeros_like(t, dtype=bool)
-
-        order = self.order_rows
-        north = rec.pos_ned_m[..., 0]
-        lead = north[:, order[0]]
-        asym = (
-            np.abs(np.abs(north[:, order[1]] - lead) - np.abs(north[:, order[2]] - lead))
-            if self.n >= 3
-            else np.zeros_like(t)
-        )
-        k_end = int(np.argmin(np.abs(t - t_end)))
-        e_z = np.abs(rec.pos_ned_m[:, followers, 2] - rec.pos_ned_m[:, [self.leader_row], 2])
-
-        steps = np.diff(rec.vel_ned_m_s[window][:, followers], axis=0)
-        tv = np.linalg.norm(steps, axis=-1).sum(axis=0)
-
-        violation = 0.0
-        if self.limits is not None:
-            for series in (rec.vel_ned_m_s, rec.vel_sp_ned_m_s):
-                flat = series.reshape(-1, 3)
-                lim = self.limits.subset(np.tile(np.arange(self.n), series.shape[0]))
-                finite = np.isfinite(flat).all(axis=1)
-                gap = np.linalg.norm(lim.project(flat) - flat, axis=1)
-                violation = max(violation, float(gap[finite].max(initial=0.0)))
-        return {
-            "t_form_s": t_form,
-            "formation_tolerance_m": float(self.formation_tolerance_m),
-            "formation_window_end_s": float(t_end),
-            "max_e_slot_after_form_m": float(e_slot[after].max()) if after.any() else None,
-            "final_e_slot_m": float(e_slot[-1]),
-            "asymmetry_at_window_end_m": float(asym[k_end]),
-            "max_asymmetry_after_form_m": float(asym[after].max()) if after.any() else None,
-            "max_e_z_m": float(e_z.max()) if e_z.size else 0.0,
-            "tv_vel_m_s": [float(x) for x in tv],
-            "tv_vel_total_m_s": float(tv.sum()),
-            "pi_violated": bool(violation > 1e-9),
-            "max_pi_violation_m_s": violation,
-        }

@@ -2,51 +2,16 @@
 
 from __future__ import annotations
 
-from collections import deque
-
 from numpy import array as np_array
 
+from gcs_formation.laws.graph import graph_adjacency, unreachable_from_pinned
 from gcs_formation.mission.schema import (
     BacksteppingFormation,
     DesFormation,
-    GraphConfig,
     Mission,
     PigeonFormation,
 )
-
-
-def graph_adjacency(graph: GraphConfig, order: list[int]) -> list[list[int]]:
-    """Adjacency a_ij (i receives from j) over ``order`` (vehicle ids)."""
-    n = len(order)
-    index = {vid: k for k, vid in enumerate(order)}
-    a = [[0] * n for _ in range(n)]
-    if graph.kind == "complete":
-        for i in range(n):
-            for j in range(n):
-                a[i][j] = int(i != j)
-    elif graph.kind == "ring":
-        for i in range(n):
-            if n > 1:
-                a[i][(i - 1) % n] = 1  # i receives from its predecessor: a21 = a32 = a13 = 1
-    else:
-        for i_id, j_id in graph.edges or []:
-            if i_id in index and j_id in index and i_id != j_id:
-                a[index[i_id]][index[j_id]] = 1
-    return a
-
-
-def unreachable_from_pinned(adjacency: list[list[int]], pinned_rows: list[int]) -> list[int]:
-    """Rows that no information path from a pinned row reaches (j -> i when a_ij = 1)."""
-    n = len(adjacency)
-    seen = set(pinned_rows)
-    queue = deque(pinned_rows)
-    while queue:
-        j = queue.popleft()
-        for i in range(n):
-            if adjacency[i][j] and i not in seen:
-                seen.add(i)
-                queue.append(i)
-    return [i for i in range(n) if i not in seen]
+from gcs_formation.safety import fence_from_config
 
 
 def check_mission(m: Mission) -> list[tuple[str, str]]:
@@ -83,8 +48,6 @@ def check_mission(m: Mission) -> list[tuple[str, str]]:
                 )
             )
     if m.safety.geofence is not None:
-        from gcs_formation.safety import fence_from_config  # safety imports the schema
-
         fence = fence_from_config(m.safety.geofence)
         assert fence is not None
         run_up = m.flight.entry_run_up_s

@@ -17,6 +17,7 @@ from typing import Any, cast
 import numpy as np
 
 from gcs_formation.comm import link_status
+from gcs_formation.evaluation import law_metrics
 from gcs_formation.laws import build_law
 from gcs_formation.laws.base import FormationLaw, LawInput, LawOutput, LeaderSample, Recording
 from gcs_formation.laws.succession import reformed_mission
@@ -413,7 +414,7 @@ class FormationController:
         metrics = run_metrics(rec, self.mission, first_law)
         if len(self.epochs) > 1:
             epochs = self.epoch_recordings(rec)
-            metrics["law_metrics"] = first_law.law_metrics(epochs[0][1])
+            metrics["law_metrics"] = law_metrics(first_law, epochs[0][1])
             tolerance_m = self.mission.timing.formation_tolerance_m
             metrics["epochs"] = [
                 {
@@ -421,7 +422,7 @@ class FormationController:
                     "vehicles": list(e.mission.vehicle_ids),
                     "t_start_s": e.t_start_s,
                     **core_metrics(sub, tolerance_m),
-                    "law_metrics": e.law.law_metrics(sub),
+                    "law_metrics": law_metrics(e.law, sub),
                 }
                 for e, sub in epochs
             ]
@@ -485,6 +486,5 @@ def _scatter(out: LawOutput, rows: np.ndarray, n: int) -> LawOutput:
 
     vel = full(out.vel_sp_ned_m_s)
     assert vel is not None
-    return LawOutput(
-        vel, full(out.accel_ff_ned_m_s2), full(out.yaw_rad), {k: full(v) for k, v in out.diagnostics.items()}
-    )  # type: ignore[misc]
+    diagnostics = {k: cast("np.ndarray", full(v)) for k, v in out.diagnostics.items()}  # arrays stay arrays
+    return LawOutput(vel, full(out.accel_ff_ned_m_s2), full(out.yaw_rad), diagnostics)

@@ -14,13 +14,13 @@ from gcs_formation.laws.graph import (
     adjacency_matrix,
     auto_sparse,
     coupling_matrix,
+    graph_adjacency,
     lambda_min,
     laplacian,
     mission_coupling,
     pinning_matrix,
     solve,
 )
-from gcs_formation.mission.checks import graph_adjacency
 from gcs_formation.mission.schema import GraphConfig
 
 IDS = [1, 2, 3]

@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 from helpers import MISSIONS
 
+from gcs_formation.evaluation import log_slope_1_s
 from gcs_formation.laws import build_law
 from gcs_formation.laws.base import Recording
 from gcs_formation.logs import EventLog
-from gcs_formation.metrics import core_metrics, formation_time_s, log_slope_1_s, min_pairwise_separation_m
+from gcs_formation.metrics import core_metrics, formation_time_s, min_pairwise_separation_m
 from gcs_formation.mission.loader import load_mission
 from gcs_formation.orchestrator.fly import _LiveTimeseries
 from gcs_formation.outputs import (
