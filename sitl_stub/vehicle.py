@@ -26,23 +26,26 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from gcs_formation.autopilots import MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
-from gcs_formation.autopilots.base import FORCE_ARM_MAGIC as FORCE_MAGIC
-from gcs_formation.autopilots.base import MAV_CMD_COMPONENT_ARM_DISARM as CMD_COMPONENT_ARM_DISARM
-from gcs_formation.autopilots.base import MAV_CMD_DO_SET_MODE as CMD_DO_SET_MODE
-from gcs_formation.autopilots.base import MAV_CMD_NAV_LAND as CMD_NAV_LAND
-from gcs_formation.autopilots.base import MAV_CMD_NAV_RETURN_TO_LAUNCH as CMD_NAV_RTL
-from gcs_formation.autopilots.base import MAV_CMD_NAV_TAKEOFF as CMD_NAV_TAKEOFF
-from gcs_formation.autopilots.base import MAV_CMD_REQUEST_MESSAGE as CMD_REQUEST_MESSAGE
-from gcs_formation.autopilots.base import MAV_CMD_SET_MESSAGE_INTERVAL as CMD_SET_MESSAGE_INTERVAL
-from gcs_formation.autopilots.base import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED as MAV_MODE_FLAG_CUSTOM
-from gcs_formation.autopilots.base import MAV_MODE_FLAG_SAFETY_ARMED
-from gcs_formation.autopilots.base import MSG_EXTENDED_SYS_STATE as ID_EXTENDED_SYS_STATE
-from gcs_formation.autopilots.base import MSG_GLOBAL_POSITION_INT as ID_GLOBAL_POSITION_INT
-from gcs_formation.autopilots.base import MSG_GPS_RAW_INT as ID_GPS_RAW_INT
-from gcs_formation.autopilots.base import MSG_HOME_POSITION as ID_HOME_POSITION
-from gcs_formation.autopilots.base import MSG_LOCAL_POSITION_NED as ID_LOCAL_POSITION_NED
-from gcs_formation.autopilots.base import MSG_SYS_STATUS as ID_SYS_STATUS
+from gcs_formation.autopilots.mavlink_ids import FORCE_ARM_MAGIC as FORCE_MAGIC
+from gcs_formation.autopilots.mavlink_ids import (
+    MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_AUTOPILOT_PX4,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+)
+from gcs_formation.autopilots.mavlink_ids import MAV_CMD_COMPONENT_ARM_DISARM as CMD_COMPONENT_ARM_DISARM
+from gcs_formation.autopilots.mavlink_ids import MAV_CMD_DO_SET_MODE as CMD_DO_SET_MODE
+from gcs_formation.autopilots.mavlink_ids import MAV_CMD_NAV_LAND as CMD_NAV_LAND
+from gcs_formation.autopilots.mavlink_ids import MAV_CMD_NAV_RETURN_TO_LAUNCH as CMD_NAV_RTL
+from gcs_formation.autopilots.mavlink_ids import MAV_CMD_NAV_TAKEOFF as CMD_NAV_TAKEOFF
+from gcs_formation.autopilots.mavlink_ids import MAV_CMD_REQUEST_MESSAGE as CMD_REQUEST_MESSAGE
+from gcs_formation.autopilots.mavlink_ids import MAV_CMD_SET_MESSAGE_INTERVAL as CMD_SET_MESSAGE_INTERVAL
+from gcs_formation.autopilots.mavlink_ids import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED as MAV_MODE_FLAG_CUSTOM
+from gcs_formation.autopilots.mavlink_ids import MSG_EXTENDED_SYS_STATE as ID_EXTENDED_SYS_STATE
+from gcs_formation.autopilots.mavlink_ids import MSG_GLOBAL_POSITION_INT as ID_GLOBAL_POSITION_INT
+from gcs_formation.autopilots.mavlink_ids import MSG_GPS_RAW_INT as ID_GPS_RAW_INT
+from gcs_formation.autopilots.mavlink_ids import MSG_HOME_POSITION as ID_HOME_POSITION
+from gcs_formation.autopilots.mavlink_ids import MSG_LOCAL_POSITION_NED as ID_LOCAL_POSITION_NED
+from gcs_formation.autopilots.mavlink_ids import MSG_SYS_STATUS as ID_SYS_STATUS
 from gcs_formation.geodesy import GeoPoint, geodetic_to_ned, ned_to_geodetic
 from gcs_formation.mavlink.codec import MavCodec, dialect, message_class
 from gcs_formation.mavlink.messages import MASK_FORCE, MASK_YAW, MASK_YAW_RATE

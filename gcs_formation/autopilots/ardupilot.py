@@ -8,16 +8,12 @@ brakes — which is the failsafe we rely on when our process stops streaming.
 
 from __future__ import annotations
 
-from gcs_formation.autopilots.base import (
+from gcs_formation.autopilots.base import CommandSpec, StreamRequest, arm, command, gcs_streams
+from gcs_formation.autopilots.mavlink_ids import (
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_NAV_TAKEOFF,
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
     MAV_PARAM_TYPE_REAL32,
-    CommandSpec,
-    StreamRequest,
-    arm,
-    command,
-    gcs_streams,
 )
 
 COPTER_MODES = {
@@ -47,7 +43,8 @@ class ArduPilotCopter:
     """Adapter for ArduPilot Copter."""
 
     name = "ardupilot"
-    needs_setpoints_before_formation_mode = False
+    #: GUIDED takes setpoints as soon as it is entered
+    setpoints_before_formation_mode_s = 0.0
 
     def mode_name(self, custom_mode: int) -> str:
         return COPTER_MODES.get(custom_mode, f"MODE{custom_mode}")
@@ -85,6 +82,9 @@ class ArduPilotCopter:
 
     def commanded_mode(self, spec: CommandSpec) -> int:
         return int(spec.params[1])
+
+    def in_commanded_mode(self, custom_mode: int | None, spec: CommandSpec) -> bool:
+        return custom_mode is not None and custom_mode == self.commanded_mode(spec)
 
     def arm(self) -> CommandSpec:
         return arm()

@@ -1,29 +1,25 @@
-"""What every autopilot adapter provides."""
+"""What every autopilot adapter provides, and the command specs all firmwares share.
+
+The MAVLink numbers themselves are in :mod:`gcs_formation.autopilots.mavlink_ids`.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Protocol
 
-MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
-MAV_CMD_NAV_LAND = 21
-MAV_CMD_NAV_TAKEOFF = 22
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-FORCE_ARM_MAGIC = 21196.0
-MAV_PARAM_TYPE_INT32 = 6
-MAV_PARAM_TYPE_REAL32 = 9
-
-MSG_SYS_STATUS = 1
-MSG_GPS_RAW_INT = 24
-MSG_LOCAL_POSITION_NED = 32
-MSG_GLOBAL_POSITION_INT = 33
-MSG_EXTENDED_SYS_STATE = 245
-MSG_HOME_POSITION = 242
+from gcs_formation.autopilots.mavlink_ids import (
+    FORCE_ARM_MAGIC,
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_REQUEST_MESSAGE,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    MSG_EXTENDED_SYS_STATE,
+    MSG_GLOBAL_POSITION_INT,
+    MSG_GPS_RAW_INT,
+    MSG_HOME_POSITION,
+    MSG_LOCAL_POSITION_NED,
+    MSG_SYS_STATUS,
+)
 
 
 @dataclass(frozen=True)
@@ -75,6 +71,11 @@ STREAM_NAMES = {
 GLOBAL_POSITION_RATE_HZ = 5.0
 
 
+def request_message(msg_id: int) -> CommandSpec:
+    """MAV_CMD_REQUEST_MESSAGE: send message ``msg_id`` once (e.g. HOME_POSITION)."""
+    return command(MAV_CMD_REQUEST_MESSAGE, f"request {STREAM_NAMES.get(msg_id, msg_id)}", msg_id)
+
+
 def gcs_streams(position_rate_hz: float) -> list[StreamRequest]:
     """What a GCS needs from every autopilot: status, GPS and extended state at 2 Hz;
     LOCAL_POSITION_NED at ``position_rate_hz``, GLOBAL_POSITION_INT at up to 5 Hz, home at
@@ -103,8 +104,9 @@ class AutopilotAdapter(Protocol):
     """Firmware differences, as data. Altitudes in metres; rates in Hz."""
 
     name: str
-    #: PX4 refuses OFFBOARD until setpoints have streamed for > 1 s.
-    needs_setpoints_before_formation_mode: bool
+    #: how long [s] our setpoints must already be streaming when :meth:`formation_mode` is
+    #: sent (PX4 refuses OFFBOARD until they have for > 1 s); 0: no wait
+    setpoints_before_formation_mode_s: float
 
     def mode_name(self, custom_mode: int) -> str: ...
     def formation_mode(self) -> CommandSpec: ...
@@ -118,6 +120,11 @@ class AutopilotAdapter(Protocol):
     def stream_requests(self, position_rate_hz: float) -> list[StreamRequest]: ...
     def commanded_mode(self, spec: CommandSpec) -> int:
         """The custom_mode a DO_SET_MODE ``spec`` of this adapter asks for."""
+        ...
+
+    def in_commanded_mode(self, custom_mode: int | None, spec: CommandSpec) -> bool:
+        """Is a HEARTBEAT's ``custom_mode`` (None: none heard yet) the mode ``spec`` (a
+        DO_SET_MODE of this adapter) asks for?"""
         ...
 
     def arm(self) -> CommandSpec: ...

@@ -11,17 +11,13 @@ from __future__ import annotations
 
 import struct
 
-from gcs_formation.autopilots.base import (
+from gcs_formation.autopilots.base import CommandSpec, StreamRequest, arm, command, gcs_streams
+from gcs_formation.autopilots.mavlink_ids import (
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_NAV_TAKEOFF,
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
     MAV_PARAM_TYPE_INT32,
     MAV_PARAM_TYPE_REAL32,
-    CommandSpec,
-    StreamRequest,
-    arm,
-    command,
-    gcs_streams,
 )
 
 MAIN_MODES = {
@@ -35,12 +31,17 @@ MAIN_MODES = {
     8: "RATTITUDE",
 }
 AUTO_SUB = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
+#: the main mode whose sub modes (AUTO_SUB) are named "AUTO.<sub>"
+AUTO_MAIN_MODE = 4
 OFFBOARD = (6, 0)
-HOLD = (4, 3)
-TAKEOFF = (4, 2)
-LAND = (4, 6)
-RTL = (4, 5)
+HOLD = (AUTO_MAIN_MODE, 3)
+TAKEOFF = (AUTO_MAIN_MODE, 2)
+LAND = (AUTO_MAIN_MODE, 6)
+RTL = (AUTO_MAIN_MODE, 5)
 COM_OBL_RC_ACT_HOLD = 5.0
+#: our setpoints stream this long [s] before OFFBOARD is asked for: PX4 refuses it until
+#: they have for > 1 s (the rest is margin for a lossy link)
+SETPOINTS_BEFORE_OFFBOARD_S = 1.5
 _INT32_PARAMS = {"COM_OBL_RC_ACT", "MAV_SYS_ID", "COM_RC_IN_MODE", "NAV_DLL_ACT", "NAV_RCL_ACT"}
 
 
@@ -71,11 +72,11 @@ class Px4:
     """Adapter for PX4 multicopters."""
 
     name = "px4"
-    needs_setpoints_before_formation_mode = True
+    setpoints_before_formation_mode_s = SETPOINTS_BEFORE_OFFBOARD_S
 
     def mode_name(self, custom_mode_value: int) -> str:
         main, sub = split_mode(custom_mode_value)
-        if main == 4:
+        if main == AUTO_MAIN_MODE:
             return f"AUTO.{AUTO_SUB.get(sub, sub)}"
         return MAIN_MODES.get(main, f"MODE{main}")
 
@@ -119,6 +120,9 @@ class Px4:
 
     def commanded_mode(self, spec: CommandSpec) -> int:
         return custom_mode(int(spec.params[1]), int(spec.params[2]))
+
+    def in_commanded_mode(self, custom_mode_value: int | None, spec: CommandSpec) -> bool:
+        return custom_mode_value is not None and custom_mode_value == self.commanded_mode(spec)
 
     def arm(self) -> CommandSpec:
         return arm()

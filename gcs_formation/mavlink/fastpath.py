@@ -46,6 +46,12 @@ import struct
 from collections.abc import Callable
 from typing import Any, cast
 
+from gcs_formation.autopilots.mavlink_ids import (
+    MSG_GLOBAL_POSITION_INT,
+    MSG_HEARTBEAT,
+    MSG_LOCAL_POSITION_NED,
+    MSG_SET_POSITION_TARGET_LOCAL_NED,
+)
 from gcs_formation.mavlink.codec import MavCodec, dialect, fast_crc_active, message_class
 
 # pymavlink's own handle on fastcrc's CRC-16/MCRF4XX (None without fastcrc), so that the
@@ -65,11 +71,6 @@ __all__ = [
     "SetpointEncoder",
     "x25_crc",
 ]
-
-MSG_HEARTBEAT = 0
-MSG_LOCAL_POSITION_NED = 32
-MSG_GLOBAL_POSITION_INT = 33
-MSG_SET_POSITION_TARGET_LOCAL_NED = 84
 
 _STX_V2 = 0xFD
 _HEADER_LEN = dialect.HEADER_LEN_V2  # 10

@@ -28,6 +28,12 @@ from typing import Any
 import numpy as np
 
 from gcs_formation.autopilots.base import CommandSpec
+from gcs_formation.autopilots.mavlink_ids import (
+    MAV_AUTOPILOT_INVALID,
+    MSG_GLOBAL_POSITION_INT,
+    MSG_HEARTBEAT,
+    MSG_LOCAL_POSITION_NED,
+)
 from gcs_formation.geodesy import GeoPoint, geodetic_to_ned
 from gcs_formation.mavlink.codec import MavCodec
 from gcs_formation.mavlink.fastpath import FrameTemplate, SetpointEncoder
@@ -51,13 +57,10 @@ from gcs_formation.mavlink.messages import (
 )
 
 Addr = tuple[str, int]
-MSG_HEARTBEAT, MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT = 0, 32, 33
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
 MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_INVALID = 8
 PREARM_CHECK_BIT = 0x10000000
-MAV_LANDED_STATE_ON_GROUND = 1
 
 
 class BootClock:

@@ -23,26 +23,26 @@ from typing import Any, TypeAlias, cast
 
 import numpy as np
 
-from gcs_formation.autopilots import AutopilotAdapter, adapter_for
-from gcs_formation.autopilots.base import CommandSpec, command
+from gcs_formation.autopilots import AutopilotAdapter, adapter_for_vehicle
+from gcs_formation.autopilots.base import request_message
+from gcs_formation.autopilots.mavlink_ids import (
+    MAV_COMP_ID_AUTOPILOT1,
+    MAV_LANDED_STATE_ON_GROUND,
+    MAV_RESULT_NAMES,
+    MSG_HOME_POSITION,
+)
 from gcs_formation.errors import LinkTimeout, VehicleCommandError
 from gcs_formation.geodesy import GeoPoint
+from gcs_formation.laws.graph import graph_adjacency, unreachable_from_pinned
 from gcs_formation.laws.succession import formation_summary, succession_order
 from gcs_formation.logs import EventLog
 from gcs_formation.mavlink.messages import CommandAck, Heartbeat, Setpoint, StatusText
 from gcs_formation.mavlink.router import FleetRouter
-from gcs_formation.mavlink.vehicle import (
-    MAV_LANDED_STATE_ON_GROUND,
-    VehicleSession,
-    mission_states,
-    send_velocity_setpoints,
-)
-from gcs_formation.mission.checks import graph_adjacency, unreachable_from_pinned
+from gcs_formation.mavlink.vehicle import VehicleSession, mission_states, send_velocity_setpoints
 from gcs_formation.mission.schema import BacksteppingFormation, Mission, PigeonFormation, VelocityLimitsConfig
 from gcs_formation.models import velocity_lag_s
 from gcs_formation.orchestrator.core import FleetObservation, FormationController
 from gcs_formation.orchestrator.steps import (
-    MAV_RESULT_NAMES,
     ActionStep,
     CommandStep,
     DelayStep,
@@ -54,9 +54,6 @@ from gcs_formation.orchestrator.steps import (
 )
 from gcs_formation.orchestrator.timebase import FollowingClock
 from gcs_formation.safety import SetpointShaper, fence_from_config
-
-MAV_CMD_REQUEST_MESSAGE = 512
-MSG_HOME_POSITION = 242
 
 # A step's check of one vehicle (what the lambdas below bind their loop variables into)
 _Check: TypeAlias = Callable[[VehicleSession], bool]
@@ -332,12 +329,14 @@ class FlightRunner:
         vid = self.vehicle_of.get((link_index, s.system_id))
         if vid is None:
             return
-        if vid not in self.sessions and isinstance(rec, Heartbeat) and rec.component_id == 1:
+        if (
+            vid not in self.sessions
+            and isinstance(rec, Heartbeat)
+            and rec.component_id == MAV_COMP_ID_AUTOPILOT1
+        ):
             s.vehicle_id = vid
             self.sessions[vid] = s
-            adapter = (
-                adapter_for(rec.autopilot) if rec.autopilot in (3, 12) else adapter_for(self.flight.autopilot)
-            )
+            adapter = adapter_for_vehicle(rec.autopilot, self.flight.autopilot)
             self.adapters[vid] = adapter
             self.reports[vid].autopilot = adapter.name
             self.reports[vid].phase = "discovered"
@@ -355,7 +354,7 @@ class FlightRunner:
             if self.origin is not None:
                 s.set_origin(self.origin)
             return
-        if isinstance(rec, Heartbeat) and vid in self.adapters and rec.component_id == 1:
+        if isinstance(rec, Heartbeat) and vid in self.adapters and rec.component_id == MAV_COMP_ID_AUTOPILOT1:
             previous = getattr(s, "_logged_mode", None)
             state = (rec.custom_mode, rec.armed)
             if previous != state:
@@ -518,7 +517,7 @@ class FlightRunner:
         """Send the rung's mode command once a second until the vehicle reports that mode."""
         ad = self.adapters[s.vehicle_id]
         spec = {"hold": ad.hold(), "land": ad.land(), "rtl": ad.rtl()}[rung]
-        if _in_mode(s, ad, spec) or not s.armed:
+        if ad.in_commanded_mode(s.custom_mode, spec) or not s.armed:
             return
         if now_s - self._rung_command_at.get(s.vehicle_id, -math.inf) >= 1.0:
             self._rung_command_at[s.vehicle_id] = now_s
@@ -736,7 +735,7 @@ class FlightRunner:
             steps.append(StreamsStep([r for r in streams if not r.needs_position], timeout))
             steps.append(
                 CommandStep(
-                    command(MAV_CMD_REQUEST_MESSAGE, "request HOME_POSITION", MSG_HOME_POSITION),
+                    request_message(MSG_HOME_POSITION),
                     lambda v: v.home is not None,
                     timeout,
                     hint=lambda v: (
@@ -854,8 +853,13 @@ class FlightRunner:
                 ),
                 ActionStep("hover under our setpoints", lambda v: self._hold(v)),
             ]
-            if ad.needs_setpoints_before_formation_mode:
-                steps.append(DelayStep("stream setpoints before OFFBOARD", 1.5))
+            if ad.setpoints_before_formation_mode_s > 0:
+                formation_mode_name = ad.mode_name(ad.commanded_mode(ad.formation_mode()))
+                steps.append(
+                    DelayStep(
+                        f"stream setpoints before {formation_mode_name}", ad.setpoints_before_formation_mode_s
+                    )
+                )
             steps.append(
                 CommandStep(
                     ad.formation_mode(),
@@ -1039,8 +1043,8 @@ class FlightRunner:
             for r in airborne
             if self.ids[r] not in self.out_of_formation
             and self.ids[r] not in self.observed_only
-            and self._silence_s(sessions[r], now) <= self.flight.link_timeout_s
-        }  # type: ignore[arg-type]
+            and self._silence_s(sessions[r], now) <= self.flight.link_timeout_s  # type: ignore[arg-type]
+        }
         movers = sorted({v for pair in close for v in pair[:2] if v in movable}, key=self.ids.index)
         self.events.write(
             "landing_spread", self._t(now), pairs=[[a, b, round(g, 3)] for a, b, g in close], moving=movers
@@ -1099,7 +1103,9 @@ class FlightRunner:
             spec = {"land": ad.land(), "rtl": ad.rtl(), "hold": ad.hold()}[action]
             steps: list[Step] = [
                 CommandStep(
-                    spec, cast(_Check, lambda v, a=ad, c=spec: _in_mode(v, a, c)), self.flight.setup_timeout_s
+                    spec,
+                    cast(_Check, lambda v, a=ad, c=spec: a.in_commanded_mode(v.custom_mode, c)),
+                    self.flight.setup_timeout_s,
                 )
             ]
             if action != "hold":
@@ -1181,11 +1187,6 @@ class FlightRunner:
             else {"rate": round(self.timebase.rate, 5), "adjustments": self.timebase.adjustments},
         }
         return FlightResult(ok, self.controller, self.reports, counters, error)
-
-
-def _in_mode(v: VehicleSession, adapter: AutopilotAdapter, spec: CommandSpec) -> bool:
-    """Is the vehicle in the custom mode ``spec`` (a DO_SET_MODE) asks for?"""
-    return v.custom_mode is not None and v.custom_mode == adapter.commanded_mode(spec)
 
 
 def _saturate_rows(v: np.ndarray, vmax: float) -> np.ndarray:

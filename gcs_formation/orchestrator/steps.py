@@ -16,19 +16,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from gcs_formation.autopilots.base import CommandSpec, StreamRequest
+from gcs_formation.autopilots.mavlink_ids import MAV_RESULT_ACCEPTED, MAV_RESULT_NAMES
 from gcs_formation.errors import VehicleCommandError
 from gcs_formation.mavlink.vehicle import VehicleSession
 
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_NAMES = {
-    0: "ACCEPTED",
-    1: "TEMPORARILY_REJECTED",
-    2: "DENIED",
-    3: "UNSUPPORTED",
-    4: "FAILED",
-    5: "IN_PROGRESS",
-    6: "CANCELLED",
-}
 RUNNING, DONE = "running", "done"
 
 #: resends back off from the first to the last interval, doubling [s]

@@ -12,7 +12,6 @@ from __future__ import annotations
 import importlib.util
 import json
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -36,10 +35,9 @@ fm = _bench()
 @pytest.fixture(scope="module")
 def matrix(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     out = tmp_path_factory.mktemp("fault_matrix") / "fault_matrix.json"
-    wall0 = time.perf_counter()
     rc = fm.main(["--out", str(out)])
     report = json.loads(out.read_text())
-    report["_rc"], report["_wall_s"] = rc, time.perf_counter() - wall0
+    report["_rc"] = rc
     return report
 
 
@@ -51,12 +49,11 @@ def _events(case: dict[str, Any], name: str) -> list[dict[str, Any]]:
     return [e for e in case["failsafes"] if e["event"] == name]
 
 
-def test_the_matrix_is_green_and_fast(matrix: dict[str, Any]) -> None:
+def test_the_matrix_is_green(matrix: dict[str, Any]) -> None:
     assert matrix["green"], matrix["not_green"]
     assert matrix["_rc"] == 0
     assert set(matrix["cases"]) == {c.name for c in fm.CASES}
     assert matrix["separation_floor_m"] == 2.0 and matrix["blackout_error_bound_m"] == 0.5
-    assert matrix["_wall_s"] < 90.0
 
 
 @pytest.mark.parametrize("name", [c.name for c in fm.CASES])

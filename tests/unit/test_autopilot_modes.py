@@ -10,8 +10,9 @@ from __future__ import annotations
 import pytest
 from pymavlink import mavutil
 
-from gcs_formation.autopilots import ardupilot, px4
-from gcs_formation.autopilots.base import MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+from gcs_formation.autopilots import ardupilot, mavlink_ids, px4
+from gcs_formation.autopilots.mavlink_ids import MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+from gcs_formation.mavlink.codec import dialect
 from sitl_stub import modes
 
 ACM = mavutil.mode_mapping_acm
@@ -32,6 +33,37 @@ def _set_mode_main_sub(spec) -> tuple[int, int]:
     assert int(spec.params[0]) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert spec.params[1:3] == (int(spec.params[1]), int(spec.params[2]))  # whole numbers
     return int(spec.params[1]), int(spec.params[2])
+
+
+# ------------------------------------------------------------------------------ MAVLink ids
+
+
+#: ours, not in pymavlink's common.xml: the spec dropped MAV_RESULT_CANCELLED and leaves 6 unused,
+#: and FORCE_ARM_MAGIC is a param2 value, not an enum entry
+NOT_IN_PYMAVLINK = {"MAV_RESULT_CANCELLED": 6, "FORCE_ARM_MAGIC": 21196.0}
+
+
+def _mavlink_id_names() -> list[str]:
+    return [n for n in dir(mavlink_ids) if n.isupper() and isinstance(getattr(mavlink_ids, n), int | float)]
+
+
+@pytest.mark.parametrize("name", _mavlink_id_names())
+def test_mavlink_ids_agree_with_pymavlink(name):
+    """Every number in mavlink_ids is that of the dialect we put on the wire: the enum entry of
+    that name, or (MSG_<NAME>) the id of message <NAME>."""
+    ours = getattr(mavlink_ids, name)
+    if name in NOT_IN_PYMAVLINK:
+        assert ours == NOT_IN_PYMAVLINK[name] and not hasattr(dialect, name)
+    elif name.startswith("MSG_"):
+        assert getattr(dialect, f"MAVLINK_MSG_ID_{name.removeprefix('MSG_')}") == ours
+    else:
+        assert getattr(dialect, name) == ours
+
+
+def test_mavlink_result_names_are_the_enum_names():
+    ours = {v: f"MAV_RESULT_{n}" for v, n in mavlink_ids.MAV_RESULT_NAMES.items()}
+    theirs = {v: e.name for v, e in dialect.enums["MAV_RESULT"].items()}
+    assert {v: n for v, n in ours.items() if theirs.get(v) != n} == {6: "MAV_RESULT_CANCELLED"}
 
 
 # ------------------------------------------------------------------------------ ArduCopter
