@@ -26,12 +26,6 @@ def rot2(delta_rad: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def rot2_batch(delta_rad: np.ndarray) -> np.ndarray:
-    """Stack of rotations R(delta_k), shape (k, 2, 2)."""
-    c, s = np.cos(delta_rad), np.sin(delta_rad)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
-
-
 def speed_course_fpa_to_vel_ned(
     speed_m_s: np.ndarray, course_rad: np.ndarray, flight_path_rad: np.ndarray
 ) -> np.ndarray:

@@ -79,13 +79,3 @@ def ned_to_geodetic(ned_m: npt.ArrayLike, origin: GeoPoint) -> GeoPoint:
     """Inverse of :func:`geodetic_to_ned`."""
     xyz = geodetic_to_ecef(origin) + _ecef_to_ned_rotation(origin).T @ np.asarray(ned_m, dtype=float)
     return ecef_to_geodetic(xyz)
-
-
-def frame_offset_ned(home: GeoPoint, origin: GeoPoint) -> np.ndarray:
-    """Where a vehicle's own local NED origin (its home) sits in the mission frame [m].
-
-    Mission-frame position = vehicle LOCAL_POSITION_NED + this offset (the small rotation
-    between the two tangent planes, ~1e-7 rad per metre of separation, is neglected for
-    homes within a few km).
-    """
-    return geodetic_to_ned(home, origin)

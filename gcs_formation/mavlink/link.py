@@ -370,9 +370,6 @@ class MemoryLink:
         """Datagrams queued for this endpoint, delivered or not yet."""
         return len(self._inbox)
 
-    def next_delivery_s(self) -> float | None:
-        return self._inbox[0][0] if self._inbox else None
-
     def recv(self, max_datagrams: int = 64) -> list[tuple[bytes, Addr]]:
         out: list[tuple[bytes, Addr]] = []
         now = self._clock.now()

@@ -13,13 +13,8 @@ from helpers import MISSIONS, small_backstepping
 from gcs_formation.mission.loader import load_mission, parse_mission
 from gcs_formation.models import FirstOrderVelocityModel, VelocityLimits
 from gcs_formation.models.limits import limit_rate
-from gcs_formation.safety import (
-    CylinderFence,
-    SeparationShield,
-    SetpointShaper,
-    _Plan,
-    _states,
-)
+from gcs_formation.safety import CylinderFence, SeparationShield, SetpointShaper
+from gcs_formation.safety.backup import BrakingPlan, plan_states
 from gcs_formation.simulate import simulate
 
 D_MIN = 3.0
@@ -91,7 +86,7 @@ def test_braking_model_matches_the_staircase_within_its_margin(seed: int) -> Non
     ramp = 0.0 if one_step else speed / accel
     t0 = period if one_step else 0.5 * period
     margin = 0.0 if one_step else 0.25 * accel * period**2
-    plan = _Plan(
+    plan = BrakingPlan(
         p[None],
         v[None],
         s[None],
@@ -114,7 +109,7 @@ def test_braking_model_matches_the_staircase_within_its_margin(seed: int) -> Non
             times.append((k * sub + m) * period / sub)
             track.append(model.pos_ned_m[0].copy())
             model.step(sp, period / sub)
-    pos, _, _ = _states(plan, np.array(times))
+    pos, _, _ = plan_states(plan, np.array(times))
     err = np.linalg.norm(pos[0] - np.array(track), axis=1).max()
     assert err <= margin + 1e-9, (err, margin)
 

@@ -1,0 +1,159 @@
+"""Safety layer over every law's output: pairwise separation, geofence, speed and
+acceleration limits (pure math, no clock, no I/O).
+
+Frames and units: positions NED [m] in the mission frame, velocities NED [m/s], setpoint
+accelerations [m/s^2], times [s]. One call of :meth:`SetpointShaper.shape` is one law
+sample; its setpoints are held for the law period T (zero-order hold).
+
+Order, per sample: law -> geofence -> speed limits (Pi of laws.md D3) -> acceleration
+limit (``|s_k - s_k-1| <= a_max T``) -> separation shield -> Pi again. The shield only ever
+returns a point between two setpoints that already satisfy the speed and acceleration
+limits, so nothing it does leaves them; the final Pi is a round-off guard.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gcs_formation.mission.schema import FirstOrderModelConfig, Mission, PointMass3DOFModelConfig
+from gcs_formation.models import VelocityLimits, limits_from_config
+from gcs_formation.models.limits import limit_rate
+from gcs_formation.safety.backup import shield_lag_s
+from gcs_formation.safety.fence import fence_from_config
+from gcs_formation.safety.shield import SeparationShield
+
+
+class SetpointShaper:
+    """Law output -> what may be sent (see the module docstring for the order).
+
+    ``simulate`` and the orchestrator both shape through this, once per law sample. State
+    between samples: the setpoints applied last (the acceleration limit's reference), the
+    braking velocity of the last certificate and each row's shield level (a warm start).
+    Counters: ``separation_corrections`` (vehicle-samples the shield changed),
+    ``separation_uncertified`` (samples where some pair could not be certified even by
+    braking), ``fence_clamps``.
+
+    Acceleration feed-forward: when the shield or an acceleration limit is active
+    (``folds_feedforward``), a law's feed-forward is folded into the velocity setpoint
+    with the vehicle's lag, ``v_sp + tau a_ff`` (rule S1 of laws.md: what a first-order
+    velocity loop does with it), so that the limits and the certificate apply to what is
+    flown; the caller then sends no feed-forward.
+    """
+
+    def __init__(self, mission: Mission, *, hold_s: float | None = None) -> None:
+        """``hold_s``: how long a shaped setpoint is really held before the next one reaches
+        the vehicle [s] (``fly`` streams at 1/stream_rate, so it can be longer than the law
+        period called here); the shield certifies that hold. Default: the law period."""
+        n = len(mission.vehicles)
+        self.limits = VelocityLimits.stack([limits_from_config(v.limits) for v in mission.vehicles])
+        self.period_s = mission.timing.law_period_s
+        shield_hold_s = max(self.period_s, hold_s or 0.0)
+        self.max_accel_m_s2 = np.array(
+            [
+                np.inf if v.limits.max_accel_m_s2 is None else v.limits.max_accel_m_s2
+                for v in mission.vehicles
+            ],
+            dtype=float,
+        )
+        self._rate_limited = bool(np.isfinite(self.max_accel_m_s2).any())
+        cfg = mission.safety
+        self.separation = (
+            SeparationShield(
+                cfg.min_separation_m,
+                shield_hold_s,
+                np.array([shield_lag_s(v) for v in mission.vehicles]).reshape(n, 3),
+                self.max_accel_m_s2,
+                self.limits,
+                np.array([isinstance(v.model, PointMass3DOFModelConfig) for v in mission.vehicles]),
+            )
+            if cfg.min_separation_m is not None
+            else None
+        )
+        self.fence = fence_from_config(cfg.geofence)
+        #: True when feed-forward is folded into the setpoints (then send none).
+        self.folds_feedforward = self.separation is not None or self._rate_limited
+        # Lag that turns a feed-forward into a setpoint offset: the first-order model's
+        # tau (the models that ignore feed-forward get 0, so folding changes nothing).
+        self._ff_lag = np.array(
+            [
+                v.model.tau_s if isinstance(v.model, FirstOrderModelConfig) else (0.0, 0.0, 0.0)
+                for v in mission.vehicles
+            ],
+            dtype=float,
+        ).reshape(n, 3)
+        self.separation_corrections = 0
+        self.separation_uncertified = 0
+        self.fence_clamps = 0
+        self._previous: np.ndarray | None = None
+        self._c: np.ndarray | None = None
+        self._level = np.zeros(n, dtype=int)
+        self._rows_key: bytes | None = None
+        self._rows_limits = self.limits
+
+    def _limits_of(self, rows: np.ndarray) -> VelocityLimits:
+        key = rows.tobytes()
+        if key != self._rows_key:
+            self._rows_key, self._rows_limits = key, self.limits.subset(rows)
+        return self._rows_limits
+
+    def shape(
+        self,
+        pos_ned_m: np.ndarray,
+        command: np.ndarray,
+        rows: np.ndarray,
+        vel_ned_m_s: np.ndarray | None = None,
+        accel_ff_ned_m_s2: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Shape the setpoints of ``rows`` (the vehicles we command) in place and return them.
+
+        ``command`` is (n, 3) NED [m/s]; rows outside ``rows`` (an external leader) are
+        obstacles only. ``vel_ned_m_s`` (n, 3) is the measured fleet velocity [m/s];
+        without it the vehicles are assumed to fly their previous setpoints.
+        ``accel_ff_ned_m_s2`` (n, 3) is the law's feed-forward [m/s^2], folded in when
+        ``folds_feedforward``.
+        """
+        n = command.shape[0]
+        rows = np.asarray(rows, dtype=int)
+        if vel_ned_m_s is not None:
+            vel = np.asarray(vel_ned_m_s, dtype=float)
+        elif self._previous is not None:
+            vel = self._previous
+        else:
+            vel = np.where(np.isfinite(command), command, 0.0)
+        lim = self._limits_of(rows)
+        if self._previous is None:  # reference of the first step: the velocity flown now
+            previous = self.limits.project(np.where(np.isfinite(vel), vel, 0.0))
+        else:
+            previous = self._previous
+        if accel_ff_ned_m_s2 is not None and self.folds_feedforward:
+            ff = np.asarray(accel_ff_ned_m_s2, dtype=float)[rows]
+            command[rows] += self._ff_lag[rows] * np.where(np.isfinite(ff), ff, 0.0)
+        if self.fence is not None:
+            fenced = self.fence.apply(pos_ned_m[rows], command[rows])
+            self.fence_clamps += int(np.any(np.abs(fenced - command[rows]) > 1e-12, axis=1).sum())
+            command[rows] = fenced
+        wanted = lim.project(command[rows])
+        if self._rate_limited:  # on the segment from the previous setpoint: stays in Pi
+            wanted = limit_rate(previous[rows], wanted, self.max_accel_m_s2[rows] * self.period_s)
+        command[rows] = wanted
+        if self.separation is not None:
+            active = np.zeros(n, dtype=bool)
+            active[rows] = True
+            if self._c is None:  # the state flown now is certified (or not) braking to this
+                self._c = self.separation.braking_velocity(previous, active, vel)
+            nominal = np.where(active[:, None], command, 0.0)
+            result = self.separation.apply(
+                pos_ned_m, vel, nominal, previous, self._c, active, self._level - 1
+            )
+            self._c = result.c_m_s
+            self._level = result.level
+            self.separation_uncertified += int(not result.certified)
+            changed = active & (result.level > 0)
+            if changed.any():
+                self.separation_corrections += int(changed.sum())
+                # last: nothing leaves Pi (a round-off guard; the shield stays inside)
+                command[rows] = lim.project(result.setpoints[rows])
+        stored = previous.copy()
+        stored[rows] = command[rows]
+        self._previous = stored
+        return command
