@@ -13,11 +13,31 @@ from gcs_formation.mission.schema import (
 )
 from gcs_formation.safety import fence_from_config
 
+Problem = tuple[str, str]
 
-def check_mission(m: Mission) -> list[tuple[str, str]]:
+
+def check_mission(m: Mission) -> list[Problem]:
     """Every cross-field problem of ``m``, in file order."""
-    problems: list[tuple[str, str]] = []
+    problems: list[Problem] = []
+    _check_vehicle_ids(m, problems)
+    _check_ladders(m, problems)
+    _check_starts_inside_fence(m, problems)
+    _check_leader_loss(m, problems)
+    f = m.formation
+    if isinstance(f, PigeonFormation):
+        _check_pigeon(m, f, problems)
+    elif isinstance(f, DesFormation):
+        _check_des(m, f, problems)
+    elif isinstance(f, BacksteppingFormation):
+        _check_backstepping(m, f, problems)
+    _check_faults_and_outputs(m, problems)
+    return problems
+
+
+def _check_vehicle_ids(m: Mission, problems: list[Problem]) -> None:
+    """Unique ids, a system id for ids above 254, the leader and per-vehicle ladders known."""
     ids = [v.id for v in m.vehicles]
+
     seen: dict[int, int] = {}
     for k, vid in enumerate(ids):
         if vid in seen:
@@ -33,10 +53,13 @@ def check_mission(m: Mission) -> list[tuple[str, str]]:
     leader_id = m.leader.vehicle_id
     if leader_id is not None and leader_id not in known:
         problems.append(("leader.vehicle_id", f"the id of a vehicle in vehicles, got {leader_id}"))
-    followers = [vid for vid in ids if vid != leader_id]
     for vid in m.failsafe.per_vehicle:
         if vid not in known:
             problems.append((f"failsafe.per_vehicle.{vid}", f"the id of a vehicle in vehicles, got {vid}"))
+
+
+def _check_ladders(m: Mission, problems: list[Problem]) -> None:
+    """Every ladder holds only after the link timeout has called a vehicle lost."""
     for where, ladder in [("failsafe.ladder", m.failsafe.ladder)] + [
         (f"failsafe.per_vehicle.{vid}", lad) for vid, lad in m.failsafe.per_vehicle.items()
     ]:
@@ -47,20 +70,31 @@ def check_mission(m: Mission) -> list[tuple[str, str]]:
                     f"a time after flight.link_timeout_s ({m.flight.link_timeout_s:g} s)",
                 )
             )
-    if m.safety.geofence is not None:
-        fence = fence_from_config(m.safety.geofence)
-        assert fence is not None
-        run_up = m.flight.entry_run_up_s
-        for k, v in enumerate(m.vehicles):
-            p0 = v.initial.position_ned_m
-            entry = [p - u * run_up for p, u in zip(p0, v.initial.velocity(), strict=True)]
-            if fence.breached(np_array([p0, entry])).any():
-                problems.append(
-                    (
-                        f"vehicles[{k}].initial.position_ned_m",
-                        "a start (and run-up entry point) inside safety.geofence",
-                    )
+
+
+def _check_starts_inside_fence(m: Mission, problems: list[Problem]) -> None:
+    """Every start and run-up entry point is inside the geofence."""
+    if m.safety.geofence is None:
+        return
+    fence = fence_from_config(m.safety.geofence)
+    assert fence is not None
+    run_up = m.flight.entry_run_up_s
+    for k, v in enumerate(m.vehicles):
+        p0 = v.initial.position_ned_m
+        entry = [p - u * run_up for p, u in zip(p0, v.initial.velocity(), strict=True)]
+        if fence.breached(np_array([p0, entry])).any():
+            problems.append(
+                (
+                    f"vehicles[{k}].initial.position_ned_m",
+                    "a start (and run-up entry point) inside safety.geofence",
                 )
+            )
+
+
+def _check_leader_loss(m: Mission, problems: list[Problem]) -> None:
+    """The leader-loss policy and succession fit the fleet."""
+    ids = [v.id for v in m.vehicles]
+    leader_id = m.leader.vehicle_id
     policy = m.failsafe.leader_loss
     if policy in ("virtual", "promote") and (leader_id is None or m.leader.external):
         problems.append(("failsafe.leader_loss", f"'{policy}' needs a scripted fleet leader"))
@@ -88,78 +122,91 @@ def check_mission(m: Mission) -> list[tuple[str, str]]:
         if len(set(succession)) != len(succession):
             problems.append(("failsafe.succession", "each vehicle at most once"))
 
-    f = m.formation
-    if isinstance(f, PigeonFormation):
-        if leader_id is None:
-            problems.append(("leader", "pigeon_apf needs a fleet leader (leader.vehicle_id)"))
-        if len(ids) < 3:
-            problems.append(("vehicles", f"pigeon_apf needs at least 3 vehicles, got {len(ids)}"))
-        if f.order is not None:
-            if sorted(f.order) != sorted(ids):
-                problems.append(("formation.order", "a permutation of the vehicle ids"))
-            elif leader_id is not None and f.order[0] != leader_id:
-                problems.append(("formation.order", f"the leader ({leader_id}) first"))
-        if f.superiors is not None:
-            for vid, sups in f.superiors.items():
-                if vid not in known:
-                    problems.append((f"formation.superiors.{vid}", "a vehicle id of the fleet"))
-                for s in sups:
-                    if s not in known or s == vid:
-                        problems.append((f"formation.superiors.{vid}", f"ids of other vehicles, got {s}"))
-    elif isinstance(f, DesFormation):
-        if leader_id is None:
-            problems.append(("leader", "des_follower needs a fleet leader (leader.vehicle_id)"))
-        if f.setpoints_body_m is not None:
-            missing = [vid for vid in followers if vid not in f.setpoints_body_m]
-            extra = [vid for vid in f.setpoints_body_m if vid not in followers]
-            if missing:
-                problems.append(
-                    ("formation.setpoints_body_m", f"a setpoint for every follower; missing {missing}")
-                )
-            if extra:
-                problems.append(("formation.setpoints_body_m", f"follower ids only; not followers: {extra}"))
-        if f.shape is not None and f.shape.name == "diamond" and len(followers) != 3:
-            problems.append(("formation.shape.name", f"diamond needs 3 followers, got {len(followers)}"))
-        for vid in f.yaw_deg or {}:
+
+def _check_pigeon(m: Mission, f: PigeonFormation, problems: list[Problem]) -> None:
+    ids = [v.id for v in m.vehicles]
+    known, leader_id = set(ids), m.leader.vehicle_id
+    if leader_id is None:
+        problems.append(("leader", "pigeon_apf needs a fleet leader (leader.vehicle_id)"))
+    if len(ids) < 3:
+        problems.append(("vehicles", f"pigeon_apf needs at least 3 vehicles, got {len(ids)}"))
+    if f.order is not None:
+        if sorted(f.order) != sorted(ids):
+            problems.append(("formation.order", "a permutation of the vehicle ids"))
+        elif leader_id is not None and f.order[0] != leader_id:
+            problems.append(("formation.order", f"the leader ({leader_id}) first"))
+    if f.superiors is not None:
+        for vid, sups in f.superiors.items():
             if vid not in known:
-                problems.append((f"formation.yaw_deg.{vid}", "a vehicle id of the fleet"))
-    elif isinstance(f, BacksteppingFormation):
-        if m.leader.virtual is None:
-            problems.append(("leader", "backstepping tracks a virtual leader (leader.virtual)"))
-        if f.offsets_ned_m is not None:
-            missing = [vid for vid in ids if vid not in f.offsets_ned_m]
-            extra = [vid for vid in f.offsets_ned_m if vid not in known]
-            if missing:
-                problems.append(
-                    ("formation.offsets_ned_m", f"an offset for every vehicle; missing {missing}")
+                problems.append((f"formation.superiors.{vid}", "a vehicle id of the fleet"))
+            for s in sups:
+                if s not in known or s == vid:
+                    problems.append((f"formation.superiors.{vid}", f"ids of other vehicles, got {s}"))
+
+
+def _check_des(m: Mission, f: DesFormation, problems: list[Problem]) -> None:
+    ids = [v.id for v in m.vehicles]
+    known, leader_id = set(ids), m.leader.vehicle_id
+    followers = [vid for vid in ids if vid != leader_id]
+    if leader_id is None:
+        problems.append(("leader", "des_follower needs a fleet leader (leader.vehicle_id)"))
+    if f.setpoints_body_m is not None:
+        missing = [vid for vid in followers if vid not in f.setpoints_body_m]
+        extra = [vid for vid in f.setpoints_body_m if vid not in followers]
+        if missing:
+            problems.append(
+                ("formation.setpoints_body_m", f"a setpoint for every follower; missing {missing}")
+            )
+        if extra:
+            problems.append(("formation.setpoints_body_m", f"follower ids only; not followers: {extra}"))
+    if f.shape is not None and f.shape.name == "diamond" and len(followers) != 3:
+        problems.append(("formation.shape.name", f"diamond needs 3 followers, got {len(followers)}"))
+    for vid in f.yaw_deg or {}:
+        if vid not in known:
+            problems.append((f"formation.yaw_deg.{vid}", "a vehicle id of the fleet"))
+
+
+def _check_backstepping(m: Mission, f: BacksteppingFormation, problems: list[Problem]) -> None:
+    """Offsets for the fleet, a graph over it with a spanning tree rooted at a pinned vehicle
+    (checked only when nothing else is wrong: the graph algebra needs valid ids)."""
+    ids = [v.id for v in m.vehicles]
+    known = set(ids)
+    if m.leader.virtual is None:
+        problems.append(("leader", "backstepping tracks a virtual leader (leader.virtual)"))
+    if f.offsets_ned_m is not None:
+        missing = [vid for vid in ids if vid not in f.offsets_ned_m]
+        extra = [vid for vid in f.offsets_ned_m if vid not in known]
+        if missing:
+            problems.append(("formation.offsets_ned_m", f"an offset for every vehicle; missing {missing}"))
+        if extra:
+            problems.append(("formation.offsets_ned_m", f"fleet vehicle ids only; unknown {extra}"))
+    if f.shape is not None and f.shape.name == "diamond" and len(ids) != 3:
+        problems.append(("formation.shape.name", f"diamond needs 3 vehicles, got {len(ids)}"))
+    g = f.graph
+    for k, (i_id, j_id) in enumerate(g.edges or []):
+        if i_id not in known or j_id not in known:
+            problems.append((f"formation.graph.edges[{k}]", f"ids of fleet vehicles, got [{i_id}, {j_id}]"))
+        elif i_id == j_id:
+            problems.append((f"formation.graph.edges[{k}]", "two different vehicles (no self-loop)"))
+    bad_pins = [p for p in g.pinned if p not in known]
+    if bad_pins:
+        problems.append(("formation.graph.pinned", f"fleet vehicle ids, unknown {bad_pins}"))
+    elif not problems:
+        adjacency = graph_adjacency(g, ids)
+        unreached = unreachable_from_pinned(adjacency, [ids.index(p) for p in g.pinned])
+        if unreached:
+            names = [ids[r] for r in unreached]
+            problems.append(
+                (
+                    "formation.graph",
+                    "a spanning tree rooted at a pinned vehicle (L+B must be nonsingular); "
+                    f"no information path from {list(g.pinned)} reaches vehicles {names}",
                 )
-            if extra:
-                problems.append(("formation.offsets_ned_m", f"fleet vehicle ids only; unknown {extra}"))
-        if f.shape is not None and f.shape.name == "diamond" and len(ids) != 3:
-            problems.append(("formation.shape.name", f"diamond needs 3 vehicles, got {len(ids)}"))
-        g = f.graph
-        for k, (i_id, j_id) in enumerate(g.edges or []):
-            if i_id not in known or j_id not in known:
-                problems.append(
-                    (f"formation.graph.edges[{k}]", f"ids of fleet vehicles, got [{i_id}, {j_id}]")
-                )
-            elif i_id == j_id:
-                problems.append((f"formation.graph.edges[{k}]", "two different vehicles (no self-loop)"))
-        bad_pins = [p for p in g.pinned if p not in known]
-        if bad_pins:
-            problems.append(("formation.graph.pinned", f"fleet vehicle ids, unknown {bad_pins}"))
-        elif not problems:
-            adjacency = graph_adjacency(g, ids)
-            unreached = unreachable_from_pinned(adjacency, [ids.index(p) for p in g.pinned])
-            if unreached:
-                names = [ids[r] for r in unreached]
-                problems.append(
-                    (
-                        "formation.graph",
-                        "a spanning tree rooted at a pinned vehicle (L+B must be nonsingular); "
-                        f"no information path from {list(g.pinned)} reaches vehicles {names}",
-                    )
-                )
+            )
+
+
+def _check_faults_and_outputs(m: Mission, problems: list[Problem]) -> None:
+    known = {v.id for v in m.vehicles}
     for k, w in enumerate(m.faults.comm_loss):
         if w.source != "leader" and w.source not in known:
             problems.append(
@@ -175,4 +222,3 @@ def check_mission(m: Mission) -> list[tuple[str, str]]:
         problems.append(
             ("outputs.snapshot_times_s", f"times within the mission (<= {m.timing.duration_s} s), got {late}")
         )
-    return problems
