@@ -10,7 +10,7 @@ import dataclasses
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -19,7 +19,8 @@ from gcs_formation.errors import FormationError, MissionConfigError
 from gcs_formation.mission.loader import load_mission
 
 if TYPE_CHECKING:
-    from gcs_formation.mission.schema import LinkFaultsConfig
+    from gcs_formation.mission.schema import LinkFaultsConfig, Mission, SigningConfig
+    from gcs_formation.orchestrator.runner import FlightResult
 
 EXIT_RUN_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -148,6 +149,67 @@ def _checked_connect_url(item: str, url: str) -> str:
     return url.strip()
 
 
+def _connections(mission: Mission, connect: tuple[str, ...]) -> dict[int, str]:
+    """``--connect ID=URL`` items as {vehicle id: URL}; each fully checked, in order, before
+    anything is bound or started (exits 2 naming the bad item)."""
+    connections: dict[int, str] = {}
+    for item in connect:
+        vid, sep, url = item.partition("=")
+        if not sep or not vid.strip().isdigit() or int(vid) not in mission.vehicle_ids:
+            _fail(
+                f"--connect {item!r}: expected ID=URL with ID one of {list(mission.vehicle_ids)}",
+                EXIT_BAD_INPUT,
+            )
+        url = _checked_connect_url(item, url)
+        if int(vid) in connections:
+            _fail(f"--connect {int(vid)}=... given twice: expected one URL per vehicle", EXIT_BAD_INPUT)
+        connections[int(vid)] = url
+    return connections
+
+
+def _signing_override(
+    mission: Mission, signing_key_file: Path | None, signing_key_env: str | None
+) -> SigningConfig | None:
+    """The signing config the command line asks for (None: the mission's own)."""
+    from pydantic import ValidationError
+
+    from gcs_formation.mission.schema import SigningConfig
+
+    if signing_key_file is not None and signing_key_env is not None:
+        _fail("give --signing-key-file or --signing-key-env, not both", EXIT_BAD_INPUT)
+    if signing_key_file is not None or signing_key_env is not None:
+        base = mission.flight.signing
+        try:  # the mission's link id and telemetry policy stay; only the key source changes
+            return SigningConfig(
+                key_file=None if signing_key_file is None else str(signing_key_file.resolve()),
+                key_env=signing_key_env,
+                link_id=base.link_id if base else 0,
+                accept_unsigned_telemetry=base.accept_unsigned_telemetry if base else False,
+            )
+        except ValidationError:
+            _fail(
+                f"--signing-key-env {signing_key_env!r}: expected an environment variable name",
+                EXIT_BAD_INPUT,
+            )
+    return None
+
+
+def _print_summary(mission: Mission, result: FlightResult, metrics: dict[str, Any], out_dir: Path) -> None:
+    """One line per vehicle (how it ended), then the formation's figures."""
+    for report_vid, rep in result.reports.items():
+        click.echo(
+            f"  vehicle {report_vid}: {rep.autopilot}, ended {rep.final_mode}, "
+            f"{'armed' if rep.final_armed else 'disarmed'}" + (f"; error: {rep.error}" if rep.error else "")
+        )
+    if metrics.get("formation_time_s", "missing") != "missing":
+        t_form = metrics["formation_time_s"]
+        click.echo(
+            f"{mission.name}: formed at {'never' if t_form is None else f'{t_form:.1f} s'}, final "
+            f"error {metrics['final_formation_error_m']:.3f} m, min separation "
+            f"{metrics['min_separation_m']:.2f} m; outputs in {out_dir}"
+        )
+
+
 @cli.command()
 @click.argument("mission_file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option(
@@ -245,47 +307,17 @@ def fly(
 
     Exit 0 only if the mission completed and every vehicle ended as planned.
     """
-    from pydantic import ValidationError
-
     from gcs_formation.mavlink.signing import SigningKeyError
-    from gcs_formation.mission.schema import SigningConfig
     from gcs_formation.orchestrator.fly import FlyOptions, fly_mission
 
     try:
         mission = load_mission(mission_file)
     except MissionConfigError as exc:
         _fail(str(exc), EXIT_BAD_INPUT)
-    connections: dict[int, str] = {}
-    for item in connect:  # each item fully checked, in order, before anything is bound or started
-        vid, sep, url = item.partition("=")
-        if not sep or not vid.strip().isdigit() or int(vid) not in mission.vehicle_ids:
-            _fail(
-                f"--connect {item!r}: expected ID=URL with ID one of {list(mission.vehicle_ids)}",
-                EXIT_BAD_INPUT,
-            )
-        url = _checked_connect_url(item, url)
-        if int(vid) in connections:
-            _fail(f"--connect {int(vid)}=... given twice: expected one URL per vehicle", EXIT_BAD_INPUT)
-        connections[int(vid)] = url
+    connections = _connections(mission, connect)
     if speedup is not None and speedup <= 0:
         _fail("--speedup must be > 0", EXIT_BAD_INPUT)
-    signing = None
-    if signing_key_file is not None and signing_key_env is not None:
-        _fail("give --signing-key-file or --signing-key-env, not both", EXIT_BAD_INPUT)
-    if signing_key_file is not None or signing_key_env is not None:
-        base = mission.flight.signing
-        try:  # the mission's link id and telemetry policy stay; only the key source changes
-            signing = SigningConfig(
-                key_file=None if signing_key_file is None else str(signing_key_file.resolve()),
-                key_env=signing_key_env,
-                link_id=base.link_id if base else 0,
-                accept_unsigned_telemetry=base.accept_unsigned_telemetry if base else False,
-            )
-        except ValidationError:
-            _fail(
-                f"--signing-key-env {signing_key_env!r}: expected an environment variable name",
-                EXIT_BAD_INPUT,
-            )
+    signing = _signing_override(mission, signing_key_file, signing_key_env)
     if connections and simulator is not None:
         _fail("give --connect or --simulator, not both", EXIT_BAD_INPUT)
     link_faults = _link_faults(mission.flight.link_faults, link_loss, link_latency, fault_seed)
@@ -315,19 +347,7 @@ def fly(
     except FormationError as exc:
         _fail(str(exc), EXIT_RUN_FAILED)
     if not quiet:
-        for report_vid, rep in result.reports.items():
-            click.echo(
-                f"  vehicle {report_vid}: {rep.autopilot}, ended {rep.final_mode}, "
-                f"{'armed' if rep.final_armed else 'disarmed'}"
-                + (f"; error: {rep.error}" if rep.error else "")
-            )
-        if metrics.get("formation_time_s", "missing") != "missing":
-            t_form = metrics["formation_time_s"]
-            click.echo(
-                f"{mission.name}: formed at {'never' if t_form is None else f'{t_form:.1f} s'}, final "
-                f"error {metrics['final_formation_error_m']:.3f} m, min separation "
-                f"{metrics['min_separation_m']:.2f} m; outputs in {opts.out_dir}"
-            )
+        _print_summary(mission, result, metrics, opts.out_dir)
     if not result.ok:
         _fail(f"mission not completed: {result.error}", EXIT_RUN_FAILED)
 
