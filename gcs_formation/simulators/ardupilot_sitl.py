@@ -105,6 +105,20 @@ def _command_line(
     ]  # fmt: skip
 
 
+def _start_instance(vehicle_id: int, args: list[str], root: Path) -> ChildProcess:
+    """One ArduCopter SITL process in its own working directory, its output in a log file."""
+    workdir = root / f"vehicle-{vehicle_id}"
+    child = ChildProcess(
+        f"ArduCopter SITL of vehicle {vehicle_id}",
+        args,
+        workdir,
+        workdir / "arducopter.log",
+        stop_signal=signal.SIGTERM,
+    )
+    child.start()
+    return child
+
+
 def start(
     mission: Mission,
     out_dir: Path,
@@ -168,16 +182,7 @@ def start(
                 port,
                 serial1,
             )
-            workdir = root / f"vehicle-{v.id}"
-            child = ChildProcess(
-                f"ArduCopter SITL of vehicle {v.id}",
-                args,
-                workdir,
-                workdir / "arducopter.log",
-                stop_signal=signal.SIGTERM,
-            )
-            children.append(child)
-            child.start()
+            children.append(_start_instance(v.id, args, root))
     except (OSError, FormationError) as exc:
         stop_all(children)
         for link in [*links.values(), *observers.values()]:
