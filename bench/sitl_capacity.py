@@ -41,7 +41,7 @@ from gcs_formation.geodesy import GeoPoint, ned_to_geodetic
 from gcs_formation.mavlink.codec import MavCodec, fast_crc_active
 from gcs_formation.mavlink.messages import Setpoint, setpoint_fields
 from sitl_stub.fleet import MIN_WAKE_S, Fleet
-from sitl_stub.vehicle import VehicleSpec
+from sitl_stub.vehicle_core import VehicleSpec
 
 HOME = GeoPoint(-35.363262, 149.165237, 584.0)
 POSITION_RATE_HZ = 20.0

@@ -27,26 +27,15 @@ loop's own time granularity, the stub then adds latency. Long-lived objects are 
 of the garbage collector's scans (``gc.freeze``) before the loop starts, so a full
 collection cannot stall it.
 
-Streams are scheduled per (vehicle, message) in simulated time; a vehicle's streams of
-equal rate share one phase, and the phases are spread over the fleet (a GCS that sets the
-rates of 500 vehicles at once gets 500 staggered streams, not one burst per period).
-Each message is built, and stamped (``time_boot_ms``), at the step it is sent on.
-
-Datagrams: the ArduPilot flavour coalesces what a vehicle sends during one step (or in
-answer to one batch of input) into one datagram of whole frames, up to 1400 bytes, as
-ArduPilot's UDP ports do; the PX4 flavour sends one frame per datagram, as PX4 does.
-
-Addressing: vehicle k (system id k) owns one socket and streams to its GCS address
-(default 127.0.0.1:14550+10(k-1) for ardupilot, 127.0.0.1:14540+(k-1) for px4); it also
-answers, and streams to, whoever sent it a valid datagram within the last 10 s.
+Streams and timers (:mod:`sitl_stub.fleet_schedule`) and the links, with their coalescing,
+addressing and faults (:mod:`sitl_stub.fleet_links`), are the fleet's two base classes;
+this module holds its construction and its stepping, in real time or on demand.
 """
 
 from __future__ import annotations
 
 import gc
-import heapq
 import math
-import select
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -54,22 +43,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs_formation.mavlink.link import Addr, ManualClock, MemoryLink, UdpLink, memory_link_pair
+from gcs_formation.mavlink.link import Addr, MemoryLink
 from gcs_formation.mavlink.signing import SigningSetup
 from gcs_formation.simclock import COOP_SLACK_WALL_S, COOP_SLIP_AFTER_WALL_S, SharedSimClock
 from sitl_stub.faults import FaultInjector, LinkFaults, Wind
+from sitl_stub.fleet_links import FleetLinks
+from sitl_stub.fleet_schedule import FleetSchedule
 from sitl_stub.physics import FleetPhysics
-from sitl_stub.vehicle import SimVehicle, VehicleSpec, make_vehicle
+from sitl_stub.vehicle import make_vehicle
+from sitl_stub.vehicle_core import VehicleSpec
+from sitl_stub.vehicle_handlers import SimVehicle
 
-PEER_TIMEOUT_S = 10.0
 TICK_PERIOD_S = 0.1
-MAX_DATAGRAMS_PER_SOCKET = 32
-MAX_DATAGRAM_BYTES = 1400  # coalesced datagrams stay below a typical MTU
 #: Real time: the loop sleeps at least this long [s, wall] between batches of steps. Each
 #: wake-up costs a cold start (caches, a context switch) that at high speed-ups would cost
 #: more than the step itself.
 MIN_WAKE_S = 0.001
-_GOLDEN = 0.6180339887
 
 
 def _lag_bucket(periods: int) -> str:
@@ -77,16 +66,6 @@ def _lag_bucket(periods: int) -> str:
         return str(periods)
     lo = 1 << (periods.bit_length() - 1)
     return f"{lo}-{2 * lo - 1}"
-
-
-def default_gcs_port(flavour: str, sysid: int) -> int:
-    """Where a real SITL instance with this system id would send its stream."""
-    return 14550 + 10 * (sysid - 1) if flavour == "ardupilot" else 14540 + (sysid - 1)
-
-
-def default_vehicle_port(flavour: str, sysid: int) -> int:
-    """Local port of a vehicle socket: PX4 SITL's 14580+i, ArduPilot udpclient: ephemeral."""
-    return 14580 + (sysid - 1) if flavour == "px4" else 0
 
 
 #: pauses and slips of the shared clock this long are written to the stub's log [wall s]
@@ -109,10 +88,15 @@ class FleetStats:
     busy_s: float = 0.0  # CPU time the loop's thread used
 
 
-@dataclass
-class _Peers:
-    gcs: Addr | None
-    recent: dict[Addr, float] = field(default_factory=dict)
+@dataclass(frozen=True)
+class _Pace:
+    """How one :meth:`Fleet.run` paces its steps [s, wall]."""
+
+    period_s: float  # one step
+    per_wake: int  # steps run per wake-up
+    late_after_s: float  # a step this late is counted late
+    promise_slack_wall_s: float  # a fly this overdue is waited for
+    slip_after_wall_s: float  # we this late slip the shared clock instead of catching up
 
 
 def _log_hiccup(t_s: float, what: str, wall_s: float) -> None:
@@ -121,7 +105,7 @@ def _log_hiccup(t_s: float, what: str, wall_s: float) -> None:
         print(f"sitl-stub: t={t_s:.2f} s {what} {wall_s * 1e3:.0f} ms wall", flush=True)
 
 
-class Fleet:
+class Fleet(FleetLinks, FleetSchedule):
     """N vehicles of one flavour.
 
     Args:
@@ -188,22 +172,9 @@ class Fleet:
         self._coalesce = flavour == "ardupilot"
         self._outbox: list[list[bytes]] = [[] for _ in range(n)]
         self._dirty: list[int] = []
-        self._timers: list[tuple[float, int, Callable[[float], None]]] = []
+        self._timers = []
         self._tseq = 0
-        wall_epoch = time.time()
-        self.vehicles: list[SimVehicle] = []
-        for row, spec in enumerate(specs):
-            send = (
-                (lambda data, row=row: self._queue(row, data))
-                if self._coalesce
-                else (lambda data, row=row: self._emit(row, data))
-            )
-            v = make_vehicle(
-                flavour, spec, self.phys, row, send, seed=seed, wall_epoch_s=wall_epoch, signing=signing
-            )
-            v.on_interval_change = self._interval_changed
-            v.call_at = self._call_at
-            self.vehicles.append(v)
+        self._make_vehicles(specs, seed, signing, time.time())
         if wind is not None:
             for row, spec in enumerate(specs):
                 w = wind if isinstance(wind, Wind) else wind.get(spec.sysid)
@@ -212,62 +183,44 @@ class Fleet:
         self.on_step: Callable[[Fleet], None] | None = None
         # vehicle rows ticking on each step of a tick period
         self._tick_rows = [list(range(k, n, self._tick_every)) for k in range(self._tick_every)]
+        self._init_faults(specs, faults, seed)
+        self._streams = []
+        self._sseq = 0
+        self._gen = {}
+        self._open_links(specs, bind_host, gcs_addrs, vehicle_ports, memory_latency_s, seed)
+        self._start_streams()
+        self._stop = threading.Event()
+
+    def _make_vehicles(
+        self, specs: Sequence[VehicleSpec], seed: int, signing: SigningSetup | None, wall_epoch: float
+    ) -> None:
+        """One vehicle per spec, row by row, sending through this fleet's links."""
+        self.vehicles: list[SimVehicle] = []
+        for row, spec in enumerate(specs):
+            send = (
+                (lambda data, row=row: self._queue(row, data))
+                if self._coalesce
+                else (lambda data, row=row: self._emit(row, data))
+            )
+            v = make_vehicle(
+                self.flavour, spec, self.phys, row, send, seed=seed, wall_epoch_s=wall_epoch, signing=signing
+            )
+            v.on_interval_change = self._interval_changed
+            v.call_at = self._call_at
+            self.vehicles.append(v)
+
+    def _init_faults(
+        self, specs: Sequence[VehicleSpec], faults: LinkFaults | dict[int, LinkFaults] | None, seed: int
+    ) -> None:
+        """Each vehicle's link faults (one for all, or by system id; clean otherwise)."""
         if isinstance(faults, LinkFaults) or faults is None:
             fmap = {s.sysid: faults or LinkFaults() for s in specs}
         else:
             fmap = {s.sysid: faults.get(s.sysid, LinkFaults()) for s in specs}
         self.faults = [FaultInjector(fmap[s.sysid], seed, s.sysid) for s in specs]
         self._clean = [fmap[s.sysid].is_clean for s in specs]
-        self._delayed: list[tuple[float, int, str, int, bytes, Addr | None]] = []
+        self._delayed = []
         self._dseq = 0
-        self._streams: list[tuple[float, int, int, int, int]] = []
-        self._sseq = 0
-        self._gen: dict[tuple[int, int], int] = {}
-        # transports
-        self.clock: ManualClock | None = None
-        self._mem: list[MemoryLink] = []
-        self._client: list[MemoryLink] = []
-        self._udp: list[UdpLink] = []
-        self._peers: list[_Peers] = []
-        self._epoll: select.epoll | None = None
-        self._row_of_fd: dict[int, int] = {}
-        if transport == "memory":
-            self.clock = ManualClock(0.0)
-            for spec in specs:
-                client, vehicle_end = memory_link_pair(
-                    self.clock,
-                    latency_s=memory_latency_s,
-                    seed=seed + spec.sysid,
-                    names=(f"gcs{spec.sysid}", f"vehicle{spec.sysid}"),
-                )
-                self._client.append(client)
-                self._mem.append(vehicle_end)
-        else:
-            self._epoll = select.epoll()
-            try:
-                for i, spec in enumerate(specs):
-                    port = (
-                        vehicle_ports[i]
-                        if vehicle_ports is not None
-                        else default_vehicle_port(flavour, spec.sysid)
-                    )
-                    link = UdpLink((bind_host, port))
-                    self._udp.append(link)
-                    self._row_of_fd[link.fileno()] = i
-                    self._epoll.register(link.fileno(), select.EPOLLIN)
-                    gcs = (
-                        gcs_addrs[i]
-                        if gcs_addrs is not None
-                        else ("127.0.0.1", default_gcs_port(flavour, spec.sysid))
-                    )
-                    self._peers.append(_Peers(gcs))
-            except BaseException:
-                self.close()
-                raise
-        for v in self.vehicles:
-            for mid in sorted(v.intervals):
-                self._push_stream(self._first_due(v.row, v.intervals[mid]), v.row, mid)
-        self._stop = threading.Event()
 
     # ------------------------------------------------------------------ info
     def vehicle(self, sysid: int) -> SimVehicle:
@@ -293,26 +246,6 @@ class Fleet:
             v.params.set(name, value)
         v.apply_params()
 
-    def client_link_of_row(self, row: int) -> MemoryLink:
-        """Memory transport: the GCS-side endpoint of vehicle row ``row`` (system ids may repeat)."""
-        return self._client[row]
-
-    def port_map(self) -> list[dict[str, object]]:
-        """One row per vehicle: system id, local socket, GCS address."""
-        rows: list[dict[str, object]] = []
-        for i, v in enumerate(self.vehicles):
-            row: dict[str, object] = {"sysid": v.sysid, "autopilot": self.flavour}
-            if self.transport == "udp":
-                host, port = self._udp[i].local_addr
-                row["vehicle"] = f"{host}:{port}"
-                gcs = self._peers[i].gcs
-                row["gcs"] = f"{gcs[0]}:{gcs[1]}" if gcs else "-"
-            else:
-                row["vehicle"] = self._mem[i].name
-                row["gcs"] = self._client[i].name
-            rows.append(row)
-        return rows
-
     def invalid_counts(self) -> dict[str, int]:
         """Everything the fleet counted and ignored, summed over vehicles."""
         out: dict[str, int] = {}
@@ -323,155 +256,17 @@ class Fleet:
                 out[name] = out.get(name, 0) + value
         return out
 
-    # ------------------------------------------------------------------ I/O paths
-    def _queue(self, row: int, data: bytes) -> None:
-        """Coalescing flavours: hold a frame until :meth:`_flush`."""
-        box = self._outbox[row]
-        if not box:
-            self._dirty.append(row)
-        box.append(data)
-
-    def _flush(self) -> None:
-        """Send each vehicle's held frames as datagrams of whole frames."""
-        dirty = self._dirty
-        if not dirty:
-            return
-        outbox = self._outbox
-        for row in dirty:
-            box = outbox[row]
-            if len(box) == 1:
-                self._emit(row, box[0])
-            else:
-                chunk: list[bytes] = []
-                size = 0
-                for frame in box:
-                    if size + len(frame) > MAX_DATAGRAM_BYTES and chunk:
-                        self._emit(row, b"".join(chunk))
-                        chunk, size = [], 0
-                    chunk.append(frame)
-                    size += len(frame)
-                self._emit(row, b"".join(chunk))
-            box.clear()
-        dirty.clear()
-
-    def _emit(self, row: int, data: bytes) -> None:
-        if self._clean[row]:
-            self._transmit(row, data)
-            return
-        for d in self.faults[row].delays("down", self.t):
-            if d <= 0:
-                self._transmit(row, data)
-            else:
-                self._dseq += 1
-                heapq.heappush(self._delayed, (self.t + d, self._dseq, "down", row, data, None))
-
-    def _transmit(self, row: int, data: bytes) -> None:
-        self.stats.datagrams_out += 1
-        if self.transport == "memory":
-            self._mem[row].send(data)
-            return
-        link = self._udp[row]
-        peers = self._peers[row]
-        if peers.gcs is not None:
-            link.send(data, peers.gcs)
-        if peers.recent:
-            for addr, seen in list(peers.recent.items()):
-                if self.t - seen > PEER_TIMEOUT_S:
-                    del peers.recent[addr]
-                elif addr != peers.gcs:
-                    link.send(data, addr)
-
-    def _ingest(self, row: int, data: bytes, addr: Addr | None) -> None:
-        self.stats.datagrams_in += 1
-        if self._clean[row]:
-            self._deliver(row, data, addr)
-            return
-        for d in self.faults[row].delays("up", self.t):
-            if d <= 0:
-                self._deliver(row, data, addr)
-            else:
-                self._dseq += 1
-                heapq.heappush(self._delayed, (self.t + d, self._dseq, "up", row, data, addr))
-
-    def _deliver(self, row: int, data: bytes, addr: Addr | None) -> None:
-        v = self.vehicles[row]
-        if not v.alive:
-            return
-        before = v.codec.stats.frames_received
-        v.handle_datagram(data, self.t)
-        if addr is not None and self.transport == "udp" and v.codec.stats.frames_received > before:
-            self._peers[row].recent[addr] = self.t  # answer whoever speaks valid MAVLink to us
-
-    # ------------------------------------------------------------------ timers
-    def _call_at(self, t_s: float, fn: Callable[[float], None]) -> None:
-        """Run ``fn(now)`` at the first step at or after simulated time ``t_s``."""
-        self._tseq += 1
-        heapq.heappush(self._timers, (t_s, self._tseq, fn))
-
-    # ------------------------------------------------------------------ streams
-    def _first_due(self, row: int, interval_s: float) -> float:
-        """This vehicle's phase for a stream of this interval, from now: rows spread over
-        the period, all streams of one vehicle and rate together."""
-        return self.t + ((row * _GOLDEN) % 1.0) * min(interval_s, 1.0)
-
-    def _push_stream(self, due: float, row: int, msg_id: int) -> None:
-        self._sseq += 1
-        gen = self._gen.get((row, msg_id), 0)
-        heapq.heappush(self._streams, (due, self._sseq, row, msg_id, gen))
-
-    def _interval_changed(self, v: SimVehicle, msg_id: int) -> None:
-        key = (v.row, msg_id)
-        self._gen[key] = self._gen.get(key, 0) + 1
-        iv = v.intervals.get(msg_id)
-        if iv is not None:
-            self._push_stream(self._first_due(v.row, iv), v.row, msg_id)
-
-    def _run_streams(self) -> None:
-        heap = self._streams
-        t = self.t + 1e-9
-        gens = self._gen
-        vehicles = self.vehicles
-        while heap and heap[0][0] <= t:
-            due, _, row, mid, gen = heapq.heappop(heap)
-            if gens.get((row, mid), 0) != gen:
-                continue  # interval changed since this entry was scheduled
-            v = vehicles[row]
-            iv = v.intervals.get(mid)
-            if iv is None:
-                continue
-            if v.alive:
-                v.now = self.t  # telemetry is stamped with the time it describes
-                msg = v.build(mid)
-                if msg is not None:
-                    v.send_msg(msg)
-            nxt = due + iv
-            if nxt <= self.t:
-                nxt = self.t + iv  # we fell behind: do not burst to catch up
-            self._sseq += 1
-            heapq.heappush(heap, (nxt, self._sseq, row, mid, gen))
-
     # ------------------------------------------------------------------ stepping
     def _step_once(self) -> None:
+        """One physics step of ``dt_s``: input, due datagrams and timers, physics, the ticks
+        of this step's vehicle rows, due streams, then everything sent goes out."""
         stats = self.stats
         stats.steps += 1
         self.t = t = stats.steps * self.dt_s
         if self.clock is not None:
-            self.clock.set(t)
-            for row, link in enumerate(self._mem):
-                for data, addr in link.recv(MAX_DATAGRAMS_PER_SOCKET * 8):
-                    self._ingest(row, data, addr)
-        delayed = self._delayed
-        while delayed and delayed[0][0] <= t + 1e-9:
-            _, _, direction, row, data, addr = heapq.heappop(delayed)
-            if self.faults[row].dead(t):
-                continue  # in flight when the link died: lost with it
-            if direction == "up":
-                self._deliver(row, data, addr)
-            else:
-                self._transmit(row, data)
-        timers = self._timers
-        while timers and timers[0][0] <= t + 1e-9:
-            heapq.heappop(timers)[2](t)
+            self._recv_memory(t)
+        self._release_delayed(t)
+        self._run_timers(t)
         self.phys.step(self.dt_s)
         vehicles = self.vehicles
         for row in self._tick_rows[stats.steps % self._tick_every]:
@@ -488,20 +283,6 @@ class Fleet:
             if self._epoll is not None:
                 self._read(0.0)
             self._step_once()
-
-    def _read(self, timeout_s: float) -> None:
-        """UDP: wait up to ``timeout_s`` (epoll, ms resolution) and take in what arrived."""
-        assert self._epoll is not None
-        events = self._epoll.poll(timeout_s)
-        if not events:
-            return
-        udp = self._udp
-        rows = self._row_of_fd
-        for fd, _ in events:
-            row = rows[fd]
-            for data, addr in udp[row].recv(MAX_DATAGRAMS_PER_SOCKET):
-                self._ingest(row, data, addr)
-        self._flush()
 
     def _wait(self, until: float, clock: Callable[[], float]) -> None:
         """Sleep until wall time ``until``, taking in datagrams while it is far away."""
@@ -540,16 +321,9 @@ class Fleet:
         gc.freeze()  # everything built so far lives for the whole run: never scan it again
         stats = self.stats
         clock = time.monotonic  # CLOCK_MONOTONIC: the shared clock's wall base
-        period = self.dt_s / speedup
-        per_wake = max(1, math.ceil(self.min_wake_s / period - 1e-9))
-        self.steps_per_wake = per_wake
-        late_after = self.late_after_steps * per_wake * period
-        # a broken promise, or our own lateness, beyond these is a hiccup, not loop jitter
-        promise_slack_wall_s = max(COOP_SLACK_WALL_S, per_wake * period)
-        slip_after_wall_s = max(COOP_SLIP_AFTER_WALL_S, per_wake * period)
+        pace = self._pace(speedup)
         steps0 = stats.steps
         end_steps = None if duration_s is None else steps0 + round(duration_s / self.dt_s)
-        hist = stats.lag_steps
         wall0 = clock()
         cpu0 = time.thread_time()
         if shared_clock is not None:
@@ -560,50 +334,98 @@ class Fleet:
                 k = stats.steps - steps0  # steps done
                 now = clock()
                 if shared_clock is not None:
-                    if self._hold_for_gcs(shared_clock, promise_slack_wall_s, clock) > 0:
-                        lateness = clock() - wall0 - (k + 1) * period
-                        if lateness > 0:  # simulated time stood still while we waited
-                            wall0 += lateness
-                            shared_clock.publish(self.t, wall0 + k * period)
+                    wall0 = self._hold_then_rebase(shared_clock, pace, clock, wall0, k)
                     now = clock()
-                ran = 0
-                while (k + 1) * period <= now - wall0 + 1e-9:
-                    lateness = now - wall0 - (k + 1) * period
-                    if shared_clock is not None and lateness > slip_after_wall_s:
-                        # we were descheduled: time stood still, no burst of missed steps
-                        shared_clock.count(slipped_wall_s=lateness)
-                        _log_hiccup(self.t, "slipped", lateness)
-                        wall0 += lateness
-                        lateness = 0.0
-                    if shared_clock is not None:
-                        # before the step sends anything stamped with its time: fly's clock
-                        # must never be behind a time_boot_ms it receives (BootClock keeps the
-                        # smallest receive-minus-stamp offset; one 40 ms too small was 1.2 cm
-                        # of B-T3 error for 20 s)
-                        shared_clock.publish(self.t + self.dt_s, wall0 + (k + 1) * period)
-                    if lateness > late_after:
-                        stats.late_steps += 1
-                    if lateness > stats.max_lateness_s:
-                        stats.max_lateness_s = lateness
-                    bucket = _lag_bucket(int(lateness / period))
-                    hist[bucket] = hist.get(bucket, 0) + 1
-                    ran += 1
-                    if ran > per_wake:
-                        stats.catchup_steps += 1
-                    self._step_once()
-                    k += 1
-                    if end_steps is not None and stats.steps >= end_steps:
-                        break
-                    now = clock()
+                k, wall0 = self._run_due_steps(pace, k, wall0, now, clock, shared_clock, end_steps)
                 if end_steps is not None and stats.steps >= end_steps:
                     break
                 # next wake: when the next batch of steps is all due
-                self._wait(wall0 + (k + per_wake) * period, clock)
+                self._wait(wall0 + (k + pace.per_wake) * pace.period_s, clock)
         finally:
             gc.unfreeze()
         stats.wall_s += clock() - wall0
         stats.busy_s += time.thread_time() - cpu0
         return stats
+
+    def _pace(self, speedup: float) -> _Pace:
+        """Step period, steps per wake-up (also :attr:`steps_per_wake`) and thresholds of a run."""
+        period = self.dt_s / speedup
+        per_wake = max(1, math.ceil(self.min_wake_s / period - 1e-9))
+        self.steps_per_wake = per_wake
+        return _Pace(
+            period_s=period,
+            per_wake=per_wake,
+            late_after_s=self.late_after_steps * per_wake * period,
+            # a broken promise, or our own lateness, beyond these is a hiccup, not loop jitter
+            promise_slack_wall_s=max(COOP_SLACK_WALL_S, per_wake * period),
+            slip_after_wall_s=max(COOP_SLIP_AFTER_WALL_S, per_wake * period),
+        )
+
+    def _run_due_steps(
+        self,
+        pace: _Pace,
+        k: int,
+        wall0: float,
+        now: float,
+        clock: Callable[[], float],
+        shared_clock: SharedSimClock | None,
+        end_steps: int | None,
+    ) -> tuple[int, float]:
+        """Run the steps due at wall time ``now`` (step k+1 is due at ``wall0 + (k+1) period``),
+        counting their lateness; the new ``k`` (steps done) and ``wall0`` (moved by a slip)."""
+        stats = self.stats
+        hist = stats.lag_steps
+        period = pace.period_s
+        per_wake = pace.per_wake
+        late_after = pace.late_after_s
+        slip_after_wall_s = pace.slip_after_wall_s
+        ran = 0
+        while (k + 1) * period <= now - wall0 + 1e-9:
+            lateness = now - wall0 - (k + 1) * period
+            if shared_clock is not None and lateness > slip_after_wall_s:
+                # we were descheduled: time stood still, no burst of missed steps
+                shared_clock.count(slipped_wall_s=lateness)
+                _log_hiccup(self.t, "slipped", lateness)
+                wall0 += lateness
+                lateness = 0.0
+            if shared_clock is not None:
+                # before the step sends anything stamped with its time: fly's clock
+                # must never be behind a time_boot_ms it receives (BootClock keeps the
+                # smallest receive-minus-stamp offset; one 40 ms too small was 1.2 cm
+                # of B-T3 error for 20 s)
+                shared_clock.publish(self.t + self.dt_s, wall0 + (k + 1) * period)
+            if lateness > late_after:
+                stats.late_steps += 1
+            if lateness > stats.max_lateness_s:
+                stats.max_lateness_s = lateness
+            bucket = _lag_bucket(int(lateness / period))
+            hist[bucket] = hist.get(bucket, 0) + 1
+            ran += 1
+            if ran > per_wake:
+                stats.catchup_steps += 1
+            self._step_once()
+            k += 1
+            if end_steps is not None and stats.steps >= end_steps:
+                break
+            now = clock()
+        return k, wall0
+
+    def _hold_then_rebase(
+        self,
+        shared_clock: SharedSimClock,
+        pace: _Pace,
+        clock: Callable[[], float],
+        wall0: float,
+        k: int,
+    ) -> float:
+        """Wait for an overdue ``fly`` (:meth:`_hold_for_gcs`); if that made step k+1 late,
+        simulated time stood still meanwhile: the wall base ``wall0`` moves by the delay."""
+        if self._hold_for_gcs(shared_clock, pace.promise_slack_wall_s, clock) > 0:
+            lateness = clock() - wall0 - (k + 1) * pace.period_s
+            if lateness > 0:  # simulated time stood still while we waited
+                wall0 += lateness
+                shared_clock.publish(self.t, wall0 + k * pace.period_s)
+        return wall0
 
     def _hold_for_gcs(
         self, shared_clock: SharedSimClock, slack_wall_s: float, clock: Callable[[], float]
@@ -625,11 +447,3 @@ class Fleet:
         shared_clock.count(paused_wall_s=held)
         _log_hiccup(self.t, "held time for the GCS", held)
         return held
-
-    def close(self) -> None:
-        for link in self._udp:
-            link.close()
-        for link in self._mem + self._client:
-            link.close()
-        if self._epoll is not None:
-            self._epoll.close()

@@ -27,9 +27,10 @@ from gcs_formation.mavlink.router import FleetRouter
 from gcs_formation.mission.loader import load_mission
 from gcs_formation.mission.schema import Mission
 from gcs_formation.orchestrator.runner import FlightResult, FlightRunner
-from sitl_stub.__main__ import build_parser, specs_from_args, wind_from_args
+from sitl_stub.__main__ import build_parser
 from sitl_stub.faults import LinkFaults, Wind
 from sitl_stub.fleet import Fleet
+from sitl_stub.options import specs_from_args, wind_from_args
 
 HOME = "--home=-35.363261,149.165230,584.0"
 

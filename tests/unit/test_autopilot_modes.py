@@ -213,8 +213,9 @@ def test_stub_reports_the_modes_pymavlink_decodes():
 
 
 def test_stub_vehicles_boot_in_the_modes_pymavlink_decodes():
-    from sitl_stub.__main__ import build_parser, specs_from_args
+    from sitl_stub.__main__ import build_parser
     from sitl_stub.fleet import Fleet
+    from sitl_stub.options import specs_from_args
 
     specs = specs_from_args(build_parser().parse_args(["--vehicles", "1"]))
     copter = Fleet("ardupilot", specs, transport="memory").vehicle(1)

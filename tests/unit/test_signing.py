@@ -38,10 +38,11 @@ from gcs_formation.mavlink.signing import (
     signing_timestamp,
 )
 from gcs_formation.mission.schema import FlightConfig, SigningConfig
-from sitl_stub.__main__ import build_parser, fleet_from_args
+from sitl_stub.__main__ import build_parser
 from sitl_stub.client import GcsClient
 from sitl_stub.fleet import Fleet
-from sitl_stub.vehicle import VehicleSpec
+from sitl_stub.options import fleet_from_args
+from sitl_stub.vehicle_core import VehicleSpec
 
 RAW = bytes(range(0x80, 0xA0))  # 32 bytes, not text
 HEX = "c0ffee00" * 8

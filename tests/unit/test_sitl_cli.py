@@ -10,9 +10,10 @@ import pytest
 
 from gcs_formation.geodesy import GeoPoint, geodetic_to_ned
 from gcs_formation.mavlink.messages import Setpoint
-from sitl_stub.__main__ import build_parser, fleet_from_args, main, specs_from_args
+from sitl_stub.__main__ import build_parser, main
 from sitl_stub.client import GcsClient
 from sitl_stub.fleet import Fleet
+from sitl_stub.options import fleet_from_args, specs_from_args
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -12,7 +12,7 @@ from gcs_formation.geodesy import GeoPoint
 from sitl_stub.client import GcsClient
 from sitl_stub.faults import BlackoutWindow, FaultInjector, LinkFaults
 from sitl_stub.fleet import Fleet
-from sitl_stub.vehicle import VehicleSpec
+from sitl_stub.vehicle_core import VehicleSpec
 
 HOME = GeoPoint(-35.363262, 149.165237, 584.0)
 

@@ -12,8 +12,9 @@ from gcs_formation.geodesy import GeoPoint, ned_to_geodetic
 from gcs_formation.simclock import COOP_SLACK_WALL_S, SharedSimClock
 from sitl_stub import fleet as fleet_mod
 from sitl_stub.client import GcsClient
-from sitl_stub.fleet import MAX_DATAGRAM_BYTES, Fleet, FleetStats
-from sitl_stub.vehicle import VehicleSpec
+from sitl_stub.fleet import Fleet, FleetStats
+from sitl_stub.fleet_links import MAX_DATAGRAM_BYTES
+from sitl_stub.vehicle_core import VehicleSpec
 
 HOME = GeoPoint(-35.363262, 149.165237, 584.0)
 SET_INTERVAL = 511

@@ -14,7 +14,7 @@ from gcs_formation.geodesy import GeoPoint, geodetic_to_ned, ned_to_geodetic
 from gcs_formation.mavlink.messages import Setpoint
 from sitl_stub.client import NAN, GcsClient
 from sitl_stub.fleet import Fleet
-from sitl_stub.vehicle import VehicleSpec
+from sitl_stub.vehicle_core import VehicleSpec
 
 HOME = GeoPoint(47.397742, 8.545594, 488.0)
 ARM, TAKEOFF, LAND, RTL, SET_MODE, SET_INTERVAL, REQUEST_MESSAGE = 400, 22, 21, 20, 176, 511, 512

@@ -9,11 +9,12 @@ import pytest
 from gcs_formation.errors import FormationError
 from gcs_formation.geodesy import GeoPoint
 from sitl_stub import physics as ph
-from sitl_stub.__main__ import build_parser, fleet_from_args, wind_from_args
+from sitl_stub.__main__ import build_parser
 from sitl_stub.faults import Wind
 from sitl_stub.fleet import Fleet
+from sitl_stub.options import fleet_from_args, wind_from_args
 from sitl_stub.physics import FleetPhysics
-from sitl_stub.vehicle import VehicleSpec
+from sitl_stub.vehicle_core import VehicleSpec
 
 
 def airborne(n: int = 1, tau_s: float = 0.5, seed: int = 0, mode: int = ph.VEL) -> FleetPhysics:
