@@ -5,8 +5,8 @@ are each probed by ``bench/wire_probe.py`` (plain pymavlink, as a GCS would): he
 boot, what streams unasked, how a SET_MESSAGE_INTERVAL is answered, when a position first
 comes, the SYS_STATUS sensor bits (what MAVProxy turns into "fence breach" and the like) and
 the answer to a 1 m/s velocity step. Where the stub and the firmware differ, the stub is
-fixed (sitl_stub/vehicle.py, sitl_stub/params.py) and the fact is asserted here. Mode
-names are read with pymavlink's own tables, not ours.
+fixed (sitl_stub/vehicle_ardupilot.py, vehicle_px4.py, vehicle_telemetry.py, params.py) and
+the fact is asserted here. Mode names are read with pymavlink's own tables, not ours.
 """
 
 from __future__ import annotations
