@@ -151,9 +151,12 @@ def run_lossy(udp, seed: int, n: int) -> tuple[list[int], list[int], LossyRelay]
             for k in range(0, n, 100):
                 for i in range(k, min(n, k + 100)):
                     src.sendto(struct.pack(">I", i) + b"\0" * 60, dest)
-                # the fault model's draws follow arrival order: let the relay read them all
+                # the fault model's draws follow arrival order: let the relay read them all, and
+                # send every one it keeps (counted as received before it leaves the relay's queue)
                 sent = min(n, k + 100)
-                assert wait_until(lambda d=direction, s=sent: relay.counters(0, d).received >= s, 5.0)
+                assert wait_until(
+                    lambda d=direction, s=sent: relay.counters(0, d).received >= s and relay.pending == 0, 5.0
+                )
                 out = relay.counters(0, direction).delivered
                 got = recv_n(dst, out - len(delivered[direction]), 5.0)
                 delivered[direction] += [struct.unpack(">I", g[0][:4])[0] for g in got]
