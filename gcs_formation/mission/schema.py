@@ -719,6 +719,125 @@ class LinkFaultsConfig(StrictModel):
         return self.loss if self.loss_down is None else self.loss_down
 
 
+class FlightTimeouts(StrictModel):
+    """How long each stage of ``fly``'s choreography may take [s, simulated] (``flight.timeouts``).
+
+    A stage that overruns fails the flight, quoting what it waited for, and the vehicles
+    land; the spread before landing lands anyway. The set-up steps (discovery, parameters,
+    streams, mode, arming, the takeoff command) have ``flight.setup_timeout_s``.
+    """
+
+    climb_min_s: PositiveFloat = Field(
+        60.0,
+        description="The climb to the takeoff altitude h may take max(``climb_min_s``, "
+        "``climb_s_per_m`` h) [s]: at least a minute, for an autopilot whose takeoff starts "
+        "slowly (spool-up, takeoff checks).",
+    )
+    climb_s_per_m: PositiveFloat = Field(
+        3.0,
+        description="See ``climb_min_s`` [s/m]: a climb at a third of a metre per second, "
+        "several times slower than ArduCopter's (2.5 m/s) and PX4's (1.5 m/s) default "
+        "takeoff speeds.",
+    )
+    entry_min_s: PositiveFloat = Field(
+        120.0,
+        description="The flight to the entry points may take max(``entry_min_s``, "
+        "``transit_factor`` d / ``entry_speed_max_m_s``) [s], d the longest distance of an "
+        "entry point from the origin: vehicles shaped around one another are slower than "
+        "the straight line.",
+    )
+    transit_factor: Annotated[float, Field(ge=1, allow_inf_nan=False)] = Field(
+        3.0,
+        description="Slack on the straight-line time of the transits, to the entry points "
+        "(``entry_min_s``) and apart before landing (``spread_base_s``) (no unit).",
+    )
+    run_up_margin_s: PositiveFloat = Field(
+        5.0,
+        description="The run-up may take ``entry_run_up_s`` plus this [s] (a loop that falls "
+        "behind the clock).",
+    )
+    formation_margin_s: PositiveFloat = Field(
+        30.0,
+        description="The formation must have finished ``timing.duration_s`` plus this after "
+        "it started [s]: the law catches up late samples, a stalled law never finishes.",
+    )
+    spread_base_s: PositiveFloat = Field(
+        30.0,
+        description="Flying apart before landing may take this plus ``transit_factor`` g / "
+        "``entry_speed_max_m_s`` [s], g the longest distance to fly; then they land anyway.",
+    )
+    landing_s: PositiveFloat = Field(
+        300.0,
+        description="Once in its land or RTL mode, a vehicle must be landed and disarmed "
+        "within this [s]: room for an RTL's flight home and a slow final descent "
+        "(ArduCopter LAND_SPEED: 0.5 m/s).",
+    )
+
+
+class TakeoffConfig(StrictModel):
+    """Altitudes of ``fly``'s takeoff (``flight.takeoff``), above each vehicle's home [m]."""
+
+    min_alt_m: PositiveFloat = Field(
+        2.0,
+        description="Lowest takeoff altitude [m]: a vehicle whose entry point is lower still "
+        "climbs this high first, out of the ground effect, before it flies sideways.",
+    )
+    airborne_alt_m: PositiveFloat = Field(
+        0.5,
+        description="The takeoff command counts as done once the vehicle is this high [m], "
+        "even if its acknowledgement was lost: above the ground noise of the altitude estimate.",
+    )
+    alt_tolerance_m: NonNegativeFloat = Field(
+        0.5,
+        description="The takeoff altitude h counts as reached from h - max(``alt_tolerance_m``, "
+        "``alt_tolerance_fraction`` h) [m]: autopilots level off short of it.",
+    )
+    alt_tolerance_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = Field(
+        0.05,
+        description="See ``alt_tolerance_m`` (no unit): a high takeoff levels off further short.",
+    )
+    external_airborne_alt_m: PositiveFloat = Field(
+        1.0,
+        description="An external leader (``leader.external``) counts as airborne once armed "
+        "and this high [m]: its pilot has taken off.",
+    )
+
+
+class EntryConfig(StrictModel):
+    """Gains and tolerances of ``fly``'s transits (``flight.entry``): to the entry points,
+    the run-up onto the mission's initial state, and apart before landing. The velocity
+    toward a point (in the run-up: the correction on top of the initial velocity) is
+    saturated at ``entry_speed_max_m_s``."""
+
+    goto_gain_1_s: PositiveFloat = Field(
+        0.6,
+        description="Velocity per metre still to go, toward an entry point or a landing spot "
+        "[1/s]: no overshoot for a first-order velocity lag up to 1/(4 k), 0.42 s at 0.6.",
+    )
+    run_up_gain_1_s: PositiveFloat = Field(
+        1.0,
+        description="Velocity per metre of run-up tracking error, on top of the initial "
+        "velocity fed forward [1/s]: firmer than ``goto_gain_1_s``, the run-up has "
+        "``entry_run_up_s`` to meet a moving reference.",
+    )
+    arrival_radius_m: PositiveFloat = Field(
+        1.0,
+        description="A vehicle is at its entry point within this distance [m] and below "
+        "``arrival_speed_m_s``.",
+    )
+    arrival_speed_m_s: PositiveFloat = Field(
+        0.5,
+        description="See ``arrival_radius_m`` [m/s]: the run-up starts from a hover, so each "
+        "vehicle meets its initial state at mission time 0.",
+    )
+    spread_radius_m: PositiveFloat = Field(
+        0.5,
+        description="Before landing, a vehicle flying apart is over its takeoff spot within "
+        "this horizontal distance [m] (the spots were found ``safety.min_separation_m`` apart "
+        "before takeoff).",
+    )
+
+
 class FlightConfig(StrictModel):
     """How ``gcs-formation fly`` flies the mission on MAVLink vehicles.
 
@@ -772,6 +891,13 @@ class FlightConfig(StrictModel):
     )
     link_faults: LinkFaultsConfig | None = Field(
         None, description="Simulated link loss/latency of every vehicle (simulators only); null = none."
+    )
+    timeouts: FlightTimeouts = Field(
+        default_factory=FlightTimeouts, description="How long each stage of the choreography may take."
+    )
+    takeoff: TakeoffConfig = Field(default_factory=TakeoffConfig, description="Takeoff altitudes.")
+    entry: EntryConfig = Field(
+        default_factory=EntryConfig, description="Gains and tolerances of the transits."
     )
 
 
