@@ -112,7 +112,9 @@ class Ladder:
             vid, previous = self.ids[r], self.rung[self.ids[r]]
             quiet = float(silent_s[r])
             rung = self.want(vid, quiet)
-            lost = rung == Rung.HOLD and previous in (Rung.OK, Rung.PREDICT)
+            # leaving the formation, whichever rung it lands on: a vehicle silent past
+            # final_after_s at the first look (an external leader never heard) is lost too
+            lost = rung.out_of_formation and not previous.out_of_formation
             updates.append(RungUpdate(vid, previous, rung, quiet, lost))
         return updates
 

@@ -60,10 +60,20 @@ def test_a_silent_vehicle_climbs_the_ladder_and_stays_out() -> None:
                 seen.append((u.vehicle_id, u.previous, u.rung, u.silent_s, u.lost))
     assert seen == [
         (3, OK, PREDICT, 1.2, False),
-        (3, PREDICT, HOLD, 3.1, True),  # only entering hold loses the vehicle (the runner acts)
+        (3, PREDICT, HOLD, 3.1, True),  # leaving the formation loses the vehicle (the runner acts)
         (3, HOLD, LAND, 10.2, False),
     ]
     assert ladder.rung == {1: OK, 2: OK, 3: LAND} and ladder.lost() == [3]
+
+
+def test_a_vehicle_silent_past_the_final_action_at_the_first_look_is_lost_too() -> None:
+    """Straight from ok to land (an external leader never heard when the formation starts):
+    the runner must still apply the leader-loss policy, never fly on behind it silently."""
+    ladder = _ladder()
+    (u,) = [u for u in _walk(ladder, {1: 10.5}) if u.changed]
+    assert (u.vehicle_id, u.previous, u.rung, u.lost) == (1, OK, LAND, True)
+    (again,) = _walk(ladder, {1: 11.0})
+    assert (again.rung, again.changed, again.lost) == (LAND, False, False)
 
 
 def test_only_quiet_vehicles_and_those_on_the_ladder_are_looked_at_in_mission_order() -> None:
