@@ -4,19 +4,22 @@ No sockets, no clock: the caller passes its monotonic time and the fleet as last
 the mission's shared NED frame. The core runs the mission's law at its own sample time
 (catching up when ticks are slower than the law), flies a scripted fleet leader or a
 virtual leader, saturates every setpoint to the vehicles' limits (Pi of laws.md D3) and
-records what it saw and sent, for the same metrics as ``simulate``.
+records what it saw and sent. It is the one law-sample engine: ``fly`` ticks it with
+telemetry, ``simulate`` runs it sample by sample (:meth:`FormationController.run_law_sample`)
+on the vehicle models' true states, measured through :mod:`~gcs_formation.orchestrator.sensing`.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, cast
 
 import numpy as np
 
 from gcs_formation.comm import link_status
+from gcs_formation.errors import SimulationError
 from gcs_formation.evaluation import law_metrics
 from gcs_formation.laws import build_law
 from gcs_formation.laws.base import FormationLaw, LawInput, LawOutput, LeaderSample, Recording
@@ -25,30 +28,18 @@ from gcs_formation.leader import ScriptedLeader, VirtualLeader
 from gcs_formation.metrics import core_metrics
 from gcs_formation.mission.schema import Mission
 from gcs_formation.models import velocity_lag_s
+from gcs_formation.orchestrator.epochs import LawEpoch, cut_epochs, epochs_formation_error_m, scatter_output
+from gcs_formation.orchestrator.sensing import FleetObservation, Observed, Sensing
 from gcs_formation.recording import RecordingBuilder, run_metrics
 from gcs_formation.safety import SetpointShaper
 
-
-@dataclass(frozen=True)
-class FleetObservation:
-    """The fleet as last heard, rows in mission vehicle order.
-
-    ``pos_ned_m``/``vel_ned_m_s`` (n, 3) are in the mission frame; ``age_s`` (n,) is how old
-    each vehicle's latest position report is [s] (inf if never heard).
-    """
-
-    pos_ned_m: np.ndarray
-    vel_ned_m_s: np.ndarray
-    age_s: np.ndarray
-
-    def at(self, dt_s: float) -> FleetObservation:
-        """The same fleet predicted ``dt_s`` later (constant velocity; ``dt_s`` <= 0 when a
-        law sample that fell due before now is caught up): the law sees positions of the
-        sample's own time, not of the tick's, which at 12 m/s and a 10 ms law period is
-        up to 0.12 m."""
-        if dt_s == 0.0:
-            return self
-        return FleetObservation(self.pos_ned_m + self.vel_ned_m_s * dt_s, self.vel_ned_m_s, self.age_s - dt_s)
+__all__ = [
+    "FleetObservation",
+    "FleetSetpoints",
+    "FormationController",
+    "LawEpoch",
+    "VelocitySetpoint",
+]
 
 
 @dataclass(frozen=True)
@@ -77,24 +68,6 @@ class VelocitySetpoint:
     yaw_rad: float | None = None
 
 
-@dataclass(frozen=True)
-class LawEpoch:
-    """A stretch of the formation flown by one law: the mission's own, or the one the
-    survivors fly after a re-formation (:meth:`FormationController.reform`).
-
-    ``rows`` (m,) are the controller's (full mission) rows the law's rows stand for, in the
-    law's row order; ``t_start_s`` the mission time of its first law sample [s];
-    ``first_sample`` that sample's index in the controller's recording.
-    """
-
-    mission: Mission
-    law: FormationLaw
-    rows: np.ndarray
-    leader_id: int | None
-    t_start_s: float
-    first_sample: int
-
-
 class FormationController:
     """Runs one mission's law against observed vehicles.
 
@@ -108,6 +81,15 @@ class FormationController:
             ahead and :attr:`skipped_law_samples` counts what was dropped.
         setpoint_hold_s: how long each setpoint is held on the wire (the stream period
             when it exceeds the law period): what the separation shield certifies.
+        sensing: how the law measures the fleet it is given (default :class:`Observed`:
+            as given). The recording and the scripted leader's own command use the fleet
+            as given (the truth offline); the law and the shaper see the measurement.
+        leader_step_s: the virtual leader is integrated in steps of this [s] (the models'
+            integration step offline); None: one step per law period.
+        script_external_leader: fly an external leader's profile as if it were scripted
+            (offline, the profile stands in for the pilot); else it is only observed.
+        refuse_non_finite: raise :class:`SimulationError` when a law sample's setpoints
+            (the law's and the scripted leader's, before the safety layer) are not finite.
     """
 
     def __init__(
@@ -118,6 +100,10 @@ class FormationController:
         link_timeout_s: float = 1.0,
         max_catchup_s: float = 1.0,
         setpoint_hold_s: float | None = None,
+        sensing: Sensing | None = None,
+        leader_step_s: float | None = None,
+        script_external_leader: bool = False,
+        refuse_non_finite: bool = False,
     ) -> None:
         self.mission = mission
         self.law = law or build_law(mission)
@@ -127,13 +113,18 @@ class FormationController:
         self.link_timeout_s = link_timeout_s
         self.max_catchup_samples = max(1, round(max_catchup_s / self.period_s))
         self.shaper = SetpointShaper(mission, hold_s=setpoint_hold_s)
+        self.sensing: Sensing = sensing or Observed()
+        self.leader_step_s = leader_step_s or self.period_s
+        self._leader_steps = max(1, round(self.period_s / self.leader_step_s))
+        self.refuse_non_finite = refuse_non_finite
         self.leader_row: int | None = None
         self.scripted: ScriptedLeader | None = None
         self.virtual: VirtualLeader | None = None
         if mission.leader.vehicle_id is not None:
             self.leader_row = self.ids.index(mission.leader.vehicle_id)
-            if not mission.leader.external:  # an external leader is observed, never commanded
-                assert mission.leader.profile is not None
+            # an external leader is observed, never commanded (but offline, where its profile
+            # stands in for the pilot)
+            if mission.leader.profile is not None and (not mission.leader.external or script_external_leader):
                 lag = velocity_lag_s(mission.vehicles[self.leader_row])
                 self.scripted = ScriptedLeader(mission.leader.profile, np.where(lag > 0, lag, self.period_s))
         else:
@@ -242,44 +233,73 @@ class FormationController:
         self.commanded_rows = rows.copy()  # the leader on its profile; the lost are obstacles
         return epoch
 
-    def _with_stand_in(self, t_s: float, fleet: FleetObservation) -> FleetObservation:
-        assert self._stand_in is not None and self.scripted is not None and self.leader_row is not None
+    def _stand_in_state(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """The virtual stand-in's (position, velocity) at ``t_s``; it then flies the
+        scripted command for one law period, as a perfect vehicle."""
+        assert self._stand_in is not None and self.scripted is not None
         p, v = self._stand_in
-        r = self.leader_row
-        pos, vel, age = fleet.pos_ned_m.copy(), fleet.vel_ned_m_s.copy(), fleet.age_s.copy()
-        pos[r], vel[r], age[r] = p, v, 0.0
         command = self.scripted.command(t_s, p, v)
         self._stand_in = (p + command * self.period_s, command)
+        return p, v
+
+    def _with_stand_in(
+        self, fleet: FleetObservation, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray
+    ) -> FleetObservation:
+        assert self.leader_row is not None
+        r = self.leader_row
+        pos, vel, age = fleet.pos_ned_m.copy(), fleet.vel_ned_m_s.copy(), fleet.age_s.copy()
+        pos[r], vel[r], age[r] = pos_ned_m, vel_ned_m_s, 0.0
         return FleetObservation(pos, vel, age)
 
+    def run_law_sample(self, fleet: FleetObservation) -> tuple[LawOutput, np.ndarray]:
+        """Run the next law sample (mission time ``next_sample * law_period_s``) on ``fleet``
+        as of that time, whatever the clock (``simulate``'s step; ``tick`` calls it for each
+        sample due). Returns the law's output in mission rows and the shaped setpoints
+        (n, 3) [m/s] of every row (those outside :attr:`commanded_rows` are not sent)."""
+        t_k = self.next_sample * self.period_s
+        self._last, self._command = self._law_sample(t_k, fleet)
+        self.next_sample += 1
+        return self._last, self._command
+
     def _law_sample(self, t_s: float, fleet: FleetObservation) -> tuple[LawOutput, np.ndarray]:
-        real = fleet  # what the shaper protects: the lost leader where it really is
+        measured = self.sensing.states(fleet)
+        real = measured  # what the shaper protects: a lost leader where it really is
         if self._stand_in is not None:
-            fleet = self._with_stand_in(t_s, fleet)
-        leader = self._leader_sample(t_s, fleet)
+            p, v = self._stand_in_state(t_s)
+            exact = measured is fleet
+            fleet = self._with_stand_in(fleet, p, v)
+            measured = fleet if exact else self._with_stand_in(measured, p, v)
+        leader = self._leader_sample(t_s, fleet)  # the truth: recorded
+        seen = leader  # the law's: a fleet leader as measured, with its scripted input
+        if measured is not fleet and self.leader_row is not None:
+            r = self.leader_row
+            seen = LeaderSample(measured.pos_ned_m[r], measured.vel_ned_m_s[r], leader.accel_ned_m_s2)
         epoch = self.epochs[-1]
         rows = epoch.rows
         whole = rows.size == self.n  # the mission's own law (rows 0..n-1): no copies
-        pos = fleet.pos_ned_m if whole else fleet.pos_ned_m[rows]
-        vel = fleet.vel_ned_m_s if whole else fleet.vel_ned_m_s[rows]
-        heard = (fleet.age_s if whole else fleet.age_s[rows]) <= self.link_timeout_s
+        relative = self.sensing.relative(
+            self.law.relative_measurement(
+                fleet.pos_ned_m if whole else fleet.pos_ned_m[rows], leader.pos_ned_m
+            )
+        )
+        heard = (measured.age_s if whole else measured.age_s[rows]) <= self.link_timeout_s
         leader_up, neighbor_up = link_status(epoch.mission, t_s)
         neighbor_up = neighbor_up & heard[None, :]
         if self.leader_row is not None:
-            leader_up = leader_up & bool(fleet.age_s[self.leader_row] <= self.link_timeout_s)
+            leader_up = leader_up & bool(measured.age_s[self.leader_row] <= self.link_timeout_s)
         out = self.law.step(
             LawInput(
                 t_s=t_s,
-                pos_ned_m=pos,
-                vel_ned_m_s=vel,
-                leader=leader,
+                pos_ned_m=measured.pos_ned_m if whole else measured.pos_ned_m[rows],
+                vel_ned_m_s=measured.vel_ned_m_s if whole else measured.vel_ned_m_s[rows],
+                leader=seen,
                 leader_link_up=leader_up,
                 neighbor_link_up=neighbor_up,
-                relative_measurement=self.law.relative_measurement(pos, leader.pos_ned_m),
+                relative_measurement=relative,
             )
         )
         if not whole:
-            out = _scatter(out, rows, self.n)
+            out = scatter_output(out, rows, self.n)
         command = self._with_leader(t_s, out.vel_sp_ned_m_s, fleet, out.accel_ff_ned_m_s2, real)
         self.recorder.append(
             t_s,
@@ -291,7 +311,8 @@ class FormationController:
             out.diagnostics,
         )
         if self.virtual is not None:
-            self.virtual.advance(self.period_s)
+            for _ in range(self._leader_steps):
+                self.virtual.advance(self.leader_step_s)
         return out, command
 
     def _with_leader(
@@ -302,12 +323,17 @@ class FormationController:
         accel_ff: np.ndarray | None = None,
         real: FleetObservation | None = None,
     ) -> np.ndarray:
-        """The law's setpoints plus the scripted leader's (from ``fleet``, which has a
-        virtual stand-in in the leader's row), shaped against the ``real`` fleet."""
+        """The law's setpoints plus the scripted leader's (from ``fleet``, the fleet as
+        given, with a virtual stand-in in the leader's row), shaped against the ``real``
+        (measured, no stand-in) fleet."""
         command = np.array(vel_sp, dtype=float)
         if self.scripted is not None and self.leader_row is not None:
             r = self.leader_row
             command[r] = self.scripted.command(t_s, fleet.pos_ned_m[r], fleet.vel_ned_m_s[r])
+        if self.refuse_non_finite and not np.isfinite(command).all():
+            raise SimulationError(
+                f"{self.mission.name}: law produced a non-finite setpoint at t = {t_s:.3f} s"
+            )
         real = real or fleet
         return self.shaper.shape(real.pos_ned_m, command, self.commanded_rows, real.vel_ned_m_s, accel_ff)
 
@@ -348,9 +374,7 @@ class FormationController:
                     if self.virtual is not None:
                         self.virtual.advance(behind * self.period_s)
                 break
-            t_k = self.next_sample * self.period_s
-            self._last, self._command = self._law_sample(t_k, fleet.at(t_k - t))
-            self.next_sample += 1
+            self.run_law_sample(fleet.at(self.next_sample * self.period_s - t))
             ran += 1
         if self._last is None:
             return None
@@ -382,34 +406,20 @@ class FormationController:
         if len(self.epochs) == 1 and leader_pos_ned_m is not None:
             assert leader_vel_ned_m_s is not None
             return self.law.formation_error_m(t, pos_ned_m, vel_ned_m_s, leader_pos_ned_m, leader_vel_ned_m_s)
-        err = np.full(np.shape(pos_ned_m)[:2], np.nan)
-        ends = [e.t_start_s for e in self.epochs[1:]] + [math.inf]
-        for k, (epoch, end) in enumerate(zip(self.epochs, ends, strict=True)):
-            start = -math.inf if k == 0 else epoch.t_start_s
-            sel = np.flatnonzero((t >= start - 1e-9) & (t < end - 1e-9))
-            if sel.size == 0:
-                continue
-            if leader_pos_ned_m is None or leader_vel_ned_m_s is None:
-                if epoch.leader_id is None:
-                    raise ValueError("a virtual leader's states must be given")
-                r = self.ids.index(epoch.leader_id)
-                lead_pos, lead_vel = pos_ned_m[sel, r], vel_ned_m_s[sel, r]
-            else:
-                lead_pos, lead_vel = leader_pos_ned_m[sel], leader_vel_ned_m_s[sel]
-            err[np.ix_(sel, epoch.rows)] = epoch.law.formation_error_m(
-                t[sel], pos_ned_m[sel][:, epoch.rows], vel_ned_m_s[sel][:, epoch.rows], lead_pos, lead_vel
-            )
-        return err
+        return epochs_formation_error_m(
+            self.epochs, self.ids, t, pos_ned_m, vel_ned_m_s, leader_pos_ned_m, leader_vel_ned_m_s
+        )
 
     def recording(self) -> Recording:
         """What the law(s) saw and sent, one row per law sample run, in mission rows."""
         return self.recorder.build(self.law, formation_error=self.formation_error_m)
 
-    def metrics(self) -> dict[str, Any]:
-        """metrics.json's formation part (as ``simulate`` writes it). After a promotion,
-        ``law_metrics`` are the mission law's on its own stretch, and ``epochs`` has each
-        law's core and own metrics on its stretch and vehicles."""
-        rec = self.recording()
+    def metrics(self, rec: Recording | None = None) -> dict[str, Any]:
+        """metrics.json's formation part (as ``simulate`` writes it) of ``rec`` (default:
+        :meth:`recording`). After a promotion, ``law_metrics`` are the mission law's on its
+        own stretch, and ``epochs`` has each law's core and own metrics on its stretch and
+        vehicles."""
+        rec = rec or self.recording()
         first_law = self.epochs[0].law
         metrics = run_metrics(rec, self.mission, first_law)
         if len(self.epochs) > 1:
@@ -432,59 +442,4 @@ class FormationController:
         """Each epoch's samples in its own rows and follower rows (what its law's metrics
         expect), cut from ``rec`` (default: :meth:`recording`); the first epoch only when
         there was no promotion."""
-        rec = rec or self.recording()
-        bounds = [e.first_sample for e in self.epochs] + [rec.t_s.size]
-        out = []
-        for epoch, a, b in zip(self.epochs, bounds[:-1], bounds[1:], strict=True):
-            if b <= a:
-                continue
-            rows = epoch.rows
-            local_followers = np.array(
-                [k for k, r in enumerate(rows.tolist()) if self.ids[r] != epoch.leader_id], dtype=int
-            )
-            if len(self.epochs) == 1:
-                local_followers = rec.follower_rows
-
-            def cut(a_: np.ndarray, rows_: np.ndarray = rows, lo: int = a, hi: int = b) -> np.ndarray:
-                return a_[lo:hi][:, rows_] if a_.ndim >= 2 and a_.shape[1] == self.n else a_[lo:hi]
-
-            out.append(
-                (
-                    epoch,
-                    replace(
-                        rec,
-                        vehicle_ids=tuple(self.ids[r] for r in rows.tolist()),
-                        follower_rows=local_followers,
-                        t_s=rec.t_s[a:b],
-                        pos_ned_m=cut(rec.pos_ned_m),
-                        vel_ned_m_s=cut(rec.vel_ned_m_s),
-                        vel_sp_ned_m_s=cut(rec.vel_sp_ned_m_s),
-                        leader_pos_ned_m=rec.leader_pos_ned_m[a:b],
-                        leader_vel_ned_m_s=rec.leader_vel_ned_m_s[a:b],
-                        formation_error_m=cut(rec.formation_error_m),
-                        diagnostics={k: cut(v) for k, v in rec.diagnostics.items()},
-                    ),
-                )
-            )
-        return out
-
-
-def _scatter(out: LawOutput, rows: np.ndarray, n: int) -> LawOutput:
-    """A law's output on rows ``rows`` (m of them) as mission rows (n): the rows outside
-    filled with NaN (False / -1 for boolean / integer diagnostics)."""
-
-    def full(a: np.ndarray | None) -> np.ndarray | None:
-        if a is None:
-            return None
-        a = np.asarray(a)
-        if a.ndim == 0 or a.shape[0] != rows.size:
-            return a  # not per row
-        fill = False if a.dtype == bool else (-1 if np.issubdtype(a.dtype, np.integer) else np.nan)
-        b = np.full((n, *a.shape[1:]), fill, dtype=a.dtype)
-        b[rows] = a
-        return b
-
-    vel = full(out.vel_sp_ned_m_s)
-    assert vel is not None
-    diagnostics = {k: cast("np.ndarray", full(v)) for k, v in out.diagnostics.items()}  # arrays stay arrays
-    return LawOutput(vel, full(out.accel_ff_ned_m_s2), full(out.yaw_rad), diagnostics)
+        return cut_epochs(self.epochs, self.ids, rec or self.recording())
