@@ -35,6 +35,7 @@ from gcs_formation.autopilots.mavlink_ids import (
     MSG_LOCAL_POSITION_NED,
 )
 from gcs_formation.geodesy import GeoPoint, geodetic_to_ned
+from gcs_formation.mavlink.boot_clock import BootClock
 from gcs_formation.mavlink.codec import MavCodec
 from gcs_formation.mavlink.fastpath import FrameTemplate, SetpointEncoder
 from gcs_formation.mavlink.link import Link
@@ -61,47 +62,6 @@ GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
 MAV_TYPE_GCS = 6
 PREARM_CHECK_BIT = 0x10000000
-
-
-class BootClock:
-    """Maps a vehicle's ``time_boot_ms`` stamps onto our clock [s].
-
-    ``offset = our receive time - vehicle time`` is smallest for the report that met the
-    least delay, so a running minimum of it (allowed to creep up by ``relax_s_per_s`` to
-    follow clock drift) turns each stamp into the time the sample was taken, free of the
-    receive jitter (a 10 ms scheduler stall at 1 m/s is a 1 cm error the law would see).
-    Never later than the receive time. A clock that jumps back by more than ``reset_s``
-    (a reboot, a wrap) restarts the estimate; a clock that does not advance while reports
-    keep coming (a device that leaves the field at 0) falls back to receive times.
-    """
-
-    def __init__(self, relax_s_per_s: float = 2e-3, reset_s: float = 1.0, frozen_s: float = 0.5) -> None:
-        self.relax_s_per_s = relax_s_per_s
-        self.reset_s = reset_s
-        self.frozen_s = frozen_s
-        self.offset_s: float | None = None
-        self._at_s = 0.0
-        self._last_stamp_ms: float = -1
-        self._stamp_changed_at_s = 0.0
-
-    def sampled_at(self, time_boot_ms: float, now_s: float) -> float:
-        """Our-clock time [s] at which a report stamped ``time_boot_ms`` was taken."""
-        if time_boot_ms != self._last_stamp_ms:
-            self._last_stamp_ms = time_boot_ms
-            self._stamp_changed_at_s = now_s
-        elif now_s - self._stamp_changed_at_s > self.frozen_s:
-            self.offset_s = None
-            return now_s
-        vehicle_s = time_boot_ms * 1e-3
-        sample = now_s - vehicle_s
-        est = self.offset_s
-        if est is None or sample - est > self.reset_s:
-            est = sample
-        else:
-            est = min(sample, est + self.relax_s_per_s * (now_s - self._at_s))
-        self.offset_s = est
-        self._at_s = now_s
-        return vehicle_s + est
 
 
 @dataclass(frozen=True)
@@ -483,109 +443,6 @@ _GCS_HEARTBEAT = {
     "system_status": 4,
     "mavlink_version": 3,
 }
-
-
-def send_velocity_setpoints(
-    sessions: list[VehicleSession | None],
-    vel_ned_m_s: np.ndarray,
-    accel_ff_ned_m_s2: np.ndarray | None = None,
-    yaw_rad: np.ndarray | None = None,
-    time_boot_ms: int = 0,
-) -> None:
-    """Send row r of the arrays to ``sessions[r]`` (None rows are skipped), for a fleet tick.
-
-    The frames are those of ``sessions[r].send_setpoint(Setpoint(vel_ned_m_s=vel[r],
-    accel_ff_ned_m_s2=accel[r], yaw_rad=yaw[r]), time_boot_ms)`` (LOCAL_NED), where an
-    all-NaN ``accel_ff_ned_m_s2`` row and a non-finite ``yaw_rad`` mean "not sent" (None),
-    without building a Setpoint per vehicle. Arrays: (n, 3) NED [m/s], (n, 3) [m/s^2],
-    (n,) [rad].
-    """
-    vel = vel_ned_m_s.tolist()
-    acc = None if accel_ff_ned_m_s2 is None else accel_ff_ned_m_s2.tolist()
-    yaw = None if yaw_rad is None else yaw_rad.tolist()
-    t_ms = int(time_boot_ms) & 0xFFFFFFFF
-    for r, s in enumerate(sessions):
-        if s is None:
-            continue
-        vx, vy, vz = vel[r]
-        mask = _MASK_VEL
-        ax = ay = az = y = 0.0
-        if acc is not None:
-            ax, ay, az = acc[r]
-            if ax == ax or ay == ay or az == az:  # not all NaN
-                mask &= ~MASK_ACCEL
-            else:
-                ax = ay = az = 0.0
-        if yaw is not None:
-            y = yaw[r]
-            if math.isfinite(y):
-                mask &= ~MASK_YAW
-                y = y or 0.0  # as setpoint_fields: -0.0 -> 0.0
-            else:
-                y = 0.0
-        enc = s._sp_encoder
-        if (
-            not s.fast_path
-            or enc is None
-            or enc.codec is not s.codec
-            or enc.target_system != s.system_id
-            or enc.target_component != s.component_id
-        ):
-            s.send_setpoint(
-                Setpoint(
-                    vel_ned_m_s=(vx, vy, vz),
-                    accel_ff_ned_m_s2=(ax, ay, az) if not mask & MASK_ACCEL else None,
-                    yaw_rad=y if not mask & MASK_YAW else None,
-                ),
-                t_ms,
-            )
-            continue
-        s.link.send(enc.encode(t_ms, mask, 1, 0.0, 0.0, 0.0, vx, vy, vz, ax, ay, az, y, 0.0), s.addr)
-        s.setpoints_sent += 1
-
-
-_MASK_VEL = MASK_ALL & ~MASK_VELOCITY
-
-
-def mission_states(sessions: list[VehicleSession | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:meth:`VehicleSession.mission_state` of many vehicles at once, as arrays.
-
-    Returns position (n, 3) [m, mission frame], velocity (n, 3) [m/s] and the time each
-    was sampled (n,) [s]: the same numbers, row by row, as calling ``mission_state()``, with
-    NaN rows and time ``-inf`` where it would return None (or the session is None).
-    Vehicles with LOCAL_POSITION_NED and a known home (the usual case) cost one numpy
-    conversion for the whole fleet instead of two small arrays each.
-    """
-    n = len(sessions)
-    fields: list[tuple[float, ...]] = []
-    offsets: list[tuple[float, float, float]] = []
-    heard: list[float] = []
-    rows: list[int] = []
-    pos = np.full((n, 3), np.nan)
-    vel = np.full((n, 3), np.nan)
-    at = np.full(n, -math.inf)
-    for r, s in enumerate(sessions):
-        if s is None:
-            continue
-        f = s._local_fields
-        off = s._offset_xyz
-        if f is not None and off is None and s.local_origin_in_mission_ned() is not None:
-            off = s._offset_xyz
-        if f is not None and off is not None:
-            fields.append(f)
-            offsets.append(off)
-            heard.append(s.local_sampled_s)
-            rows.append(r)
-            continue
-        state = s.mission_state()
-        if state is not None:
-            pos[r], vel[r], at[r] = state
-    if rows:
-        f_arr = np.array(fields, dtype=float)
-        pos[rows] = f_arr[:, 1:4] + np.array(offsets, dtype=float)
-        vel[rows] = f_arr[:, 4:7]
-        at[rows] = heard
-    return pos, vel, at
 
 
 def local_position_record(system_id: int, fields: tuple[float, ...]) -> LocalPosition:

@@ -17,7 +17,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from gcs_formation.mavlink.vehicle import VehicleSession, mission_states
+from gcs_formation.mavlink.fleet_io import mission_states
+from gcs_formation.mavlink.vehicle import VehicleSession
 from gcs_formation.orchestrator.core import FleetObservation
 
 

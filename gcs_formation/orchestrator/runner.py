@@ -32,9 +32,10 @@ import numpy as np
 from gcs_formation.errors import LinkTimeout, VehicleCommandError
 from gcs_formation.geodesy import GeoPoint
 from gcs_formation.logs import EventLog
+from gcs_formation.mavlink.fleet_io import send_velocity_setpoints
 from gcs_formation.mavlink.messages import Setpoint
 from gcs_formation.mavlink.router import FleetRouter
-from gcs_formation.mavlink.vehicle import VehicleSession, send_velocity_setpoints
+from gcs_formation.mavlink.vehicle import VehicleSession
 from gcs_formation.mission.schema import Mission
 from gcs_formation.models import velocity_lag_s
 from gcs_formation.orchestrator.core import FleetObservation, FormationController

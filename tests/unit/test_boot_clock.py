@@ -4,7 +4,7 @@ import random
 
 import pytest
 
-from gcs_formation.mavlink.vehicle import BootClock
+from gcs_formation.mavlink.boot_clock import BootClock
 
 
 def test_stamps_map_to_sample_time_despite_jittery_delivery():

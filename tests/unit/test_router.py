@@ -478,7 +478,7 @@ def test_a_vehicle_that_moves_is_answered_at_its_new_address():
 
 
 def test_mission_states_equal_mission_state_row_by_row():
-    from gcs_formation.mavlink.vehicle import mission_states
+    from gcs_formation.mavlink.fleet_io import mission_states
 
     clock = ManualClock()
     gcs, _ = memory_link_pair(clock)
@@ -512,7 +512,7 @@ def test_mission_states_equal_mission_state_row_by_row():
 
 @pytest.mark.parametrize("with_accel, with_yaw", [(False, False), (True, False), (False, True), (True, True)])
 def test_send_velocity_setpoints_equals_send_setpoint_per_vehicle(with_accel, with_yaw):
-    from gcs_formation.mavlink.vehicle import send_velocity_setpoints
+    from gcs_formation.mavlink.fleet_io import send_velocity_setpoints
 
     rng = np.random.default_rng(3)
     n = 7
