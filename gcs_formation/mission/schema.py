@@ -574,7 +574,7 @@ class SafetyConfig(StrictModel):
         "their speed and acceleration limits); null = off. Off by default: it leaves every "
         "paper mission's run unchanged when on, but its cost grows with the pairs that could "
         "meet while braking (bench/shield_cost.py: 0.05-0.45 ms per law sample cruising, 4-250 "
-        "vehicles; up to 0.1-1 s for fast fleets of 250; see safety.py).",
+        "vehicles; up to 0.1-1 s for fast fleets of 250; see safety/shield.py).",
     )
     geofence: GeofenceConfig | None = Field(None, description="Geofence; null = none.")
 
@@ -920,7 +920,3 @@ class Mission(StrictModel):
     @property
     def vehicle_ids(self) -> tuple[int, ...]:
         return tuple(v.id for v in self.vehicles)
-
-    @property
-    def follower_ids(self) -> tuple[int, ...]:
-        return tuple(v.id for v in self.vehicles if v.id != self.leader.vehicle_id)
