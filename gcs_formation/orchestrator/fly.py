@@ -286,6 +286,65 @@ def fly_mission(
     return result, metrics
 
 
+def _open_links(
+    mission: Mission, connections: dict[int, str], router: FleetRouter, tlog: TlogWriter
+) -> dict[int, int]:
+    """One link per distinct connection string (vehicles that share one share the link,
+    told apart by system id); returns each vehicle's link index."""
+    link_of: dict[int, int] = {}
+    by_url: dict[str, int] = {}
+    for vid in mission.vehicle_ids:
+        url = connections[vid]
+        if url not in by_url:
+            by_url[url] = router.add_link(_TeeLink(open_link(url), tlog))
+        link_of[vid] = by_url[url]
+    return link_of
+
+
+def _loop_clock(
+    sim: SimulatorRun | None, speedup: float, router: FleetRouter
+) -> tuple[Callable[[], float], Callable[[float], None], FollowingClock | None]:
+    """The runner's clock [simulated s] and its idle (wait on the sockets until a deadline),
+    and the timebase when the clock follows the vehicles' own.
+
+    The embedded stub shares its clock with us; anything else keeps its own, which ours
+    follows (:class:`FollowingClock`)."""
+    shared = sim.shared_clock if sim is not None else None
+    timebase = FollowingClock(speedup) if shared is None else None
+    if shared is not None:
+        own_clock = wall_clock(speedup)
+        clock: Callable[[], float] = lambda: shared.gcs_now_s(own_clock())  # noqa: E731
+    else:
+        assert timebase is not None
+        clock = timebase
+
+    def idle(deadline_s: float) -> None:
+        if sim is not None:
+            sim.check_alive()
+        now_s = clock()
+        if shared is None:
+            assert timebase is not None
+            wait_s = max(0.0, (deadline_s - now_s) / timebase.rate)
+        else:  # the shared clock moves in the stub's steps
+            wait_s = shared.wall_until(deadline_s, now_s)
+            shared.promise(time.monotonic() + wait_s)
+        router.wait(wait_s)
+
+    return clock, idle, timebase
+
+
+def _warn_no_geofence(kind: str, events: EventLog) -> None:
+    """The stub flies the mission's own plant; real firmware flies an airframe the law was
+    not tuned for, and a transient the law does not bound can reach the ground: say so."""
+    events.write(
+        "no_geofence",
+        0.0,
+        simulator=kind,
+        why="no safety.geofence: nothing of ours keeps these vehicles above "
+        "a floor or inside an area (the autopilots' own fences are theirs)",
+    )
+
+
 def _fly_on(
     mission: Mission,
     mission_path: Path,
@@ -315,15 +374,7 @@ def _fly_on(
 
     with stop_on_signals(on_repeat):
         if kind != "embedded" and mission.safety.geofence is None:
-            # the stub flies the mission's own plant; real firmware flies an airframe the law
-            # was not tuned for, and a transient the law does not bound can reach the ground
-            events.write(
-                "no_geofence",
-                0.0,
-                simulator=kind,
-                why="no safety.geofence: nothing of ours keeps these vehicles above "
-                "a floor or inside an area (the autopilots' own fences are theirs)",
-            )
+            _warn_no_geofence(kind, events)
         try:
             if kind != "none":
                 sim = start_simulator(
@@ -341,32 +392,8 @@ def _fly_on(
                 origin = origin or sim.origin
                 events.write("simulator_started", 0.0, simulator=kind, **sim.info)
             else:
-                by_url: dict[str, int] = {}
-                for vid in mission.vehicle_ids:
-                    url = connections[vid]
-                    if url not in by_url:
-                        by_url[url] = router.add_link(_TeeLink(open_link(url), tlog))
-                    link_of[vid] = by_url[url]
-            shared = sim.shared_clock if sim is not None else None
-            # the embedded stub shares its clock; anything else keeps its own, which ours follows
-            timebase = FollowingClock(speedup) if shared is None else None
-            if shared is not None:
-                own_clock = wall_clock(speedup)
-                clock: Callable[[], float] = lambda: shared.gcs_now_s(own_clock())  # noqa: E731
-            else:
-                assert timebase is not None
-                clock = timebase
-
-            def idle(deadline_s: float) -> None:
-                if sim is not None:
-                    sim.check_alive()
-                now_s = clock()
-                if shared is None:
-                    wait_s = max(0.0, (deadline_s - now_s) / timebase.rate)  # type: ignore[union-attr]
-                else:  # the shared clock moves in the stub's steps
-                    wait_s = shared.wall_until(deadline_s, now_s)
-                    shared.promise(time.monotonic() + wait_s)
-                router.wait(wait_s)
+                link_of = _open_links(mission, connections, router, tlog)
+            clock, idle, timebase = _loop_clock(sim, speedup, router)
 
             def tick(r: FlightRunner) -> None:
                 # the loop's own events.maybe_flush() drives the live files; this is a second
