@@ -227,8 +227,12 @@ def test_px4_streams_positions_unasked_and_soon(px4_facts: dict[str, Any]) -> No
     assert stub["sys_status"]["unhealthy"] == []
     for key in ("present", "enabled"):
         assert stub["sys_status"][key] == real["sys_status"][key], key
-    xy_control = 0x4000
-    assert stub["sys_status"]["health"] | xy_control == real["sys_status"]["health"] | xy_control
+    # Health bits that follow the boot: XY position control (above) and the pre-arm check,
+    # whose health bit PX4 sets only once its pre-arm checks pass (clear at ~4 s of boot in
+    # one run of three; it is neither enabled nor counted as unhealthy)
+    mav = mavutil.mavlink
+    booting = mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mav.MAV_SYS_STATUS_PREARM_CHECK
+    assert stub["sys_status"]["health"] | booting == real["sys_status"]["health"] | booting
 
 
 def test_px4_velocity_step_response(px4_facts: dict[str, Any]) -> None:
