@@ -137,15 +137,16 @@ def _link_faults(
     return (base or LinkFaultsConfig()).model_copy(update=update)
 
 
-def _checked_connect_url(item: str, url: str) -> str:
-    """The URL of ``--connect`` ``item``, stripped; exits with EXIT_BAD_INPUT if it does not parse."""
+def _checked_url(option: str, item: str, url: str) -> str:
+    """``url`` (given as ``item`` of ``option``), stripped; exits with EXIT_BAD_INPUT if it
+    does not parse."""
     from gcs_formation.errors import LinkError
     from gcs_formation.mavlink.link import parse_connection_string
 
     try:
         parse_connection_string(url)
     except LinkError as exc:
-        _fail(f"--connect {item!r}: {exc}", EXIT_BAD_INPUT)
+        _fail(f"{option} {item!r}: {exc}", EXIT_BAD_INPUT)
     return url.strip()
 
 
@@ -160,7 +161,7 @@ def _connections(mission: Mission, connect: tuple[str, ...]) -> dict[int, str]:
                 f"--connect {item!r}: expected ID=URL with ID one of {list(mission.vehicle_ids)}",
                 EXIT_BAD_INPUT,
             )
-        url = _checked_connect_url(item, url)
+        url = _checked_url("--connect", item, url)
         if int(vid) in connections:
             _fail(f"--connect {int(vid)}=... given twice: expected one URL per vehicle", EXIT_BAD_INPUT)
         connections[int(vid)] = url
@@ -315,6 +316,8 @@ def fly(
     except MissionConfigError as exc:
         _fail(str(exc), EXIT_BAD_INPUT)
     connections = _connections(mission, connect)
+    if gcs_forward is not None:
+        gcs_forward = _checked_url("--gcs-forward", gcs_forward, gcs_forward)
     if speedup is not None and speedup <= 0:
         _fail("--speedup must be > 0", EXIT_BAD_INPUT)
     signing = _signing_override(mission, signing_key_file, signing_key_env)

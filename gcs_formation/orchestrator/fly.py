@@ -218,7 +218,7 @@ def fly_mission(
     out.mkdir(parents=True, exist_ok=True)
     f = mission.flight
     kind, connections, speedup = _plan(mission, opts)
-    for url in connections.values():
+    for url in (*connections.values(), *([opts.gcs_forward] if opts.gcs_forward else [])):
         parse_connection_string(url)  # every string checked before anything is opened
     signing_cfg = opts.signing or f.signing
     signing, stub_signing = _signing(signing_cfg, mission_path) if signing_cfg else (None, ())

@@ -1,7 +1,9 @@
-"""gcs-formation fly --connect ID=URL: every item checked in order, before anything is flown."""
+"""gcs-formation fly --connect ID=URL and --gcs-forward URL: every item checked in order,
+before anything is flown; a forward that cannot be opened leaks nothing."""
 
 from __future__ import annotations
 
+import os
 import socket
 from types import SimpleNamespace
 
@@ -11,6 +13,8 @@ from helpers import MISSIONS
 
 import gcs_formation.orchestrator.fly as fly_module
 from gcs_formation.cli import cli
+from gcs_formation.errors import LinkError
+from gcs_formation.mission.loader import load_mission
 
 ACCEPTED = (
     "expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, serial:DEVICE:BAUD or DEVICE,BAUD "
@@ -113,3 +117,32 @@ def test_good_connects_reach_fly_mission_as_given(tmp_path, monkeypatch):
             4: "serial:///dev/ttyUSB0:57600",
         }
     ]
+
+
+def test_bad_gcs_forward_is_bad_input_before_anything_flies(tmp_path, nothing_flown):
+    argv = ["fly", str(MISSIONS / "diamond.yaml"), "--quiet", "--out", str(tmp_path / "out")]
+    res = CliRunner().invoke(cli, [*argv, "--gcs-forward", "udp:14550"])
+    message = "--gcs-forward 'udp:14550': bad connection string 'udp:14550': expected HOST:PORT"
+    assert (res.exit_code, res.stderr) == (2, f"error: {message}\n")
+    assert nothing_flown == []
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_gcs_forward_that_cannot_be_opened_leaks_nothing(tmp_path):
+    """The forward's port is taken: fly_mission raises, and every file and socket it had
+    opened is closed again (nothing was started yet: the forward opens before the stub)."""
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    port = taken.getsockname()[1]
+    path = MISSIONS / "diamond.yaml"
+    opts = fly_module.FlyOptions(out_dir=tmp_path, gcs_forward=f"udpin:127.0.0.1:{port}", quiet=True)
+    fds_before = sorted(os.listdir("/proc/self/fd"))
+    try:
+        with pytest.raises(LinkError) as err:
+            fly_module.fly_mission(load_mission(path), path, opts)
+        fds_after = sorted(os.listdir("/proc/self/fd"))
+    finally:
+        taken.close()
+    assert str(err.value) == f"cannot bind UDP 127.0.0.1:{port}: [Errno 98] Address already in use"
+    assert fds_after == fds_before
+    assert (tmp_path / "events.jsonl").read_text() == ""  # created, closed, nothing started
