@@ -19,6 +19,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 
+pytestmark = pytest.mark.slow  # minutes of flights: CI runs them, the working tier does not
+
 
 def _bench() -> Any:
     spec = importlib.util.spec_from_file_location("fault_matrix", ROOT / "bench" / "fault_matrix.py")

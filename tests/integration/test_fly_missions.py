@@ -372,9 +372,10 @@ def test_pigeon_d_t3_sway_flown(pigeon_sway: Flown) -> None:
 
 @pytest.fixture(scope="module")
 def backstepping(tmp_path_factory: pytest.TempPathFactory) -> Flown:
-    # the 20 s floor measured 0.009 m at 2x and 0.017 m at 4x before the shared clock, 0.009 m
-    # at 4x on it (band 0.02 m)
-    return fly("backstepping_3", tmp_path_factory.mktemp("bs"), speedup=4.0)
+    # The 20 s floor is a timing floor: behind a 12 m/s leader, each wall millisecond between a
+    # report and the setpoint it causes costs 12 K mm at K x. At 4x it measured 0.009-0.030 m
+    # from run to run (sub-ms scheduling of the 400 Hz wall loop), at 2x 0.010 m (band 0.02 m).
+    return fly("backstepping_3", tmp_path_factory.mktemp("bs"), speedup=2.0)
 
 
 def test_backstepping_z_t1_flown(backstepping: Flown) -> None:

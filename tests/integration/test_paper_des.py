@@ -28,6 +28,8 @@ from gcs_formation.mission.schema import Mission
 from gcs_formation.simulate import SimulationResult, simulate
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
+
+pytestmark = pytest.mark.slow  # minutes of flights: CI runs them, the working tier does not
 LINE_SP = np.array([[10.0, 0.0], [10.0, -10.0], [10.0, 10.0]])  # §2.6, yaw 0
 DIAMOND_SP = np.array([[20.0, 0.0], [10.0, -10.0], [10.0, 10.0]])  # §2.6, yaw 90 deg
 K_GAIN = 5.0  # K = 1/tau [1/s]
