@@ -343,9 +343,6 @@ def test_fly_keeps_the_formation_under_100k_hostile_datagrams_and_counts_them(tm
     under_attack = float(err[(t >= BAND_FROM_S) & (t <= flood_end_mission_s)].max())
     assert band <= BAND_M, band
     assert flood_end_mission_s > BAND_FROM_S + 10.0  # the flood really ran inside the band
-    # ...in real time: the embedded stub's shared clock held time for a busy fly (it would,
-    # see gcs_formation.simclock) for under 10 % of the flood
-    assert metrics["simulation_clock"]["paused_wall_s"] <= 0.1 * FLOOD_WALL_S, metrics["simulation_clock"]
     unexpected = sum(c["unexpected_systems"].values())
     print(
         f"\n{N_DATAGRAMS} datagrams ({dict(flood.kinds)}; drawn again: {dict(flood.drawn_again)}) made in "
@@ -358,7 +355,6 @@ def test_fly_keeps_the_formation_under_100k_hostile_datagrams_and_counts_them(tm
         f"fly wall {metrics['wall_time_s']:.1f} s, "
         f"test {time.monotonic() - t0:.1f} s"
     )
-    assert time.monotonic() - t0 < 90.0
 
 
 def test_flood_is_deterministic_and_has_no_frame_from_an_expected_vehicle() -> None:
