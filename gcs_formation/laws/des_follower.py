@@ -17,6 +17,13 @@ All geometry is horizontal. Per follower i (the leader row is NaN everywhere):
   leader position). With the link up every mode uses the received velocity (decision B4);
 * command (B17) ``V_cmd = R(delta_i)^T V_L_hat + Gamma`` (body) and setpoint (§2.8)
   ``[vN, vE] = R(delta_i) V_cmd``, ``vD = -sat(k_h (h_ref - h), -r, r)`` with h = -down.
+
+``formation.frame: course`` (not in the paper, issue 10): each follower's yaw is
+``psi_L + delta_i - delta_L`` with psi_L the course of its leader-velocity estimate
+(:class:`~gcs_formation.laws.leader_frame.CourseFrame`), so the body-frame setpoints, and
+with them the slots, turn with the leader; the command gains the slot's rotation
+``omega x R(psi_L) o_i``. The frame is taken from the previous sample's estimate (one law
+period late). ``fixed`` is the paper's law, bit for bit.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ import numpy as np
 from gcs_formation.estimation.des import HoltDes, holt_forecast
 from gcs_formation.estimation.leader_model import LeaderModelEstimator
 from gcs_formation.laws.base import LawInput, LawOutput
+from gcs_formation.laws.leader_frame import CourseFrame, course_yaw_rad
 from gcs_formation.mission.schema import DesFormation, Mission
 from gcs_formation.mission.shapes import shape_offsets_frd
 
@@ -66,6 +74,7 @@ class DesFollowerParams:
         kalman_accel_sigma_m_s2, kalman_position_sigma_m: Kalman noise levels.
         altitude_ref_m, altitude_gain_1_s, altitude_rate_max_m_s: the §2.8 altitude hold.
         period_s: T_e [s].
+        frame: 'fixed' | 'course'; course_min_speed_m_s, course_rate_filter_s its settings.
     """
 
     n: int
@@ -90,6 +99,9 @@ class DesFollowerParams:
     altitude_gain_1_s: float
     altitude_rate_max_m_s: float
     period_s: float
+    frame: str = "fixed"
+    course_min_speed_m_s: float = 0.5
+    course_rate_filter_s: float = 0.5
 
     @property
     def leader_yaw_rad(self) -> float:
@@ -142,6 +154,9 @@ def params_from_mission(mission: Mission) -> DesFollowerParams:
         altitude_gain_1_s=f.altitude_gain_1_s,
         altitude_rate_max_m_s=f.altitude_rate_max_m_s,
         period_s=mission.timing.law_period_s,
+        frame=f.frame,
+        course_min_speed_m_s=f.course_min_speed_m_s,
+        course_rate_filter_s=f.course_rate_filter_s,
     )
 
 
@@ -228,6 +243,30 @@ class DesFollowerLaw:
         self._out_nan = np.full((p.n, 3), np.nan)
         self._diag_nan = np.full((p.n, 4), complex(np.nan, np.nan))
         self._row_nan = np.full(p.n, np.nan)
+        self._frame: CourseFrame | None = None
+        if p.frame == "course":
+            self._frame = CourseFrame(
+                p.leader_yaw_rad, nf, p.period_s, p.course_min_speed_m_s, p.course_rate_filter_s
+            )
+            self._yaw_sp = self._yaw_sp.copy()  # turns with the frame from now on
+
+    def _turn_with_the_leader(self, v_hat: np.ndarray) -> np.ndarray:
+        """'course' frame: the slots' rotation ``i omega R(psi_L) o_i`` (nf,) NED [m/s] for
+        this sample, then every follower's frame, yaw and rotation moved to the course of its
+        leader-velocity estimate ``v_hat`` (nf,) complex NED [m/s] for the next one."""
+        frame = self._frame
+        assert frame is not None
+        # slot offset from the leader, NED: R(psi_L) o_i = -R(delta_i) p_SP,i (body setpoint)
+        feedforward = 1j * frame.rate_rad_s * (-self._rot * self._sp)
+        frame.update(v_hat)
+        p = self.params
+        rows = p.follower_rows
+        yaw = frame.yaw_rad + (p.yaw_rad[rows] - p.leader_yaw_rad)
+        self._rot = np.exp(1j * yaw)
+        self._yaw_sp[rows] = yaw
+        self._cos_all[rows] = self._rot.real
+        self._sin_all[rows] = self._rot.imag
+        return feedforward
 
     @classmethod
     def from_mission(cls, mission: Mission) -> DesFollowerLaw:
@@ -322,6 +361,8 @@ class DesFollowerLaw:
 
         # (B17) V_cmd = R^T V_L_hat + Gamma (body); sent as R V_cmd = V_L_hat + R Gamma (NED).
         v_ne = v_hat + rot * gamma
+        if self._frame is not None:
+            v_ne = v_ne + self._turn_with_the_leader(v_hat)
         out = self._out_nan.copy()
         out[fsel, :2] = v_ne.view(float).reshape(nf, 2)
         # altitude hold (2.8): h = -down, vD = -sat(k_h (h_ref - h), -r, r)
@@ -354,16 +395,29 @@ class DesFollowerLaw:
 
     # ------------------------------------------------------------------ evaluation
 
-    def formation_error_body_m(self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray) -> np.ndarray:
+    def formation_error_body_m(
+        self,
+        pos_ned_m: np.ndarray,
+        leader_pos_ned_m: np.ndarray,
+        leader_vel_ned_m_s: np.ndarray | None = None,
+    ) -> np.ndarray:
         """True errors e = rho_i - p_SP,i, (K, n, 2) in each follower's body frame [m].
 
         ``rho_i = R(delta_i)^T (P_L - P_i)`` is the leader relative to i's CoG, which equals
         the paper's ``l + d [cos theta, sin theta]``; the leader row is 0. Inputs are true
-        positions (K, n, 3) and (K, 3), NED [m].
+        positions (K, n, 3) and (K, 3), NED [m]. In the 'course' frame delta_i turns with the
+        true course of ``leader_vel_ned_m_s`` (K, 3) NED [m/s] (required then).
         """
         p = self.params
         rel = leader_pos_ned_m[:, None, :2] - pos_ned_m[..., :2]
-        c, s = self._cos_all, self._sin_all
+        if self._frame is None:
+            c, s = np.cos(p.yaw_rad), np.sin(p.yaw_rad)
+        else:
+            if leader_vel_ned_m_s is None:
+                raise ValueError("the 'course' frame's error needs the leader's velocity")
+            psi = course_yaw_rad(leader_vel_ned_m_s, p.leader_yaw_rad, p.course_min_speed_m_s)
+            yaw = psi[:, None] + (p.yaw_rad - p.leader_yaw_rad)[None, :]
+            c, s = np.cos(yaw), np.sin(yaw)
         err = np.empty(rel.shape)
         err[..., 0] = c * rel[..., 0] + s * rel[..., 1]
         err[..., 1] = c * rel[..., 1] - s * rel[..., 0]
@@ -380,5 +434,5 @@ class DesFollowerLaw:
         leader_vel_ned_m_s: np.ndarray,
     ) -> np.ndarray:
         """|e| per vehicle and sample, (K, n) [m]; 0 for the leader (see formation_error_body_m)."""
-        err = self.formation_error_body_m(pos_ned_m, leader_pos_ned_m)
+        err = self.formation_error_body_m(pos_ned_m, leader_pos_ned_m, leader_vel_ned_m_s)
         return np.hypot(err[..., 0], err[..., 1])

@@ -1,0 +1,80 @@
+"""The frame a leader-follower formation is held in: fixed, or turning with the leader's course.
+
+Pure numpy, no clock. Angles are yaws from North toward East [rad]; a horizontal NED vector
+(North, East) is the complex number North + i East, so ``R(psi) v`` is ``exp(i psi) v``.
+
+``fixed`` (the papers' scenarios): slots keep the pre-agreed leader yaw for the whole flight.
+``course``: slots turn with the leader's course over ground, ``psi = atan2(v_E, v_N)`` of
+the leader velocity the law believes (received, or its estimator's while the link is lost, so
+the frame turns on through a loss). Below ``min_speed_m_s`` the course is undefined and the
+frame holds its last yaw. A slot at offset ``o`` (leader FRD) is then at ``R(psi) o`` from
+the leader and moves with ``omega x R(psi) o`` (``i omega R(psi) o``) relative to it, the
+rotational feed-forward a follower needs to stay in its slot on a turn; ``omega`` is the
+course rate, smoothed by a first-order filter of ``rate_filter_s`` because a course taken
+from measured velocities is noisy.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+_TWO_PI = 2.0 * math.pi
+
+
+def wrap_rad(angle_rad: np.ndarray) -> np.ndarray:
+    """Angles wrapped into [-pi, pi) [rad]."""
+    return (angle_rad + math.pi) % _TWO_PI - math.pi
+
+
+class CourseFrame:
+    """The leader's course frame as each of ``n`` followers estimates it.
+
+    Args:
+        initial_yaw_rad: the frame's yaw before the leader moves (the mission's leader yaw).
+        n: number of followers (one frame estimate each: each has its own leader estimate).
+        period_s: the law period T [s].
+        min_speed_m_s: below this leader speed the frame holds its yaw [m/s].
+        rate_filter_s: time constant of the course-rate filter [s].
+    """
+
+    def __init__(
+        self, initial_yaw_rad: float, n: int, period_s: float, min_speed_m_s: float, rate_filter_s: float
+    ) -> None:
+        self.yaw_rad = np.full(n, float(initial_yaw_rad))
+        self.rate_rad_s = np.zeros(n)
+        self._period_s = period_s
+        self._min_speed_sq = min_speed_m_s * min_speed_m_s
+        self._blend = period_s / (rate_filter_s + period_s)
+        self._started = np.zeros(n, dtype=bool)
+
+    def update(self, leader_vel_ne: np.ndarray) -> None:
+        """Move each follower's frame to the course of its leader velocity estimate (n,)
+        complex, North + i East [m/s]. The first course taken sets the yaw without a rate."""
+        moving = leader_vel_ne.real**2 + leader_vel_ne.imag**2 >= self._min_speed_sq
+        if not moving.any():
+            self.rate_rad_s[:] = 0.0  # holding: the frame does not turn
+            return
+        course = np.angle(leader_vel_ne)
+        step = np.where(moving, wrap_rad(course - self.yaw_rad), 0.0)
+        turning = moving & self._started
+        raw_rate = np.where(turning, step / self._period_s, 0.0)
+        self.rate_rad_s += self._blend * (raw_rate - self.rate_rad_s)
+        self.rate_rad_s[~moving] = 0.0
+        self.yaw_rad = wrap_rad(self.yaw_rad + step)
+        self._started |= moving
+
+
+def course_yaw_rad(
+    leader_vel_ned_m_s: np.ndarray, initial_yaw_rad: float, min_speed_m_s: float
+) -> np.ndarray:
+    """The course frame's yaw per sample (K,) [rad] of a recorded leader velocity (K, 3) NED
+    [m/s]: the course where the leader moves at ``min_speed_m_s`` or more, else the last one
+    (``initial_yaw_rad`` before the first). Evaluation's truth, without the rate filter."""
+    v = np.asarray(leader_vel_ned_m_s, dtype=float)
+    moving = np.hypot(v[:, 0], v[:, 1]) >= min_speed_m_s
+    course = np.where(moving, np.arctan2(v[:, 1], v[:, 0]), np.nan)
+    idx = np.where(moving, np.arange(len(v)), -1)
+    last = np.maximum.accumulate(idx) if len(v) else idx
+    return np.where(last >= 0, course[np.maximum(last, 0)], float(initial_yaw_rad))
