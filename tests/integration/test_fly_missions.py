@@ -28,8 +28,10 @@ from helpers import MISSIONS, QUICK_GROUND_FLIGHT, QUICK_GROUND_STUB, ROOT
 from pymavlink import mavutil
 
 from gcs_formation.laws.base import Recording
+from gcs_formation.laws.leader_frame import course_yaw_rad
 from gcs_formation.mission.loader import load_mission
 from gcs_formation.mission.schema import Mission
+from gcs_formation.mission.shapes import shape_offsets_frd
 from gcs_formation.orchestrator.fly import FlyOptions, fly_mission
 from gcs_formation.orchestrator.runner import FlightResult, VehicleReport
 
@@ -45,9 +47,18 @@ class Flown:
     out: Path
 
 
-def fly(name: str, out: Path, speedup: float, duration_s: float | None = None, **flight: Any) -> Flown:
+def fly(
+    name: str,
+    out: Path,
+    speedup: float,
+    duration_s: float | None = None,
+    formation: dict[str, Any] | None = None,
+    **flight: Any,
+) -> Flown:
     path = MISSIONS / f"{name}.yaml"
     mission = load_mission(path)
+    if formation is not None:
+        mission = mission.model_copy(update={"formation": mission.formation.model_copy(update=formation)})
     flight = {**QUICK_GROUND_FLIGHT, **flight}
     mission = mission.model_copy(update={"flight": mission.flight.model_copy(update=flight)})
     if duration_s is not None:
@@ -159,6 +170,30 @@ def test_diamond_b_t2_flown(diamond: Flown) -> None:
     assert diamond.metrics["formation_time_s"] <= 40.0 * 1.2
     assert diamond.metrics["final_formation_error_m"] <= 2 * 0.02
     assert_flight_hygiene(diamond)
+
+
+@pytest.fixture(scope="module")
+def diamond_course(tmp_path_factory: pytest.TempPathFactory) -> Flown:
+    return fly(
+        "diamond", tmp_path_factory.mktemp("diamond_course"), speedup=4.0, formation={"frame": "course"}
+    )
+
+
+def test_diamond_turns_with_the_leader_when_flown(diamond_course: Flown) -> None:
+    """formation.frame: course. The error is against slots turned with the leader's course,
+    recomputed here from the recorded positions: 0.050 m after formed on the stub (offline
+    0.012 m; the fixed frame's slots are 24.7 m from these)."""
+    rec = diamond_course.rec
+    offsets = shape_offsets_frd(diamond_course.mission.formation.shape, 3)[:, :2]  # type: ignore[arg-type]
+    psi = course_yaw_rad(rec.leader_vel_ned_m_s, math.pi / 2, 0.5)
+    turned = np.exp(1j * psi)[:, None] * (offsets[:, 0] + 1j * offsets[:, 1])[None, :]
+    slot = rec.leader_pos_ned_m[:, None, 0] + 1j * rec.leader_pos_ned_m[:, None, 1] + turned
+    err = np.abs(rec.pos_ned_m[:, 1:, 0] + 1j * rec.pos_ned_m[:, 1:, 1] - slot)
+    late = rec.t_s >= 60.0
+    assert err[late].max() <= 0.1
+    np.testing.assert_allclose(rec.formation_error_m[late][:, 1:], err[late], atol=1e-6)
+    assert abs(psi[-1] - math.pi / 2) >= 1.0  # the slots turned with it: 120 m on a 90 m circle
+    assert_flight_hygiene(diamond_course)
 
 
 def test_diamond_shared_frame_from_homes_tens_of_metres_apart(diamond: Flown) -> None:
