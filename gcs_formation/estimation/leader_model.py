@@ -81,6 +81,30 @@ class LeaderModelEstimator:
         self._error = np.zeros(k, dtype=complex)  # last e_m, NED
         self._input = np.zeros(k, dtype=complex)  # last U_m, leader body
         self.initialised = False
+        #: the leader's turn rate from its messages [rad/s], filtered over about a second;
+        #: a follower with neither fix nor message turns its held U_m at this rate
+        self.turn_rate_rad_s = 0.0
+        self._rx_prev: complex | None = None
+        self._rx_unchanged_s = 0.0
+
+    def _learn_turn_rate(self, v_rx: complex) -> None:
+        """Update :attr:`turn_rate_rad_s` from the received leader velocity (NED, complex)
+        [m/s] when it changes: the course change since the last different one, over the time
+        between them (0 below 0.5 m/s). Messages come slower than law samples, and a lost
+        link repeats the last one until it is declared lost: repeats teach nothing, except
+        that one unchanged for 3 s is not turning."""
+        self._rx_unchanged_s += self.period_s
+        prev = self._rx_prev
+        if prev is not None and v_rx == prev:
+            if self._rx_unchanged_s > 3.0:
+                self.turn_rate_rad_s = 0.0
+            return
+        elapsed, self._rx_unchanged_s, self._rx_prev = self._rx_unchanged_s, 0.0, v_rx
+        if prev is None:
+            return
+        moving = abs(v_rx) >= 0.5 and abs(prev) >= 0.5
+        raw = float(np.angle(v_rx * prev.conjugate())) / elapsed if moving else 0.0
+        self.turn_rate_rad_s += elapsed / (1.0 + elapsed) * (raw - self.turn_rate_rad_s)
 
     # (k, 2) float views of the complex state: column 0 = x (North / forward), 1 = y.
     @property
@@ -143,6 +167,8 @@ class LeaderModelEstimator:
         rot = self._rot
         all_up = bool(link_up.all())
         none_up = not all_up and not link_up.any()
+        if not none_up:
+            self._learn_turn_rate(leader_vel_rx_ned)
         if not self.initialised:
             # P_m = P_L_hat and V_m = R^T V_L_rx (zero where no message has arrived).
             self._pos = np.array(leader_pos_est_ned, dtype=complex)
@@ -151,12 +177,16 @@ class LeaderModelEstimator:
             self.initialised = True
         e_m = leader_pos_est_ned - self._pos
         total = e_m.sum()
+        blind: np.ndarray | None = None  # rows with neither a fix nor a message
         if total != total:  # NaN somewhere (one reduction keeps the usual case cheap)
             # No camera fix (or no model yet) for a row: start its model at the first fix,
-            # and let it run open loop (e_m = 0) while the fix is missing.
+            # and let it run open loop (e_m = 0) while the fix is missing; without the
+            # message too, on its last input U_m (the leader flies on as it last did).
             self._pos = np.where(np.isnan(self._pos), leader_pos_est_ned, self._pos)
             e_m = leader_pos_est_ned - self._pos
-            e_m = np.where(np.isnan(e_m), 0.0, e_m)
+            missing = np.isnan(e_m)
+            e_m = np.where(missing, 0.0, e_m)
+            blind = missing & ~link_up
         iso = self._iso
         drive = self._s_gain * e_m if iso else _per_axis(e_m, self.gain_1_s, self._gain_iso)
         v_m = self._vel
@@ -169,6 +199,9 @@ class LeaderModelEstimator:
             drive = np.where(link_up, drive + leader_vel_rx_ned, drive)
             v_hat = np.where(link_up, leader_vel_rx_ned, rot * v_m)
         u_m = rot.conjugate() * drive
+        if blind is not None and blind.any():
+            turn = complex(np.exp(1j * self.turn_rate_rad_s * self.period_s))
+            u_m = np.where(blind, self._input * turn, u_m)
         if iso:
             self._pos = self._pos + rot * (self._s_disp_u * u_m + self._s_disp_v * v_m)
             self._vel = u_m + self._s_decay * (v_m - u_m)

@@ -341,6 +341,8 @@ class DesFollowerLaw:
             own = inp.pos_ned_m[fsel]
             own_c = own[:, 0] + 1j * own[:, 1]  # own position, North + i East [m]
             p_hat = own_c + rot * rho_hat  # (B12) camera-derived leader position, NED [m]
+            if np.isnan(meas_f).any():  # no fix: the coasted DES is a prediction, not a fix
+                p_hat = np.where(np.isnan(meas_f).any(axis=1), np.nan, p_hat)
             if self._model is not None:
                 v_hat = self._model.update(p_hat, v_rx, link)
                 model_error = self._model.last_error_ned

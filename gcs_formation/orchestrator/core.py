@@ -282,6 +282,10 @@ class FormationController:
                 fleet.pos_ned_m if whole else fleet.pos_ned_m[rows], leader.pos_ned_m
             )
         )
+        if relative is not None and self._leader_only_predicted(measured):
+            # our "camera" is the leader's own telemetry: with it lost, there is no
+            # measurement, and a prediction must not be filtered as one (the law coasts)
+            relative = np.full_like(relative, np.nan)
         heard = (measured.age_s if whole else measured.age_s[rows]) <= self.link_timeout_s
         leader_up, neighbor_up = link_status(epoch.mission, t_s)
         neighbor_up = neighbor_up & heard[None, :]
@@ -314,6 +318,16 @@ class FormationController:
             for _ in range(self._leader_steps):
                 self.virtual.advance(self.leader_step_s)
         return out, command
+
+    def _leader_only_predicted(self, measured: FleetObservation) -> bool:
+        """True while an observed-only (external) fleet leader's reports are older than the
+        link timeout: its state in ``measured`` is then our prediction, not a measurement."""
+        return (
+            self.leader_row is not None
+            and self.scripted is None
+            and self._stand_in is None
+            and bool(measured.age_s[self.leader_row] > self.link_timeout_s)
+        )
 
     def _with_leader(
         self,

@@ -29,6 +29,23 @@ def heard_s(s: VehicleSession) -> float:
     return max(s.local_sampled_s, s.global_sampled_s)
 
 
+def _arc(
+    vel_ned_m_s: np.ndarray, turn_rate_rad_s: np.ndarray, dt_s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Constant speed and turn rate: the displacement (m, 3) [m] over ``dt_s`` (m,) of rows
+    starting at ``vel_ned_m_s`` (m, 3) and turning at ``turn_rate_rad_s`` (m,) (North toward
+    East positive), and their velocity at the end (m, 3) [m/s]; vertical speed held."""
+    v0 = vel_ned_m_s[:, 0] + 1j * vel_ned_m_s[:, 1]
+    wt = turn_rate_rad_s * dt_s
+    turn = np.exp(1j * wt)
+    small = np.abs(wt) < 1e-9
+    # integral of v0 exp(i w s) ds over [0, dt]
+    arc_ne = np.where(small, v0 * dt_s, v0 * (turn - 1.0) / np.where(small, 1.0, 1j * turn_rate_rad_s))
+    v1 = v0 * turn
+    arc = np.column_stack([arc_ne.real, arc_ne.imag, vel_ned_m_s[:, 2] * dt_s])
+    return arc, np.column_stack([v1.real, v1.imag, vel_ned_m_s[:, 2]])
+
+
 class FleetEstimate:
     """Extrapolated reports of the fleet, dead-reckoned beyond the link timeout.
 
@@ -38,10 +55,23 @@ class FleetEstimate:
         link_timeout_s: reports older than this are stale [s]; fresher ones are
             extrapolated with their velocity over their age.
         frame_height_m: height of the mission frame above the origin's ground [m].
+        observed_rows: (n,) True for rows we observe but never command (an external leader):
+            when stale they fly on at their last speed and turn rate, never frozen.
     """
 
-    def __init__(self, lag_tau_s: np.ndarray, link_timeout_s: float, frame_height_m: float) -> None:
+    def __init__(
+        self,
+        lag_tau_s: np.ndarray,
+        link_timeout_s: float,
+        frame_height_m: float,
+        observed_rows: np.ndarray | None = None,
+    ) -> None:
         n = lag_tau_s.shape[0]
+        self._observed = np.zeros(n, dtype=bool) if observed_rows is None else np.asarray(observed_rows)
+        #: an observed row's turn rate from its own reports [rad/s], and the report it came from
+        self.turn_rate_rad_s = np.zeros(n)
+        self._turn_vel = np.full(n, np.nan + 0j)
+        self._turn_at_s = np.full(n, np.nan)
         self.link_timeout_s = link_timeout_s
         self.frame_height_m = frame_height_m
         #: what we last commanded each row in formation [m/s] (NaN: nothing)
@@ -70,10 +100,17 @@ class FleetEstimate:
         predicted state with age inf (the law re-forms without them).
         """
         pos, vel, sampled = mission_states(sessions)
+        if self._observed.any():
+            self._learn_turn_rate(vel, sampled)
         age = now_s - sampled
         known = np.isfinite(age)
         lead_s = np.clip(age, 0.0, self.link_timeout_s)
-        pos = pos + vel * lead_s[:, None]
+        turning = self._observed & known & (self.turn_rate_rad_s != 0.0)
+        straight = ~turning
+        pos[straight] += vel[straight] * lead_s[straight, None]
+        if turning.any():  # an observed row turns on from its report, at its turn rate
+            arc, vel[turning] = _arc(vel[turning], self.turn_rate_rad_s[turning], lead_s[turning])
+            pos[turning] += arc
         pos[:, 2] += self.frame_height_m
         if not known.all():
             pos[~known] = 0.0
@@ -101,6 +138,33 @@ class FleetEstimate:
         age[row] = np.inf
         self.observation = replace(self.observation, age_s=age)
 
+    def _learn_turn_rate(self, vel: np.ndarray, sampled: np.ndarray) -> None:
+        """Each observed row's turn rate [rad/s]: the course change between its successive
+        reports, filtered over about a second (0 below 0.5 m/s, where a course means nothing)."""
+        rows = self._observed & np.isfinite(sampled) & (sampled != self._turn_at_s)
+        if not rows.any():
+            return
+        v = vel[rows, 0] + 1j * vel[rows, 1]
+        dt = sampled[rows] - self._turn_at_s[rows]
+        prev = self._turn_vel[rows]
+        usable = np.isfinite(dt) & (dt > 0.0) & (np.abs(v) >= 0.5) & (np.abs(prev) >= 0.5)
+        raw = np.where(usable, np.angle(v * np.conj(prev)) / np.where(usable, dt, 1.0), 0.0)
+        blend = np.where(np.isfinite(dt), np.clip(dt / (1.0 + dt), 0.0, 1.0), 1.0)
+        rate = self.turn_rate_rad_s[rows]
+        self.turn_rate_rad_s[rows] = np.where(usable, rate + blend * (raw - rate), 0.0)
+        self._turn_vel[rows] = v
+        self._turn_at_s[rows] = sampled[rows]
+
+    def _predict_observed(self, dt_s: float, pos: np.ndarray, vel: np.ndarray, rows: np.ndarray) -> None:
+        """Stale observed rows fly on at their last speed and turn rate (a constant-turn
+        model: the leader model's last input, turning), in place; vertical speed held."""
+        arc, self._dr_vel[rows] = _arc(
+            self._dr_vel[rows], self.turn_rate_rad_s[rows], np.full(rows.sum(), dt_s)
+        )
+        self._dr_extra[rows] += arc
+        pos[rows] += self._dr_extra[rows]
+        vel[rows] = self._dr_vel[rows]
+
     def _dead_reckon(self, now_s: float, pos: np.ndarray, vel: np.ndarray, stale: np.ndarray) -> None:
         """Predict vehicles whose reports stopped (older than the link timeout), in place.
 
@@ -109,7 +173,9 @@ class FleetEstimate:
         circle goes round, not off on its last tangent; one told to hold coasts to a stop,
         about tau v further, instead of stopping dead where it was predicted: that was 3 m
         for a pigeon leader at 3 m/s, and a follower came within 1.2 m of where the lost
-        leader really was). One we do not command keeps its last velocity. Assumes our
+        leader really was). One we only observe (an external leader) flies on at its last
+        speed and turn rate (:meth:`_predict_observed`); any other keeps its last velocity
+        for the link timeout and then stays where that put it. Assumes our
         setpoints still reach it (the leader's *data* is lost, as in the papers): a vehicle
         cut off both ways flies its last setpoint until its own GUID_TIMEOUT / COM_OF_LOSS_T
         stops it, which the ladder's hold (after ``hold_after_s``) matches only when the two
@@ -123,7 +189,10 @@ class FleetEstimate:
         np.copyto(dr_vel, vel, where=fresh[:, None])  # a stale row starts from its last report
         if not stale.any():
             return
-        commanded = stale & np.isfinite(self._last_command[:, 0])
+        observed = stale & self._observed
+        if observed.any():
+            self._predict_observed(dt_s, pos, vel, observed)
+        commanded = stale & ~self._observed & np.isfinite(self._last_command[:, 0])
         cmd, v0, tau = self._last_command[commanded], dr_vel[commanded], self._dr_tau_s[commanded]
         # first-order lag toward the held command, integrated exactly over dt
         decay = np.exp(-dt_s / np.maximum(tau, 1e-9))

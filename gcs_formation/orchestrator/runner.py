@@ -156,7 +156,8 @@ class FlightRunner(FlightPhases):
         self._last_view = 0.0
         n = len(self.ids)
         lag_tau_s = np.array([velocity_lag_s(v) for v in mission.vehicles], dtype=float).reshape(n, 3)
-        self.fleet = FleetEstimate(lag_tau_s, self.flight.link_timeout_s, self.frame_height_m)
+        observed = np.array([vid in self.observed_only for vid in self.ids])
+        self.fleet = FleetEstimate(lag_tau_s, self.flight.link_timeout_s, self.frame_height_m, observed)
         self.failsafes = FailsafeResponse(
             mission,
             events=events,

@@ -5,6 +5,7 @@ README quick start as a user types it. All traffic is real UDP on 127.0.0.1."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import socket
@@ -30,7 +31,7 @@ from helpers import MISSIONS, QUICK_GROUND_FLIGHT, QUICK_GROUND_STUB, ROOT
 from pymavlink import mavutil
 
 from gcs_formation.mission.loader import load_mission
-from gcs_formation.mission.schema import Mission
+from gcs_formation.mission.schema import FailsafeLadder, Mission
 from gcs_formation.orchestrator.fly import FlyOptions, fly_mission
 from sitl_stub.launch import StubProcess, free_udp_port
 
@@ -148,6 +149,78 @@ def test_external_leader_is_observed_not_commanded(tmp_path: Path) -> None:
     assert followers > 500
     assert result.reports[1].final_armed is True  # still the pilot's: we did not land it
     assert all(result.reports[v].final_landed for v in (2, 3, 4))
+
+
+class CirclingPilot(Pilot):
+    """The pilot's leader on a 30 m circle at 1 m/s (course rate 1/30 rad/s), from East."""
+
+    def run(self) -> None:
+        try:
+            self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+            self._until_ack(176, 1, 4)  # GUIDED
+            self._until_ack(400, 1)  # arm
+            self._until_ack(22, 0, 0, 0, 0, 0, 0, 10.0)  # take off to 10 m
+            time.sleep(12.0 / self.speedup)
+            self.flying.set()
+            t0 = time.monotonic()
+            while not self.stop.is_set():
+                course = math.pi / 2 - (time.monotonic() - t0) * self.speedup / 30.0
+                vn, ve = math.cos(course), math.sin(course)
+                self.conn.mav.set_position_target_local_ned_send(
+                    0, 1, 1, 1, 3527, 0, 0, 0, vn, ve, 0.0, 0, 0, 0, 0, 0
+                )
+                self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+                time.sleep(0.05)
+        except Exception as exc:  # reported by the test, never swallowed
+            self.error = repr(exc)
+
+
+def test_an_external_leader_is_predicted_through_10_s_of_lost_data(tmp_path: Path) -> None:
+    """The pilot's leader turns on a 30 m circle; its telemetry is lost for 10 s (downlink
+    blackout). We predict it from its own speed and turn rate (not frozen, not straight on)
+    and the followers, told nothing by a "camera" made of that lost telemetry, fly on the
+    DES estimator on the leader's last input, turned at its learnt turn rate: the error when
+    the data comes back is what the vehicles really did. Measured 0.12 m at return; with the
+    leader frozen after the link timeout and its prediction filtered as a camera fix (before)
+    15.5 m, flying straight on the last input 1.64 m."""
+    path = MISSIONS / "diamond.yaml"
+    base = load_mission(path)
+    # the leader's ladder does not end the formation inside the 10 s
+    ladder = FailsafeLadder(hold_after_s=15.0, final_after_s=30.0)
+    failsafe = base.failsafe.model_copy(update={"per_vehicle": {1: ladder}})
+    mission = _with(
+        base,
+        leader=base.leader.model_copy(update={"external": True, "profile": None}),
+        timing=base.timing.model_copy(update={"duration_s": 110.0}),
+        flight=base.flight.model_copy(update=QUICK_GROUND_FLIGHT),
+        failsafe=failsafe,
+    )
+    speedup = 8.0
+    port = free_udp_port()
+    ports = [port] * len(mission.vehicle_ids)
+    with _start_stub(path, speedup, ports, *QUICK_GROUND_STUB, "--blackout", "95:105:down@1") as stub:
+        pilot = CirclingPilot(stub.vehicle_addr(1), speedup)
+        pilot.start()
+        connections = {vid: f"udpin:127.0.0.1:{port}" for vid in mission.vehicle_ids}
+        result, _ = fly_mission(
+            mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup, connections=connections, plots=False)
+        )
+        pilot.stop.set()
+        pilot.join(timeout=5)
+    assert pilot.error is None, pilot.error
+    assert result.ok, result.error
+    events = [json.loads(ln) for ln in (tmp_path / "events.jsonl").read_text().splitlines()]
+    (lost,) = [e for e in events if e["event"] == "link_lost" and e["vehicle"] == 1]
+    (back,) = [e for e in events if e["event"] == "link_restored" and e["vehicle"] == 1]
+    assert 8.5 <= back["t_s"] - lost["t_s"] <= 9.5  # lost once 1 s silent (flight.link_timeout_s)
+    rec = result.controller.recording()  # type: ignore[union-attr]
+    err = rec.formation_error_m[:, rec.follower_rows].max(axis=1)
+    before = (rec.t_s >= lost["t_s"] - 10.0) & (rec.t_s < lost["t_s"] - 1.0)
+    at_return = (rec.t_s >= back["t_s"] + 0.5) & (rec.t_s < back["t_s"] + 1.5)  # measured again
+    print(f"\nexternal leader, 10 s lost: before {err[before].max():.3f} m, at return ", end="")
+    print(f"{err[at_return].max():.3f} m")
+    assert err[before].max() <= 0.1
+    assert err[at_return].max() <= 0.3
 
 
 def test_vehicle_that_never_gets_ready_fails_clearly_and_others_land(tmp_path: Path) -> None:

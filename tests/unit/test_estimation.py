@@ -186,6 +186,30 @@ def test_leader_model_survives_a_missing_fix() -> None:
     assert_allclose(v_hat, np.tile(v, (2, 1)), atol=1e-6)
 
 
+def test_leader_model_without_fix_or_message_flies_the_last_input_turning() -> None:
+    """Blind (no camera fix, no message): the model is told nothing, so it flies its last
+    input, turned at the turn rate learnt from the messages (changes only: a message
+    repeated until the link is declared lost teaches nothing), instead of decaying to 0."""
+    model = LeaderModelEstimator((0.2, 0.2), (5.0, 5.0), 0.0, T_E, k=1)
+    omega, speed = 0.1, 2.0  # rad/s, m/s: a 20 m circle
+    p = np.zeros(2)
+    t = 0.0
+    for k in range(1000):  # 10 s; a new message every 5th sample (20 Hz), then 1 s repeated
+        t_msg = min(k // 5 * 5, 900) * T_E
+        v_rx = speed * np.array([math.cos(omega * t_msg), math.sin(omega * t_msg)])
+        v_true = speed * np.array([math.cos(omega * t), math.sin(omega * t)])
+        model.step(p[None, :], v_rx, np.array([True]))
+        p, t = p + v_true * T_E, t + T_E
+    assert model.turn_rate_rad_s == pytest.approx(omega, rel=0.02)
+    for _ in range(1000):  # 10 s blind
+        v_hat = model.step(np.full((1, 2), np.nan), np.zeros(2), np.array([False]))
+    course = math.atan2(v_hat[0, 1], v_hat[0, 0])
+    assert np.hypot(*v_hat[0]) == pytest.approx(speed, rel=1e-3)
+    # the camera kept the model on the true course through the repeated last second, and
+    # 10 s blind it is within 0.03 rad of where the circling leader really heads (2.0 rad)
+    assert course == pytest.approx(omega * 20.0, abs=0.03)
+
+
 def test_leader_model_rejects_non_positive_parameters() -> None:
     with pytest.raises(ValueError):
         LeaderModelEstimator((0.0, 0.2), (5.0, 5.0), 0.0, T_E, k=1)

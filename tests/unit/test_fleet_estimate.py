@@ -1,0 +1,51 @@
+"""The fleet estimate's prediction of a vehicle whose reports stopped: a vehicle we only
+observe (an external leader) flies on at its last speed and turn rate, never frozen."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import gcs_formation.orchestrator.fleet as fleet_module
+from gcs_formation.orchestrator.fleet import FleetEstimate
+
+SPEED_M_S, OMEGA_RAD_S, RADIUS_M = 2.0, 0.1, 20.0  # a 20 m circle, counter-clockwise in N-E
+
+
+def _circle(t_s: float) -> tuple[np.ndarray, np.ndarray]:
+    a = OMEGA_RAD_S * t_s
+    pos = RADIUS_M * np.array([math.sin(a), 1.0 - math.cos(a), 0.0])
+    vel = SPEED_M_S * np.array([math.cos(a), math.sin(a), 0.0])
+    return pos, vel
+
+
+def _fly(monkeypatch: pytest.MonkeyPatch, observed: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Reports at 20 Hz for 5 s, then none for 10 s; looks at 100 Hz. Returns the estimate
+    and the truth after the silence, NED [m]."""
+    report: dict[str, object] = {}
+    monkeypatch.setattr(fleet_module, "mission_states", lambda sessions: report["now"])
+    est = FleetEstimate(np.full((1, 3), 0.2), 1.0, 0.0, np.array([observed]))
+    for k in range(1501):
+        t = k * 0.01
+        t_report = min(k // 5 * 5, 500) * 0.01
+        pos, vel = _circle(t_report)
+        report["now"] = (pos[None, :].copy(), vel[None, :].copy(), np.array([t_report]))
+        obs = est.update(t, [None])
+    return obs.pos_ned_m[0], _circle(15.0)[0]
+
+
+def test_an_observed_vehicle_is_predicted_round_its_turn(monkeypatch: pytest.MonkeyPatch) -> None:
+    predicted, truth = _fly(monkeypatch, observed=True)
+    # 10 s silent on a 20 m circle at 2 m/s (a full radian): 0.07 m off
+    assert np.linalg.norm(predicted - truth) <= 0.3
+
+
+def test_any_other_silent_vehicle_stays_where_the_link_timeout_left_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    predicted, truth = _fly(monkeypatch, observed=False)
+    last_pos, last_vel = _circle(5.0)
+    np.testing.assert_allclose(predicted, last_pos + last_vel * 1.0, atol=1e-9)
+    assert np.linalg.norm(predicted - truth) >= 10.0
