@@ -142,6 +142,8 @@ class FormationController:
         self._command = np.zeros((self.n, 3))
         #: (position, velocity) of a virtual stand-in for a lost fleet leader, mission frame
         self._stand_in: tuple[np.ndarray, np.ndarray] | None = None
+        #: law samples flown on a predicted external leader (its data lost) [mission s]
+        self.leader_predicted_t_s: list[float] = []
         #: the laws flown so far, the current one last (more than one after a promotion)
         self.epochs: list[LawEpoch] = [
             LawEpoch(mission, self.law, np.arange(self.n), mission.leader.vehicle_id, 0.0, 0)
@@ -282,10 +284,12 @@ class FormationController:
                 fleet.pos_ned_m if whole else fleet.pos_ned_m[rows], leader.pos_ned_m
             )
         )
-        if relative is not None and self._leader_only_predicted(measured):
-            # our "camera" is the leader's own telemetry: with it lost, there is no
-            # measurement, and a prediction must not be filtered as one (the law coasts)
-            relative = np.full_like(relative, np.nan)
+        if self._leader_only_predicted(measured):
+            self.leader_predicted_t_s.append(t_s)
+            if relative is not None:
+                # our "camera" is the leader's own telemetry: with it lost, there is no
+                # measurement, and a prediction must not be filtered as one (the law coasts)
+                relative = np.full_like(relative, np.nan)
         heard = (measured.age_s if whole else measured.age_s[rows]) <= self.link_timeout_s
         leader_up, neighbor_up = link_status(epoch.mission, t_s)
         neighbor_up = neighbor_up & heard[None, :]
@@ -318,6 +322,26 @@ class FormationController:
             for _ in range(self._leader_steps):
                 self.virtual.advance(self.leader_step_s)
         return out, command
+
+    def leader_predicted_metrics(self, rec: Recording) -> dict[str, Any]:
+        """While an external leader's data was lost: how long [s], in which windows
+        [mission s], and the largest formation error then - *estimated*, against the
+        predicted leader, not measured (what the vehicles really did shows when the data
+        comes back)."""
+        t = np.asarray(self.leader_predicted_t_s)
+        windows: list[list[float]] = []
+        for k, t_k in enumerate(t):
+            if k and t_k - t[k - 1] <= 1.5 * self.period_s:
+                windows[-1][1] = float(t_k)
+            else:
+                windows.append([float(t_k), float(t_k)])
+        during = np.isin(rec.t_s, t)
+        err = rec.formation_error_m[during][:, rec.follower_rows]
+        return {
+            "seconds": round(t.size * self.period_s, 6),
+            "windows_s": windows,
+            "formation_error_estimated_max_m": float(np.nanmax(err)) if err.size else None,
+        }
 
     def _leader_only_predicted(self, measured: FleetObservation) -> bool:
         """True while an observed-only (external) fleet leader's reports are older than the

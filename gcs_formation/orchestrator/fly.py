@@ -446,6 +446,8 @@ def _write_outputs(
     if result.controller is not None and len(result.controller.recorder) > 0:
         rec = result.controller.recording()
         metrics = result.controller.metrics()
+        if mission.leader.external:  # the error while its data was lost is an estimate
+            metrics["leader_predicted"] = result.controller.leader_predicted_metrics(rec)
         write_timeseries_csv(rec, out / "timeseries.csv", mission.outputs.timeseries_period_s)
         if opts.plots and mission.outputs.plots:
             from gcs_formation.plots import write_plots

@@ -180,7 +180,7 @@ def test_an_external_leader_is_predicted_through_10_s_of_lost_data(tmp_path: Pat
     blackout). We predict it from its own speed and turn rate (not frozen, not straight on)
     and the followers, told nothing by a "camera" made of that lost telemetry, fly on the
     DES estimator on the leader's last input, turned at its learnt turn rate: the error when
-    the data comes back is what the vehicles really did. Measured 0.12 m at return; with the
+    the data comes back is what the vehicles really did. Measured 0.06-0.29 m at return; with the
     leader frozen after the link timeout and its prediction filtered as a camera fix (before)
     15.5 m, flying straight on the last input 1.64 m."""
     path = MISSIONS / "diamond.yaml"
@@ -220,7 +220,13 @@ def test_an_external_leader_is_predicted_through_10_s_of_lost_data(tmp_path: Pat
     print(f"\nexternal leader, 10 s lost: before {err[before].max():.3f} m, at return ", end="")
     print(f"{err[at_return].max():.3f} m")
     assert err[before].max() <= 0.1
-    assert err[at_return].max() <= 0.3
+    assert err[at_return].max() <= 0.5  # the issue's bar; 0.06-0.29 m in 5 runs
+    # metrics.json says how long the leader was predicted, and that its error then is an estimate
+    predicted = json.loads((tmp_path / "metrics.json").read_text())["leader_predicted"]
+    start, end = max(predicted["windows_s"], key=lambda w: w[1] - w[0])
+    assert abs(start - lost["t_s"]) <= 0.3 and abs(end - back["t_s"]) <= 0.3  # law vs ladder ticks
+    assert end - start <= predicted["seconds"] <= end - start + 0.5
+    assert predicted["formation_error_estimated_max_m"] <= 0.5
 
 
 def test_vehicle_that_never_gets_ready_fails_clearly_and_others_land(tmp_path: Path) -> None:
