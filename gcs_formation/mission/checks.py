@@ -96,8 +96,10 @@ def _check_leader_loss(m: Mission, problems: list[Problem]) -> None:
     ids = [v.id for v in m.vehicles]
     leader_id = m.leader.vehicle_id
     policy = m.failsafe.leader_loss
-    if policy in ("virtual", "promote") and (leader_id is None or m.leader.external):
-        problems.append(("failsafe.leader_loss", f"'{policy}' needs a scripted fleet leader"))
+    if policy == "promote" and (leader_id is None or m.leader.external):
+        problems.append(("failsafe.leader_loss", "'promote' needs a scripted fleet leader"))
+    if policy == "virtual" and leader_id is None:
+        problems.append(("failsafe.leader_loss", "'virtual' needs a fleet leader (scripted or external)"))
     if policy in ("virtual", "promote") and m.safety.min_separation_m is None:
         # the formation flies on past the lost leader, which holds where it was lost (on the
         # promoted leader's path): only the separation shield keeps the survivors off it

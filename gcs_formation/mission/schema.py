@@ -285,7 +285,8 @@ class FailsafeConfig(StrictModel):
         "hold",
         description="When the fleet leader reaches 'hold': every vehicle holds, every vehicle "
         "lands, the followers carry on behind a virtual leader computed here from the "
-        "leader's last state and its scripted profile, or the next vehicle of the succession "
+        "leader's last state and its scripted profile (an external leader's: from where it "
+        "was predicted, braking to a hover), or the next vehicle of the succession "
         "takes the lead and the formation is re-derived among the survivors (pigeon: the "
         "superiors of eq. (2)). Never silent: each is an event.",
     )

@@ -42,6 +42,11 @@ __all__ = [
 ]
 
 
+#: How hard an external leader's virtual stand-in brakes to a hover [m/s^2]: gentle, so the
+#: followers (3 m/s saturated DES, multirotor limits) slow down with it in formation.
+STAND_IN_BRAKE_M_S2 = 0.5
+
+
 @dataclass(frozen=True)
 class FleetSetpoints:
     """One tick's setpoints as arrays, for the batch send path.
@@ -178,10 +183,12 @@ class FormationController:
 
     def carry_on_with_virtual_leader(self, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray) -> None:
         """Replace the (lost) fleet leader by a virtual one computed here: it starts from
-        the leader's last known state and flies the leader's scripted profile as a perfect
-        vehicle; the followers see it as the leader, always heard."""
-        if self.scripted is None or self.leader_row is None:
-            raise ValueError("a virtual stand-in needs a scripted fleet leader")
+        the leader's last known (or predicted) state and flies the leader's scripted profile
+        as a perfect vehicle; an external leader's stand-in, with no plan to fly, brakes
+        along its path to a hover at :data:`STAND_IN_BRAKE_M_S2`. The followers see it as
+        the leader, always heard."""
+        if self.leader_row is None or (self.scripted is None and not self.mission.leader.external):
+            raise ValueError("a virtual stand-in needs a fleet leader, scripted or external")
         self._stand_in = (np.array(pos_ned_m, dtype=float), np.array(vel_ned_m_s, dtype=float))
 
     @property
@@ -238,8 +245,14 @@ class FormationController:
     def _stand_in_state(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """The virtual stand-in's (position, velocity) at ``t_s``; it then flies the
         scripted command for one law period, as a perfect vehicle."""
-        assert self._stand_in is not None and self.scripted is not None
+        assert self._stand_in is not None
         p, v = self._stand_in
+        if self.scripted is None:  # an external leader's: brake to a hover, straight on
+            speed = float(np.linalg.norm(v))
+            slower = max(speed - STAND_IN_BRAKE_M_S2 * self.period_s, 0.0)
+            v_next = v * (slower / speed) if speed > 0.0 else v
+            self._stand_in = (p + 0.5 * (v + v_next) * self.period_s, v_next)
+            return p, v
         command = self.scripted.command(t_s, p, v)
         self._stand_in = (p + command * self.period_s, command)
         return p, v

@@ -174,8 +174,10 @@ class FleetEstimate:
         about tau v further, instead of stopping dead where it was predicted: that was 3 m
         for a pigeon leader at 3 m/s, and a follower came within 1.2 m of where the lost
         leader really was). One we only observe (an external leader) flies on at its last
-        speed and turn rate (:meth:`_predict_observed`); any other keeps its last velocity
-        for the link timeout and then stays where that put it. Assumes our
+        speed and turn rate (:meth:`_predict_observed`) until it leaves the formation; then
+        it stays where it was last predicted (the shield's obstacle: a guess kept turning
+        for minutes pushed the formation around). Any other keeps its last velocity for the
+        link timeout and then stays where that put it. Assumes our
         setpoints still reach it (the leader's *data* is lost, as in the papers): a vehicle
         cut off both ways flies its last setpoint until its own GUID_TIMEOUT / COM_OF_LOSS_T
         stops it, which the ladder's hold (after ``hold_after_s``) matches only when the two
@@ -191,7 +193,13 @@ class FleetEstimate:
             return
         observed = stale & self._observed
         if observed.any():
-            self._predict_observed(dt_s, pos, vel, observed)
+            given_up = observed & self._out  # out of the formation: no more guessing
+            if given_up.any():
+                pos[given_up] += extra[given_up]
+                vel[given_up] = 0.0
+                dr_vel[given_up] = 0.0
+            if (observed & ~self._out).any():
+                self._predict_observed(dt_s, pos, vel, observed & ~self._out)
         commanded = stale & ~self._observed & np.isfinite(self._last_command[:, 0])
         cmd, v0, tau = self._last_command[commanded], dr_vel[commanded], self._dr_tau_s[commanded]
         # first-order lag toward the held command, integrated exactly over dt

@@ -229,6 +229,54 @@ def test_an_external_leader_is_predicted_through_10_s_of_lost_data(tmp_path: Pat
     assert predicted["formation_error_estimated_max_m"] <= 0.5
 
 
+def test_an_external_leader_lost_for_good_is_replaced_by_a_virtual_one_that_brakes(tmp_path: Path) -> None:
+    """leader_loss: virtual with an external leader: once the pilot's leader is out of the
+    formation (hold_after_s of silence), the followers keep the diamond about a virtual stand-in that
+    starts where the leader was predicted and brakes to a hover; the operator is told."""
+    path = MISSIONS / "diamond.yaml"
+    base = load_mission(path)
+    ladder = FailsafeLadder(hold_after_s=3.0, final_after_s=6.0)
+    failsafe = base.failsafe.model_copy(update={"per_vehicle": {1: ladder}, "leader_loss": "virtual"})
+    mission = _with(
+        base,
+        leader=base.leader.model_copy(update={"external": True, "profile": None}),
+        # 50 Hz law: the shield (on for 'virtual') costs up to ~1 ms a sample on 4 vehicles
+        timing=base.timing.model_copy(update={"duration_s": 110.0, "law_period_s": 0.02}),
+        flight=base.flight.model_copy(update=QUICK_GROUND_FLIGHT),
+        failsafe=failsafe,
+        safety=base.safety.model_copy(update={"min_separation_m": 2.0}),
+    )
+    speedup = 4.0
+    port = free_udp_port()
+    ports = [port] * len(mission.vehicle_ids)
+    with _start_stub(path, speedup, ports, *QUICK_GROUND_STUB, "--blackout", "95:10000:down@1") as stub:
+        pilot = CirclingPilot(stub.vehicle_addr(1), speedup)
+        pilot.start()
+        connections = {vid: f"udpin:127.0.0.1:{port}" for vid in mission.vehicle_ids}
+        result, _ = fly_mission(
+            mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup, connections=connections, plots=False)
+        )
+        pilot.stop.set()
+        pilot.join(timeout=5)
+    assert pilot.error is None, pilot.error
+    # the formation flew on, but a lost vehicle is never a clean mission
+    assert (result.ok, result.error) == (False, "vehicle 1 lost during the formation (failsafe: land)")
+    events = [json.loads(ln) for ln in (tmp_path / "events.jsonl").read_text().splitlines()]
+    (lost,) = [e for e in events if e["event"] == "link_lost" and e["vehicle"] == 1]
+    (switch,) = [e for e in events if e["event"] == "leader_virtual"]
+    assert switch["lost"] == 1
+    assert 1.5 <= switch["t_s"] - lost["t_s"] <= 2.5  # out at hold_after_s of silence, 1 s before 'lost'
+    rec = result.controller.recording()  # type: ignore[union-attr]
+    assert result.controller.leader_is_virtual_stand_in  # type: ignore[union-attr]
+    after = rec.t_s >= switch["t_s"] + 15.0
+    leader_speed = np.linalg.norm(rec.leader_vel_ned_m_s[after], axis=1)
+    assert leader_speed.max() <= 1e-9  # braked at 0.5 m/s^2 from 1 m/s: a hover within 2 s
+    err = rec.formation_error_m[after][:, rec.follower_rows]
+    print(f"\nvirtual stand-in for the external leader: diamond about it {err.max():.3f} m")
+    assert err.max() <= 0.05  # 0.012 m flown
+    assert all(result.reports[v].final_landed for v in (2, 3, 4))
+
+
 def test_vehicle_that_never_gets_ready_fails_clearly_and_others_land(tmp_path: Path) -> None:
     path = MISSIONS / "diamond.yaml"
     base = load_mission(path)
