@@ -15,7 +15,16 @@ the smallest pair distance the fleet reached (the shield's own states, integrate
 law period with the first-order lag). Machine: see ``machine`` in the output; the figures
 are one core's.
 
+Baseline: ``BASELINE_US_P99`` holds the p99 [us] of the shield before its pair search was
+made incremental (checking every candidate pair on every iteration of the level search),
+measured with this script on the 2-core AMD EPYC x86_64 machine (Python 3.11.7, nice 19,
+another job sharing it; 50 samples up to 250 vehicles, 10 from 500; n = 4 measured later,
+unshared). Each result carries ``baseline_us_p99`` and ``speedup_p99`` (baseline / now)
+when a baseline exists for it.
+Sizes above 254 vehicles use repeated MAVLink system ids (the mission is only a container).
+
 Usage: ``python bench/shield_cost.py [--sizes 4,16,64,250] [--samples 200] [--spacing 5]``
+(``--sizes 500,1000,2000`` for the large fleets).
 """
 
 from __future__ import annotations
@@ -30,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -37,6 +47,25 @@ sys.path.insert(0, str(ROOT))
 from gcs_formation.mission.loader import parse_mission  # noqa: E402
 from gcs_formation.mission.schema import Mission  # noqa: E402
 from gcs_formation.safety import SetpointShaper  # noqa: E402
+
+# p99 [us] per (n, case) before the incremental search (see the module docstring).
+BASELINE_US_P99: dict[tuple[int, str], float] = {
+    (4, "cruise"): 262.1,
+    (4, "converge"): 3543.1,
+    (16, "cruise"): 451.7,
+    (16, "converge"): 7849.2,
+    (64, "cruise"): 390.0,
+    (64, "converge"): 14564.9,
+    (250, "cruise"): 1187.1,
+    (250, "converge"): 118366.2,
+    (500, "cruise"): 1285.7,
+    (500, "converge"): 85497.5,
+    (1000, "cruise"): 1986.5,
+    (1000, "converge"): 163135.5,
+    (2000, "cruise"): 3413.0,
+    (2000, "converge"): 249660.7,
+}
+BASELINE_MACHINE = "2-core AMD EPYC x86_64, Python 3.11.7, nice 19, shared"
 
 PERIOD_S = 0.05
 TAU_S = 0.2
@@ -53,6 +82,7 @@ def _mission(n: int, spacing_m: float) -> tuple[Mission, np.ndarray]:
         "vehicles": [
             {
                 "id": k + 1,
+                "system_id": k % 254 + 1,
                 "initial": {"position_ned_m": [float(x) for x in grid[k]], "yaw_deg": 0.0},
                 "model": {"kind": "first_order", "tau_s": [TAU_S] * 3},
                 "limits": {"max_speed_m_s": 12.0},
@@ -96,19 +126,23 @@ def run(n: int, case: str, samples: int, spacing_m: float, seed: int) -> dict[st
         new_vel = sp + (vel - sp) * (1.0 - alpha)
         pos = pos + sp * PERIOD_S + (vel - sp) * TAU_S * alpha
         vel = new_vel
-        i, j = np.triu_indices(n, k=1)
         if n > 1:
-            closest = min(closest, float(np.linalg.norm(pos[i] - pos[j], axis=1).min()))
+            near, _ = cKDTree(pos).query(pos, k=2)
+            closest = min(closest, float(near[:, 1].min()))
     us = np.array(times) * 1e6
+    p99 = round(float(np.percentile(us, 99)), 1)
+    base = BASELINE_US_P99.get((n, case))
     return {
         "n": n,
         "case": case,
         "samples": samples,
         "us_per_sample": {
             "p50": round(float(np.percentile(us, 50)), 1),
-            "p99": round(float(np.percentile(us, 99)), 1),
+            "p99": p99,
             "max": round(float(us.max()), 1),
         },
+        "baseline_us_p99": base,
+        "speedup_p99": None if base is None else round(base / max(p99, 1e-9), 1),
         "corrections": shaper.separation_corrections,
         "uncertified": shaper.separation_uncertified,
         "min_distance_m": round(closest, 3),
@@ -135,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
                     "cpus": os.cpu_count(),
                     "processor": platform.processor() or platform.machine(),
                 },
+                "baseline_machine": BASELINE_MACHINE,
                 "law_period_s": PERIOD_S,
                 "min_separation_m": MIN_SEPARATION_M,
                 "spacing_m": args.spacing,

@@ -55,8 +55,10 @@ condition (closing speed <= gamma_1 h) to hold initially and has no answer when 
 make its constraint infeasible; a fixed margin is either unsafe at speed or wasteful in
 formation. And the shield never touches a pair whose manoeuvre is clear: the paper
 missions, whose vehicles stay >= 6.4 m apart even when braking from their fastest
-transients, fly bit-for-bit as with the shield off. It is still off by default: the pair
-search costs 0.1 s (pigeon) to 1 s (back-stepping) per law sample at 250 vehicles.
+transients, fly bit-for-bit as with the shield off. It is still off by default: on the
+2-core bench machine (bench/shield_cost.py) a law sample costs 0.5-2 ms cruising (250 to
+2,000 vehicles) but 5-13 ms for converging fleets of any size (16-2,000), where the level
+search below runs several rounds of numpy calls per sample.
 
 Per sample, the shield tries the law's (limited) setpoint; for each vehicle of a pair that
 fails the certificate it tries, in turn, that setpoint with the pair's closing component
@@ -66,7 +68,22 @@ next sample's search one level lower, which only saves time). c follows the flee
 while the law's setpoints certify as they are; once the shield has to act it keeps the
 previous sample's c, under which the current state was certified, so the backup it
 certified is still there. A pair far enough apart that no manoeuvre could bring it within
-d_min (a path-length bound) is not even evaluated.
+d_min (a path-length bound, per vehicle: |p_ij| >= d_min + L_i + L_j) is not even
+evaluated; the candidates come from one k-d tree query per call (above ``KDTREE_FROM``
+vehicles) and are filtered with those per-pair radii. A candidate pair is then cleared
+without the grid when a cheaper bound already proves it: a manoeuvre of path length L from
+p to its rest point r, so the pair's relative position x runs from a = p_i - p_j to
+b = r_i - r_j along a path no longer than L_i + L_j: |x| >= (|a| + |b| - L_i - L_j) / 2
+(minus the staircase and turning margins) suffices (vehicles we command whose motion comes
+to rest; obstacles and drifting vehicles always take the grid). During the
+level search only what a change can affect is recomputed: the plans and reaches of the
+rows whose candidate changed, their sampled manoeuvres and the pairs they belong to (the
+grid only grows during a search, which keeps it valid); a pair of unchanged rows keeps its
+clearance. Against checking every pair on the grid each round the results are the same
+(in the bench and property fleets: the same levels, setpoints equal to ~1e-16 m/s, a
+vehicle sliding away from several pairs sums them in sorted pair order), except where the
+path bound clears a pair the grid's coarser charge would not, or the slowest braking got
+quicker during the search (the longer grid is kept): both still certify.
 
 Limits of the guarantee (documented, not hidden): it is exact for the first-order and
 perfect models with exact measurements. The 3-DOF point mass (Z1) is treated as a
@@ -83,7 +100,7 @@ orchestrator sends a law's acceleration feed-forward separately unless it folds 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -91,12 +108,16 @@ import numpy as np
 from gcs_formation.models import VelocityLimits
 from gcs_formation.models.limits import limit_rate
 from gcs_formation.safety.backup import (
+    _GRID_BRAKE,
+    _GRID_HOLD,
     OBSTACLE_HOLD_S,
     SETTLE_TAUS,
     TAU_FLOOR_S,
     BrakingPlan,
+    Tracks,
     pair_clearance_m,
-    tracks_of,
+    plan_states,
+    rest_position,
     turn_excess,
 )
 
@@ -104,6 +125,8 @@ from gcs_formation.safety.backup import (
 BLENDS = (0.5, 0.25, 0.1, 0.0)
 # Start of the fleet-size above which pairs are searched with a k-d tree.
 KDTREE_FROM = 64
+# Pairs checked first (the closest) when only the law's setpoints are being checked.
+_FIRST_CHUNK = 32
 
 
 @dataclass(frozen=True)
@@ -232,23 +255,28 @@ class SeparationShield:
         c: np.ndarray,
         target: np.ndarray,
         active: np.ndarray,
+        rows: np.ndarray | None = None,
     ) -> BrakingPlan:
-        """Plans for all n rows: active rows hold ``sp`` then brake toward ``target``;
-        obstacles keep their measured velocity."""
+        """Plans for all n rows (or only ``rows``, row by row the same values): active
+        rows hold ``sp`` then brake toward ``target``; obstacles keep their measured
+        velocity."""
         T = self.period_s
+        tau_s, a_max, a_finite, turn_gain = self.tau_s, self._accel, self._accel_finite, self._turn_gain
+        if rows is not None:
+            pos, vel, sp, target, active = pos[rows], vel[rows], sp[rows], target[rows], active[rows]
+            tau_s, a_max, a_finite, turn_gain = tau_s[rows], a_max[rows], a_finite[rows], turn_gain[rows]
         sh = np.where(active[:, None], sp - target, vel - c)
         vh = np.where(active[:, None], vel - target, vel - c)
-        tau = np.where(active[:, None], np.maximum(self.tau_s, TAU_FLOOR_S), TAU_FLOOR_S)
+        tau = np.where(active[:, None], np.maximum(tau_s, TAU_FLOOR_S), TAU_FLOOR_S)
         speed = np.linalg.norm(sh, axis=1)
-        a_max = self._accel
-        ramping = self._accel_finite & (a_max * T < speed)
+        ramping = a_finite & (a_max * T < speed)
         ramp = np.where(ramping, speed / np.where(ramping, a_max, 1.0), 0.0)
         # The real braking is a staircase (steps of a_max T at each sample from T on); the
         # continuous ramp from T/2 matches it in the mean, within a_max T^2 / 4 in position.
         t0 = np.where(ramping, 0.5 * T, T)
         margin = np.where(ramping, 0.25 * a_max * T * T, 0.0)
-        if self._turn_gain.any():
-            margin = margin + self._turn_gain * (
+        if turn_gain.any():
+            margin = margin + turn_gain * (
                 turn_excess(vel, sp) + turn_excess(sp, np.where(active[:, None], target, vel))
             )
         drift = np.where(active[:, None], target - c, 0.0)
@@ -267,22 +295,6 @@ class SeparationShield:
             settle=settle,
             endless=endless,
         )
-
-    def _pairs(self, pos: np.ndarray, reach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pairs (i < j) whose manoeuvres could come within d_min: |p_ij| < d + r_i + r_j."""
-        if self._triu is not None:
-            i, j = self._triu
-        else:
-            from scipy.spatial import cKDTree
-
-            radius = self.min_separation_m + 2.0 * float(reach.max(initial=0.0))
-            pairs = cKDTree(pos).query_pairs(radius, output_type="ndarray")
-            if pairs.size == 0:
-                return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
-            i, j = pairs[:, 0], pairs[:, 1]
-        gap = pos[i] - pos[j]
-        close = np.einsum("ij,ij->i", gap, gap) < (self.min_separation_m + reach[i] + reach[j]) ** 2
-        return i[close], j[close]
 
     # ------------------------------------------------------------------ the shield
 
@@ -309,18 +321,21 @@ class SeparationShield:
         """
         active = np.asarray(active, dtype=bool)
         c_new = self.braking_velocity(nominal_ned_m_s, active, vel_ned_m_s)
-        if self._clear(pos_ned_m, vel_ned_m_s, nominal_ned_m_s, c_new, active):
+        known = np.isfinite(pos_ned_m).all(axis=1) & np.isfinite(vel_ned_m_s).all(axis=1)
+        # One pair search per call (positions do not change while the shield searches).
+        cand = _Candidates(np.where(known[:, None], pos_ned_m, 0.0), self._triu)
+        if known.all() and self._clear(pos_ned_m, vel_ned_m_s, nominal_ned_m_s, c_new, active, cand):
             return ShieldResult(nominal_ned_m_s, np.zeros(active.size, dtype=int), c_new, True)
         args = (pos_ned_m, vel_ned_m_s, nominal_ned_m_s, previous_ned_m_s)
         if c_previous_m_s is None:
-            return self._certify(*args, c_new, active, start_level)
+            return self._certify(*args, c_new, active, start_level, cand=cand)
         # c follows the fleet only while the law's setpoints certify as they are; once the
         # shield has to act, it keeps the c under which the current state was certified,
         # whose backup is still available (recursive feasibility).
-        as_is = self._certify(*args, c_new, active, None, max_level=0)
+        as_is = self._certify(*args, c_new, active, None, max_level=0, cand=cand)
         if as_is.certified:
             return as_is
-        return self._certify(*args, c_previous_m_s, active, start_level)
+        return self._certify(*args, c_previous_m_s, active, start_level, cand=cand)
 
     def _clear(
         self,
@@ -329,13 +344,15 @@ class SeparationShield:
         nominal: np.ndarray,
         c: np.ndarray,
         active: np.ndarray,
+        cand: _Candidates,
     ) -> bool:
         """Fast path: True if no pair can come within d_min whatever the manoeuvre, by the
         path-length bound of :meth:`BrakingPlan.reach_m` with the law's setpoints (every row
-        commanded and one Pi for all; otherwise False and the full certificate runs)."""
-        if not self._uniform or self._triu is None or not active.all():
+        commanded and one Pi for all; otherwise False and the full certificate runs).
+        Pairs from ``cand`` (all pairs, or the k-d tree's within d_min + twice the largest
+        reach, then the per-pair test)."""
+        if not self._uniform or not active.all():
             return False
-        i, j = self._triu
         sh = nominal - c
         dv = vel - c
         # Hold for T then settle: |vmax| T + tau_max |vmax|, |vmax|^2 <= |v - c|^2 + |s - c|^2
@@ -352,13 +369,9 @@ class SeparationShield:
         if self._turn_gain.any():
             to_c = turn_excess(nominal, np.broadcast_to(c, nominal.shape))
             reach = reach + self._turn_gain * (turn_excess(vel, nominal) + to_c)
-        gap = pos[i] - pos[j]
-        # One bound for all pairs (the two largest reaches) first: the common case is cheap.
-        far = np.einsum("ij,ij->i", gap, gap) >= (self.min_separation_m + 2.0 * reach.max()) ** 2
-        if far.all():
-            return True
-        far = np.einsum("ij,ij->i", gap, gap) >= (self.min_separation_m + reach[i] + reach[j]) ** 2
-        return bool(far.all())
+        if not np.isfinite(reach).all():
+            return False  # NaN or unbounded: the full certificate decides
+        return cand.close(self.min_separation_m, reach).size == 0
 
     def _certify(
         self,
@@ -370,46 +383,80 @@ class SeparationShield:
         active: np.ndarray,
         start_level: np.ndarray | None,
         max_level: int = 1 + len(BLENDS),
+        cand: _Candidates | None = None,
     ) -> ShieldResult:
         """Search the candidates (levels) until every pair is certified under braking
-        velocity ``c``; ``max_level`` = 0 only checks the law's setpoints."""
+        velocity ``c``; ``max_level`` = 0 only checks the law's setpoints.
+
+        Same search as checking every pair on every iteration, at a fraction of the cost:
+        the pair candidates come from one spatial query per call (positions do not change
+        during the search; per-pair radii filter them each iteration), each vehicle's
+        manoeuvre is sampled only when it is in a pair to check and its plan or the time
+        grid changed, and a pair's clearance is kept until one of its two rows changes."""
         n = pos.shape[0]
-        target = np.where(active[:, None], self.limits.project(np.broadcast_to(c, (n, 3))), c)
+        if self._uniform and n:  # one Pi for all: project once (the same value on each row)
+            inside = np.broadcast_to(self._first_limits.project(np.asarray(c, dtype=float)[None, :]), (n, 3))
+        else:
+            inside = self.limits.project(np.broadcast_to(c, (n, 3)))
+        target = np.where(active[:, None], inside, c)
         backup = self.backup_step(prev, target)
         factor = np.array((1.0, 1.0, *BLENDS))  # per level; level 1 is the slide itself
         # Rows without a usable measurement (never heard) take no part.
         known = np.isfinite(pos).all(axis=1) & np.isfinite(vel).all(axis=1)
         pos = np.where(known[:, None], pos, 0.0)
         vel = np.where(known[:, None], vel, 0.0)
+        if cand is None:
+            cand = _Candidates(pos, self._triu)
         sp = np.where(active[:, None], nominal, 0.0)
         slide = nominal.copy()  # level-1 candidate: closing components removed
         level = np.zeros(n, dtype=int)
+        plan = self._plan(pos, vel, sp, c, target, active)
+        settle = float(plan.settle.max(initial=0.0))
+        reach = plan.reach_m(settle)
         if start_level is not None:
             level = np.where(active, np.clip(start_level, 0, max_level), 0)
             warm = np.flatnonzero(level > 0)
             if warm.size:
                 # Slide away from every pair that could come close with the law's setpoints.
-                plan = self._plan(pos, vel, sp, c, target, active)
-                i, j = self._pairs(pos, plan.reach_m(float(plan.settle.max(initial=0.0))))
+                sel = cand.close(self.min_separation_m, reach)
+                i, j = cand.i[sel], cand.j[sel]
                 slide[warm] = self._slide(pos, nominal, prev, i, j, warm, active)
                 sp[warm] = backup[warm] + factor[level[warm]][:, None] * (slide[warm] - backup[warm])
+                settle, reach = self._replan(plan, settle, reach, (pos, vel, sp, c, target, active), warm)
         certified = True
+        version = -1
+        cache = _TrackCache(n)
         for _ in range(max_level * n + 1):
-            plan = self._plan(pos, vel, sp, c, target, active)
-            i, j = self._pairs(pos, plan.reach_m(float(plan.settle.max(initial=0.0))))
-            keep = (active[i] | active[j]) & known[i] & known[j]
-            i, j = i[keep], j[keep]
-            if i.size == 0:
+            sel = cand.close(self.min_separation_m, reach)
+            if cand.version != version:  # new candidate list: per-pair state restarts
+                version = cand.version
+                usable = (active[cand.i] | active[cand.j]) & known[cand.i] & known[cand.j]
+                clearance = np.full(cand.i.size, -np.inf)
+                checked = np.zeros(cand.i.size, dtype=bool)  # clearance[p] is current
+            sel = sel[usable[sel]]
+            if sel.size == 0:
                 break
-            clearance = pair_clearance_m(tracks_of(plan, self.period_s), i, j)
+            if cache.regrid(settle, self.period_s):
+                checked[:] = False
+            todo = sel[~checked[sel]]
+            if max_level == 0 and todo.size > _FIRST_CHUNK:
+                # Only "do the law's setpoints certify?" is asked, and a failed answer is
+                # thrown away: check the closest pairs first and stop at the first failure.
+                todo = todo[np.argsort(cand.gap2[todo], kind="stable")]
+                first = todo[:_FIRST_CHUNK]
+                self._check(plan, reach, active, cand, cache, first, clearance, checked)
+                if (clearance[first] < cand.need(self.min_separation_m)[first]).any():
+                    certified = False
+                    break
+                todo = todo[_FIRST_CHUNK:]
+            if todo.size:
+                self._check(plan, reach, active, cand, cache, todo, clearance, checked)
             # A pair already inside d_min (unsafe start, model error) may only open up, or
             # close to no less than 90 % of its distance.
-            now = np.linalg.norm(pos[i] - pos[j], axis=1)
-            need = np.where(now >= self.min_separation_m, self.min_separation_m, 0.9 * now)
-            bad = clearance < need
-            if not bad.any():
+            bad = sel[clearance[sel] < cand.need(self.min_separation_m)[sel]]
+            if bad.size == 0:
                 break
-            bi, bj = i[bad], j[bad]
+            bi, bj = cand.i[bad], cand.j[bad]
             members = np.unique(np.concatenate([bi[active[bi]], bj[active[bj]]]))
             k = members[level[members] < max_level]
             if k.size == 0:
@@ -420,8 +467,69 @@ class SeparationShield:
                 slide[starting] = self._slide(pos, nominal, prev, bi, bj, starting, active)
             level[k] += 1
             sp[k] = backup[k] + factor[level[k]][:, None] * (slide[k] - backup[k])
+            settle, reach = self._replan(plan, settle, reach, (pos, vel, sp, c, target, active), k)
+            cache.invalidate(k)
+            changed = np.zeros(n, dtype=bool)
+            changed[k] = True
+            checked &= ~(changed[cand.i] | changed[cand.j])
         out = np.where(active[:, None], sp, nominal)
         return ShieldResult(out, level, np.asarray(c, dtype=float), certified)
+
+    def _check(
+        self,
+        plan: BrakingPlan,
+        reach: np.ndarray,
+        active: np.ndarray,
+        cand: _Candidates,
+        cache: _TrackCache,
+        todo: np.ndarray,
+        clearance: np.ndarray,
+        checked: np.ndarray,
+    ) -> None:
+        """Clearances of the candidates ``todo`` into ``clearance`` (marked ``checked``)."""
+        ti, tj = cand.i[todo], cand.j[todo]
+        # Cheap bound first: the relative motion x(t) runs from a = p_i - p_j to
+        # b = r_i - r_j (rest points) along a path no longer than L = L_i + L_j,
+        # so |x - a| + |x - b| <= L and |x| >= (|a| + |b| - L) / 2; then margins.
+        ball = active & ~plan.endless
+        ends = np.concatenate([ti, tj])
+        rest = rest_position(_rows_of(plan, ends))
+        b = rest[: ti.size] - rest[ti.size :]
+        path = reach[ends] + plan.margin[ends]  # (L' + m) + m: path L' plus 2 margins
+        lower = 0.5 * (
+            np.sqrt(cand.gap2[todo])
+            + np.sqrt(np.einsum("ij,ij->i", b, b))
+            - path[: ti.size]
+            - path[ti.size :]
+        )
+        easy = ball[ti] & ball[tj] & (lower >= cand.need(self.min_separation_m)[todo])
+        clearance[todo[easy]] = lower[easy]
+        checked[todo] = True
+        hard = ~easy
+        if hard.any():
+            todo, ti, tj = todo[hard], ti[hard], tj[hard]
+            cache.fill(plan, np.concatenate([ti, tj]))
+            clearance[todo] = pair_clearance_m(cache.tracks, ti, tj)
+
+    def _replan(
+        self,
+        plan: BrakingPlan,
+        settle: float,
+        reach: np.ndarray,
+        state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+        rows: np.ndarray,
+    ) -> tuple[float, np.ndarray]:
+        """Only ``rows`` changed their setpoint: update their plans in place (the same
+        values as planning every row again) and the reaches (all of them only if the
+        horizon moved); returns the new horizon and reaches."""
+        sub = self._plan(*state, rows=rows)
+        for f in fields(BrakingPlan):
+            getattr(plan, f.name)[rows] = getattr(sub, f.name)
+        new_settle = float(plan.settle.max(initial=0.0))
+        if new_settle != settle:
+            return new_settle, plan.reach_m(new_settle)
+        reach[rows] = sub.reach_m(settle)
+        return settle, reach
 
     def _slide(
         self,
@@ -450,3 +558,135 @@ class SeparationShield:
         sub = self.limits.subset(rows)
         step = self.max_accel_m_s2[rows] * self.period_s
         return limit_rate(prev[rows], sub.project(sp[rows]), step)
+
+
+class _Candidates:
+    """Pairs (i < j, sorted) that may need the certificate during one shield call: one
+    spatial query (k-d tree above ``KDTREE_FROM`` rows, all pairs below) within 1.25 times
+    d_min + twice the largest reach, repeated only if a later candidate needs more;
+    :meth:`close` filters them with per-pair radii (a superset, so nothing is dropped).
+    Positions are fixed during a call, so distances are computed once."""
+
+    def __init__(self, pos: np.ndarray, triu: tuple[np.ndarray, np.ndarray] | None) -> None:
+        self.pos = pos
+        self.version = -1  # bumped whenever the candidate list changes
+        self.radius = np.inf if triu is not None else -1.0
+        self._tree: object | None = None
+        self._need: np.ndarray | None = None
+        if triu is not None:
+            self._set(*triu)
+        else:
+            self._set(np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp))
+
+    def _set(self, i: np.ndarray, j: np.ndarray) -> None:
+        self.version += 1
+        self.i, self.j = i, j
+        gap = self.pos[i] - self.pos[j]
+        self.gap2 = np.einsum("ij,ij->i", gap, gap)
+        self._gap = gap
+        self._need = None
+
+    def _query(self, radius: float) -> None:
+        from scipy.spatial import cKDTree
+
+        if self._tree is None:
+            self._tree = cKDTree(self.pos, balanced_tree=False, compact_nodes=False)  # quicker to build
+        tree = self._tree
+        assert isinstance(tree, cKDTree)
+        pairs = tree.query_pairs(radius, output_type="ndarray")
+        if pairs.size:
+            n = self.pos.shape[0]
+            key = np.sort(pairs[:, 0].astype(np.int64) * n + pairs[:, 1])
+            self._set(key // n, key % n)
+        else:
+            self._set(np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp))
+        self.radius = radius
+
+    def close(self, d_min: float, reach: np.ndarray) -> np.ndarray:
+        """Indices of the candidates with |p_ij| < d + r_i + r_j (the same test and order
+        as over all pairs)."""
+        needed = d_min + 2.0 * float(reach.max(initial=0.0))
+        if not np.isfinite(needed):  # inf or NaN somewhere: all pairs, the test decides
+            if np.isfinite(self.radius):
+                self._set(*np.triu_indices(self.pos.shape[0], k=1))
+                self.radius = np.inf
+        elif needed > self.radius:
+            self._query(needed * 1.25)
+        return np.flatnonzero(self.gap2 < (d_min + reach[self.i] + reach[self.j]) ** 2)
+
+    def need(self, d_min: float) -> np.ndarray:
+        """(P,) the clearance each candidate must keep: d_min, or 90 % of its distance for
+        a pair already inside d_min."""
+        if self._need is None:
+            now = np.linalg.norm(self._gap, axis=1)
+            self._need = np.where(now >= d_min, d_min, 0.9 * now)
+        return self._need
+
+
+class _TrackCache:
+    """Manoeuvres sampled on the certificate's grid (as :func:`tracks_of`), row by row on
+    demand; rows are refilled when their plan changes (:meth:`invalidate`) or the grid
+    does (:meth:`regrid`)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.horizon: float | None = None
+        self.valid = np.zeros(n, dtype=bool)
+        self.t = np.zeros(0)
+        self.tracks: Tracks = Tracks(
+            self.t,
+            np.zeros((n, 0, 3)),
+            np.zeros((n, 0)),
+            np.zeros((n, 3)),
+            np.zeros(n),
+            np.zeros(n),
+            np.zeros(n, bool),
+        )
+
+    def regrid(self, settle: float, period_s: float) -> bool:
+        """Grid for the manoeuvres' end ``settle``: the first one as :func:`tracks_of`'s; it
+        only grows during a search (a longer grid is as valid: it still ends after every
+        ramp), so rows are not resampled each time the slowest braking gets quicker."""
+        horizon = max(settle - period_s, period_s)
+        if self.horizon is not None and horizon <= self.horizon:
+            return False
+        self.horizon = horizon
+        u = (np.arange(1, _GRID_BRAKE + 1) / _GRID_BRAKE) ** 2
+        self.t = np.concatenate([np.linspace(0.0, period_s, _GRID_HOLD), period_s + horizon * u])
+        g, n = self.t.size, self.n
+        self.tracks = Tracks(  # rows are filled before use (``valid``)
+            self.t,
+            np.empty((n, g, 3)),
+            np.empty((n, g)),
+            np.empty((n, 3)),
+            np.empty(n),
+            np.empty(n),
+            np.zeros(n, dtype=bool),
+        )
+        self.valid[:] = False
+        return True
+
+    def invalidate(self, rows: np.ndarray) -> None:
+        self.valid[rows] = False
+
+    def fill(self, plan: BrakingPlan, rows: np.ndarray) -> None:
+        want = np.zeros(self.n, dtype=bool)
+        want[rows] = True
+        rows = np.flatnonzero(want & ~self.valid)
+        if rows.size == 0:
+            return
+        sub = _rows_of(plan, rows)
+        pos, vel, sp = plan_states(sub, self.t)
+        tr = self.tracks
+        tr.pos[rows] = pos
+        tr.speed[rows] = np.linalg.norm(np.maximum(np.abs(vel), np.abs(sp)), axis=-1)
+        tr.rest[rows] = rest_position(sub)
+        tr.tail[rows] = sub.tau.max(axis=1) * np.linalg.norm(vel[:, -1], axis=-1)
+        tr.margin[rows] = sub.margin
+        tr.endless[rows] = sub.endless
+        self.valid[rows] = True
+
+
+def _rows_of(plan: BrakingPlan, rows: np.ndarray) -> BrakingPlan:
+    """The plans of ``rows`` (copies)."""
+    return BrakingPlan(**{f.name: getattr(plan, f.name)[rows] for f in fields(BrakingPlan)})

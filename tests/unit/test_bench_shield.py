@@ -33,4 +33,9 @@ def test_shield_bench_cruise_is_untouched_and_converging_fleets_stay_apart(
         assert by[(n, "converge")]["corrections"] > 0  # everyone heading for one point
         assert by[(n, "converge")]["min_distance_m"] >= 2.0 - 0.05
         assert by[(n, "converge")]["uncertified"] == 0
+        for case in ("cruise", "converge"):  # today's figure next to the recorded baseline
+            r = by[(n, case)]
+            assert r["baseline_us_p99"] > 0
+            assert r["speedup_p99"] == round(r["baseline_us_p99"] / r["us_per_sample"]["p99"], 1)
     assert report["machine"]["cpus"] >= 1
+    assert "baseline_machine" in report

@@ -313,3 +313,67 @@ def test_pigeon_keeps_separation_and_limits(f: dict[str, Any]) -> None:
 @given(f=fleets(2, 6))
 def test_des_follower_keeps_separation_and_limits(f: dict[str, Any]) -> None:
     _check(des_mission(f), f)
+
+
+# ---------------------------------------------------------------- large fleets
+
+
+@settings(
+    max_examples=3,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+@given(
+    n=st.sampled_from([500, 1000, 2000]),
+    seed=st.integers(0, 2**32 - 1),
+    period=st.sampled_from([0.05, 0.1]),
+)
+def test_large_fleets_converging_keep_separation(n: int, seed: int, period: float) -> None:
+    """500-2,000 first-order vehicles (random lags, speed and acceleration limits) on a
+    jittered grid, all sent toward the centre: the shield alone (its k-d tree search and
+    incremental certificate), the held setpoints integrated exactly; the smallest pair
+    distance at 9 points of every law period stays >= d_min."""
+    from scipy.spatial import cKDTree
+
+    from gcs_formation.models import VelocityLimits
+    from gcs_formation.models.limits import limit_rate
+    from gcs_formation.safety import SeparationShield
+
+    rng = np.random.default_rng(seed)
+    side = int(np.ceil(np.sqrt(n)))
+    k = np.arange(n)
+    pos = np.stack([3.0 * (k // side), 3.0 * (k % side), np.zeros(n)], axis=1) + rng.uniform(
+        -0.4, 0.4, (n, 3)
+    )
+    vel = np.zeros((n, 3))
+    tau = rng.uniform(0.05, 0.5, (n, 1)) * np.ones((1, 3))
+    speed = rng.uniform(2.0, 6.0, n)
+    accel = np.where(rng.random(n) < 0.7, rng.uniform(2.0, 15.0, n), np.inf)
+    free = VelocityLimits.unbounded(n)
+    limits = VelocityLimits(
+        free.vel_min_ned_m_s, free.vel_max_ned_m_s, speed, free.tan_max_sideslip, free.forward_axis
+    )
+    shield = SeparationShield(D_MIN, period, tau, accel, limits)
+    active = np.ones(n, dtype=bool)
+    prev = vel.copy()
+    c = shield.braking_velocity(prev, active, vel)
+    level = np.zeros(n, dtype=int)
+    centre = pos.mean(axis=0)
+    t = np.linspace(0.0, period, 9)[1:, None, None]
+    worst = float(cKDTree(pos).query(pos, k=2)[0][:, 1].min())
+    for _ in range(round(2.0 / period)):
+        to_c = centre - pos
+        want = 5.0 * to_c / np.maximum(np.linalg.norm(to_c, axis=1, keepdims=True), 1e-9)
+        want += rng.normal(0.0, 1.0, (n, 3))
+        nominal = limit_rate(prev, limits.project(want), accel * period)
+        res = shield.apply(pos, vel, nominal, prev, c, active, level - 1)
+        sp, c, level, prev = res.setpoints, res.c_m_s, res.level, res.setpoints
+        decay = np.exp(-t / tau[None])
+        inside = pos[None] + sp[None] * t + (vel - sp)[None] * tau[None] * (1.0 - decay)
+        for p in inside:
+            worst = min(worst, float(cKDTree(p).query(p, k=2)[0][:, 1].min()))
+        pos, vel = inside[-1], sp + (vel - sp) * decay[-1]
+    assert level.any()  # the shield had work to do (all certified or not, no pair may close in)
+    assert worst >= D_MIN - 1e-6, f"min separation {worst:.6f} m < {D_MIN} m"
