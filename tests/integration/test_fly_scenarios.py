@@ -33,6 +33,7 @@ from pymavlink import mavutil
 from gcs_formation.mission.loader import load_mission
 from gcs_formation.mission.schema import FailsafeLadder, Mission
 from gcs_formation.orchestrator.fly import FlyOptions, fly_mission
+from gcs_formation.orchestrator.runner import FlightResult
 from sitl_stub.launch import StubProcess, free_udp_port
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
@@ -175,6 +176,26 @@ class CirclingPilot(Pilot):
             self.error = repr(exc)
 
 
+def _fly_behind_circling_pilot(
+    mission: Mission, path: Path, out: Path, speedup: float, leader_blackout: str
+) -> FlightResult:
+    """Fly ``mission`` (leader external) behind a :class:`CirclingPilot` on vehicle 1, the
+    stub dropping vehicle 1's downlink over ``leader_blackout`` (``--blackout``)."""
+    port = free_udp_port()
+    ports = [port] * len(mission.vehicle_ids)
+    with _start_stub(path, speedup, ports, *QUICK_GROUND_STUB, "--blackout", leader_blackout) as stub:
+        pilot = CirclingPilot(stub.vehicle_addr(1), speedup)
+        pilot.start()
+        connections = {vid: f"udpin:127.0.0.1:{port}" for vid in mission.vehicle_ids}
+        result, _ = fly_mission(
+            mission, path, FlyOptions(out_dir=out, speedup=speedup, connections=connections, plots=False)
+        )
+        pilot.stop.set()
+        pilot.join(timeout=5)
+    assert pilot.error is None, pilot.error
+    return result
+
+
 def test_an_external_leader_is_predicted_through_10_s_of_lost_data(tmp_path: Path) -> None:
     """The pilot's leader turns on a 30 m circle; its telemetry is lost for 10 s (downlink
     blackout). We predict it from its own speed and turn rate (not frozen, not straight on)
@@ -196,18 +217,7 @@ def test_an_external_leader_is_predicted_through_10_s_of_lost_data(tmp_path: Pat
         failsafe=failsafe,
     )
     speedup = 8.0
-    port = free_udp_port()
-    ports = [port] * len(mission.vehicle_ids)
-    with _start_stub(path, speedup, ports, *QUICK_GROUND_STUB, "--blackout", "95:105:down@1") as stub:
-        pilot = CirclingPilot(stub.vehicle_addr(1), speedup)
-        pilot.start()
-        connections = {vid: f"udpin:127.0.0.1:{port}" for vid in mission.vehicle_ids}
-        result, _ = fly_mission(
-            mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup, connections=connections, plots=False)
-        )
-        pilot.stop.set()
-        pilot.join(timeout=5)
-    assert pilot.error is None, pilot.error
+    result = _fly_behind_circling_pilot(mission, path, tmp_path, speedup, "95:105:down@1")
     assert result.ok, result.error
     events = [json.loads(ln) for ln in (tmp_path / "events.jsonl").read_text().splitlines()]
     (lost,) = [e for e in events if e["event"] == "link_lost" and e["vehicle"] == 1]
@@ -247,18 +257,7 @@ def test_an_external_leader_lost_for_good_is_replaced_by_a_virtual_one_that_brak
         safety=base.safety.model_copy(update={"min_separation_m": 2.0}),
     )
     speedup = 4.0
-    port = free_udp_port()
-    ports = [port] * len(mission.vehicle_ids)
-    with _start_stub(path, speedup, ports, *QUICK_GROUND_STUB, "--blackout", "95:10000:down@1") as stub:
-        pilot = CirclingPilot(stub.vehicle_addr(1), speedup)
-        pilot.start()
-        connections = {vid: f"udpin:127.0.0.1:{port}" for vid in mission.vehicle_ids}
-        result, _ = fly_mission(
-            mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup, connections=connections, plots=False)
-        )
-        pilot.stop.set()
-        pilot.join(timeout=5)
-    assert pilot.error is None, pilot.error
+    result = _fly_behind_circling_pilot(mission, path, tmp_path, speedup, "95:10000:down@1")
     # the formation flew on, but a lost vehicle is never a clean mission
     assert (result.ok, result.error) == (False, "vehicle 1 lost during the formation (failsafe: land)")
     events = [json.loads(ln) for ln in (tmp_path / "events.jsonl").read_text().splitlines()]
