@@ -14,7 +14,7 @@ from __future__ import annotations
 import gc
 import math
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -66,6 +66,7 @@ class FlightPhases:
     _transit: TransitCommand | None
     _frozen_depth: int
     _heap_frozen: bool
+    unreachable_at_end: list[int]
 
     if TYPE_CHECKING:  # the runner's loop (FlightRunner)
 
@@ -285,6 +286,25 @@ class FlightPhases:
             self._transit = None
             self.stream.clear()
 
+    def _silent(self, s: VehicleSession) -> bool:
+        """No position from the vehicle for longer than ``flight.link_timeout_s``."""
+        return self.clock() - heard_s(s) > self.flight.link_timeout_s
+
+    def _catch_up_on_telemetry(self) -> None:
+        """Read the links, for up to ``flight.link_timeout_s``, until every armed vehicle has
+        been heard within it: after a busy moment (on real firmware, right at the
+        formation's end) every last report we read is old while fresh ones wait in the
+        links, and judged on those the vehicles would be left in the air as unreachable."""
+        armed = [s for v, s in self.sessions.items() if s.armed and v not in self.observed_only]
+        if not any(self._silent(s) for s in armed):
+            return
+        with suppress(LinkTimeout):
+            self.pump_until(
+                lambda: not any(self._silent(s) for s in armed),
+                self.flight.link_timeout_s,
+                "telemetry before landing",
+            )
+
     def finish(self, action: str | None = None) -> None:
         """Stop streaming; land / RTL / hold every airborne vehicle; wait for the ground.
 
@@ -294,15 +314,19 @@ class FlightPhases:
         self.phase = Phase.end(action)
         self.stream.clear()
         self._transit = None
+        self._catch_up_on_telemetry()
         if action == "land" and not self.fail_silent:
             self._spread_before_landing()
             self.phase = Phase.end(action)
         landing = {}
+        self.unreachable_at_end = []
         for vid, s in self.sessions.items():
             if not s.armed or vid in self.observed_only:
                 continue
-            if self.clock() - heard_s(s) > self.flight.link_timeout_s:
-                # unreachable: its ladder already told it to hold/land and its own failsafe acts
+            if self._silent(s):
+                # unreachable: its ladder told it to hold/land if it had the time; its own
+                # failsafe acts (GUID_TIMEOUT, COM_OF_LOSS_T, then the GCS failsafe)
+                self.unreachable_at_end.append(vid)
                 self.events.write(
                     "end_unreachable", self._t(self.clock()), vehicle=vid, failsafe=self.rung[vid].value
                 )

@@ -176,6 +176,7 @@ class FlightRunner(FlightPhases):
         self._transit: TransitCommand | None = None
         self._frozen_depth = 0  # open :meth:`_frozen_heap` blocks
         self._heap_frozen = False
+        self.unreachable_at_end: list[int] = []  # armed, silent and not landed by finish()
 
     # ------------------------------------------------------------------ the parts, for callers
 
@@ -299,7 +300,7 @@ class FlightRunner(FlightPhases):
         """Run the loop until ``done()``; :class:`LinkTimeout` after ``timeout_s`` [s]."""
         deadline = self.clock() + timeout_s
         while not done():
-            if self.clock() > deadline:
+            if self.clock() >= deadline:  # >=: a manual clock stops exactly on it
                 raise LinkTimeout(f"{what}: not done after {timeout_s:g} s")
             self._cycle(min(deadline, self.clock() + PUMP_SLICE_S))
 
@@ -415,6 +416,13 @@ class FlightRunner(FlightPhases):
             error = error or str(exc)
             self.events.write("end_failed", self._t(self.clock()), error=str(exc))
         lost = self.failsafes.ladder.lost()
+        left = [v for v in self.unreachable_at_end if v not in lost]
+        if ok and left:
+            ok = False
+            error = (
+                f"vehicle {', '.join(map(str, left))} unreachable at the end: not landed, "
+                "left to its own failsafe"
+            )
         if ok and lost:  # the formation flew on, but a lost vehicle is never a clean mission
             ok = False
             error = (

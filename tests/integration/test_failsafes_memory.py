@@ -429,3 +429,45 @@ def test_a_promotion_that_cannot_be_built_falls_back_to_hold_and_says_why(
     assert _events(f, "leader_lost")[0]["policy"] == "promote"
     assert "no formation behind vehicle 2 (no mission for the survivors): holding" in f.result.error
     assert all(f.result.reports[v].final_mode == "BRAKE" for v in (2, 3, 4))
+
+
+def test_a_busy_moment_at_the_formations_end_still_lands_every_vehicle(tmp_path: Path) -> None:
+    # The real ArduCopter case: something of ours ran long right after the formation ended,
+    # so every vehicle's last report we had read was older than flight.link_timeout_s while
+    # their fresh reports waited in the links. Judged on that, finish() called all four
+    # unreachable, left them in GUIDED and the flight ended ok.
+    path = _mission(tmp_path, timing={"duration_s": 30.0}, outputs={"snapshot_times_s": [0.0, 30.0]})
+    seen = {}
+
+    def busy_after_the_formation(runner, fleet) -> None:
+        formation = runner.formation
+
+        def formation_then_busy() -> None:
+            formation()
+            seen["busy_s"] = 2.5 * runner.flight.link_timeout_s
+            fleet.advance(seen["busy_s"])  # the vehicles talk on, nothing of ours reads
+
+        runner.formation = formation_then_busy
+
+    f = fly_in_memory(path, tmp_path, before_fly=busy_after_the_formation)
+    assert seen["busy_s"] > 2.0
+    assert _events(f, "end_unreachable") == []
+    assert f.result.ok, f.result.error
+    assert all(r.final_landed for r in f.result.reports.values())
+    assert [v.armed for v in f.fleet.vehicles] == [False] * 4
+
+
+def test_a_vehicle_silent_at_the_end_fails_the_flight_and_is_left_to_its_failsafe(tmp_path: Path) -> None:
+    # Vehicle 3 falls silent 1.2 s before the formation ends, too late for the ladder to take
+    # it out (link lost at 1 s, predicted on): the others land after a 1 s wait for its
+    # telemetry; it is reported unreachable and the flight is not ok.
+    path = _mission(tmp_path, timing={"duration_s": 30.0}, outputs={"snapshot_times_s": [0.0, 30.0]})
+    f = fly_in_memory(path, tmp_path, at_formation_start=_dies(2, 28.8))
+    (end,) = _events(f, "formation_end")
+    (unreachable,) = _events(f, "end_unreachable")
+    assert unreachable["vehicle"] == 3 and unreachable["failsafe"] == "predict"
+    assert unreachable["t_s"] - end["t_s"] == pytest.approx(1.0, abs=0.05)  # flight.link_timeout_s
+    assert not f.result.ok
+    assert f.result.error == "vehicle 3 unreachable at the end: not landed, left to its own failsafe"
+    assert all(f.result.reports[v].final_landed for v in (1, 2, 4))
+    assert not f.result.reports[3].final_landed
