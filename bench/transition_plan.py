@@ -9,7 +9,9 @@ Per N: ``ms_per_plan`` p50 / p99 / max wall time of ``plan_transition`` (after 3
 calls), ``duration_over_capt_min`` (the plan's duration over ``capt_min_time_s``; 1.0 for the
 plain CAPT plan, > 1 when a fallback flew), the fallbacks used and the smallest exact
 separation reached. A second case, ``tight`` (grid to circle at 1.2 d_min spacing, one
-altitude), exercises the altitude-layer fallback. Machine: see ``machine``; one core's figures.
+altitude), exercises the altitude-layer fallback. ``missions``: every planned transition of the missions
+in phases (``PHASE_MISSIONS``), its duration over the CAPT minimum. Machine: see ``machine``;
+one core's figures.
 
 Usage: ``python bench/transition_plan.py [--sizes 10,50,100,250] [--runs 50] [--spacing 3.5]``
 """
@@ -31,7 +33,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from gcs_formation.laws import build_law  # noqa: E402
+from gcs_formation.mission.loader import load_mission  # noqa: E402
 from gcs_formation.planning import capt_min_time_s, plan_transition  # noqa: E402
+from gcs_formation.planning.phases import plan_phases  # noqa: E402
+
+#: the missions in phases whose transitions are reported (plan only: no flight)
+PHASE_MISSIONS = ("phases_6", "grid_circle_16")
 
 MIN_SEPARATION_M = 2.0
 MAX_SPEED_M_S = 5.0
@@ -92,6 +100,32 @@ def run(n: int, case: str, runs: int, spacing_m: float, seed: int) -> dict[str, 
     }
 
 
+def mission_transitions(name: str) -> dict[str, Any]:
+    """Each planned transition of ``missions/<name>.yaml``: its duration over the CAPT
+    minimum-time transition within the same limits, the fallback and the planned separation."""
+    mission = load_mission(ROOT / "missions" / f"{name}.yaml")
+    assert mission.phases is not None
+    laws = [build_law(mission.phase_mission(k)) for k in range(len(mission.phases))]
+    started = time.perf_counter()
+    planned = plan_phases(mission, laws)  # type: ignore[arg-type]
+    wall_ms = (time.perf_counter() - started) * 1e3
+    return {
+        "mission": name,
+        "vehicles": len(mission.vehicles),
+        "ms_to_plan_every_transition": round(wall_ms, 2),
+        "transitions": [
+            {
+                "into": mission.phases[t.into].name,
+                "duration_s": round(t.plan.duration_s, 3),
+                "duration_over_capt_min": round(t.plan.duration_s / t.capt_min_time_s, 4),
+                "fallback": t.plan.fallback,
+                "planned_min_separation_m": round(t.plan.min_separation_m, 3),
+            }
+            for t in planned
+        ],
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", default="10,50,100,250", help="fleet sizes, comma-separated")
@@ -117,6 +151,7 @@ def main(argv: list[str] | None = None) -> int:
                 "max_accel_m_s2": MAX_ACCEL_M_S2,
                 "spacing_m": args.spacing,
                 "results": results,
+                "missions": [mission_transitions(name) for name in PHASE_MISSIONS],
             },
             indent=2,
         )

@@ -40,7 +40,7 @@ def cli() -> None:
 @cli.command()
 @click.argument("mission_file", type=click.Path(dir_okay=False, path_type=Path))
 def validate(mission_file: Path) -> None:
-    """Check MISSION_FILE against mission schema v1; exit 0 if good, 2 if not."""
+    """Check MISSION_FILE against the mission schema (v1, or v2 with phases); exit 0 if good, 2 if not."""
     try:
         mission = load_mission(mission_file)
     except MissionConfigError as exc:
@@ -49,6 +49,73 @@ def validate(mission_file: Path) -> None:
         f"{mission_file}: ok ({mission.formation.law}, {len(mission.vehicles)} vehicles, "
         f"{mission.timing.duration_s:g} s)"
     )
+
+
+@cli.command()
+@click.argument("mission_file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Output directory (default: out/<mission name>-plan).",
+)
+@click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
+def plan(mission_file: Path, out_dir: Path | None, no_plots: bool) -> None:
+    """Check MISSION_FILE without flying: every transition planned separated, separation,
+    geofence and speed limits over the whole planned flight, every phase formed. Writes
+    plan.geojson and plan.kml (latitude/longitude about the mission origin), metrics.json
+    and plots; exit 0 if the plan holds, 2 with each violation if not."""
+    from gcs_formation.outputs import write_metrics_json
+    from gcs_formation.preflight import planned_paths, violations, write_geojson, write_kml
+    from gcs_formation.simulate import simulate as run_simulation
+
+    try:
+        mission = load_mission(mission_file)
+    except MissionConfigError as exc:
+        _fail(str(exc), EXIT_BAD_INPUT)
+    out_dir = out_dir or Path("out") / f"{mission.name}-plan"
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        _fail(f"{out_dir}: cannot create the output directory: {exc.strerror}", EXIT_BAD_INPUT)
+    try:
+        result = run_simulation(mission)
+    except FormationError as exc:
+        _fail(str(exc), EXIT_RUN_FAILED)
+    paths = planned_paths(mission, result.recording, result.metrics)
+    write_geojson(paths, out_dir / "plan.geojson")
+    write_kml(paths, out_dir / "plan.kml", mission.name)
+    write_metrics_json(result.metrics, out_dir / "metrics.json")
+    if mission.outputs.plots and not no_plots:
+        from gcs_formation.plots import phase_boundaries, write_plots
+
+        write_plots(
+            result.recording,
+            out_dir,
+            f"{mission.name} (plan)",
+            mission.timing.formation_tolerance_m,
+            mission.outputs.snapshot_times_s,
+            phase_boundaries(result.metrics),
+        )
+    for s in result.metrics.get("phases") or []:
+        extra = (
+            f"planned {s['plan']['duration_s']:.1f} s ({s['plan']['fallback'] or 'CAPT'}), "
+            f"planned min separation {s['plan']['planned_min_separation_m']:.2f} m"
+            if s["kind"] == "transition"
+            else f"formed after {s['formation_time_s']} s"
+        )
+        click.echo(
+            f"  {s['t_start_s']:7.1f} s  {s['name']}: {extra}, min separation {s['min_separation_m']:.2f} m"
+        )
+    found = violations(mission, result.recording, result.metrics)
+    if found:
+        _fail(
+            f"{mission_file}: the plan breaks the mission's limits:\n"
+            + "\n".join(f"  {mission_file}: {v}" for v in found),
+            EXIT_BAD_INPUT,
+        )
+    click.echo(f"{mission_file}: plan ok; wrote {out_dir}/plan.geojson, plan.kml, metrics.json")
 
 
 @cli.command()
@@ -97,7 +164,7 @@ def simulate(mission_file: Path, out_dir: Path | None, no_plots: bool, quiet: bo
     write_metrics_json(result.metrics, out_dir / "metrics.json")
     plots = []
     if mission.outputs.plots and not no_plots:
-        from gcs_formation.plots import write_plots
+        from gcs_formation.plots import phase_boundaries, write_plots
 
         plots = write_plots(
             result.recording,
@@ -105,6 +172,7 @@ def simulate(mission_file: Path, out_dir: Path | None, no_plots: bool, quiet: bo
             mission.name,
             mission.timing.formation_tolerance_m,
             mission.outputs.snapshot_times_s,
+            phase_boundaries(result.metrics),
         )
     if not quiet:
         m = result.metrics
@@ -193,6 +261,15 @@ def _signing_override(
                 EXIT_BAD_INPUT,
             )
     return None
+
+
+def _separation_line(mission: Mission) -> str:
+    """What keeps the vehicles apart in this flight, for the console (a warning when nothing)."""
+    d_min_m = mission.safety.separation_m
+    if d_min_m is None:
+        why = "safety.separation: off" if mission.safety.separation == "off" else "no safety.min_separation_m"
+        return f"warning: separation shield off ({why}): nothing but the law keeps the vehicles apart"
+    return f"separation shield on: {d_min_m:g} m between any two vehicles (safety.min_separation_m)"
 
 
 def _print_summary(mission: Mission, result: FlightResult, metrics: dict[str, Any], out_dir: Path) -> None:
@@ -336,6 +413,8 @@ def fly(
         sitl_binary=sitl_binary,
         link_faults=link_faults,
     )
+    if not quiet:
+        click.echo(_separation_line(mission), err=True)
     try:
         if quiet:
             result, metrics = fly_mission(mission, mission_file, opts)

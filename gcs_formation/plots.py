@@ -6,7 +6,9 @@ plot reads like a map; altitude is shown as height (-down).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -69,9 +71,24 @@ def plot_snapshots(rec: Recording, path: Path, title: str, times_s: list[float])
     plt.close(fig)
 
 
-def plot_errors_and_velocities(rec: Recording, path: Path, title: str, tolerance_m: float) -> None:
-    """Formation error (log scale) and NED velocities against time."""
+def plot_errors_and_velocities(
+    rec: Recording, path: Path, title: str, tolerance_m: float, boundaries: Sequence[tuple[float, str]] = ()
+) -> None:
+    """Formation error (log scale) and NED velocities against time; ``boundaries`` (mission
+    time [s], name) mark where each phase or transition starts."""
     fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    for t_start_s, name in boundaries:
+        for ax in axes:
+            ax.axvline(t_start_s, color="0.4", ls="--", lw=0.8)
+        axes[0].annotate(
+            name,
+            (t_start_s, 1.0),
+            xycoords=("data", "axes fraction"),
+            fontsize=7,
+            rotation=90,
+            va="top",
+            ha="right",
+        )
     labels = _labels(rec)
     for r in rec.follower_rows:
         axes[0].semilogy(
@@ -93,12 +110,22 @@ def plot_errors_and_velocities(rec: Recording, path: Path, title: str, tolerance
     plt.close(fig)
 
 
+def phase_boundaries(metrics: dict[str, Any]) -> list[tuple[float, str]]:
+    """(start [s], name) of each phase and transition in ``metrics`` (none without phases)."""
+    return [(float(p["t_start_s"]), str(p["name"])) for p in metrics.get("phases") or []]
+
+
 def write_plots(
-    rec: Recording, out_dir: Path, title: str, tolerance_m: float, snapshot_times_s: list[float] | None
+    rec: Recording,
+    out_dir: Path,
+    title: str,
+    tolerance_m: float,
+    snapshot_times_s: list[float] | None,
+    boundaries: Sequence[tuple[float, str]] = (),
 ) -> list[Path]:
-    """Write every plot into ``out_dir``; returns their paths."""
+    """Write every plot into ``out_dir``; returns their paths. ``boundaries``: phase starts."""
     paths = [out_dir / "trajectories.png", out_dir / "snapshots.png", out_dir / "errors_velocities.png"]
     plot_trajectories(rec, paths[0], title)
     plot_snapshots(rec, paths[1], title, snapshot_times_s or [])
-    plot_errors_and_velocities(rec, paths[2], title, tolerance_m)
+    plot_errors_and_velocities(rec, paths[2], title, tolerance_m, boundaries)
     return paths

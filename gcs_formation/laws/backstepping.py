@@ -241,6 +241,7 @@ class BacksteppingLaw:
         if coupling.n != n:
             raise ValueError(f"graph has {coupling.n} rows, offsets {n}")
         self._offsets_neu = self.offsets_ned_m * _NEU
+        self._offset_rates_neu = np.zeros_like(self._offsets_neu)  # moving slots (phases)
         self._gain = params.inner_gain_s()
         self._lambda = np.array(
             [params.lambda_speed_1_s, params.lambda_flight_path_1_s, params.lambda_course_1_s]
@@ -328,13 +329,13 @@ class BacksteppingLaw:
         vel = np.asarray(inp.vel_ned_m_s, dtype=float) * _NEU
         lead_pos, lead_vel, lead_acc = self._leader_views(inp)
         delta = pos - lead_pos - self._offsets_neu  # (Z3)
-        delta_dot = vel - lead_vel  # offsets are constant
+        delta_dot = vel - lead_vel - self._offset_rates_neu  # zero rates: constant offsets
         if not self._started:
             self._last_delta, self._last_delta_dot = delta, delta_dot
         eps, eps_dot = self._couple(delta, delta_dot, inp.neighbor_link_up)  # (Z4)
         alpha = prm.alpha_1_s
         if prm.feedforward:
-            u = lead_vel - alpha * eps  # (Z5)
+            u = lead_vel + self._offset_rates_neu - alpha * eps  # (Z5), the slot's own motion added
             u_dot = lead_acc - alpha * eps_dot  # (Z7)
         else:
             u = -alpha * eps
@@ -372,6 +373,19 @@ class BacksteppingLaw:
             diagnostics["speed_cmd_m_s"] = np.linalg.norm(vel_sp, axis=1)
         self._started = True
         return LawOutput(vel_sp_ned_m_s=vel_sp, accel_ff_ned_m_s2=accel_ff, diagnostics=diagnostics)
+
+    def slot_offsets_ned_m(self) -> np.ndarray:
+        """Delta_i (n, 3) NED [m] flown now (a copy)."""
+        return self.offsets_ned_m.copy()
+
+    def move_slots(self, offsets_ned_m: np.ndarray, rates_ned_m_s: np.ndarray) -> None:
+        """Fly Delta_i = ``offsets_ned_m`` (n, 3) NED [m], moving at ``rates_ned_m_s``
+        [m/s]: (Z3) and its rate about the moving slot (the rate also fed forward in (Z5))."""
+        o, r = np.asarray(offsets_ned_m, dtype=float), np.asarray(rates_ned_m_s, dtype=float)
+        keep = (np.isnan(o).any(axis=1) | np.isnan(r).any(axis=1))[:, None]
+        self.offsets_ned_m = np.where(keep, self.offsets_ned_m, o)
+        self._offsets_neu = self.offsets_ned_m * _NEU
+        self._offset_rates_neu = np.where(keep, self._offset_rates_neu, r * _NEU)
 
     # ------------------------------------------------------------------ evaluation
 

@@ -12,7 +12,7 @@ scripted profile.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -110,4 +110,22 @@ class FormationLaw(Protocol):
 
     def relative_measurement(self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray) -> np.ndarray | None:
         """Noise-free onboard relative sensing from true positions, or None if unused."""
+        ...
+
+
+@runtime_checkable
+class SlotLaw(FormationLaw, Protocol):
+    """A law whose slots can move while it flies (mission phases and their transitions).
+
+    Slots are offsets of each vehicle from the leader, (n, 3) NED [m], in the law's
+    formation frame (the leader's initial yaw: a 'course' frame turns them with the
+    leader); rows without a slot (a fleet leader) are NaN."""
+
+    def slot_offsets_ned_m(self) -> np.ndarray:
+        """The slots flown now, (n, 3) [m] (a copy)."""
+        ...
+
+    def move_slots(self, offsets_ned_m: np.ndarray, rates_ned_m_s: np.ndarray) -> None:
+        """Fly ``offsets_ned_m`` (n, 3) [m] from the next sample on, moving at
+        ``rates_ned_m_s`` (n, 3) [m/s] (the feed-forward); NaN rows are left as they are."""
         ...

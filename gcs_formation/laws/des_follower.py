@@ -220,6 +220,12 @@ class DesFollowerLaw:
         self._sin_all = np.sin(p.yaw_rad)
         self._rot = np.exp(1j * p.yaw_rad[rows])  # follower body -> NED
         self._sp = p.setpoints_body_m[:, 0] + 1j * p.setpoints_body_m[:, 1]
+        # moving slots (mission phases): the setpoint's rate (body) and the altitude offsets
+        # (down, from altitude_ref_m) with their rates; all zero for a one-phase mission
+        self._sp_rate = np.zeros(nf, dtype=complex)
+        self._down_offset_m = np.zeros(nf)
+        self._down_rate_m_s = np.zeros(nf)
+        self._slots_move = False
         self._cam = complex(p.camera_offset_m[0], p.camera_offset_m[1])
         self._inv_d = 1.0 / p.d_max_m
         # one DES over 2 nf signals: [d_1 .. d_nf, theta_1 .. theta_nf]
@@ -267,6 +273,30 @@ class DesFollowerLaw:
         self._cos_all[rows] = self._rot.real
         self._sin_all[rows] = self._rot.imag
         return feedforward
+
+    def slot_offsets_ned_m(self) -> np.ndarray:
+        """Each follower's slot from the leader, (n, 3) NED [m] in the formation frame
+        (``-R(delta_i) p_SP,i``; down: the altitude offset); the leader row NaN."""
+        p = self.params
+        rows = p.follower_rows
+        out = np.full((p.n, 3), np.nan)
+        slot = -np.exp(1j * p.yaw_rad[rows]) * self._sp
+        out[rows, 0], out[rows, 1], out[rows, 2] = slot.real, slot.imag, self._down_offset_m
+        return out
+
+    def move_slots(self, offsets_ned_m: np.ndarray, rates_ned_m_s: np.ndarray) -> None:
+        """Fly the slots ``offsets_ned_m`` (n, 3) NED [m] moving at ``rates_ned_m_s`` [m/s]
+        (see :class:`~gcs_formation.laws.base.SlotLaw`): p_SP,i = -R(delta_i)^T o_i."""
+        p = self.params
+        rows = p.follower_rows
+        o, r = np.asarray(offsets_ned_m, dtype=float)[rows], np.asarray(rates_ned_m_s, dtype=float)[rows]
+        keep = np.isnan(o).any(axis=1) | np.isnan(r).any(axis=1)
+        back = -np.exp(-1j * p.yaw_rad[rows])
+        self._sp = np.where(keep, self._sp, back * (o[:, 0] + 1j * o[:, 1]))
+        self._sp_rate = np.where(keep, self._sp_rate, back * (r[:, 0] + 1j * r[:, 1]))
+        self._down_offset_m = np.where(keep, self._down_offset_m, o[:, 2])
+        self._down_rate_m_s = np.where(keep, self._down_rate_m_s, r[:, 2])
+        self._slots_move = True
 
     @classmethod
     def from_mission(cls, mission: Mission) -> DesFollowerLaw:
@@ -363,6 +393,8 @@ class DesFollowerLaw:
 
         # (B17) V_cmd = R^T V_L_hat + Gamma (body); sent as R V_cmd = V_L_hat + R Gamma (NED).
         v_ne = v_hat + rot * gamma
+        if self._slots_move:  # the slot moves at p_SP' (body): rho must follow it
+            v_ne = v_ne - rot * self._sp_rate
         if self._frame is not None:
             v_ne = v_ne + self._turn_with_the_leader(v_hat)
         out = self._out_nan.copy()
@@ -370,7 +402,11 @@ class DesFollowerLaw:
         # altitude hold (2.8): h = -down, vD = -sat(k_h (h_ref - h), -r, r)
         climb = p.altitude_gain_1_s * (p.altitude_ref_m + inp.pos_ned_m[fsel, 2])
         rate = p.altitude_rate_max_m_s
-        out[fsel, 2] = np.minimum(np.maximum(-climb, -rate), rate)
+        if self._slots_move:  # a slot below/above h_ref, moving at its rate
+            climb = climb - p.altitude_gain_1_s * self._down_offset_m
+            out[fsel, 2] = np.minimum(np.maximum(-climb, -rate), rate) + self._down_rate_m_s
+        else:
+            out[fsel, 2] = np.minimum(np.maximum(-climb, -rate), rate)
 
         # Diagnostics as complex columns (x + iy), exposed as (n, 2) float views.
         diag = self._diag_nan.copy()
@@ -423,7 +459,7 @@ class DesFollowerLaw:
         err = np.empty(rel.shape)
         err[..., 0] = c * rel[..., 0] + s * rel[..., 1]
         err[..., 1] = c * rel[..., 1] - s * rel[..., 0]
-        err[:, p.follower_rows] -= p.setpoints_body_m
+        err[:, p.follower_rows] -= self._sp.view(float).reshape(-1, 2)  # p_SP,i (moved by phases)
         err[:, p.leader_row] = 0.0
         return err
 

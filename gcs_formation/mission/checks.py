@@ -31,7 +31,57 @@ def check_mission(m: Mission) -> list[Problem]:
     elif isinstance(f, BacksteppingFormation):
         _check_backstepping(m, f, problems)
     _check_faults_and_outputs(m, problems)
+    _check_phases(m, problems)
     return problems
+
+
+def _check_phases(m: Mission, problems: list[Problem]) -> None:
+    """Phases fly a law whose slots can move (DES, back-stepping), each geometry checked as
+    the formation's would be (its key paths under ``phases[k]``), every phase but the last
+    with an end, the timed ones within the mission."""
+    if m.phases is None:
+        return
+    f = m.formation
+    if isinstance(f, PigeonFormation):
+        problems.append(("phases", "des_follower or backstepping (the pigeon V is derived, not given)"))
+        return
+    if m.failsafe.leader_loss == "promote":
+        problems.append(
+            ("failsafe.leader_loss", "hold, land or virtual with phases (promote re-derives one shape)")
+        )
+    last = len(m.phases) - 1
+    fixed_s = 0.0
+    for k, phase in enumerate(m.phases):
+        where = f"phases[{k}]"
+        if isinstance(f, DesFormation) and phase.offsets_ned_m is not None:
+            problems.append((f"{where}.offsets_ned_m", "setpoints_body_m or shape (des_follower)"))
+            continue
+        if isinstance(f, BacksteppingFormation) and phase.setpoints_body_m is not None:
+            problems.append((f"{where}.setpoints_body_m", "offsets_ned_m or shape (backstepping)"))
+            continue
+        own: list[Problem] = []
+        pf = m.phase_formation(k)
+        if isinstance(pf, DesFormation):
+            _check_des(m, pf, own)
+        elif isinstance(pf, BacksteppingFormation):
+            _check_backstepping(m, pf, own)
+        problems.extend(
+            (key.replace("formation.", f"{where}.", 1), want) for key, want in own if phase.has_geometry
+        )
+        end = phase.end
+        if k < last and end.after_s is None and end.formed_for_s is None:
+            problems.append((f"{where}.end", "after_s or formed_for_s (only the last phase runs to the end)"))
+        fixed_s += end.after_s or 0.0
+    if not problems:  # every transition planned separated before anything flies
+        _check_transitions(m, problems)
+    if fixed_s >= m.timing.duration_s:
+        problems.append(
+            (
+                "phases",
+                f"phases that fit in timing.duration_s ({m.timing.duration_s:g} s); "
+                f"their after_s add to {fixed_s:g} s",
+            )
+        )
 
 
 def _check_vehicle_ids(m: Mission, problems: list[Problem]) -> None:
@@ -100,14 +150,15 @@ def _check_leader_loss(m: Mission, problems: list[Problem]) -> None:
         problems.append(("failsafe.leader_loss", "'promote' needs a scripted fleet leader"))
     if policy == "virtual" and leader_id is None:
         problems.append(("failsafe.leader_loss", "'virtual' needs a fleet leader (scripted or external)"))
-    if policy in ("virtual", "promote") and m.safety.min_separation_m is None:
+    if policy in ("virtual", "promote") and m.safety.separation_m is None:
         # the formation flies on past the lost leader, which holds where it was lost (on the
         # promoted leader's path): only the separation shield keeps the survivors off it
         problems.append(
             (
                 "failsafe.leader_loss",
                 f"'{policy}' flies on past the lost leader: "
-                "set safety.min_separation_m so the shield keeps every vehicle clear of it",
+                "keep the separation shield on (safety.separation on, safety.min_separation_m set) "
+                "so it keeps every vehicle clear of it",
             )
         )
     if policy == "promote" and len(m.vehicles) < 3:
@@ -205,6 +256,18 @@ def _check_backstepping(m: Mission, f: BacksteppingFormation, problems: list[Pro
                     f"no information path from {list(g.pinned)} reaches vehicles {names}",
                 )
             )
+
+
+def _check_transitions(m: Mission, problems: list[Problem]) -> None:
+    from gcs_formation.laws import build_law  # the laws build on the mission: import late
+    from gcs_formation.planning.phases import PhasePlanError, plan_phases
+
+    assert m.phases is not None
+    laws = [build_law(m.phase_mission(k)) for k in range(len(m.phases))]
+    try:
+        plan_phases(m, laws)  # type: ignore[arg-type]
+    except PhasePlanError as exc:
+        problems.append((exc.key, str(exc).removeprefix(f"{exc.key}: ")))
 
 
 def _check_faults_and_outputs(m: Mission, problems: list[Problem]) -> None:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from gcs_formation.mission.schema_base import (
     FiniteFloat,
@@ -56,6 +56,7 @@ from gcs_formation.mission.schema_leader import (
     VirtualLeaderConfig,
     Waypoint,
 )
+from gcs_formation.mission.schema_phases import PhaseConfig, PhaseEnd, TransitionConfig
 from gcs_formation.mission.schema_vehicles import (
     FirstOrderModelConfig,
     InitialState,
@@ -96,6 +97,8 @@ __all__ = [
     "NonNegativeFloat",
     "OutputsConfig",
     "PerfectModelConfig",
+    "PhaseConfig",
+    "PhaseEnd",
     "PigeonFormation",
     "PigeonGains",
     "PigeonSlots",
@@ -110,6 +113,7 @@ __all__ = [
     "SystemId",
     "TakeoffConfig",
     "TimingConfig",
+    "TransitionConfig",
     "Vec2",
     "Vec3",
     "VehicleConfig",
@@ -237,16 +241,40 @@ class GeofenceConfig(StrictModel):
 class SafetyConfig(StrictModel):
     """The safety layer applied to every setpoint after the law (gcs_formation.safety)."""
 
+    # bool in the annotation: YAML's bare on/off arrive as booleans (the loader lets
+    # booleans into boolean fields only); the validator turns them into the names
+    separation: Literal["on", "off"] | bool = Field(
+        "on",
+        description="'off' switches the separation shield off whatever min_separation_m says "
+        "(fly says so on the console); 'on' (the default) runs it when min_separation_m is "
+        "set. YAML's bare on/off are accepted.",
+    )
     min_separation_m: PositiveFloat | None = Field(
         None,
-        description="Minimum 3-D distance kept between any two vehicles [m], in continuous "
-        "time, by the braking-backup shield (accounts for the vehicles' velocity lag and "
-        "their speed and acceleration limits); null = off. Off by default: it leaves every "
-        "paper mission's run unchanged when on, but its cost grows with the pairs that could "
-        "meet while braking (bench/shield_cost.py: 0.05-0.45 ms per law sample cruising, 4-250 "
-        "vehicles; up to 0.1-1 s for fast fleets of 250; see safety/shield.py).",
+        description="Minimum 3-D distance kept between any two vehicles [m], centre to "
+        "centre, in continuous time, by the braking-backup shield (accounts for the vehicles' "
+        "velocity lag and their speed and acceleration limits), on the positions the vehicles "
+        "report: not GNSS error, a vehicle that ignores its setpoints, or vertical "
+        "takeoff/landing columns (fly checks the spots apart and spreads before landing "
+        "instead); 2 m recommended (two 0.7 m quadcopters plus 1.3 m for tracking and "
+        "relative GNSS error). null = no shield (not yet on by default: its cost per sample, "
+        "bench/shield_cost.py). Transitions between phases are planned this far apart.",
     )
     geofence: GeofenceConfig | None = Field(None, description="Geofence; null = none.")
+
+    @field_validator("separation", mode="after")
+    @classmethod
+    def _yaml_on_off(cls, value: object) -> object:
+        if value is True:
+            return "on"
+        if value is False:
+            return "off"
+        return value
+
+    @property
+    def separation_m(self) -> float | None:
+        """The distance the shield keeps [m], None when separation is off."""
+        return None if self.separation == "off" else self.min_separation_m
 
 
 class FailsafeLadder(StrictModel):
@@ -317,7 +345,9 @@ class FailsafeConfig(StrictModel):
 class Mission(StrictModel):
     """A whole mission file."""
 
-    schema_version: Literal[1] = Field(description="Schema version; this reader knows 1.")
+    schema_version: Literal[1, 2] = Field(
+        description="Schema version: 1, or 2 for a mission in phases (every v1 file loads unchanged)."
+    )
     name: str = Field(min_length=1, description="Short name.")
     description: str = Field("", description="Free text.")
     vehicles: list[VehicleConfig] = Field(min_length=1)
@@ -329,7 +359,42 @@ class Mission(StrictModel):
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
     flight: FlightConfig = Field(default_factory=FlightConfig)
     failsafe: FailsafeConfig = Field(default_factory=FailsafeConfig)
+    phases: list[PhaseConfig] | None = Field(
+        None,
+        min_length=2,
+        description="Schema v2: the formation's geometry phase by phase (the law and gains are "
+        "the formation section's); null = one phase, the formation section's.",
+    )
+    transition: TransitionConfig = Field(
+        default_factory=TransitionConfig, description="Schema v2: how vehicles fly between phases."
+    )
+
+    @model_validator(mode="after")
+    def _phases_are_v2(self) -> Mission:
+        if self.phases is not None and self.schema_version < 2:
+            raise ValueError("phases need schema_version: 2")
+        return self
 
     @property
     def vehicle_ids(self) -> tuple[int, ...]:
         return tuple(v.id for v in self.vehicles)
+
+    def phase_formation(self, k: int) -> FormationConfig:
+        """The formation flown in phase ``k``: the formation section with the phase's geometry."""
+        if self.phases is None:
+            if k != 0:
+                raise IndexError(f"a mission without phases has phase 0 only, not {k}")
+            return self.formation
+        phase = self.phases[k]
+        if not phase.has_geometry:
+            return self.formation
+        geometry: dict[str, object] = {"shape": phase.shape}
+        if isinstance(self.formation, DesFormation):
+            geometry["setpoints_body_m"] = phase.setpoints_body_m
+        elif isinstance(self.formation, BacksteppingFormation):
+            geometry["offsets_ned_m"] = phase.offsets_ned_m
+        return self.formation.model_copy(update=geometry)
+
+    def phase_mission(self, k: int) -> Mission:
+        """This mission with phase ``k``'s formation as its only one (what its law is built from)."""
+        return self.model_copy(update={"formation": self.phase_formation(k), "phases": None})

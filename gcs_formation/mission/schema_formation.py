@@ -28,10 +28,13 @@ class NamedShape(StrictModel):
     ``diamond`` (3 followers): (-2s, 0), (-s, +s), (-s, -s); ``triangle``: (-s, 0),
     (-s, +s), (-s, -s) (these are the BAST setpoints with s = 10 m); ``v``: pairs along two
     rays behind the leader at rank * s;
-    ``line_abreast``: alternating right/left at rank * s; ``column``: behind at rank * s.
+    ``line_abreast``: alternating right/left at rank * s; ``column``: behind at rank * s;
+    ``grid``: rows of ceil(sqrt(n)) behind the leader, s apart, centred on its track;
+    ``circle``: a ring of radius s about the leader, the first follower behind it, the
+    others at equal angles from it.
     """
 
-    name: Literal["diamond", "triangle", "v", "line_abreast", "column"]
+    name: Literal["diamond", "triangle", "v", "line_abreast", "column", "grid", "circle"]
     spacing_m: PositiveFloat = Field(description="Spacing s [m].")
     v_half_angle_deg: Annotated[float, Field(gt=0, lt=90)] = Field(
         30.0, description="Half-angle of a 'v' [deg]."

@@ -28,6 +28,16 @@ def shape_offsets_frd(shape: NamedShape, n_followers: int) -> np.ndarray:
             fwd, right = first[k % 3]
             out[k, :2] = (rank * fwd, rank * right)
         return out
+    if shape.name == "grid":
+        cols = math.ceil(math.sqrt(n_followers))
+        for k in range(n_followers):
+            out[k, :2] = (-(1 + k // cols) * s, (k % cols - (cols - 1) / 2) * s)
+        return out
+    if shape.name == "circle":
+        for k in range(n_followers):
+            angle = math.pi + 2 * math.pi * k / n_followers  # from behind, clockwise
+            out[k, :2] = (s * math.cos(angle), s * math.sin(angle))
+        return out
     for k in range(n_followers):
         rank = 1 + k // 2
         side = -1.0 if k % 2 == 0 else 1.0  # first follower on the left, as in a pigeon V

@@ -22,13 +22,14 @@ from gcs_formation.comm import link_status
 from gcs_formation.errors import SimulationError
 from gcs_formation.evaluation import law_metrics
 from gcs_formation.laws import build_law
-from gcs_formation.laws.base import FormationLaw, LawInput, LawOutput, LeaderSample, Recording
+from gcs_formation.laws.base import FormationLaw, LawInput, LawOutput, LeaderSample, Recording, SlotLaw
 from gcs_formation.laws.succession import reformed_mission
 from gcs_formation.leader import ScriptedLeader, VirtualLeader
 from gcs_formation.metrics import core_metrics
 from gcs_formation.mission.schema import Mission
 from gcs_formation.models import velocity_lag_s
 from gcs_formation.orchestrator.epochs import LawEpoch, cut_epochs, epochs_formation_error_m, scatter_output
+from gcs_formation.orchestrator.phasing import PhaseRun
 from gcs_formation.orchestrator.sensing import FleetObservation, Observed, Sensing
 from gcs_formation.recording import RecordingBuilder, run_metrics
 from gcs_formation.safety import SetpointShaper
@@ -111,7 +112,9 @@ class FormationController:
         refuse_non_finite: bool = False,
     ) -> None:
         self.mission = mission
-        self.law = law or build_law(mission)
+        self.law = law or build_law(mission.phase_mission(0) if mission.phases else mission)
+        #: the mission's phases (schema v2), None for a one-phase mission
+        self.phases = PhaseRun(mission, cast(SlotLaw, self.law)) if mission.phases else None
         self.ids = mission.vehicle_ids
         self.n = len(self.ids)
         self.period_s = mission.timing.law_period_s
@@ -152,6 +155,8 @@ class FormationController:
         #: the laws flown so far, the current one last (more than one after a promotion)
         self.epochs: list[LawEpoch] = [
             LawEpoch(mission, self.law, np.arange(self.n), mission.leader.vehicle_id, 0.0, 0)
+            if self.phases is None
+            else self.phases.first_epoch(mission.leader.vehicle_id, self.n)
         ]
 
     # ------------------------------------------------------------------ time
@@ -289,6 +294,10 @@ class FormationController:
         if measured is not fleet and self.leader_row is not None:
             r = self.leader_row
             seen = LeaderSample(measured.pos_ned_m[r], measured.vel_ned_m_s[r], leader.accel_ned_m_s2)
+        if self.phases is not None:  # may move the law's slots, start a phase or transition
+            started = self.phases.before_sample(t_s, measured, seen, self.epochs[-1], len(self.recorder))
+            if started is not None:
+                self.epochs.append(started)
         epoch = self.epochs[-1]
         rows = epoch.rows
         whole = rows.size == self.n  # the mission's own law (rows 0..n-1): no copies
@@ -456,7 +465,8 @@ class FormationController:
         t = np.asarray(t_s, dtype=float)
         if len(self.epochs) == 1 and leader_pos_ned_m is not None:
             assert leader_vel_ned_m_s is not None
-            return self.law.formation_error_m(t, pos_ned_m, vel_ned_m_s, leader_pos_ned_m, leader_vel_ned_m_s)
+            law = self.epochs[0].law
+            return law.formation_error_m(t, pos_ned_m, vel_ned_m_s, leader_pos_ned_m, leader_vel_ned_m_s)
         return epochs_formation_error_m(
             self.epochs, self.ids, t, pos_ned_m, vel_ned_m_s, leader_pos_ned_m, leader_vel_ned_m_s
         )
@@ -473,7 +483,10 @@ class FormationController:
         rec = rec or self.recording()
         first_law = self.epochs[0].law
         metrics = run_metrics(rec, self.mission, first_law)
-        if len(self.epochs) > 1:
+        if self.phases is not None:
+            metrics["law_metrics"] = law_metrics(first_law, self.epoch_recordings(rec)[0][1])
+            metrics["phases"] = self.phases.metrics(rec, self.epochs)
+        elif len(self.epochs) > 1:
             epochs = self.epoch_recordings(rec)
             metrics["law_metrics"] = law_metrics(first_law, epochs[0][1])
             tolerance_m = self.mission.timing.formation_tolerance_m

@@ -450,7 +450,7 @@ def _write_outputs(
             metrics["leader_predicted"] = result.controller.leader_predicted_metrics(rec)
         write_timeseries_csv(rec, out / "timeseries.csv", mission.outputs.timeseries_period_s)
         if opts.plots and mission.outputs.plots:
-            from gcs_formation.plots import write_plots
+            from gcs_formation.plots import phase_boundaries, write_plots
 
             write_plots(
                 rec,
@@ -458,6 +458,7 @@ def _write_outputs(
                 f"{mission.name} (flown)",
                 mission.timing.formation_tolerance_m,
                 mission.outputs.snapshot_times_s,
+                phase_boundaries(metrics),
             )
     metrics.update(
         {

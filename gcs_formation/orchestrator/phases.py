@@ -135,7 +135,7 @@ class FlightPhases:
         entry = plans.entry_points(self.mission)
         on_ground = self._observe(self.clock()).pos_ned_m
         known = [r for r, vid in enumerate(self.ids) if vid in self.sessions]
-        d_min_m = self.mission.safety.min_separation_m
+        d_min_m = self.mission.safety.separation_m
         close = plans.close_columns(self.ids, known, on_ground, d_min_m)
         if close:
             a, b, gap = close[0]
@@ -243,7 +243,7 @@ class FlightPhases:
         spots they took off from (checked apart by :meth:`launch`) at their altitude; the
         vehicles they were close to are obstacles, the rest hover. Vehicles we cannot move
         (out of the formation in hold, or unreachable) stay where they are."""
-        d_min_m = self.mission.safety.min_separation_m
+        d_min_m = self.mission.safety.separation_m
         if d_min_m is None:
             return
         now = self.clock()

@@ -292,7 +292,7 @@ def transit_shaper(mission: Mission, flown: np.ndarray, *, hold_s: float, run_up
     safety, ids = mission.safety, mission.vehicle_ids
     shaper = (
         SetpointShaper(mission if run_up else _entry_mission(mission), hold_s=hold_s)
-        if safety.min_separation_m or safety.geofence
+        if safety.separation_m or safety.geofence
         else None
     )
 

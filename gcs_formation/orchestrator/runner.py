@@ -43,6 +43,7 @@ from gcs_formation.orchestrator.failsafes import FailsafeAbort, FailsafeResponse
 from gcs_formation.orchestrator.fleet import FleetEstimate
 from gcs_formation.orchestrator.ladder import Rung
 from gcs_formation.orchestrator.phases import FlightPhases
+from gcs_formation.orchestrator.phasing import PhaseRun
 from gcs_formation.orchestrator.plans import Phase, Transit, TransitCommand
 from gcs_formation.orchestrator.roster import Roster
 from gcs_formation.orchestrator.steps import VehiclePlan
@@ -288,6 +289,8 @@ class FlightRunner(FlightPhases):
                     out.yaw_rad,
                     int(now_s * 1000),
                 )
+            if self.controller.phases is not None and self.controller.phases.events:
+                self._write_phase_events(self.controller.phases)
             return
         if self._transit is not None:
             self.stream.update(self._transit(now_s, self._look(now_s)))
@@ -295,6 +298,14 @@ class FlightRunner(FlightPhases):
             s = self.sessions.get(vid)
             if s is not None:
                 s.send_setpoint(sp, int(now_s * 1000))
+
+    def _write_phase_events(self, phases: PhaseRun) -> None:
+        """The mission phases' events since the last tick (mission times), flushed: each
+        changes what the fleet flies."""
+        for ev in phases.events:
+            self.events.write(ev.name, round(ev.t_s, 6), **ev.fields)
+        phases.events.clear()
+        self.events.flush()
 
     def pump_until(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
         """Run the loop until ``done()``; :class:`LinkTimeout` after ``timeout_s`` [s]."""

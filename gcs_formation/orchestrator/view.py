@@ -44,6 +44,8 @@ class LiveView:
             done = min(max((now - ctrl.t0_s) / duration, 0.0), 1.0)
             bar = "█" * round(30 * done) + "·" * (30 - round(30 * done))
             t = f"  {bar} {100 * done:3.0f} %  t = {now - ctrl.t0_s:6.1f} / {duration:g} s"
+            if ctrl.phases is not None:
+                t += f"  phase: {ctrl.phases.name}"
         table = Table(title=f"{runner.mission.name}: {runner.phase}{t}")
         for col in (
             "vehicle",

@@ -142,8 +142,7 @@ def turn_excess(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class Tracks:
     """Every vehicle's manoeuvre sampled on one time grid ``t`` (G,) [s]: positions ``pos``
     (k, G, 3) [m] in the c-frame; ``speed`` (k, G) [m/s] bounds the speed on
-    [t_g, t_g+1] (the lag keeps each velocity component between its value at t_g and the
-    setpoints after it, which only shrink); ``rest`` (k, 3) the position at t = inf and
+    [t_g, t_g+1] (:func:`interval_speed_m_s`); ``rest`` (k, 3) the position at t = inf and
     ``tail`` (k,) [m] the path length after the last grid point; plus the plan's
     ``margin`` and ``endless``."""
 
@@ -156,12 +155,24 @@ class Tracks:
     endless: np.ndarray
 
 
+def interval_speed_m_s(vel: np.ndarray, sp: np.ndarray) -> np.ndarray:
+    """(k, G) bound on the speed [m/s] on each grid interval [t_g, t_g+1], from the
+    velocities and setpoints (k, G, 3) at the grid points: the lag keeps each velocity
+    component between its value at t_g and the setpoints on the interval, and a setpoint
+    component is linear there (or constant), so its size peaks at an end. Both ends count:
+    at t_g alone a ramp toward a drift of the other sign (-0.2 -> +0.5 m/s) would be
+    bounded by 0.3 m/s where the vehicle reaches 0.5."""
+    sp_abs = np.abs(sp)
+    sp_next = np.concatenate([sp_abs[:, 1:], sp_abs[:, -1:]], axis=1)
+    return np.linalg.norm(np.maximum(np.abs(vel), np.maximum(sp_abs, sp_next)), axis=-1)
+
+
 def tracks_of(plan: BrakingPlan, period_s: float) -> Tracks:
     horizon = max(float(plan.settle.max(initial=0.0)) - period_s, period_s)
     u = (np.arange(1, _GRID_BRAKE + 1) / _GRID_BRAKE) ** 2  # dense early, where it is fast
     t = np.concatenate([np.linspace(0.0, period_s, _GRID_HOLD), period_s + horizon * u])
     pos, vel, sp = plan_states(plan, t)
-    speed = np.linalg.norm(np.maximum(np.abs(vel), np.abs(sp)), axis=-1)
+    speed = interval_speed_m_s(vel, sp)
     # Setpoints are at rest by then; |v| decays at least like e^(-t/tau_max): path <= tau_max |v|.
     tail = plan.tau.max(axis=1) * np.linalg.norm(vel[:, -1], axis=-1)
     return Tracks(t, pos, speed, rest_position(plan), tail, plan.margin, plan.endless)

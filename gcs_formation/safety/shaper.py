@@ -59,14 +59,14 @@ class SetpointShaper:
         cfg = mission.safety
         self.separation = (
             SeparationShield(
-                cfg.min_separation_m,
+                cfg.separation_m,
                 shield_hold_s,
                 np.array([shield_lag_s(v) for v in mission.vehicles]).reshape(n, 3),
                 self.max_accel_m_s2,
                 self.limits,
                 np.array([isinstance(v.model, PointMass3DOFModelConfig) for v in mission.vehicles]),
             )
-            if cfg.min_separation_m is not None
+            if cfg.separation_m is not None
             else None
         )
         self.fence = fence_from_config(cfg.geofence)

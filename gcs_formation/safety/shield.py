@@ -55,10 +55,11 @@ condition (closing speed <= gamma_1 h) to hold initially and has no answer when 
 make its constraint infeasible; a fixed margin is either unsafe at speed or wasteful in
 formation. And the shield never touches a pair whose manoeuvre is clear: the paper
 missions, whose vehicles stay >= 6.4 m apart even when braking from their fastest
-transients, fly bit-for-bit as with the shield off. It is still off by default: on the
-2-core bench machine (bench/shield_cost.py) a law sample costs 0.5-2 ms cruising (250 to
-2,000 vehicles) but 5-13 ms for converging fleets of any size (16-2,000), where the level
-search below runs several rounds of numpy calls per sample.
+transients, fly bit-for-bit as with the shield off. It is not on by default yet: on the
+2-core bench machine (bench/shield_cost.py) a sample costs 0.28 ms for the 4 vehicles of
+the diamond cruising (the shaper alone 0.04 ms), p99 12 ms for 250 vehicles converging on
+one point and 11.6 ms at 2,000, 1.8 ms cruising 2,000: the level search below runs several
+rounds of numpy calls per sample, and small fleets pay its fixed cost at every sample.
 
 Per sample, the shield tries the law's (limited) setpoint; for each vehicle of a pair that
 fails the certificate it tries, in turn, that setpoint with the pair's closing component
@@ -115,6 +116,7 @@ from gcs_formation.safety.backup import (
     TAU_FLOOR_S,
     BrakingPlan,
     Tracks,
+    interval_speed_m_s,
     pair_clearance_m,
     plan_states,
     rest_position,
@@ -679,7 +681,7 @@ class _TrackCache:
         pos, vel, sp = plan_states(sub, self.t)
         tr = self.tracks
         tr.pos[rows] = pos
-        tr.speed[rows] = np.linalg.norm(np.maximum(np.abs(vel), np.abs(sp)), axis=-1)
+        tr.speed[rows] = interval_speed_m_s(vel, sp)
         tr.rest[rows] = rest_position(sub)
         tr.tail[rows] = sub.tau.max(axis=1) * np.linalg.norm(vel[:, -1], axis=-1)
         tr.margin[rows] = sub.margin

@@ -53,8 +53,8 @@ def _load(name: str) -> Data:
 
 
 def _shorten(data: Data) -> Data:
-    """Cut a fine-sampled mission to SHORT_S, scaling its comm-loss windows and stage times
-    with it (so the 400-800 s loss of an 800 s mission is still flown, as 4-8 s)."""
+    """Cut a fine-sampled mission to SHORT_S, scaling its comm-loss windows, stage times and
+    phase ends with it (so the 400-800 s loss of an 800 s mission is still flown, as 4-8 s)."""
     timing = data["timing"]
     full_s = float(timing["duration_s"])
     if timing["law_period_s"] > 0.05 or full_s <= SHORT_S:
@@ -67,6 +67,11 @@ def _shorten(data: Data) -> Data:
     for stage in data["leader"].get("profile", {}).get("stages", []):
         if stage.get("until_s") is not None:
             stage["until_s"] *= scale
+    for phase in data.get("phases") or []:
+        end = phase.get("end", {})
+        for key in ("after_s", "formed_for_s", "timeout_s"):
+            if key in end:
+                end[key] *= scale
     data.get("outputs", {}).pop("snapshot_times_s", None)
     return data
 
@@ -139,6 +144,7 @@ CASES: dict[str, Callable[[], Data]] = {
             _set("formation.inner_loop", "accel_ff"),
             _set("timing.integration_step_s", 0.0025),
             _noise(**_POS_VEL),
+            _set("safety.separation", "off"),  # the feed-forward reaches the model unfolded
         ),
     ),
     "copter_accel_ff_folded_shield_fence": _variant(

@@ -14,7 +14,7 @@ from gcs_formation.mission.loader import load_mission, parse_mission
 from gcs_formation.models import FirstOrderVelocityModel, VelocityLimits
 from gcs_formation.models.limits import limit_rate
 from gcs_formation.safety import CylinderFence, SeparationShield, SetpointShaper
-from gcs_formation.safety.backup import BrakingPlan, plan_states
+from gcs_formation.safety.backup import BrakingPlan, plan_states, tracks_of
 from gcs_formation.simulate import simulate
 
 D_MIN = 3.0
@@ -208,13 +208,48 @@ def test_many_vehicles_use_the_neighbour_search() -> None:
 # ---------------------------------------------------------------- the shaper
 
 
-def test_separation_is_off_by_default_and_on_when_configured() -> None:
-    # Off by default until its pair search is cheap at fleet sizes (0.1-1 s per sample at 250)
+def test_separation_runs_when_configured_and_off_overrides_it() -> None:
     m = parse_mission(small_backstepping(), "bs.yaml")
-    assert m.safety.min_separation_m is None and SetpointShaper(m).separation is None
+    assert m.safety.separation == "on" and m.safety.separation_m is None
+    assert SetpointShaper(m).separation is None  # not yet on by default (its cost)
     data = small_backstepping()
     data["safety"] = {"min_separation_m": 2.0}
     assert SetpointShaper(parse_mission(data, "bs.yaml")).separation is not None
+    for off in ({"separation": "off"}, {"separation": False}):
+        data = small_backstepping()
+        data["safety"] = {"min_separation_m": 2.0, **off}
+        m = parse_mission(data, "bs.yaml")
+        assert m.safety.separation_m is None and SetpointShaper(m).separation is None, off
+    # YAML's bare off (PyYAML reads a boolean) switches it off too
+    data = small_backstepping()
+    data["safety"] = yaml.safe_load("{min_separation_m: 2.0, separation: off}")
+    assert parse_mission(data, "bs.yaml").safety.separation == "off"
+
+
+def test_the_speed_bound_holds_when_the_ramp_runs_toward_a_drift_of_the_other_sign() -> None:
+    # Braking toward c outside this vehicle's Pi: the setpoint ramps from sh + drift to
+    # drift, here -0.2 -> +0.5 m/s on North. The bound must cover the 0.5 m/s reached on
+    # an interval, not only the speeds at its start.
+    tau = np.full((1, 3), 0.3)
+    plan = BrakingPlan(
+        np.zeros((1, 3)),
+        np.array([[-0.7, 0.0, 0.0]]),  # velocity relative to the braking target
+        np.array([[-0.7, 0.0, 0.0]]),  # held setpoint relative to it
+        tau,
+        np.array([0.1]),
+        np.array([2.0]),
+        np.zeros(1),
+        np.array([[0.5, 0.0, 0.0]]),
+        np.array([0.1 + 2.0 + 6 * 0.3]),
+        np.array([True]),
+    )
+    tracks = tracks_of(plan, 0.1)
+    fine = np.linspace(0.0, tracks.t[-1], 20001)
+    _, vel, _ = plan_states(plan, fine)
+    true_speed = np.linalg.norm(vel[0], axis=1)
+    interval = np.clip(np.searchsorted(tracks.t, fine, side="right") - 1, 0, tracks.t.size - 2)
+    assert (true_speed <= tracks.speed[0, interval] + 1e-12).all()
+    assert true_speed.max() > 0.45  # the drift's speed is really reached
 
 
 def test_shaper_applies_speed_and_acceleration_limits_last() -> None:

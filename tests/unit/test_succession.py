@@ -148,8 +148,8 @@ def test_promotion_refuses_a_lost_leader_or_an_empty_formation() -> None:
 @pytest.mark.parametrize(
     ("failsafe", "safety", "message"),
     [
-        ({"leader_loss": "promote"}, {}, "failsafe.leader_loss: .*safety.min_separation_m"),
-        ({"leader_loss": "virtual"}, {}, "failsafe.leader_loss: .*safety.min_separation_m"),
+        ({"leader_loss": "promote"}, {"separation": "off"}, "failsafe.leader_loss: .*separation shield on"),
+        ({"leader_loss": "virtual"}, {"separation": False}, "failsafe.leader_loss: .*separation shield on"),
         ({"leader_loss": "promote", "succession": [1]}, SEP, r"failsafe.succession\[0\]"),
         ({"leader_loss": "promote", "succession": [2, 2]}, SEP, "at most once"),
         ({"leader_loss": "hold", "succession": [2]}, {}, "failsafe.succession: applies to .*promote"),

@@ -1,0 +1,177 @@
+"""A mission in phases, on the controller: the phase clock advanced at every law sample,
+the live law's slots moved along the planned transitions, one :class:`LawEpoch` per phase
+and per transition (so the recording's formation error is each stretch's own), and the
+per-phase metrics.
+
+Times are mission times [s]; states NED [m], [m/s] in the mission frame.
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+from typing import Any, cast
+
+import numpy as np
+
+from gcs_formation.laws import build_law
+from gcs_formation.laws.base import LeaderSample, Recording, SlotLaw
+from gcs_formation.metrics import formation_time_s, min_pairwise_separation_m
+from gcs_formation.mission.schema import Mission
+from gcs_formation.orchestrator.epochs import LawEpoch
+from gcs_formation.orchestrator.sensing import FleetObservation
+from gcs_formation.planning.phases import PhaseClock, PhaseEvent, PlannedTransition, plan_phases
+
+
+class TransitionError:
+    """The formation error during a transition: each vehicle's distance from its slot
+    where the plan has it at that time (a copy of the phase law, its slots moved per
+    sample), so a transition is judged on what it was meant to fly."""
+
+    name = "transition"
+
+    def __init__(self, law: SlotLaw, transition: PlannedTransition, t_start_s: float) -> None:
+        self._law = copy.deepcopy(law)
+        self._transition = transition
+        self._t_start_s = t_start_s
+
+    def formation_error_m(
+        self,
+        t_s: np.ndarray,
+        pos_ned_m: np.ndarray,
+        vel_ned_m_s: np.ndarray,
+        leader_pos_ned_m: np.ndarray,
+        leader_vel_ned_m_s: np.ndarray,
+    ) -> np.ndarray:
+        """(K, n) [m] of states (K, n, 3) at mission times ``t_s`` (K,)."""
+        out = np.empty(np.shape(pos_ned_m)[:2])
+        for k, t in enumerate(np.asarray(t_s, dtype=float)):
+            self._law.move_slots(*self._transition.offsets_at(float(t) - self._t_start_s))
+            s = slice(k, k + 1)
+            out[s] = self._law.formation_error_m(
+                t_s[s], pos_ned_m[s], vel_ned_m_s[s], leader_pos_ned_m[s], leader_vel_ned_m_s[s]
+            )
+        return out
+
+
+class PhaseRun:
+    """The phases of ``mission`` flown by ``law`` (the controller's live law, built from
+    phase 0's formation). Raises :class:`~gcs_formation.planning.phases.PhasePlanError`
+    when a transition cannot be planned separated."""
+
+    def __init__(self, mission: Mission, law: SlotLaw) -> None:
+        assert mission.phases is not None
+        self.mission = mission
+        self.law = law
+        # each phase's own law, its slots re-assigned as planned: it measures that phase
+        self.phase_laws = [
+            cast(SlotLaw, build_law(mission.phase_mission(k))) for k in range(len(mission.phases))
+        ]
+        self.transitions = plan_phases(mission, self.phase_laws)
+        self.clock = PhaseClock(mission.phases, self.transitions, mission.transition.settle_s)
+        self.events: list[PhaseEvent] = []  # not yet written (the runner drains them)
+        self.log: list[PhaseEvent] = []  # all, for the metrics
+
+    @property
+    def name(self) -> str:
+        """The phase flown now (or the transition into it)."""
+        assert self.mission.phases is not None
+        name = self.mission.phases[self.clock.phase].name
+        return (
+            f"transition to {self.mission.phases[self.clock.phase + 1].name}"
+            if self.clock.in_transition
+            else name
+        )
+
+    def first_epoch(self, leader_id: int | None, n: int) -> LawEpoch:
+        return LawEpoch(self.mission, self.phase_laws[0], np.arange(n), leader_id, 0.0, 0)
+
+    def before_sample(
+        self, t_s: float, fleet: FleetObservation, leader: LeaderSample, epoch: LawEpoch, first_sample: int
+    ) -> LawEpoch | None:
+        """Advance the phases to the law sample at ``t_s`` (``fleet`` as the law will see it,
+        ``epoch`` the one flown so far); moves the live law's slots and returns the new
+        epoch when a phase or transition starts at this sample."""
+        formed = self._formed(t_s, fleet, leader, epoch)
+        events, slots = self.clock.advance(t_s, formed)
+        if slots is not None:
+            self.law.move_slots(*slots)
+        self.events.extend(events)
+        self.log.extend(events)
+        new: LawEpoch | None = None
+        for ev in events:
+            if ev.name == "transition_started":
+                tr = self.transitions[ev.fields["from"]]
+                judge = TransitionError(self.phase_laws[ev.fields["from"]], tr, t_s)
+                new = LawEpoch(self.mission, judge, epoch.rows, epoch.leader_id, t_s, first_sample)  # type: ignore[arg-type]
+            elif ev.name == "phase_started" and ev.fields["phase"] > 0:
+                law = self.phase_laws[ev.fields["phase"]]
+                new = LawEpoch(self.mission, law, epoch.rows, epoch.leader_id, t_s, first_sample)
+        return new
+
+    def _formed(self, t_s: float, fleet: FleetObservation, leader: LeaderSample, epoch: LawEpoch) -> bool:
+        """The current phase formed at ``t_s`` (only computed when its end asks for it)."""
+        assert self.mission.phases is not None
+        if self.clock.in_transition or self.mission.phases[self.clock.phase].end.formed_for_s is None:
+            return False
+        t = np.array([t_s])
+        err = epoch.law.formation_error_m(
+            t,
+            fleet.pos_ned_m[None],
+            fleet.vel_ned_m_s[None],
+            np.asarray(leader.pos_ned_m, dtype=float)[None],
+            np.asarray(leader.vel_ned_m_s, dtype=float)[None],
+        )[0]
+        followers = [r for r in range(err.size) if self.mission.vehicle_ids[r] != epoch.leader_id]
+        return bool(np.nanmax(err[followers]) <= self.mission.timing.formation_tolerance_m)
+
+    def metrics(self, rec: Recording, epochs: list[LawEpoch]) -> list[dict[str, Any]]:
+        """Per phase and transition, in order: name, start/end [s], formation time, error
+        figures; transitions also their plan and the true minimum separation flown."""
+        tolerance_m = self.mission.timing.formation_tolerance_m
+        ends = [e.t_start_s for e in epochs[1:]] + [float(rec.t_s[-1]) + 1e-9]
+        starts = {ev.t_s: ev for ev in self.log if ev.name == "transition_started"}
+        out = []
+        assert self.mission.phases is not None
+        phase = 0
+        for epoch, end in zip(epochs, ends, strict=True):
+            sel = (rec.t_s >= epoch.t_start_s - 1e-9) & (rec.t_s < end - 1e-9)
+            err = rec.formation_error_m[sel][:, rec.follower_rows]
+            err = np.where(np.isnan(err), 0.0, err)
+            t = rec.t_s[sel]
+            row: dict[str, Any] = {
+                "t_start_s": round(epoch.t_start_s, 6),
+                "t_end_s": round(min(end, float(rec.t_s[-1])), 6),
+            }
+            if not t.size:
+                continue
+            worst = err.max(axis=1)
+            if isinstance(epoch.law, TransitionError):
+                ev = starts[epoch.t_start_s]
+                row |= {
+                    "kind": "transition",
+                    "name": f"transition to {ev.fields['name']}",
+                    "plan": {k: ev.fields[k] for k in self.transitions[0].summary()},
+                    "max_error_from_planned_slot_m": float(worst.max()),
+                    "min_separation_m": min_pairwise_separation_m(rec.pos_ned_m[sel]),
+                }
+            else:
+                t_form = formation_time_s(t, err, tolerance_m)
+                after = worst[t >= t_form] if t_form is not None else np.array([])
+                row |= {
+                    "kind": "phase",
+                    "name": self.mission.phases[phase].name,
+                    "formation_time_s": None if t_form is None else round(t_form - epoch.t_start_s, 6),
+                    "max_formation_error_after_formed_m": float(after.max()) if after.size else None,
+                    "final_formation_error_m": float(worst[-1]),
+                    "min_separation_m": min_pairwise_separation_m(rec.pos_ned_m[sel]),
+                }
+                phase += 1
+            out.append(row)
+        for tr_row, nxt in itertools.pairwise(out):  # a transition lasts until formed
+            if tr_row["kind"] == "transition" and nxt["formation_time_s"] is not None:
+                flown_s = nxt["t_start_s"] - tr_row["t_start_s"] + nxt["formation_time_s"]
+                tr_row["formed_after_s"] = round(flown_s, 6)
+                best_s = tr_row["plan"]["capt_min_time_s"]
+                tr_row["formed_after_over_capt_min"] = round(flown_s / best_s, 4) if best_s > 0 else None
+        return out

@@ -1,0 +1,178 @@
+"""A mission's phases over time: which phase flies, when a transition starts and ends, and
+where every slot is meanwhile (pure: no clock, no I/O; mission times [s]).
+
+Every transition is planned before the flight, from the slots the previous phase ends in
+(after its own re-assignment) to the next phase's shape: the slots are re-assigned by
+least total squared travel and flown as synchronised, speed- and acceleration-limited
+straight lines in the leader's frame (:func:`~gcs_formation.planning.transition.plan_transition`,
+CAPT with its layer fallbacks). A transition that cannot be separated is an error before
+anything flies. Slots are offsets from the leader, (n, 3) NED [m], in the law's formation
+frame (:class:`~gcs_formation.laws.base.SlotLaw`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from gcs_formation.laws.base import SlotLaw
+from gcs_formation.mission.schema import Mission, PhaseConfig
+from gcs_formation.planning.transition import TransitionPlan, capt_min_time_s, plan_transition
+
+
+class PhasePlanError(ValueError):
+    """A transition between two phases cannot be planned separated (``key``: its phase)."""
+
+    def __init__(self, key: str, message: str) -> None:
+        super().__init__(f"{key}: {message}")
+        self.key = key
+
+
+@dataclass(frozen=True)
+class PlannedTransition:
+    """The transition into phase ``into``: ``plan`` over the slot ``rows``; ``start_ned_m``
+    and ``goal_ned_m`` (n, 3) the slots before and after (goal re-assigned; NaN rows: no slot)."""
+
+    into: int
+    rows: np.ndarray
+    plan: TransitionPlan
+    start_ned_m: np.ndarray
+    goal_ned_m: np.ndarray
+    capt_min_time_s: float
+
+    def offsets_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Slots (n, 3) [m] and their rates (n, 3) [m/s] ``t_s`` [s] into the transition."""
+        pos, rate = self.goal_ned_m.copy(), np.zeros_like(self.goal_ned_m)
+        if t_s >= self.plan.duration_s:  # on the goal exactly (no round-off of p0 + (p1 - p0))
+            return pos, rate
+        pos[self.rows] = self.plan.offsets_at(t_s)
+        rate[self.rows] = self.plan.velocities_at(t_s)
+        return pos, rate
+
+    def summary(self) -> dict[str, Any]:
+        """The plan's figures (metrics.json, events, ``plan``)."""
+        p = self.plan
+        return {
+            "duration_s": round(p.duration_s, 3),
+            "capt_min_time_s": round(self.capt_min_time_s, 3),
+            "planned_min_separation_m": round(p.min_separation_m, 3),
+            "required_separation_m": p.required_separation_m,
+            "capt_condition_holds": p.capt_condition_holds,
+            "fallback": p.fallback,
+        }
+
+
+def plan_phases(mission: Mission, laws: Sequence[SlotLaw]) -> list[PlannedTransition]:
+    """Plan every transition of ``mission`` (``laws[k]``: phase k's law, built from
+    :meth:`Mission.phase_mission`); each next law's slots are re-assigned to the plan's
+    goal (so it measures the formation the vehicles really fly into).
+
+    Raises:
+        PhasePlanError: a transition that cannot be separated (or whose slots coincide).
+    """
+    cfg = mission.transition
+    d_min_m = mission.safety.min_separation_m or 0.0
+    slots = laws[0].slot_offsets_ned_m()
+    rows = np.flatnonzero(np.isfinite(slots).all(axis=1))
+    out = []
+    for k in range(1, len(laws)):
+        goal = laws[k].slot_offsets_ned_m()
+        try:
+            plan = plan_transition(slots[rows], goal[rows], d_min_m, cfg.max_speed_m_s, cfg.max_accel_m_s2)
+        except ValueError as exc:
+            raise PhasePlanError(f"phases[{k}]", f"the transition into it: {exc}") from None
+        assigned = np.full_like(goal, np.nan)
+        assigned[rows] = goal[rows][plan.goal_of_start]
+        laws[k].move_slots(assigned, np.zeros_like(assigned))
+        best_s = capt_min_time_s(slots[rows], goal[rows], cfg.max_speed_m_s, cfg.max_accel_m_s2)
+        out.append(PlannedTransition(k, rows, plan, slots, assigned, best_s))
+        slots = assigned
+    return out
+
+
+@dataclass
+class PhaseEvent:
+    """``phase_started``, ``phase_timeout``, ``transition_started`` or ``transition_done`` at
+    mission time ``t_s`` [s], with its fields."""
+
+    name: str
+    t_s: float
+    fields: dict[str, Any] = field(default_factory=dict)
+
+
+class PhaseClock:
+    """Which phase flies at each law sample, and the slots during transitions.
+
+    Call :meth:`advance` once per law sample, before the law runs, with whether the current
+    phase's formation is formed at that sample (error <= tolerance); it returns the events
+    of that sample and, during a transition, the slots and rates to fly (None otherwise).
+    """
+
+    def __init__(
+        self, phases: Sequence[PhaseConfig], transitions: Sequence[PlannedTransition], settle_s: float
+    ):
+        self.phases = list(phases)
+        self.transitions = list(transitions)
+        self.settle_s = settle_s
+        self.phase = 0
+        self.in_transition = False
+        self.started_s = 0.0  # of the current phase or transition
+        self._formed_since: float | None = None
+        self._started = False
+
+    def _phase_over(self, t_s: float, formed: bool) -> str | None:
+        end = self.phases[self.phase].end
+        elapsed = t_s - self.started_s
+        if end.after_s is not None:
+            return "after" if elapsed >= end.after_s - 1e-9 else None
+        if end.formed_for_s is not None:
+            if not formed:
+                self._formed_since = None
+            elif self._formed_since is None:
+                self._formed_since = t_s
+            if self._formed_since is not None and t_s - self._formed_since >= end.formed_for_s - 1e-9:
+                return "formed"
+            assert end.timeout_s is not None
+            return "timeout" if elapsed >= end.timeout_s - 1e-9 else None
+        return None
+
+    def advance(
+        self, t_s: float, formed: bool
+    ) -> tuple[list[PhaseEvent], tuple[np.ndarray, np.ndarray] | None]:
+        events: list[PhaseEvent] = []
+        if not self._started:
+            self._started = True
+            events.append(PhaseEvent("phase_started", t_s, {"phase": 0, "name": self.phases[0].name}))
+        if self.in_transition:
+            tr = self.transitions[self.phase]
+            into = tr.into
+            elapsed = t_s - self.started_s
+            if elapsed < tr.plan.duration_s + self.settle_s - 1e-9:
+                return events, tr.offsets_at(elapsed)
+            self.in_transition, self.phase, self.started_s = False, into, t_s
+            self._formed_since = None
+            events.append(PhaseEvent("transition_done", t_s, {"into": into, "flown_s": round(elapsed, 3)}))
+            events.append(PhaseEvent("phase_started", t_s, {"phase": into, "name": self.phases[into].name}))
+            return events, (tr.goal_ned_m, np.zeros_like(tr.goal_ned_m))
+        if self.phase == len(self.phases) - 1:
+            return events, None
+        why = self._phase_over(t_s, formed)
+        if why is None:
+            return events, None
+        if why == "timeout":
+            events.append(
+                PhaseEvent("phase_timeout", t_s, {"phase": self.phase, "name": self.phases[self.phase].name})
+            )
+        tr = self.transitions[self.phase]
+        self.in_transition, self.started_s = True, t_s
+        events.append(
+            PhaseEvent(
+                "transition_started",
+                t_s,
+                {"from": self.phase, "into": tr.into, "name": self.phases[tr.into].name, **tr.summary()},
+            )
+        )
+        return events, tr.offsets_at(0.0)

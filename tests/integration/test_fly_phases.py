@@ -1,0 +1,70 @@
+"""A mission in phases flown by ``fly``'s engine against the stub over in-memory links:
+the same phases as offline, announced as events, separated on the vehicles' true states."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import MISSIONS
+from memflight import fly_in_memory
+
+
+def test_phases_6_flies_its_three_shapes_with_events_and_true_separation(tmp_path: Path) -> None:
+    f = fly_in_memory(MISSIONS / "phases_6.yaml", tmp_path, record_truth=True)
+    assert f.result.ok, f.result.error
+    names = [
+        (e["event"], e.get("name"))
+        for e in f.events
+        if e["event"] in ("phase_started", "transition_started", "transition_done", "phase_timeout")
+    ]
+    assert names == [
+        ("phase_started", "column"),
+        ("transition_started", "v"),
+        ("transition_done", None),
+        ("phase_started", "v"),
+        ("transition_started", "line abreast"),
+        ("transition_done", None),
+        ("phase_started", "line abreast"),
+    ]
+    started = [e for e in f.events if e["event"] == "transition_started"]
+    assert started[0]["t_s"] == 60.0 and started[0]["fallback"] is None
+    phases = f.result.controller.metrics()["phases"]
+    assert [p["kind"] for p in phases] == ["phase", "transition", "phase", "transition", "phase"]
+    assert truth_windows_min_separation(f, phases) >= 2.0
+    for p in phases[0::2]:
+        assert p["formation_time_s"] is not None and p["final_formation_error_m"] <= 0.1
+    for p in phases[1::2]:
+        assert p["max_error_from_planned_slot_m"] <= 0.4
+    assert all(r.final_landed for r in f.result.reports.values())
+
+
+def truth_windows_min_separation(f, phases: list[dict]) -> float:
+    """Smallest true 3-D distance of any pair during the transitions [m]."""
+    assert f.truth is not None
+    t = f.truth.mission_t_s
+    d, _ = f.truth.pair_distances_m()
+    worst = np.inf
+    for p in phases[1::2]:
+        sel = (t >= p["t_start_s"]) & (t <= p["t_end_s"])
+        assert sel.sum() > 100
+        worst = min(worst, float(d[sel].min()))
+    return worst
+
+
+@pytest.mark.slow
+def test_grid_circle_16_flies_about_its_virtual_leader_in_memory(tmp_path: Path) -> None:
+    f = fly_in_memory(MISSIONS / "grid_circle_16.yaml", tmp_path, record_truth=True)
+    assert f.result.ok, f.result.error
+    phases = f.result.controller.metrics()["phases"]
+    assert [p["name"] for p in phases] == [
+        "grid",
+        "transition to ring",
+        "ring",
+        "transition to grid again",
+        "grid again",
+    ]
+    assert truth_windows_min_separation(f, phases) >= 2.0
+    for p in phases[0::2]:
+        assert p["formation_time_s"] is not None
