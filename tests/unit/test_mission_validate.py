@@ -107,7 +107,7 @@ BROKEN = [
         "first_order",
     ),
     ("nan-value", "diamond", _set(["timing", "duration_s"], float("nan")), "timing.duration_s", "finite"),
-    ("schema-version", "diamond", _set(["schema_version"], 2), "schema_version", "1"),
+    ("schema-version", "diamond", _set(["schema_version"], 3), "schema_version", "1 or 2"),
     (
         "stage-two-inputs",
         "pigeon",
@@ -247,7 +247,8 @@ def test_every_shipped_mission_validates() -> None:
     files = sorted(MISSIONS.glob("*.yaml"))
     assert files, "missions/ is empty"
     for f in files:
-        assert load_mission(f).schema_version == 1
+        m = load_mission(f)
+        assert m.schema_version == (2 if m.phases else 1), f  # v2: missions in phases only
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:

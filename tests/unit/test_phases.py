@@ -202,10 +202,10 @@ def test_a_phase_without_a_geometry_flies_the_formation_s_own() -> None:
     assert not first.has_geometry
     assert m.phase_formation(0) == m.formation
     doc = copy.deepcopy(_doc())
-    doc["phases"][2]["setpoints_body_m"] = {k: [float(k), 0.0] for k in range(2, 7)}
+    doc["phases"][2]["setpoints_body_m"] = {k: [0.0, 8.0 * k] for k in range(2, 7)}  # 8 m apart
     doc["phases"][2].pop("shape")
     m2 = parse_mission(doc, "phases_6.yaml")
-    assert m2.phase_formation(2).setpoints_body_m[6] == (6.0, 0.0)  # type: ignore[union-attr]
+    assert m2.phase_formation(2).setpoints_body_m[6] == (0.0, 48.0)  # type: ignore[union-attr]
 
 
 def test_grid_circle_16_about_a_virtual_leader_flies_its_ring_and_grid_separated() -> None:
