@@ -20,6 +20,11 @@ from helpers import MISSIONS, ROOT
 from realsitl import first, fly_real, mission_file, processes_left
 
 AP_SPEEDUP = 5.0  # 4 instances at 5x leave a core to fly them on these 2 cores
+#: the 5 instances of pigeon_v5 and the 100 Hz law of backstepping_3_copter at 5x starved
+#: `fly` on 2 cores (64 law samples skipped, 85 late ticks in Z-T1's 20 s: 10.3 m where an
+#: idle machine gives 0.29 m): these two fly slower
+PIGEON_SPEEDUP = 3.0
+ZT1_SPEEDUP = 2.5
 
 
 def test_diamond_flies_with_one_command_and_every_instance_stops(arducopter: Path, tmp_path: Path) -> None:
@@ -104,7 +109,7 @@ def test_des_commloss_b_t3(arducopter: Path, tmp_path: Path) -> None:
 
 def test_pigeon_v5_d_t1(arducopter: Path, tmp_path: Path) -> None:
     f = fly_real(
-        mission_file(tmp_path, "pigeon_v5"), "ardupilot_sitl", arducopter, tmp_path / "out", AP_SPEEDUP
+        mission_file(tmp_path, "pigeon_v5"), "ardupilot_sitl", arducopter, tmp_path / "out", PIGEON_SPEEDUP
     )
     formed = f.metrics["formation_time_s"]
     final = f.error_m(290.0)
@@ -122,7 +127,7 @@ def test_pigeon_v5_d_t1(arducopter: Path, tmp_path: Path) -> None:
 
 def test_backstepping_3_z_t1(arducopter: Path, tmp_path: Path) -> None:
     f = fly_real(
-        MISSIONS / "backstepping_3_copter.yaml", "ardupilot_sitl", arducopter, tmp_path / "out", AP_SPEEDUP
+        MISSIONS / "backstepping_3_copter.yaml", "ardupilot_sitl", arducopter, tmp_path / "out", ZT1_SPEEDUP
     )
     err = np.nanmax(f.rec.formation_error_m[f.rec.t_s >= 15.0])
     final = f.metrics["final_formation_error_m"]
