@@ -1,12 +1,15 @@
-"""A mission in phases flown by ``fly``'s engine against the stub over in-memory links:
-the same phases as offline, announced as events, separated on the vehicles' true states."""
+"""Missions in phases flown by ``fly`` against the stub (in memory, and by the command over
+UDP): the same phases as offline, announced as events, separated on true states."""
 
 from __future__ import annotations
 
+import json
+import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
+from flyproc import fly_command, read_events
 from helpers import MISSIONS
 from memflight import fly_in_memory
 
@@ -68,3 +71,27 @@ def test_grid_circle_16_flies_about_its_virtual_leader_in_memory(tmp_path: Path)
     assert truth_windows_min_separation(f, phases) >= 2.0
     for p in phases[0::2]:
         assert p["formation_time_s"] is not None
+
+
+@pytest.mark.slow
+def test_phases_6_flown_by_the_command_over_udp_on_the_embedded_stub(tmp_path: Path) -> None:
+    """``gcs-formation fly`` as a user runs it: real UDP, the stub in its own process."""
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        fly_command("fly", str(MISSIONS / "phases_6.yaml"), "--out", str(out), "--quiet", "--no-plots"),
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    events = read_events(out / "events.jsonl")
+    starts = [e for e in events if e["event"] == "transition_started"]
+    assert [e["name"] for e in starts] == ["v", "line abreast"] and starts[0]["t_s"] == 60.0
+    metrics = json.loads((out / "metrics.json").read_text())
+    phases = metrics["phases"]
+    assert [p["kind"] for p in phases] == ["phase", "transition", "phase", "transition", "phase"]
+    assert min(p["min_separation_m"] for p in phases) >= 2.0
+    for p in phases[1::2]:
+        assert p["max_error_from_planned_slot_m"] <= 0.45  # 0.33-0.34 m flown at 4x
+    assert all(p["formation_time_s"] is not None for p in phases[0::2])
