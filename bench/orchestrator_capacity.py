@@ -36,8 +36,9 @@ ticks on time, not on arrival, so ``arrival_to_send`` also holds the gap between
 arrival and the tick: up to 1/(40 N) s, i.e. 2.5 ms at N = 10 and 0.1 ms at N = 250.
 
 ``--pymavlink`` runs everything through pymavlink (no fast path) for comparison;
-``--gc-freeze`` freezes the set-up objects before formation, as a runner could (the
-stock one does not); ``--tlog`` records the traffic as ``fly`` does.
+``--gc-freeze`` freezes the set-up objects before formation here too (``fly``'s runner
+freezes its heap when it builds the law: FlightPhases._build_controller); ``--tlog`` records
+the traffic as ``fly`` does.
 
 Usage: ``python bench/orchestrator_capacity.py [--trial-s 8] [--layout shared] [--law pigeon_apf]``
 """
@@ -741,7 +742,7 @@ def main() -> None:
     ap.add_argument(
         "--gc-freeze",
         action="store_true",
-        help="gc.freeze() the set-up objects before formation (not done by the stock runner)",
+        help="gc.freeze() the set-up objects before formation (fly's runner does as it builds the law)",
     )
     ap.add_argument("--tlog", action="store_true", help="record a .tlog of all traffic, as fly does")
     ap.add_argument("--skip-capacity", action="store_true")
