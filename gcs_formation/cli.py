@@ -10,7 +10,7 @@ import dataclasses
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import click
 
@@ -26,7 +26,7 @@ EXIT_RUN_FAILED = 1
 EXIT_BAD_INPUT = 2
 
 
-def _fail(message: str, code: int) -> None:
+def _fail(message: str, code: int) -> NoReturn:
     click.echo(f"error: {message}", err=True)
     sys.exit(code)
 
@@ -37,14 +37,28 @@ def cli() -> None:
     """gcs-formation: formation laws for MAVLink vehicles, offline or on the wire."""
 
 
+def _load_or_exit(mission_file: Path) -> Mission:
+    """The mission, or exit 2 with the loader's one line (file, key path, what was expected)."""
+    try:
+        return load_mission(mission_file)
+    except MissionConfigError as exc:
+        _fail(str(exc), EXIT_BAD_INPUT)
+
+
+def _output_dir(out_dir: Path) -> Path:
+    """``out_dir``, created; exit 2 if it cannot be."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        _fail(f"{out_dir}: cannot create the output directory: {exc.strerror}", EXIT_BAD_INPUT)
+    return out_dir
+
+
 @cli.command()
 @click.argument("mission_file", type=click.Path(dir_okay=False, path_type=Path))
 def validate(mission_file: Path) -> None:
     """Check MISSION_FILE against the mission schema (v1, or v2 with phases); exit 0 if good, 2 if not."""
-    try:
-        mission = load_mission(mission_file)
-    except MissionConfigError as exc:
-        _fail(str(exc), EXIT_BAD_INPUT)
+    mission = _load_or_exit(mission_file)
     click.echo(
         f"{mission_file}: ok ({mission.formation.law}, {len(mission.vehicles)} vehicles, "
         f"{mission.timing.duration_s:g} s)"
@@ -70,15 +84,8 @@ def plan(mission_file: Path, out_dir: Path | None, no_plots: bool) -> None:
     from gcs_formation.preflight import planned_paths, violations, write_geojson, write_kml
     from gcs_formation.simulate import simulate as run_simulation
 
-    try:
-        mission = load_mission(mission_file)
-    except MissionConfigError as exc:
-        _fail(str(exc), EXIT_BAD_INPUT)
-    out_dir = out_dir or Path("out") / f"{mission.name}-plan"
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        _fail(f"{out_dir}: cannot create the output directory: {exc.strerror}", EXIT_BAD_INPUT)
+    mission = _load_or_exit(mission_file)
+    out_dir = _output_dir(out_dir or Path("out") / f"{mission.name}-plan")
     try:
         result = run_simulation(mission)
     except FormationError as exc:
@@ -134,15 +141,8 @@ def simulate(mission_file: Path, out_dir: Path | None, no_plots: bool, quiet: bo
     from gcs_formation.outputs import write_metrics_json, write_timeseries_csv
     from gcs_formation.simulate import simulate as run_simulation
 
-    try:
-        mission = load_mission(mission_file)
-    except MissionConfigError as exc:
-        _fail(str(exc), EXIT_BAD_INPUT)
-    out_dir = out_dir or Path("out") / mission.name
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        _fail(f"{out_dir}: cannot create the output directory: {exc.strerror}", EXIT_BAD_INPUT)
+    mission = _load_or_exit(mission_file)
+    out_dir = _output_dir(out_dir or Path("out") / mission.name)
 
     started = time.perf_counter()
     try:
@@ -388,10 +388,7 @@ def fly(
     from gcs_formation.mavlink.signing import SigningKeyError
     from gcs_formation.orchestrator.fly import FlyOptions, fly_mission
 
-    try:
-        mission = load_mission(mission_file)
-    except MissionConfigError as exc:
-        _fail(str(exc), EXIT_BAD_INPUT)
+    mission = _load_or_exit(mission_file)
     connections = _connections(mission, connect)
     if gcs_forward is not None:
         gcs_forward = _checked_url("--gcs-forward", gcs_forward, gcs_forward)

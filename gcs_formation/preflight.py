@@ -45,9 +45,7 @@ def violations(mission: Mission, rec: Recording, metrics: dict[str, Any]) -> lis
     mission's own limits."""
     out: list[Violation] = []
     d_min_m = mission.safety.min_separation_m
-    stretches = metrics.get("phases") or [
-        {"kind": "phase", "name": mission.name, "t_start_s": 0.0, "t_end_s": float(rec.t_s[-1])}
-    ]
+    stretches = _stretches(mission, rec, metrics)
     for k, s in enumerate(stretches):
         sel = (rec.t_s >= s["t_start_s"] - 1e-9) & (rec.t_s <= s["t_end_s"] + 1e-9)
         closest = min_pairwise_separation_m(rec.pos_ned_m[sel])
@@ -84,6 +82,13 @@ def violations(mission: Mission, rec: Recording, metrics: dict[str, Any]) -> lis
     return out
 
 
+def _stretches(mission: Mission, rec: Recording, metrics: dict[str, Any]) -> list[dict[str, Any]]:
+    """The run's phases and transitions (``metrics["phases"]``), or the whole run as one."""
+    return metrics.get("phases") or [
+        {"kind": "phase", "name": mission.name, "t_start_s": 0.0, "t_end_s": float(rec.t_s[-1])}
+    ]
+
+
 def _key(mission: Mission, k: int, stretch: dict[str, Any]) -> str:
     """The mission key a stretch belongs to: its phase, or the phase a transition leads into."""
     if mission.phases is None:
@@ -96,9 +101,7 @@ def planned_paths(mission: Mission, rec: Recording, metrics: dict[str, Any]) -> 
     (longitude, latitude, altitude AMSL) every :data:`MAP_PERIOD_S`."""
     origin = _origin(mission)
     step = max(1, round(MAP_PERIOD_S / float(np.median(np.diff(rec.t_s))))) if rec.t_s.size > 1 else 1
-    stretches = metrics.get("phases") or [
-        {"kind": "phase", "name": mission.name, "t_start_s": 0.0, "t_end_s": float(rec.t_s[-1])}
-    ]
+    stretches = _stretches(mission, rec, metrics)
     features = []
     for s in stretches:
         idx = np.flatnonzero((rec.t_s >= s["t_start_s"] - 1e-9) & (rec.t_s <= s["t_end_s"] + 1e-9))

@@ -69,6 +69,10 @@ class PhaseRun:
         ]
         self.transitions = plan_phases(mission, self.phase_laws)
         self.clock = PhaseClock(mission.phases, self.transitions, mission.transition.settle_s)
+        #: rows that hold a slot (promotions are refused with phases: the leader stays)
+        self._followers = np.array(
+            [r for r, vid in enumerate(mission.vehicle_ids) if vid != mission.leader.vehicle_id], dtype=int
+        )
         self.events: list[PhaseEvent] = []  # not yet written (the runner drains them)
         self.log: list[PhaseEvent] = []  # all, for the metrics
 
@@ -122,8 +126,7 @@ class PhaseRun:
             np.asarray(leader.pos_ned_m, dtype=float)[None],
             np.asarray(leader.vel_ned_m_s, dtype=float)[None],
         )[0]
-        followers = [r for r in range(err.size) if self.mission.vehicle_ids[r] != epoch.leader_id]
-        return bool(np.nanmax(err[followers]) <= self.mission.timing.formation_tolerance_m)
+        return bool(np.nanmax(err[self._followers]) <= self.mission.timing.formation_tolerance_m)
 
     def metrics(self, rec: Recording, epochs: list[LawEpoch]) -> list[dict[str, Any]]:
         """Per phase and transition, in order: name, start/end [s], formation time, error
