@@ -392,7 +392,10 @@ def test_pigeon_d_t2_original_loses_symmetry_when_flown(pigeon: Flown, pigeon_or
 
 @pytest.fixture(scope="module")
 def pigeon_sway(tmp_path_factory: pytest.TempPathFactory) -> Flown:
-    return fly("pigeon_v5_sway", tmp_path_factory.mktemp("pigeon_sway"), speedup=25.0)
+    # 12.5x, not 25x: the final error is one instant of a swaying leader, and at 25x one
+    # late wall millisecond is 25 ms of flight. Idle: 0.63-0.70 m at either speed-up; CI once
+    # flew 1.51 m at 25x (band 1.5).
+    return fly("pigeon_v5_sway", tmp_path_factory.mktemp("pigeon_sway"), speedup=12.5)
 
 
 def test_pigeon_d_t3_sway_flown(pigeon_sway: Flown) -> None:
