@@ -55,6 +55,8 @@ def violations(mission: Mission, rec: Recording, metrics: dict[str, Any]) -> lis
                     _key(mission, k, s), f"{s['name']}: vehicles {closest:.2f} m apart (< {d_min_m:g} m)"
                 )
             )
+        if s.get("ended_by") == "timeout":
+            out.append(Violation(f"{_key(mission, k, s)}.end", f"{s['name']}: {_timed_out(mission, k // 2)}"))
         if s["kind"] == "phase" and s.get("formation_time_s", metrics.get("formation_time_s")) is None:
             tolerance_m = mission.timing.formation_tolerance_m
             out.append(Violation(_key(mission, k, s), f"{s['name']}: never formed within {tolerance_m:g} m"))
@@ -80,6 +82,19 @@ def violations(mission: Mission, rec: Recording, metrics: dict[str, Any]) -> lis
                 )
             )
     return out
+
+
+def _timed_out(mission: Mission, k: int) -> str:
+    """What a phase ended by its ``timeout_s`` had waited for."""
+    assert mission.phases is not None
+    end = mission.phases[k].end
+    if end.leader_reaches_ne_m is not None:
+        north, east = end.leader_reaches_ne_m
+        return (
+            f"the leader never came within {end.within_m:g} m of ({north:g}, {east:g}) m "
+            f"before timeout_s ({end.timeout_s:g} s)"
+        )
+    return f"not formed for {end.formed_for_s:g} s before timeout_s ({end.timeout_s:g} s)"
 
 
 def _stretches(mission: Mission, rec: Recording, metrics: dict[str, Any]) -> list[dict[str, Any]]:

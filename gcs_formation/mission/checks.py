@@ -69,8 +69,13 @@ def _check_phases(m: Mission, problems: list[Problem]) -> None:
             (key.replace("formation.", f"{where}.", 1), want) for key, want in own if phase.has_geometry
         )
         end = phase.end
-        if k < last and end.after_s is None and end.formed_for_s is None:
-            problems.append((f"{where}.end", "after_s or formed_for_s (only the last phase runs to the end)"))
+        if k < last and end.open_ended:
+            problems.append(
+                (
+                    f"{where}.end",
+                    "after_s, formed_for_s or leader_reaches_ne_m (only the last phase runs to the end)",
+                )
+            )
         fixed_s += end.after_s or 0.0
     if not problems:  # every transition planned separated before anything flies
         _check_transitions(m, problems)

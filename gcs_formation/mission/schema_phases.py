@@ -24,26 +24,54 @@ from gcs_formation.mission.schema_formation import NamedShape
 
 
 class PhaseEnd(StrictModel):
-    """When a phase ends (mission times [s] from the phase's start). Give ``after_s``, or
-    ``formed_for_s`` (the phase's formation error below ``timing.formation_tolerance_m``
-    for that long) with ``timeout_s`` as the latest end; the last phase may give neither
-    and runs to ``timing.duration_s``."""
+    """When a phase ends (mission times [s] from the phase's start). Give one condition:
+    ``after_s``; ``formed_for_s`` (the phase's formation error below
+    ``timing.formation_tolerance_m`` for that long); or ``leader_reaches_ne_m`` (the leader,
+    a vehicle or virtual, within ``within_m`` of that point, horizontally). The last two
+    need ``timeout_s``, the latest end (a ``phase_timeout`` event; ``plan`` reports it). The
+    last phase may give none and runs to ``timing.duration_s``."""
 
     after_s: PositiveFloat | None = Field(None, description="The phase lasts this long [s].")
     formed_for_s: PositiveFloat | None = Field(
         None, description="Ends once formed (error <= timing.formation_tolerance_m) for this long [s]."
     )
+    leader_reaches_ne_m: Vec2 | None = Field(
+        None,
+        description="Ends when the leader is within within_m of this point (north, east) "
+        "of the mission frame [m], horizontal distance.",
+    )
+    within_m: PositiveFloat = Field(
+        2.0, description="With leader_reaches_ne_m: how close the leader must come [m]."
+    )
     timeout_s: PositiveFloat | None = Field(
-        None, description="With formed_for_s: ends after this long even if not formed [s] (event)."
+        None,
+        description="With formed_for_s or leader_reaches_ne_m: ends after this long even if "
+        "the condition never held [s] (event phase_timeout).",
     )
 
     @model_validator(mode="after")
     def _one_condition(self) -> PhaseEnd:
-        if self.after_s is not None and self.formed_for_s is not None:
-            raise ValueError("give after_s or formed_for_s, not both")
-        if (self.formed_for_s is None) != (self.timeout_s is None):
-            raise ValueError("formed_for_s needs timeout_s (and timeout_s applies to formed_for_s only)")
+        given = [
+            k for k in ("after_s", "formed_for_s", "leader_reaches_ne_m") if getattr(self, k) is not None
+        ]
+        if len(given) > 1:
+            raise ValueError(
+                f"give one of after_s, formed_for_s, leader_reaches_ne_m, not {' and '.join(given)}"
+            )
+        waits = self.formed_for_s is not None or self.leader_reaches_ne_m is not None
+        if waits != (self.timeout_s is not None):
+            condition = given[0] if given else "after_s"
+            if waits:
+                raise ValueError(f"{condition} needs timeout_s (the latest end)")
+            raise ValueError("timeout_s applies to formed_for_s or leader_reaches_ne_m only")
+        if "within_m" in self.model_fields_set and self.leader_reaches_ne_m is None:
+            raise ValueError("within_m applies to leader_reaches_ne_m only")
         return self
+
+    @property
+    def open_ended(self) -> bool:
+        """No condition: the phase runs to the mission's end."""
+        return self.after_s is None and self.formed_for_s is None and self.leader_reaches_ne_m is None
 
 
 class PhaseConfig(StrictModel):

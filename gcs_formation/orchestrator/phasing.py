@@ -97,7 +97,7 @@ class PhaseRun:
         ``epoch`` the one flown so far); moves the live law's slots and returns the new
         epoch when a phase or transition starts at this sample."""
         formed = self._formed(t_s, fleet, leader, epoch)
-        events, slots = self.clock.advance(t_s, formed)
+        events, slots = self.clock.advance(t_s, formed, np.asarray(leader.pos_ned_m, dtype=float))
         if slots is not None:
             self.law.move_slots(*slots)
         self.events.extend(events)
@@ -136,6 +136,7 @@ class PhaseRun:
         starts = {ev.t_s: ev for ev in self.log if ev.name == "transition_started"}
         out = []
         assert self.mission.phases is not None
+        ended_by = self.clock.ended_by
         phase = 0
         for epoch, end in zip(epochs, ends, strict=True):
             sel = (rec.t_s >= epoch.t_start_s - 1e-9) & (rec.t_s < end - 1e-9)
@@ -168,6 +169,7 @@ class PhaseRun:
                     "max_formation_error_after_formed_m": float(after.max()) if after.size else None,
                     "final_formation_error_m": float(worst[-1]),
                     "min_separation_m": min_pairwise_separation_m(rec.pos_ned_m[sel]),
+                    "ended_by": ended_by[phase] if phase < len(ended_by) else "mission_end",
                 }
                 phase += 1
             out.append(row)

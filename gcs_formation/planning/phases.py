@@ -107,7 +107,8 @@ class PhaseClock:
     """Which phase flies at each law sample, and the slots during transitions.
 
     Call :meth:`advance` once per law sample, before the law runs, with whether the current
-    phase's formation is formed at that sample (error <= tolerance); it returns the events
+    phase's formation is formed at that sample (error <= tolerance) and the leader's
+    position (NED [m], mission frame; only read by a ``leader_reaches_ne_m`` end); it returns the events
     of that sample and, during a transition, the slots and rates to fly (None otherwise).
     """
 
@@ -122,8 +123,10 @@ class PhaseClock:
         self.started_s = 0.0  # of the current phase or transition
         self._formed_since: float | None = None
         self._started = False
+        #: why each phase ended so far, in order: after, formed, leader_reached or timeout
+        self.ended_by: list[str] = []
 
-    def _phase_over(self, t_s: float, formed: bool) -> str | None:
+    def _phase_over(self, t_s: float, formed: bool, leader_ne_m: np.ndarray | None) -> str | None:
         end = self.phases[self.phase].end
         elapsed = t_s - self.started_s
         if end.after_s is not None:
@@ -135,12 +138,18 @@ class PhaseClock:
                 self._formed_since = t_s
             if self._formed_since is not None and t_s - self._formed_since >= end.formed_for_s - 1e-9:
                 return "formed"
-            assert end.timeout_s is not None
-            return "timeout" if elapsed >= end.timeout_s - 1e-9 else None
-        return None
+        elif end.leader_reaches_ne_m is not None:
+            if leader_ne_m is not None and np.all(np.isfinite(leader_ne_m)):
+                gap_m = float(np.hypot(*(np.asarray(leader_ne_m[:2]) - end.leader_reaches_ne_m)))
+                if gap_m <= end.within_m:
+                    return "leader_reached"
+        else:
+            return None
+        assert end.timeout_s is not None
+        return "timeout" if elapsed >= end.timeout_s - 1e-9 else None
 
     def advance(
-        self, t_s: float, formed: bool
+        self, t_s: float, formed: bool, leader_pos_ned_m: np.ndarray | None = None
     ) -> tuple[list[PhaseEvent], tuple[np.ndarray, np.ndarray] | None]:
         events: list[PhaseEvent] = []
         if not self._started:
@@ -159,9 +168,10 @@ class PhaseClock:
             return events, (tr.goal_ned_m, np.zeros_like(tr.goal_ned_m))
         if self.phase == len(self.phases) - 1:
             return events, None
-        why = self._phase_over(t_s, formed)
+        why = self._phase_over(t_s, formed, leader_pos_ned_m)
         if why is None:
             return events, None
+        self.ended_by.append(why)
         if why == "timeout":
             events.append(
                 PhaseEvent("phase_timeout", t_s, {"phase": self.phase, "name": self.phases[self.phase].name})
@@ -172,7 +182,13 @@ class PhaseClock:
             PhaseEvent(
                 "transition_started",
                 t_s,
-                {"from": self.phase, "into": tr.into, "name": self.phases[tr.into].name, **tr.summary()},
+                {
+                    "from": self.phase,
+                    "into": tr.into,
+                    "name": self.phases[tr.into].name,
+                    "ended_by": why,
+                    **tr.summary(),
+                },
             )
         )
         return events, tr.offsets_at(0.0)

@@ -41,7 +41,10 @@ def _laws(mission) -> list[SlotLaw]:
             lambda d: (d["phases"][1].pop("shape"), d["phases"][1].update(offsets_ned_m={2: [0, 0, 0]})),
             r"phases\[1\]\.offsets_ned_m: .*setpoints_body_m or shape \(des_follower\)",
         ),
-        (lambda d: d["phases"][0].pop("end"), r"phases\[0\]\.end: after_s or formed_for_s"),
+        (
+            lambda d: d["phases"][0].pop("end"),
+            r"phases\[0\]\.end: after_s, formed_for_s or leader_reaches_ne_m",
+        ),
         (
             lambda d: d["phases"][0]["end"].update(after_s=300.0),
             "phases: phases that fit in timing.duration_s",
@@ -145,6 +148,51 @@ def test_the_clock_ends_phases_on_time_and_on_formation_with_a_timeout() -> None
     v_started = [t for name, t in names if name == "phase_started"][1]
     assert v_started == pytest.approx(60.0 + d0, abs=0.011)
     assert ("phase_timeout", round(v_started + 120.0, 2)) in names  # v never formed: timeout_s
+
+
+def test_the_clock_ends_a_phase_when_the_leader_reaches_a_waypoint_or_on_its_timeout() -> None:
+    m = load_mission(PHASES_6)
+    transitions = plan_phases(m, _laws(m))
+    phases = list(m.phases or [])
+
+    def first_transition(end: dict[str, Any]) -> tuple[float, list[str]]:
+        edited = [
+            phases[0].model_copy(update={"end": PhaseConfig.model_validate({"name": "c", "end": end}).end})
+        ]
+        clock = PhaseClock(edited + phases[1:], transitions, settle_s=0.0)
+        for k in range(10000):
+            t = k * 0.01
+            leader = np.array([0.0, 1.5 * t, -10.0])  # East at 1.5 m/s
+            events, _ = clock.advance(t, False, leader)
+            if any(e.name == "transition_started" for e in events):
+                return t, clock.ended_by
+        raise AssertionError("phase 0 never ended")
+
+    t, why = first_transition({"leader_reaches_ne_m": [0.0, 90.0], "timeout_s": 70.0})
+    assert t == pytest.approx(88.0 / 1.5, abs=0.011) and why == ["leader_reached"]  # within 2 m
+    t, why = first_transition({"leader_reaches_ne_m": [0.0, 90.0], "within_m": 0.5, "timeout_s": 70.0})
+    assert t == pytest.approx(89.5 / 1.5, abs=0.011) and why == ["leader_reached"]
+    t, why = first_transition({"leader_reaches_ne_m": [20.0, 90.0], "timeout_s": 70.0})
+    assert t == pytest.approx(70.0, abs=0.011) and why == ["timeout"]  # 20 m north of its track
+
+
+@pytest.mark.parametrize(
+    ("end", "message"),
+    [
+        (
+            {"after_s": 5.0, "leader_reaches_ne_m": [0, 1]},
+            "give one of .*not after_s and leader_reaches_ne_m",
+        ),
+        ({"leader_reaches_ne_m": [0, 1]}, "leader_reaches_ne_m needs timeout_s"),
+        ({"after_s": 5.0, "within_m": 1.0}, "within_m applies to leader_reaches_ne_m only"),
+        ({"after_s": 5.0, "timeout_s": 9.0}, "timeout_s applies to formed_for_s or leader_reaches_ne_m only"),
+    ],
+)
+def test_a_phase_end_takes_one_condition(end: dict[str, Any], message: str) -> None:
+    doc = _doc()
+    doc["phases"][0]["end"] = end
+    with pytest.raises(MissionConfigError, match=message):
+        parse_mission(doc, "phases_6.yaml")
 
 
 def test_slots_move_along_the_plan_and_stop_on_the_goal() -> None:

@@ -59,6 +59,10 @@ def test_plan_writes_the_phases_on_a_map_and_exits_0(tmp_path: Path) -> None:
             lambda d: d["phases"][1]["end"].update(formed_for_s=10.0, timeout_s=1.0),
             "phases[1]: v: never formed within 0.1 m",
         ),
+        (
+            lambda d: d["phases"][0].update(end={"leader_reaches_ne_m": [50.0, 90.0], "timeout_s": 70.0}),
+            "phases[0].end: column: the leader never came within 2 m of (50, 90) m before timeout_s (70 s)",
+        ),
     ],
 )
 def test_plan_names_each_violation_and_exits_2(tmp_path: Path, edit, message: str) -> None:
@@ -80,3 +84,16 @@ def test_plan_refuses_an_unseparable_transition_with_its_key_path(tmp_path: Path
     res = _plan(path, tmp_path / "out")
     assert res.exit_code == 2
     assert "tight.yaml: phases[1]: the transition into it: starts 0 and 1 are 8.000 m apart" in res.output
+
+
+def test_a_phase_ends_when_the_leader_reaches_its_waypoint(tmp_path: Path) -> None:
+    doc = yaml.safe_load((MISSIONS / "phases_6.yaml").read_text())
+    # the leader flies East at 1.5 m/s from the origin: 2 m short of 90 m East at 58.67 s
+    doc["phases"][0]["end"] = {"leader_reaches_ne_m": [0.0, 90.0], "timeout_s": 70.0}
+    path = tmp_path / "waypoint.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    res = _plan(path, tmp_path / "out")
+    assert res.exit_code == 0, res.output
+    phases = json.loads((tmp_path / "out" / "metrics.json").read_text())["phases"]
+    assert [p.get("ended_by") for p in phases] == ["leader_reached", None, "formed", None, "mission_end"]
+    assert phases[1]["t_start_s"] == pytest.approx(58.67, abs=1e-6)  # the first law sample within 2 m
