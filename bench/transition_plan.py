@@ -39,7 +39,7 @@ from gcs_formation.planning import capt_min_time_s, plan_transition  # noqa: E40
 from gcs_formation.planning.phases import plan_phases  # noqa: E402
 
 #: the missions in phases whose transitions are reported (plan only: no flight)
-PHASE_MISSIONS = ("phases_6", "grid_circle_16")
+PHASE_MISSIONS = ("phases_6", "grid_circle_16", "v_then_column")
 
 MIN_SEPARATION_M = 2.0
 MAX_SPEED_M_S = 5.0

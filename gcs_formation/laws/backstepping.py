@@ -378,6 +378,10 @@ class BacksteppingLaw:
         """Delta_i (n, 3) NED [m] flown now (a copy)."""
         return self.offsets_ned_m.copy()
 
+    def take_slots(self, offsets_ned_m: np.ndarray) -> None:
+        """Hold ``offsets_ned_m`` (n, 3) NED [m] (:meth:`move_slots` standing still)."""
+        self.move_slots(offsets_ned_m, np.zeros_like(offsets_ned_m))
+
     def move_slots(self, offsets_ned_m: np.ndarray, rates_ned_m_s: np.ndarray) -> None:
         """Fly Delta_i = ``offsets_ned_m`` (n, 3) NED [m], moving at ``rates_ned_m_s``
         [m/s]: (Z3) and its rate about the moving slot (the rate also fed forward in (Z5))."""

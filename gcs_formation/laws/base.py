@@ -114,16 +114,27 @@ class FormationLaw(Protocol):
 
 
 @runtime_checkable
-class SlotLaw(FormationLaw, Protocol):
-    """A law whose slots can move while it flies (mission phases and their transitions).
+class PhaseLaw(FormationLaw, Protocol):
+    """A law a mission phase can fly: its slots can be read and re-assigned among the
+    followers (the pigeon V, whose slots follow from its hierarchy, re-derives it).
 
     Slots are offsets of each vehicle from the leader, (n, 3) NED [m], in the law's
-    formation frame (the leader's initial yaw: a 'course' frame turns them with the
-    leader); rows without a slot (a fleet leader) are NaN."""
+    formation frame (the leader's initial yaw: a 'course' frame, and the pigeon V, turn
+    them with the leader's course); rows without a slot (a fleet leader) are NaN."""
 
     def slot_offsets_ned_m(self) -> np.ndarray:
         """The slots flown now, (n, 3) [m] (a copy)."""
         ...
+
+    def take_slots(self, offsets_ned_m: np.ndarray) -> None:
+        """Hold ``offsets_ned_m`` (n, 3) [m] from the next sample on, standing still."""
+        ...
+
+
+@runtime_checkable
+class SlotLaw(PhaseLaw, Protocol):
+    """A law whose slots can also move while it flies: a transition between phases is
+    flown by one."""
 
     def move_slots(self, offsets_ned_m: np.ndarray, rates_ned_m_s: np.ndarray) -> None:
         """Fly ``offsets_ned_m`` (n, 3) [m] from the next sample on, moving at

@@ -284,6 +284,10 @@ class DesFollowerLaw:
         out[rows, 0], out[rows, 1], out[rows, 2] = slot.real, slot.imag, self._down_offset_m
         return out
 
+    def take_slots(self, offsets_ned_m: np.ndarray) -> None:
+        """Hold ``offsets_ned_m`` (n, 3) NED [m] (:meth:`move_slots` standing still)."""
+        self.move_slots(offsets_ned_m, np.zeros_like(offsets_ned_m))
+
     def move_slots(self, offsets_ned_m: np.ndarray, rates_ned_m_s: np.ndarray) -> None:
         """Fly the slots ``offsets_ned_m`` (n, 3) NED [m] moving at ``rates_ned_m_s`` [m/s]
         (see :class:`~gcs_formation.laws.base.SlotLaw`): p_SP,i = -R(delta_i)^T o_i."""

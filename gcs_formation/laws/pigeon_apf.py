@@ -126,6 +126,8 @@ class PigeonApfLaw:
             tolerance up to this time (the end of the straight first stage); None = the
             whole run.
         vehicle_ids: ids of the rows, for metric labels.
+        reference_yaw_rad: the leader course at which :meth:`slot_offsets_ned_m` gives the
+            slots (mission phases plan transitions in that frame) [rad].
     """
 
     name = "pigeon_apf"
@@ -143,6 +145,7 @@ class PigeonApfLaw:
         formation_tolerance_m: float | None = None,
         formation_window_end_s: float | None = None,
         vehicle_ids: Sequence[int] | None = None,
+        reference_yaw_rad: float = 0.0,
     ) -> None:
         n = int(n_vehicles)
         if n < 2:
@@ -151,12 +154,33 @@ class PigeonApfLaw:
         if not (math.pi / 2 < p.angle_rad < math.pi):
             raise ValueError(f"theta must lie in (90, 180) deg, got {math.degrees(p.angle_rad)}")
         self.n = n
+        self.vehicle_ids = tuple(vehicle_ids) if vehicle_ids is not None else tuple(range(1, n + 1))
+        #: yaw of the slots' reference frame (:meth:`slot_offsets_ned_m`) [rad]
+        self.reference_yaw_rad = float(reference_yaw_rad)
+        self._set_hierarchy(order_rows, superiors_rows)
+
+        tau = np.ones((n, 3)) if tau_ned_s is None else np.array(tau_ned_s, dtype=float)
+        tau = np.where(tau > 0, tau, law_period_s)
+        self._tau_over_m = tau[:, _AXES] / p.mass_kg  # per paper axis (E, N, U)
+        self.limits = limits
+        self.formation_tolerance_m = (
+            0.1 * p.spacing_m if formation_tolerance_m is None else formation_tolerance_m
+        )
+        self.formation_window_end_s = formation_window_end_s
+
+        self.reset()
+
+    def _set_hierarchy(
+        self, order_rows: Sequence[int] | None, superiors_rows: Sequence[Sequence[int]] | None
+    ) -> None:
+        """The hierarchy (order, superiors N_i) and everything derived from it: slots (D6),
+        ranks, the padded superior arrays of the ln potential."""
+        n, p = self.n, self.params
         order = list(range(n)) if order_rows is None else [int(r) for r in order_rows]
         if sorted(order) != list(range(n)):
             raise ValueError(f"order_rows must be a permutation of 0..{n - 1}, got {order}")
         self.order_rows = np.array(order, dtype=int)
         self.leader_row = order[0]
-        self.vehicle_ids = tuple(vehicle_ids) if vehicle_ids is not None else tuple(range(1, n + 1))
         position = np.empty(n, dtype=int)  # 1-based hierarchy position of each row
         position[self.order_rows] = np.arange(1, n + 1)
         self.position = position
@@ -195,15 +219,38 @@ class PigeonApfLaw:
         self._nbr_not_leader = nbr != self.leader_row
         self._rows = np.arange(n)[:, None]
 
-        tau = np.ones((n, 3)) if tau_ned_s is None else np.array(tau_ned_s, dtype=float)
-        tau = np.where(tau > 0, tau, law_period_s)
-        self._tau_over_m = tau[:, _AXES] / p.mass_kg  # per paper axis (E, N, U)
-        self.limits = limits
-        self.formation_tolerance_m = (
-            0.1 * p.spacing_m if formation_tolerance_m is None else formation_tolerance_m
-        )
-        self.formation_window_end_s = formation_window_end_s
+    # ----------------------------------------------------------------- phases
 
+    def slot_offsets_ned_m(self) -> np.ndarray:
+        """Each follower's slot (D6) from the leader, (n, 3) NED [m], with the leader's
+        course at :attr:`reference_yaw_rad` (the V turns with the course: at course psi the
+        slots are these turned by psi - reference_yaw_rad); level with the leader; the
+        leader row NaN."""
+        a_h, a_q = self._offset_hq[:, 0], self._offset_hq[:, 1]
+        c, s = math.cos(self.reference_yaw_rad), math.sin(self.reference_yaw_rad)
+        out = np.zeros((self.n, 3))
+        out[:, 0] = a_h * c - a_q * s
+        out[:, 1] = a_h * s + a_q * c
+        out[self.leader_row] = np.nan
+        return out
+
+    def take_slots(self, offsets_ned_m: np.ndarray) -> None:
+        """Re-derive the hierarchy so that each follower holds the V position whose slot
+        (:meth:`slot_offsets_ned_m`) is ``offsets_ned_m`` (n, 3) [m] (a re-assignment of
+        this V's own slots among the followers; superiors by (D1) on the new order); the
+        received states are forgotten."""
+        mine = self.slot_offsets_ned_m()
+        want = np.asarray(offsets_ned_m, dtype=float)
+        order = [self.leader_row] + [0] * (self.n - 1)
+        for r in self.follower_rows:
+            gap = np.linalg.norm(mine[self.follower_rows, :2] - want[r, :2], axis=1)
+            k = int(np.argmin(gap))
+            if gap[k] > 1e-6:
+                raise ValueError(f"row {r}: {want[r, :2]} is not a slot of this V")
+            order[int(self.position[self.follower_rows[k]]) - 1] = int(r)
+        if sorted(order) != list(range(self.n)):
+            raise ValueError("the slots given are not a permutation of this V's")
+        self._set_hierarchy(order, None)
         self.reset()
 
     # ----------------------------------------------------------------- construction
@@ -253,6 +300,7 @@ class PigeonApfLaw:
             formation_tolerance_m=mission.timing.formation_tolerance_m,
             formation_window_end_s=window_end,
             vehicle_ids=ids,
+            reference_yaw_rad=math.radians(mission.vehicles[row[leader_id]].initial.yaw_deg),
         )
 
     def reset(self) -> None:

@@ -36,14 +36,10 @@ def check_mission(m: Mission) -> list[Problem]:
 
 
 def _check_phases(m: Mission, problems: list[Problem]) -> None:
-    """Phases fly a law whose slots can move (DES, back-stepping), each geometry checked as
-    the formation's would be (its key paths under ``phases[k]``), every phase but the last
-    with an end, the timed ones within the mission."""
+    """Each phase's law fits the mission's leader and its neighbours (:func:`_check_phase_law`),
+    each geometry checked as the formation's would be (its key paths under ``phases[k]``),
+    every phase but the last with an end, the timed ones within the mission."""
     if m.phases is None:
-        return
-    f = m.formation
-    if isinstance(f, PigeonFormation):
-        problems.append(("phases", "des_follower or backstepping (the pigeon V is derived, not given)"))
         return
     if m.failsafe.leader_loss == "promote":
         problems.append(
@@ -53,20 +49,20 @@ def _check_phases(m: Mission, problems: list[Problem]) -> None:
     fixed_s = 0.0
     for k, phase in enumerate(m.phases):
         where = f"phases[{k}]"
-        if isinstance(f, DesFormation) and phase.offsets_ned_m is not None:
-            problems.append((f"{where}.offsets_ned_m", "setpoints_body_m or shape (des_follower)"))
-            continue
-        if isinstance(f, BacksteppingFormation) and phase.setpoints_body_m is not None:
-            problems.append((f"{where}.setpoints_body_m", "offsets_ned_m or shape (backstepping)"))
+        if not _check_phase_law(m, k, problems):
             continue
         own: list[Problem] = []
         pf = m.phase_formation(k)
-        if isinstance(pf, DesFormation):
+        if isinstance(pf, PigeonFormation):
+            _check_pigeon(m, pf, own)
+        elif isinstance(pf, DesFormation):
             _check_des(m, pf, own)
         elif isinstance(pf, BacksteppingFormation):
             _check_backstepping(m, pf, own)
+        # the phase's own section keeps its name; a geometry alone stands at the phase's level
+        prefix = f"{where}.formation." if phase.formation is not None else f"{where}."
         problems.extend(
-            (key.replace("formation.", f"{where}.", 1), want) for key, want in own if phase.has_geometry
+            (key.replace("formation.", prefix, 1), want) for key, want in own if phase.has_geometry
         )
         end = phase.end
         if k < last and end.open_ended:
@@ -87,6 +83,74 @@ def _check_phases(m: Mission, problems: list[Problem]) -> None:
                 f"their after_s add to {fixed_s:g} s",
             )
         )
+
+
+def _check_phase_law(m: Mission, k: int, problems: list[Problem]) -> bool:
+    """Phase ``k``'s law: pigeon_apf or des_follower behind a fleet leader, backstepping
+    about a virtual one; a geometry the law has; a transition flown by a law with slots
+    (never pigeon to pigeon: the V is derived from its hierarchy, it has no slots to move);
+    a des_follower next to a pigeon V turning with the leader's course as the V does; the
+    pigeon hierarchy after a transition re-derived from the slot assignment, not given.
+    False when the phase cannot be checked further."""
+    assert m.phases is not None
+    phase, pf = m.phases[k], m.phase_formation(k)
+    where = f"phases[{k}]"
+    law_key = f"{where}.formation.law" if phase.formation is not None else "formation.law"
+    fleet_leader = m.leader.vehicle_id is not None
+    if fleet_leader and isinstance(pf, BacksteppingFormation):
+        problems.append(
+            (law_key, "pigeon_apf or des_follower behind a fleet leader (backstepping needs a virtual one)")
+        )
+        return False
+    if not fleet_leader and not isinstance(pf, BacksteppingFormation):
+        problems.append((law_key, f"backstepping about a virtual leader, not {pf.law}"))
+        return False
+    if isinstance(pf, PigeonFormation) and phase.has_geometry and phase.formation is None:
+        problems.append(
+            (where, "pigeon_apf's slots inside a formation section (the V is derived, not given)")
+        )
+        return False
+    if isinstance(pf, DesFormation) and phase.offsets_ned_m is not None:
+        problems.append((f"{where}.offsets_ned_m", "setpoints_body_m or shape (des_follower)"))
+        return False
+    if isinstance(pf, BacksteppingFormation) and phase.setpoints_body_m is not None:
+        problems.append((f"{where}.setpoints_body_m", "offsets_ned_m or shape (backstepping)"))
+        return False
+    if k == 0:
+        return True
+    before = m.phase_formation(k - 1)
+    laws = (before.law, pf.law)
+    if laws == ("pigeon_apf", "pigeon_apf"):
+        problems.append(
+            (
+                where,
+                "a des_follower phase between two pigeon_apf phases "
+                "(a transition is flown by a law with slots)",
+            )
+        )
+        return False
+    if "pigeon_apf" in laws:
+        des = pf if isinstance(pf, DesFormation) else before
+        if isinstance(des, DesFormation) and des.frame != "course":  # (else refused above)
+            key = f"phases[{k if des is pf else k - 1}]"
+            problems.append(
+                (
+                    key,
+                    "formation.frame: course next to a pigeon_apf phase "
+                    "(the V turns with the leader's course)",
+                )
+            )
+            return False
+    if isinstance(pf, PigeonFormation) and (pf.order is not None or pf.superiors is not None):
+        given = "order" if pf.order is not None else "superiors"
+        problems.append(
+            (
+                f"{where}.formation.{given}",
+                "none after a transition: the hierarchy is re-derived from the slot assignment",
+            )
+        )
+        return False
+    return True
 
 
 def _check_vehicle_ids(m: Mission, problems: list[Problem]) -> None:

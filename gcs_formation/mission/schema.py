@@ -380,12 +380,15 @@ class Mission(StrictModel):
         return tuple(v.id for v in self.vehicles)
 
     def phase_formation(self, k: int) -> FormationConfig:
-        """The formation flown in phase ``k``: the formation section with the phase's geometry."""
+        """The formation flown in phase ``k``: the phase's own section, or the mission's with
+        the phase's geometry."""
         if self.phases is None:
             if k != 0:
                 raise IndexError(f"a mission without phases has phase 0 only, not {k}")
             return self.formation
         phase = self.phases[k]
+        if phase.formation is not None:
+            return phase.formation
         if not phase.has_geometry:
             return self.formation
         geometry: dict[str, object] = {"shape": phase.shape}

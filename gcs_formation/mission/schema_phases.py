@@ -1,9 +1,10 @@
-"""Mission schema v2: phases (the formation's shape changing during one flight).
+"""Mission schema v2: phases (the formation's shape, and its law, changing during one flight).
 
 A phase flies the mission's law (``formation``: law and gains) on its own geometry (a
-named shape or explicit slots); between two phases the vehicles are re-assigned to the
-next shape's slots by least total squared travel and fly there on synchronised straight
-lines in the leader's frame (:mod:`gcs_formation.planning.transition`).
+named shape or explicit slots), or its own ``formation`` section (another law, other gains);
+between two phases the vehicles are re-assigned to the next shape's slots by least total
+squared travel and fly there on synchronised straight lines in the leader's frame
+(:mod:`gcs_formation.planning.transition`).
 
 Frames and units as in :mod:`gcs_formation.mission.schema`.
 """
@@ -20,7 +21,7 @@ from gcs_formation.mission.schema_base import (
     Vec2,
     Vec3,
 )
-from gcs_formation.mission.schema_formation import NamedShape
+from gcs_formation.mission.schema_formation import FormationConfig, NamedShape
 
 
 class PhaseEnd(StrictModel):
@@ -75,8 +76,9 @@ class PhaseEnd(StrictModel):
 
 
 class PhaseConfig(StrictModel):
-    """One phase: a geometry for the mission's law and an end condition. Without a
-    geometry the phase flies the ``formation`` section's own."""
+    """One phase: a geometry for the mission's law, or a ``formation`` section of its own
+    (law, gains and geometry), and an end condition. Without either the phase flies the
+    mission's ``formation`` section as it is."""
 
     name: str = Field(min_length=1, description="Name (events, metrics, plots).")
     shape: NamedShape | None = Field(None, description="The phase's named shape.")
@@ -86,6 +88,12 @@ class PhaseConfig(StrictModel):
     offsets_ned_m: dict[SystemId, Vec3] | None = Field(
         None, description="backstepping: Delta_i per vehicle, NED [m] (as formation.offsets_ned_m)."
     )
+    formation: FormationConfig | None = Field(
+        None,
+        description="This phase's own law, gains and geometry, a whole formation section "
+        "(pigeon_apf or des_follower behind a fleet leader, backstepping about a virtual "
+        "one); then no shape, setpoints_body_m or offsets_ned_m beside it.",
+    )
     end: PhaseEnd = Field(default_factory=PhaseEnd, description="When the phase ends.")
 
     @model_validator(mode="after")
@@ -93,11 +101,19 @@ class PhaseConfig(StrictModel):
         given = [k for k in ("shape", "setpoints_body_m", "offsets_ned_m") if getattr(self, k) is not None]
         if len(given) > 1:
             raise ValueError(f"give at most one geometry, not {' and '.join(given)}")
+        if given and self.formation is not None:
+            raise ValueError(f"give {given[0]} inside formation (the phase's own formation section)")
         return self
 
     @property
     def has_geometry(self) -> bool:
-        return self.shape is not None or self.setpoints_body_m is not None or self.offsets_ned_m is not None
+        """The phase changes the mission formation's geometry (or the whole section)."""
+        return (
+            self.shape is not None
+            or self.setpoints_body_m is not None
+            or self.offsets_ned_m is not None
+            or self.formation is not None
+        )
 
 
 class TransitionConfig(StrictModel):

@@ -22,7 +22,7 @@ from gcs_formation.comm import link_status
 from gcs_formation.errors import SimulationError
 from gcs_formation.evaluation import law_metrics
 from gcs_formation.laws import build_law
-from gcs_formation.laws.base import FormationLaw, LawInput, LawOutput, LeaderSample, Recording, SlotLaw
+from gcs_formation.laws.base import FormationLaw, LawInput, LawOutput, LeaderSample, PhaseLaw, Recording
 from gcs_formation.laws.succession import reformed_mission
 from gcs_formation.leader import ScriptedLeader, VirtualLeader
 from gcs_formation.metrics import core_metrics
@@ -114,7 +114,7 @@ class FormationController:
         self.mission = mission
         self.law = law or build_law(mission.phase_mission(0) if mission.phases else mission)
         #: the mission's phases (schema v2), None for a one-phase mission
-        self.phases = PhaseRun(mission, cast(SlotLaw, self.law)) if mission.phases else None
+        self.phases = PhaseRun(mission, cast(PhaseLaw, self.law)) if mission.phases else None
         self.ids = mission.vehicle_ids
         self.n = len(self.ids)
         self.period_s = mission.timing.law_period_s
@@ -298,6 +298,7 @@ class FormationController:
             started = self.phases.before_sample(t_s, measured, seen, self.epochs[-1], len(self.recorder))
             if started is not None:
                 self.epochs.append(started)
+            self.law = self.phases.law  # a phase may fly another law
         epoch = self.epochs[-1]
         rows = epoch.rows
         whole = rows.size == self.n  # the mission's own law (rows 0..n-1): no copies

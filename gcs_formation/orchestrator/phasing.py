@@ -1,7 +1,14 @@
 """A mission in phases, on the controller: the phase clock advanced at every law sample,
-the live law's slots moved along the planned transitions, one :class:`LawEpoch` per phase
-and per transition (so the recording's formation error is each stretch's own), and the
-per-phase metrics.
+the live law's slots moved along the planned transitions, the live law changed where a
+phase flies another law or other gains, one :class:`LawEpoch` per phase and per
+transition (so the recording's formation error is each stretch's own), and the per-phase
+metrics.
+
+Which law flies: a phase whose formation differs from the one flying only in its
+geometry goes on with the live law (its slots moved, its estimator states kept); another
+law or other gains start a fresh instance of the phase's own law when the phase starts. A
+transition is flown by a law with slots: the previous phase's, or, out of a pigeon V
+(whose slots follow from its hierarchy), the next phase's, started at the V's slots.
 
 Times are mission times [s]; states NED [m], [m/s] in the mission frame.
 """
@@ -15,7 +22,7 @@ from typing import Any, cast
 import numpy as np
 
 from gcs_formation.laws import build_law
-from gcs_formation.laws.base import LeaderSample, Recording, SlotLaw
+from gcs_formation.laws.base import LeaderSample, PhaseLaw, Recording, SlotLaw
 from gcs_formation.metrics import formation_time_s, min_pairwise_separation_m
 from gcs_formation.mission.schema import Mission
 from gcs_formation.orchestrator.epochs import LawEpoch
@@ -54,18 +61,25 @@ class TransitionError:
         return out
 
 
-class PhaseRun:
-    """The phases of ``mission`` flown by ``law`` (the controller's live law, built from
-    phase 0's formation). Raises :class:`~gcs_formation.planning.phases.PhasePlanError`
-    when a transition cannot be planned separated."""
+# What a phase may change without a fresh law: its geometry.
+_GEOMETRY = {"shape", "setpoints_body_m", "offsets_ned_m"}
 
-    def __init__(self, mission: Mission, law: SlotLaw) -> None:
+
+class PhaseRun:
+    """The phases of ``mission``, starting with ``law`` (the controller's live law, built
+    from phase 0's formation); :attr:`law` is the law to fly at each sample. Raises
+    :class:`~gcs_formation.planning.phases.PhasePlanError` when a transition cannot be
+    planned separated."""
+
+    def __init__(self, mission: Mission, law: PhaseLaw) -> None:
         assert mission.phases is not None
         self.mission = mission
         self.law = law
+        self._law_of_phase = 0  # the phase whose formation the live law was built from
         # each phase's own law, its slots re-assigned as planned: it measures that phase
+        # (and a copy of it flies the phase when the law changes)
         self.phase_laws = [
-            cast(SlotLaw, build_law(mission.phase_mission(k))) for k in range(len(mission.phases))
+            cast(PhaseLaw, build_law(mission.phase_mission(k))) for k in range(len(mission.phases))
         ]
         self.transitions = plan_phases(mission, self.phase_laws)
         self.clock = PhaseClock(mission.phases, self.transitions, mission.transition.settle_s)
@@ -98,20 +112,42 @@ class PhaseRun:
         epoch when a phase or transition starts at this sample."""
         formed = self._formed(t_s, fleet, leader, epoch)
         events, slots = self.clock.advance(t_s, formed, np.asarray(leader.pos_ned_m, dtype=float))
-        if slots is not None:
-            self.law.move_slots(*slots)
         self.events.extend(events)
         self.log.extend(events)
         new: LawEpoch | None = None
         for ev in events:
             if ev.name == "transition_started":
-                tr = self.transitions[ev.fields["from"]]
-                judge = TransitionError(self.phase_laws[ev.fields["from"]], tr, t_s)
+                before, into = ev.fields["from"], ev.fields["into"]
+                if not isinstance(self.law, SlotLaw):  # out of a pigeon V: the next law flies
+                    self._fly_law_of(into)
+                slotted = self.phase_laws[before]
+                judge = TransitionError(
+                    slotted if isinstance(slotted, SlotLaw) else cast(SlotLaw, self.phase_laws[into]),
+                    self.transitions[before],
+                    t_s,
+                )
                 new = LawEpoch(self.mission, judge, epoch.rows, epoch.leader_id, t_s, first_sample)  # type: ignore[arg-type]
             elif ev.name == "phase_started" and ev.fields["phase"] > 0:
-                law = self.phase_laws[ev.fields["phase"]]
-                new = LawEpoch(self.mission, law, epoch.rows, epoch.leader_id, t_s, first_sample)
+                k = ev.fields["phase"]
+                if self._law_of_phase != k and not self._same_law(self._law_of_phase, k):
+                    self._fly_law_of(k)
+                self._law_of_phase = k
+                new = LawEpoch(
+                    self.mission, self.phase_laws[k], epoch.rows, epoch.leader_id, t_s, first_sample
+                )
+        if slots is not None and isinstance(self.law, SlotLaw):
+            self.law.move_slots(*slots)
         return new
+
+    def _fly_law_of(self, k: int) -> None:
+        """From now on a fresh instance of phase ``k``'s own law flies (its slots as planned)."""
+        self.law = copy.deepcopy(self.phase_laws[k])
+        self._law_of_phase = k
+
+    def _same_law(self, a: int, b: int) -> bool:
+        """Phases ``a`` and ``b`` fly the same law with the same gains (geometry aside)."""
+        fa, fb = self.mission.phase_formation(a), self.mission.phase_formation(b)
+        return fa.model_dump(exclude=_GEOMETRY) == fb.model_dump(exclude=_GEOMETRY)
 
     def _formed(self, t_s: float, fleet: FleetObservation, leader: LeaderSample, epoch: LawEpoch) -> bool:
         """The current phase formed at ``t_s`` (only computed when its end asks for it)."""
@@ -165,6 +201,7 @@ class PhaseRun:
                 row |= {
                     "kind": "phase",
                     "name": self.mission.phases[phase].name,
+                    "law": self.mission.phase_formation(phase).law,
                     "formation_time_s": None if t_form is None else round(t_form - epoch.t_start_s, 6),
                     "max_formation_error_after_formed_m": float(after.max()) if after.size else None,
                     "final_formation_error_m": float(worst[-1]),

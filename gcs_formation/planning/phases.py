@@ -7,7 +7,8 @@ least total squared travel and flown as synchronised, speed- and acceleration-li
 straight lines in the leader's frame (:func:`~gcs_formation.planning.transition.plan_transition`,
 CAPT with its layer fallbacks). A transition that cannot be separated is an error before
 anything flies. Slots are offsets from the leader, (n, 3) NED [m], in the law's formation
-frame (:class:`~gcs_formation.laws.base.SlotLaw`).
+frame (:class:`~gcs_formation.laws.base.PhaseLaw`). A pigeon V's slots are planned at the
+leader's initial course and turn with it, as a des_follower's in the 'course' frame.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs_formation.laws.base import SlotLaw
+from gcs_formation.laws.base import PhaseLaw
 from gcs_formation.mission.schema import Mission, PhaseConfig
 from gcs_formation.planning.transition import TransitionPlan, capt_min_time_s, plan_transition
 
@@ -65,10 +66,11 @@ class PlannedTransition:
         }
 
 
-def plan_phases(mission: Mission, laws: Sequence[SlotLaw]) -> list[PlannedTransition]:
+def plan_phases(mission: Mission, laws: Sequence[PhaseLaw]) -> list[PlannedTransition]:
     """Plan every transition of ``mission`` (``laws[k]``: phase k's law, built from
     :meth:`Mission.phase_mission`); each next law's slots are re-assigned to the plan's
-    goal (so it measures the formation the vehicles really fly into).
+    goal (so it measures the formation the vehicles really fly into; a pigeon V re-derives
+    its hierarchy from the assignment).
 
     Raises:
         PhasePlanError: a transition that cannot be separated (or whose slots coincide).
@@ -86,7 +88,7 @@ def plan_phases(mission: Mission, laws: Sequence[SlotLaw]) -> list[PlannedTransi
             raise PhasePlanError(f"phases[{k}]", f"the transition into it: {exc}") from None
         assigned = np.full_like(goal, np.nan)
         assigned[rows] = goal[rows][plan.goal_of_start]
-        laws[k].move_slots(assigned, np.zeros_like(assigned))
+        laws[k].take_slots(assigned)
         best_s = capt_min_time_s(slots[rows], goal[rows], cfg.max_speed_m_s, cfg.max_accel_m_s2)
         out.append(PlannedTransition(k, rows, plan, slots, assigned, best_s))
         slots = assigned

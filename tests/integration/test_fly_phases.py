@@ -43,6 +43,21 @@ def test_phases_6_flies_its_three_shapes_with_events_and_true_separation(tmp_pat
     assert all(r.final_landed for r in f.result.reports.values())
 
 
+def test_v_then_column_changes_law_in_flight_with_events_and_true_separation(tmp_path: Path) -> None:
+    f = fly_in_memory(MISSIONS / "v_then_column.yaml", tmp_path, record_truth=True)
+    assert f.result.ok, f.result.error
+    started = [e for e in f.events if e["event"] == "transition_started"]
+    assert [(e["name"], e["ended_by"]) for e in started] == [("column", "formed"), ("v again", "after")]
+    phases = f.result.controller.metrics()["phases"]
+    assert [p.get("law") for p in phases[0::2]] == ["pigeon_apf", "des_follower", "pigeon_apf"]
+    assert truth_windows_min_separation(f, phases) >= 5.0
+    for p in phases[0::2]:
+        assert p["formation_time_s"] is not None and p["final_formation_error_m"] <= 0.5
+    for p in phases[1::2]:  # offline 0.78 and 0.72 m (a fresh DES flies out of the V)
+        assert p["max_error_from_planned_slot_m"] <= 0.9
+    assert all(r.final_landed for r in f.result.reports.values())
+
+
 def truth_windows_min_separation(f, phases: list[dict]) -> float:
     """Smallest true 3-D distance of any pair during the transitions [m]."""
     assert f.truth is not None

@@ -14,12 +14,14 @@ from helpers import MISSIONS
 from gcs_formation.errors import MissionConfigError
 from gcs_formation.laws import build_law
 from gcs_formation.laws.base import SlotLaw
+from gcs_formation.laws.pigeon_apf import PigeonApfLaw
 from gcs_formation.mission.loader import load_mission, parse_mission
 from gcs_formation.mission.schema import PhaseConfig
 from gcs_formation.planning.phases import PhaseClock, PhasePlanError, plan_phases
 from gcs_formation.simulate import simulate
 
 PHASES_6 = MISSIONS / "phases_6.yaml"
+V_THEN_COLUMN = MISSIONS / "v_then_column.yaml"
 
 
 def _doc() -> dict[str, Any]:
@@ -216,7 +218,97 @@ def test_moving_a_law_s_slots_round_trips(mission: str) -> None:
     np.testing.assert_allclose(law.slot_offsets_ned_m(), moved, atol=1e-12)  # type: ignore[attr-defined]
 
 
+def test_a_pigeon_v_re_derives_its_hierarchy_from_the_slots_it_is_given() -> None:
+    m = load_mission(V_THEN_COLUMN)
+    law = build_law(m.phase_mission(0))
+    assert isinstance(law, PigeonApfLaw)
+    slots = law.slot_offsets_ned_m()
+    # leader East (yaw 90): rank-1 slots 7.5 m behind at 30 deg to either side, level with it
+    np.testing.assert_allclose(slots[1], [7.5 * np.sin(np.radians(30)), -7.5 * np.cos(np.radians(30)), 0.0])
+    assert np.isnan(slots[0]).all()
+    swapped = slots[[0, 4, 3, 2, 1]]  # rows 1 and 4, 2 and 3 trade places
+    law.take_slots(swapped)
+    np.testing.assert_allclose(law.slot_offsets_ned_m()[1:], swapped[1:], atol=1e-12)
+    assert list(law.order_rows) == [0, 4, 3, 2, 1]
+    assert law.superiors_rows[2] == (0, 4, 3)  # (D1) on the new order: position 4 under 1, 2, 3
+    with pytest.raises(ValueError, match="is not a slot of this V"):
+        law.take_slots(np.where(np.isnan(slots), np.nan, slots + 1.0))
+
+
+def _law_change(edit) -> dict[str, Any]:
+    doc = yaml.safe_load(V_THEN_COLUMN.read_text())
+    edit(doc)
+    return doc
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (
+            lambda d: d["phases"][1].update(
+                formation={
+                    "law": "backstepping",
+                    "shape": {"name": "v", "spacing_m": 8},
+                    "graph": {"kind": "complete", "pinned": [2]},
+                }
+            ),
+            r"phases\[1\]\.formation\.law: pigeon_apf or des_follower behind a fleet leader",
+        ),
+        (
+            lambda d: d["phases"][1]["formation"].update(frame="fixed"),
+            r"phases\[1\]: formation\.frame: course next to a pigeon_apf phase",
+        ),
+        (
+            lambda d: d["phases"].pop(1),
+            r"phases\[1\]: a des_follower phase between two pigeon_apf phases",
+        ),
+        (
+            lambda d: d["phases"][2]["formation"].update(order=[1, 2, 3, 4, 5]),
+            r"phases\[2\]\.formation\.order: none after a transition: the hierarchy is re-derived",
+        ),
+        (
+            lambda d: d["phases"][1].update(shape={"name": "column", "spacing_m": 8.0}),
+            r"phases\[1\]: give shape inside formation",
+        ),
+        (
+            lambda d: d["phases"][0].update(shape={"name": "v", "spacing_m": 8.0}),
+            r"phases\[0\]: pigeon_apf's slots inside a formation section",
+        ),
+        (
+            lambda d: d["phases"][1]["formation"]["shape"].update(spacing_m=-1.0),
+            r"phases\[1\]\.formation\.shape\.spacing_m",
+        ),
+    ],
+)
+def test_law_changes_that_cannot_fly_name_the_key(edit, message: str) -> None:
+    with pytest.raises(MissionConfigError, match=message):
+        parse_mission(_law_change(edit), "v_then_column.yaml")
+
+
 # ---------------------------------------------------------------- flown offline
+
+
+def test_v_then_column_changes_law_twice_separated_and_forms_each_phase() -> None:
+    res = simulate(load_mission(V_THEN_COLUMN))
+    rows = res.metrics["phases"]
+    assert [(r["kind"], r.get("law"), r.get("ended_by")) for r in rows] == [
+        ("phase", "pigeon_apf", "formed"),
+        ("transition", None, None),
+        ("phase", "des_follower", "after"),
+        ("transition", None, None),
+        ("phase", "pigeon_apf", "mission_end"),
+    ]
+    for r in rows:
+        assert r["min_separation_m"] >= 5.0, r  # true positions (safety.min_separation_m 2)
+    for r in rows[1::2]:
+        assert r["plan"]["fallback"] is None
+        # a fresh DES law flies out of the V (its estimator starting): 0.78 m; into it 0.72 m
+        assert r["max_error_from_planned_slot_m"] <= 0.85
+        assert r["formed_after_over_capt_min"] <= 1.2
+    for r in rows[0::2]:
+        assert r["formation_time_s"] is not None
+    assert rows[2]["final_formation_error_m"] <= 1e-5 and rows[4]["final_formation_error_m"] <= 1e-5
+    assert res.metrics["separation_corrections"] == 0
 
 
 def test_phases_6_changes_shape_twice_separated_and_forms_each_phase() -> None:
