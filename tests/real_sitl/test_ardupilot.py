@@ -25,6 +25,7 @@ AP_SPEEDUP = 5.0  # 4 instances at 5x leave a core to fly them on these 2 cores
 #: idle machine gives 0.29 m): these two fly slower
 PIGEON_SPEEDUP = 3.0
 ZT1_SPEEDUP = 2.5
+PHASES_SPEEDUP = 3.0  # 6 instances: as the pigeon's 5
 
 
 def test_diamond_flies_with_one_command_and_every_instance_stops(arducopter: Path, tmp_path: Path) -> None:
@@ -135,6 +136,37 @@ def test_backstepping_3_z_t1(arducopter: Path, tmp_path: Path) -> None:
     assert all(r.final_landed for r in f.result.reports.values())
     # 0.85 m at 15-20 s, 0.57 m final when this tier was added (stub: see README)
     assert err <= 1.5
+
+
+def test_phases_6_changes_shape_on_real_firmware(arducopter: Path, tmp_path: Path) -> None:
+    # formed within 0.3 m, not the offline 0.1 m: ArduCopter holds the diamond at 0.14 m
+    path = mission_file(tmp_path, "phases_6", timing={"formation_tolerance_m": 0.3})
+    f = fly_real(path, "ardupilot_sitl", arducopter, tmp_path / "out", PHASES_SPEEDUP)
+    assert f.result.ok, f.result.error
+    started = [e for e in f.events if e["event"] == "transition_started"]
+    phases = f.metrics["phases"]
+    print(
+        "\nphases_6 on ArduCopter: "
+        + "; ".join(
+            f"{p['name']}: "
+            + (
+                f"from planned slot max {p['max_error_from_planned_slot_m']:.3f} m, "
+                f"formed after {p.get('formed_after_over_capt_min')}x CAPT, "
+                f"min sep {p['min_separation_m']:.2f} m"
+                if p["kind"] == "transition"
+                else f"formed after {p['formation_time_s']} s, final {p['final_formation_error_m']:.3f} m"
+            )
+            for p in phases
+        )
+    )
+    assert [e["name"] for e in started] == ["v", "line abreast"]
+    assert [p["kind"] for p in phases] == ["phase", "transition", "phase", "transition", "phase"]
+    assert min(p["min_separation_m"] for p in phases) >= 2.0  # safety.min_separation_m
+    for p in phases[0::2]:
+        assert p["formation_time_s"] is not None, p
+    for p in phases[1::2]:
+        assert p["max_error_from_planned_slot_m"] <= 1.0, p
+    assert all(r.final_landed for r in f.result.reports.values())
 
 
 pytestmark = [pytest.mark.real_sitl]

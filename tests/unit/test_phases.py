@@ -336,6 +336,32 @@ def test_phases_6_changes_shape_twice_separated_and_forms_each_phase() -> None:
     np.testing.assert_allclose(north, [-16.0, -8.0, 8.0, 16.0, 24.0], atol=0.1)
 
 
+def test_a_phase_with_its_own_graph_and_gains_flies_a_fresh_law() -> None:
+    doc = yaml.safe_load((MISSIONS / "grid_circle_16.yaml").read_text())
+    own = {k: v for k, v in doc["formation"].items() if k != "shape"}
+    doc["phases"][1].pop("shape")
+    doc["phases"][1]["formation"] = {
+        **own,
+        "shape": {"name": "circle", "spacing_m": 30.0},
+        "graph": {"kind": "ring", "pinned": [1, 9]},
+        "alpha_1_s": 1.0,
+    }
+    doc["timing"]["duration_s"] = 55.0  # the ring is not held its 10 s: the last stretch
+    doc["outputs"]["snapshot_times_s"] = [0.0, 55.0]
+    res = simulate(parse_mission(doc, "ring_graph.yaml"))
+    rows = res.metrics["phases"]
+    assert [(r["kind"], r.get("ended_by")) for r in rows] == [
+        ("phase", "formed"),
+        ("transition", None),
+        ("phase", "mission_end"),
+    ]
+    # the ring graph's law starts with the ring: formed 4.6 s in (the grid law, kept over a
+    # geometry-only change, forms the ring 0.6 s after its transition)
+    assert rows[2]["formation_time_s"] == pytest.approx(4.58, abs=0.05)
+    assert rows[2]["final_formation_error_m"] <= 0.2
+    assert min(r["min_separation_m"] for r in rows) >= 6.5
+
+
 def test_a_phase_without_a_geometry_flies_the_formation_s_own() -> None:
     m = load_mission(PHASES_6)
     first: PhaseConfig = (m.phases or [])[0]
