@@ -235,7 +235,11 @@ def test_an_external_leader_is_predicted_through_10_s_of_lost_data(tmp_path: Pat
     predicted = json.loads((tmp_path / "metrics.json").read_text())["leader_predicted"]
     start, end = max(predicted["windows_s"], key=lambda w: w[1] - w[0])
     assert abs(start - lost["t_s"]) <= 0.3 and abs(end - back["t_s"]) <= 0.3  # law vs ladder ticks
-    assert end - start <= predicted["seconds"] <= end - start + 0.5
+    # every law sample on a predicted leader counts: the blackout's, and any report late by
+    # more than link_timeout_s on a busy machine (a 0.5 s window at 90 s in one run of four)
+    period_s = mission.timing.law_period_s
+    total_s = sum(w1 - w0 + period_s for w0, w1 in predicted["windows_s"])
+    assert predicted["seconds"] == pytest.approx(total_s, abs=1e-6)
     assert predicted["formation_error_estimated_max_m"] <= 0.5
 
 
