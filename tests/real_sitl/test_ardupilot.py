@@ -139,8 +139,11 @@ def test_backstepping_3_z_t1(arducopter: Path, tmp_path: Path) -> None:
 
 
 def test_phases_6_changes_shape_on_real_firmware(arducopter: Path, tmp_path: Path) -> None:
-    # formed within 0.3 m, not the offline 0.1 m: ArduCopter holds the diamond at 0.14 m
-    path = mission_file(tmp_path, "phases_6", timing={"formation_tolerance_m": 0.3})
+    # formed within 0.3 m, not the offline 0.1 m: ArduCopter holds the diamond at 0.14 m. A
+    # 20 Hz law, not the mission's 100 Hz: 300 Hz of law at 3x beside 6 SITL instances starved
+    # fly on 2 cores (601 law samples skipped, a 5.1 m transition in one run of two)
+    timing = {"formation_tolerance_m": 0.3, "law_period_s": 0.05}
+    path = mission_file(tmp_path, "phases_6", timing=timing)
     f = fly_real(path, "ardupilot_sitl", arducopter, tmp_path / "out", PHASES_SPEEDUP)
     assert f.result.ok, f.result.error
     started = [e for e in f.events if e["event"] == "transition_started"]
@@ -163,9 +166,13 @@ def test_phases_6_changes_shape_on_real_firmware(arducopter: Path, tmp_path: Pat
     assert [p["kind"] for p in phases] == ["phase", "transition", "phase", "transition", "phase"]
     assert min(p["min_separation_m"] for p in phases) >= 2.0  # safety.min_separation_m
     for p in phases[0::2]:
-        assert p["formation_time_s"] is not None, p
+        assert p["formation_time_s"] is not None and p["final_formation_error_m"] <= 0.3, p
+    # Today's figure, not the bar: 0.97-0.99 m from the planned slot in two runs when this
+    # was added (stub 0.33 m): the slots accelerate at 0.5 m/s^2 and ArduCopter's velocity
+    # loop lags them; the DES position correction (~0.2 1/s) takes it back slowly (the
+    # real-firmware tracking of issue 10)
     for p in phases[1::2]:
-        assert p["max_error_from_planned_slot_m"] <= 1.0, p
+        assert p["max_error_from_planned_slot_m"] <= 1.5, p
     assert all(r.final_landed for r in f.result.reports.values())
 
 
