@@ -382,9 +382,13 @@ class BacksteppingLaw:
         """Hold ``offsets_ned_m`` (n, 3) NED [m] (:meth:`move_slots` standing still)."""
         self.move_slots(offsets_ned_m, np.zeros_like(offsets_ned_m))
 
-    def move_slots(self, offsets_ned_m: np.ndarray, rates_ned_m_s: np.ndarray) -> None:
+    def move_slots(
+        self, offsets_ned_m: np.ndarray, rates_ned_m_s: np.ndarray, accels_ned_m_s2: np.ndarray | None = None
+    ) -> None:
         """Fly Delta_i = ``offsets_ned_m`` (n, 3) NED [m], moving at ``rates_ned_m_s``
-        [m/s]: (Z3) and its rate about the moving slot (the rate also fed forward in (Z5))."""
+        [m/s]: (Z3) and its rate about the moving slot (the rate also fed forward in (Z5)).
+        ``accels_ned_m_s2`` is not used: (Z5)-(Z9) carry no reference acceleration (the
+        virtual leader's neither)."""
         o, r = np.asarray(offsets_ned_m, dtype=float), np.asarray(rates_ned_m_s, dtype=float)
         keep = (np.isnan(o).any(axis=1) | np.isnan(r).any(axis=1))[:, None]
         self.offsets_ned_m = np.where(keep, self.offsets_ned_m, o)

@@ -136,7 +136,11 @@ class SlotLaw(PhaseLaw, Protocol):
     """A law whose slots can also move while it flies: a transition between phases is
     flown by one."""
 
-    def move_slots(self, offsets_ned_m: np.ndarray, rates_ned_m_s: np.ndarray) -> None:
+    def move_slots(
+        self, offsets_ned_m: np.ndarray, rates_ned_m_s: np.ndarray, accels_ned_m_s2: np.ndarray | None = None
+    ) -> None:
         """Fly ``offsets_ned_m`` (n, 3) [m] from the next sample on, moving at
-        ``rates_ned_m_s`` (n, 3) [m/s] (the feed-forward); NaN rows are left as they are."""
+        ``rates_ned_m_s`` (n, 3) [m/s] (the feed-forward) and accelerating at
+        ``accels_ned_m_s2`` (n, 3) [m/s^2] (None: 0; a law may feed it forward too); NaN
+        rows are left as they are."""
         ...

@@ -226,6 +226,8 @@ class DesFollowerLaw:
         self._down_offset_m = np.zeros(nf)
         self._down_rate_m_s = np.zeros(nf)
         self._slots_move = False
+        #: a moving slot's acceleration, (body complex, down) [m/s^2], None when not fed forward
+        self._slot_accel: tuple[np.ndarray, np.ndarray] | None = None
         self._cam = complex(p.camera_offset_m[0], p.camera_offset_m[1])
         self._inv_d = 1.0 / p.d_max_m
         # one DES over 2 nf signals: [d_1 .. d_nf, theta_1 .. theta_nf]
@@ -288,9 +290,13 @@ class DesFollowerLaw:
         """Hold ``offsets_ned_m`` (n, 3) NED [m] (:meth:`move_slots` standing still)."""
         self.move_slots(offsets_ned_m, np.zeros_like(offsets_ned_m))
 
-    def move_slots(self, offsets_ned_m: np.ndarray, rates_ned_m_s: np.ndarray) -> None:
+    def move_slots(
+        self, offsets_ned_m: np.ndarray, rates_ned_m_s: np.ndarray, accels_ned_m_s2: np.ndarray | None = None
+    ) -> None:
         """Fly the slots ``offsets_ned_m`` (n, 3) NED [m] moving at ``rates_ned_m_s`` [m/s]
-        (see :class:`~gcs_formation.laws.base.SlotLaw`): p_SP,i = -R(delta_i)^T o_i."""
+        (see :class:`~gcs_formation.laws.base.SlotLaw`): p_SP,i = -R(delta_i)^T o_i. Their
+        ``accels_ned_m_s2`` [m/s^2], when not all zero, are sent as the acceleration
+        feed-forward (``LawOutput.accel_ff_ned_m_s2``, turned with the follower's frame)."""
         p = self.params
         rows = p.follower_rows
         o, r = np.asarray(offsets_ned_m, dtype=float)[rows], np.asarray(rates_ned_m_s, dtype=float)[rows]
@@ -301,6 +307,12 @@ class DesFollowerLaw:
         self._down_offset_m = np.where(keep, self._down_offset_m, o[:, 2])
         self._down_rate_m_s = np.where(keep, self._down_rate_m_s, r[:, 2])
         self._slots_move = True
+        a = None if accels_ned_m_s2 is None else np.asarray(accels_ned_m_s2, dtype=float)[rows]
+        if a is None or not np.any(np.nan_to_num(a)):
+            self._slot_accel = None
+        else:
+            a = np.where(keep[:, None] | np.isnan(a), 0.0, a)
+            self._slot_accel = (back * (a[:, 0] + 1j * a[:, 1]), a[:, 2])  # body, down
 
     @classmethod
     def from_mission(cls, mission: Mission) -> DesFollowerLaw:
@@ -423,8 +435,15 @@ class DesFollowerLaw:
         flat = diag.view(float)
         c_n = self._row_nan.copy()
         c_n[fsel] = link
+        accel_ff = None
+        if self._slot_accel is not None:  # the slot's own acceleration, NED: -R(delta_i) p_SP''
+            body, down = self._slot_accel
+            accel_ff = self._out_nan.copy()
+            accel_ff[fsel, :2] = (-rot * body).view(float).reshape(nf, 2)
+            accel_ff[fsel, 2] = down
         return LawOutput(
             vel_sp_ned_m_s=out,
+            accel_ff_ned_m_s2=accel_ff,
             yaw_rad=self._yaw_sp,
             diagnostics={
                 "e_hat_body_m": flat[:, 0:2],

@@ -130,3 +130,10 @@ class TransitionConfig(StrictModel):
         description="After the planned paths end, the slots hold this long before the next "
         "phase starts (and its end condition's clock) [s].",
     )
+    hand_over_timeout_s: NonNegativeFloat = Field(
+        30.0,
+        description="The next phase's law takes over once every vehicle is within "
+        "timing.formation_tolerance_m of its new slot (after the paths and settle_s), or "
+        "after this much longer at the latest (event transition_timeout) [s]; 0: when the "
+        "paths end.",
+    )

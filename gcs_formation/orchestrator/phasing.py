@@ -82,7 +82,8 @@ class PhaseRun:
             cast(PhaseLaw, build_law(mission.phase_mission(k))) for k in range(len(mission.phases))
         ]
         self.transitions = plan_phases(mission, self.phase_laws)
-        self.clock = PhaseClock(mission.phases, self.transitions, mission.transition.settle_s)
+        cfg = mission.transition
+        self.clock = PhaseClock(mission.phases, self.transitions, cfg.settle_s, cfg.hand_over_timeout_s)
         #: rows that hold a slot (promotions are refused with phases: the leader stays)
         self._followers = np.array(
             [r for r, vid in enumerate(mission.vehicle_ids) if vid != mission.leader.vehicle_id], dtype=int
@@ -150,9 +151,9 @@ class PhaseRun:
         return fa.model_dump(exclude=_GEOMETRY) == fb.model_dump(exclude=_GEOMETRY)
 
     def _formed(self, t_s: float, fleet: FleetObservation, leader: LeaderSample, epoch: LawEpoch) -> bool:
-        """The current phase formed at ``t_s`` (only computed when its end asks for it)."""
-        assert self.mission.phases is not None
-        if self.clock.in_transition or self.mission.phases[self.clock.phase].end.formed_for_s is None:
+        """The formation flown formed at ``t_s``: the phase's, or during a transition every
+        vehicle on its planned slot (only computed when the clock reads it)."""
+        if not self.clock.wants_formed(t_s):
             return False
         t = np.array([t_s])
         err = epoch.law.formation_error_m(
@@ -173,6 +174,7 @@ class PhaseRun:
         out = []
         assert self.mission.phases is not None
         ended_by = self.clock.ended_by
+        timed_out = {ev.fields["into"] for ev in self.log if ev.name == "transition_timeout"}
         phase = 0
         for epoch, end in zip(epochs, ends, strict=True):
             sel = (rec.t_s >= epoch.t_start_s - 1e-9) & (rec.t_s < end - 1e-9)
@@ -188,10 +190,14 @@ class PhaseRun:
             worst = err.max(axis=1)
             if isinstance(epoch.law, TransitionError):
                 ev = starts[epoch.t_start_s]
+                planned_end_s = epoch.t_start_s + ev.fields["duration_s"] + self.mission.transition.settle_s
                 row |= {
                     "kind": "transition",
                     "name": f"transition to {ev.fields['name']}",
                     "plan": {k: ev.fields[k] for k in self.transitions[0].summary()},
+                    # after the paths: waiting for every vehicle on its slot (or timed out)
+                    "hand_over_wait_s": round(max(row["t_end_s"] - planned_end_s, 0.0), 6),
+                    "hand_over": "timeout" if ev.fields["into"] in timed_out else "formed",
                     "max_error_from_planned_slot_m": float(worst.max()),
                     "min_separation_m": min_pairwise_separation_m(rec.pos_ned_m[sel]),
                 }

@@ -44,14 +44,20 @@ class PlannedTransition:
     goal_ned_m: np.ndarray
     capt_min_time_s: float
 
-    def offsets_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Slots (n, 3) [m] and their rates (n, 3) [m/s] ``t_s`` [s] into the transition."""
-        pos, rate = self.goal_ned_m.copy(), np.zeros_like(self.goal_ned_m)
+    def offsets_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Slots (n, 3) [m], their rates (n, 3) [m/s] and accelerations (n, 3) [m/s^2]
+        ``t_s`` [s] into the transition."""
+        pos, rate, accel = (
+            self.goal_ned_m.copy(),
+            np.zeros_like(self.goal_ned_m),
+            np.zeros_like(self.goal_ned_m),
+        )
         if t_s >= self.plan.duration_s:  # on the goal exactly (no round-off of p0 + (p1 - p0))
-            return pos, rate
+            return pos, rate, accel
         pos[self.rows] = self.plan.offsets_at(t_s)
         rate[self.rows] = self.plan.velocities_at(t_s)
-        return pos, rate
+        accel[self.rows] = self.plan.accelerations_at(t_s)
+        return pos, rate, accel
 
     def summary(self) -> dict[str, Any]:
         """The plan's figures (metrics.json, events, ``plan``)."""
@@ -97,7 +103,8 @@ def plan_phases(mission: Mission, laws: Sequence[PhaseLaw]) -> list[PlannedTrans
 
 @dataclass
 class PhaseEvent:
-    """``phase_started``, ``phase_timeout``, ``transition_started`` or ``transition_done`` at
+    """``phase_started``, ``phase_timeout``, ``transition_started``, ``transition_timeout`` or
+    ``transition_done`` at
     mission time ``t_s`` [s], with its fields."""
 
     name: str
@@ -108,18 +115,28 @@ class PhaseEvent:
 class PhaseClock:
     """Which phase flies at each law sample, and the slots during transitions.
 
-    Call :meth:`advance` once per law sample, before the law runs, with whether the current
-    phase's formation is formed at that sample (error <= tolerance) and the leader's
-    position (NED [m], mission frame; only read by a ``leader_reaches_ne_m`` end); it returns the events
-    of that sample and, during a transition, the slots and rates to fly (None otherwise).
+    Call :meth:`advance` once per law sample, before the law runs, with whether the
+    formation flown is formed at that sample (error <= tolerance; during a transition,
+    every vehicle on its planned slot) and the leader's position (NED [m], mission frame;
+    only read by a ``leader_reaches_ne_m`` end); it returns the events of that sample and,
+    during a transition, the slots, rates and accelerations to fly (None otherwise). :meth:`wants_formed`
+    says when ``formed`` is read (it costs a formation error to compute).
+
+    A transition ends when its paths and ``settle_s`` are flown and the vehicles are formed
+    on their new slots, or ``hand_over_timeout_s`` later at the latest (0: at the paths' end).
     """
 
     def __init__(
-        self, phases: Sequence[PhaseConfig], transitions: Sequence[PlannedTransition], settle_s: float
+        self,
+        phases: Sequence[PhaseConfig],
+        transitions: Sequence[PlannedTransition],
+        settle_s: float,
+        hand_over_timeout_s: float = 0.0,
     ):
         self.phases = list(phases)
         self.transitions = list(transitions)
         self.settle_s = settle_s
+        self.hand_over_timeout_s = hand_over_timeout_s
         self.phase = 0
         self.in_transition = False
         self.started_s = 0.0  # of the current phase or transition
@@ -127,6 +144,14 @@ class PhaseClock:
         self._started = False
         #: why each phase ended so far, in order: after, formed, leader_reached or timeout
         self.ended_by: list[str] = []
+
+    def wants_formed(self, t_s: float) -> bool:
+        """:meth:`advance` at ``t_s`` reads ``formed``: a transition whose paths are flown
+        (with a hand-over to wait for), or a phase that ends once formed."""
+        if self.in_transition:
+            planned_s = self.transitions[self.phase].plan.duration_s + self.settle_s
+            return self.hand_over_timeout_s > 0.0 and t_s - self.started_s >= planned_s - 1e-9
+        return self.phases[self.phase].end.formed_for_s is not None
 
     def _phase_over(self, t_s: float, formed: bool, leader_ne_m: np.ndarray | None) -> str | None:
         end = self.phases[self.phase].end
@@ -152,7 +177,7 @@ class PhaseClock:
 
     def advance(
         self, t_s: float, formed: bool, leader_pos_ned_m: np.ndarray | None = None
-    ) -> tuple[list[PhaseEvent], tuple[np.ndarray, np.ndarray] | None]:
+    ) -> tuple[list[PhaseEvent], tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
         events: list[PhaseEvent] = []
         if not self._started:
             self._started = True
@@ -161,13 +186,22 @@ class PhaseClock:
             tr = self.transitions[self.phase]
             into = tr.into
             elapsed = t_s - self.started_s
-            if elapsed < tr.plan.duration_s + self.settle_s - 1e-9:
+            planned_s = tr.plan.duration_s + self.settle_s
+            if elapsed < planned_s - 1e-9:
                 return events, tr.offsets_at(elapsed)
+            if not formed and self.hand_over_timeout_s > 0.0:
+                if elapsed < planned_s + self.hand_over_timeout_s - 1e-9:
+                    return events, tr.offsets_at(elapsed)  # on the goal: wait for the vehicles
+                events.append(
+                    PhaseEvent(
+                        "transition_timeout", t_s, {"into": into, "waited_s": round(elapsed - planned_s, 3)}
+                    )
+                )
             self.in_transition, self.phase, self.started_s = False, into, t_s
             self._formed_since = None
             events.append(PhaseEvent("transition_done", t_s, {"into": into, "flown_s": round(elapsed, 3)}))
             events.append(PhaseEvent("phase_started", t_s, {"phase": into, "name": self.phases[into].name}))
-            return events, (tr.goal_ned_m, np.zeros_like(tr.goal_ned_m))
+            return events, (tr.goal_ned_m, np.zeros_like(tr.goal_ned_m), np.zeros_like(tr.goal_ned_m))
         if self.phase == len(self.phases) - 1:
             return events, None
         why = self._phase_over(t_s, formed, leader_pos_ned_m)

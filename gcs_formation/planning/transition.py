@@ -100,6 +100,15 @@ class BetaProfile:
         duration = 2.0 * t_acc + max(0.0, 1.0 - accel * t_acc**2) / peak
         return BetaProfile(rate, accel, duration, t_acc, peak)
 
+    def accel_at(self, t_s: float) -> float:
+        """beta'' [1/s^2] at ``t_s`` [s] from the segment's start (0 outside [0, T])."""
+        T, ta, a = self.duration_s, self.accel_time_s, self.accel_max_per_s2
+        if t_s <= 0.0 or t_s >= T:
+            return 0.0
+        if t_s < ta:
+            return a
+        return 0.0 if t_s <= T - ta else -a
+
     def at(self, t_s: float) -> tuple[float, float]:
         """(beta, beta' [1/s]) at ``t_s`` [s] from the segment's start; clamped outside [0, T]."""
         T, ta, a, vp = self.duration_s, self.accel_time_s, self.accel_max_per_s2, self.peak_rate_per_s
@@ -157,6 +166,11 @@ class TransitionPlan:
         m, tau = self._segment(t_s)
         _, rate = self.profiles[m].at(tau)
         return rate * (self.waypoints_ned_m[m + 1] - self.waypoints_ned_m[m])
+
+    def accelerations_at(self, t_s: float) -> np.ndarray:
+        """(n, 3) accelerations of the offsets, NED [m/s^2], at ``t_s`` [s] (a feed-forward)."""
+        m, tau = self._segment(t_s)
+        return self.profiles[m].accel_at(tau) * (self.waypoints_ned_m[m + 1] - self.waypoints_ned_m[m])
 
 
 def capt_min_time_s(

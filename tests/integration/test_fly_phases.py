@@ -38,8 +38,8 @@ def test_phases_6_flies_its_three_shapes_with_events_and_true_separation(tmp_pat
     assert truth_windows_min_separation(f, phases) >= 2.0
     for p in phases[0::2]:
         assert p["formation_time_s"] is not None and p["final_formation_error_m"] <= 0.1
-    for p in phases[1::2]:
-        assert p["max_error_from_planned_slot_m"] <= 0.4
+    for p in phases[1::2]:  # 0.036-0.039 m with the slots' acceleration fed forward
+        assert p["max_error_from_planned_slot_m"] <= 0.1 and p["hand_over"] == "formed"
     assert all(r.final_landed for r in f.result.reports.values())
 
 
@@ -53,8 +53,8 @@ def test_v_then_column_changes_law_in_flight_with_events_and_true_separation(tmp
     assert truth_windows_min_separation(f, phases) >= 5.0
     for p in phases[0::2]:
         assert p["formation_time_s"] is not None and p["final_formation_error_m"] <= 0.5
-    for p in phases[1::2]:  # offline 0.78 and 0.72 m (a fresh DES flies out of the V)
-        assert p["max_error_from_planned_slot_m"] <= 0.9
+    for p in phases[1::2]:  # 0.155 and 0.046 m (a fresh DES flies out of the V)
+        assert p["max_error_from_planned_slot_m"] <= 0.25 and p["hand_over"] == "formed"
     assert all(r.final_landed for r in f.result.reports.values())
 
 
@@ -108,5 +108,6 @@ def test_phases_6_flown_by_the_command_over_udp_on_the_embedded_stub(tmp_path: P
     assert [p["kind"] for p in phases] == ["phase", "transition", "phase", "transition", "phase"]
     assert min(p["min_separation_m"] for p in phases) >= 2.0
     for p in phases[1::2]:
-        assert p["max_error_from_planned_slot_m"] <= 0.45  # 0.33-0.34 m flown at 4x
+        # 0.067-0.074 m flown at 4x (0.33-0.34 m before the slots' acceleration was fed forward)
+        assert p["max_error_from_planned_slot_m"] <= 0.2 and p["hand_over"] == "formed"
     assert all(p["formation_time_s"] is not None for p in phases[0::2])

@@ -178,6 +178,34 @@ def test_the_clock_ends_a_phase_when_the_leader_reaches_a_waypoint_or_on_its_tim
     assert t == pytest.approx(70.0, abs=0.011) and why == ["timeout"]  # 20 m north of its track
 
 
+def test_the_next_law_takes_over_once_the_vehicles_are_on_their_slots_or_on_the_timeout() -> None:
+    m = load_mission(PHASES_6)
+    transitions = plan_phases(m, _laws(m))
+    d0 = transitions[0].plan.duration_s
+
+    def first_hand_over(on_slots_after_s: float, timeout_s: float) -> tuple[float, list[str]]:
+        clock = PhaseClock(list(m.phases or []), transitions, settle_s=0.0, hand_over_timeout_s=timeout_s)
+        names: list[str] = []
+        for k in range(20000):
+            t = k * 0.01
+            asked = clock.wants_formed(t)
+            # read only after the paths, with a hand-over to wait for
+            assert asked == (timeout_s > 0 and clock.in_transition and t - 60.0 >= d0 - 1e-9)
+            events, slots = clock.advance(t, asked and t >= 60.0 + on_slots_after_s)
+            names += [e.name for e in events]
+            if "transition_done" in names:
+                assert slots is not None and not slots[1].any()  # held on the goal while waiting
+                return t, names
+        raise AssertionError("no hand-over")
+
+    t, names = first_hand_over(d0 + 2.5, timeout_s=30.0)  # on their slots 2.5 s after the paths
+    assert t == pytest.approx(60.0 + d0 + 2.5, abs=0.011) and "transition_timeout" not in names
+    t, names = first_hand_over(d0 + 50.0, timeout_s=30.0)  # never there: 30 s later at the latest
+    assert t == pytest.approx(60.0 + d0 + 30.0, abs=0.011) and "transition_timeout" in names
+    t, _ = first_hand_over(d0 + 50.0, timeout_s=0.0)  # 0: when the paths end
+    assert t == pytest.approx(60.0 + d0, abs=0.011)
+
+
 @pytest.mark.parametrize(
     ("end", "message"),
     [
@@ -200,12 +228,12 @@ def test_a_phase_end_takes_one_condition(end: dict[str, Any], message: str) -> N
 def test_slots_move_along_the_plan_and_stop_on_the_goal() -> None:
     m = load_mission(PHASES_6)
     tr = plan_phases(m, _laws(m))[0]
-    mid, rate = tr.offsets_at(0.5 * tr.plan.duration_s)
+    mid, rate, _ = tr.offsets_at(0.5 * tr.plan.duration_s)
     np.testing.assert_allclose(mid[tr.rows], 0.5 * (tr.start_ned_m + tr.goal_ned_m)[tr.rows], atol=1e-9)
     assert np.linalg.norm(rate[tr.rows], axis=1).max() <= m.transition.max_speed_m_s + 1e-9
-    end, rate_end = tr.offsets_at(tr.plan.duration_s + 1.0)
+    end, rate_end, accel_end = tr.offsets_at(tr.plan.duration_s + 1.0)
     np.testing.assert_array_equal(end[tr.rows], tr.goal_ned_m[tr.rows])
-    assert not rate_end[tr.rows].any()
+    assert not rate_end[tr.rows].any() and not accel_end[tr.rows].any()
 
 
 @pytest.mark.parametrize("mission", ["phases_6", "backstepping_3"])
@@ -288,6 +316,13 @@ def test_law_changes_that_cannot_fly_name_the_key(edit, message: str) -> None:
 # ---------------------------------------------------------------- flown offline
 
 
+def _flown_over_capt(transition: dict[str, Any]) -> float:
+    """A transition flown, from its start to the next law's taking over (the vehicles in
+    their new slots), over the CAPT minimum time within the same limits."""
+    flown_s = transition["t_end_s"] - transition["t_start_s"]
+    return flown_s / transition["plan"]["capt_min_time_s"]
+
+
 def test_v_then_column_changes_law_twice_separated_and_forms_each_phase() -> None:
     res = simulate(load_mission(V_THEN_COLUMN))
     rows = res.metrics["phases"]
@@ -302,9 +337,9 @@ def test_v_then_column_changes_law_twice_separated_and_forms_each_phase() -> Non
         assert r["min_separation_m"] >= 5.0, r  # true positions (safety.min_separation_m 2)
     for r in rows[1::2]:
         assert r["plan"]["fallback"] is None
-        # a fresh DES law flies out of the V (its estimator starting): 0.78 m; into it 0.72 m
-        assert r["max_error_from_planned_slot_m"] <= 0.85
-        assert r["formed_after_over_capt_min"] <= 1.2
+        # a fresh DES law flies out of the V (its estimator starting): 0.155 m; into it 0.039 m
+        assert r["max_error_from_planned_slot_m"] <= 0.2
+        assert r["hand_over"] == "formed" and _flown_over_capt(r) <= 1.05  # the bar: 1.2
     for r in rows[0::2]:
         assert r["formation_time_s"] is not None
     assert rows[2]["final_formation_error_m"] <= 1e-5 and rows[4]["final_formation_error_m"] <= 1e-5
@@ -325,8 +360,10 @@ def test_phases_6_changes_shape_twice_separated_and_forms_each_phase() -> None:
         assert r["min_separation_m"] >= 2.0, r  # true positions, every stretch
     for r in rows[1::2]:
         assert r["plan"]["fallback"] is None and r["plan"]["capt_condition_holds"]
-        assert r["max_error_from_planned_slot_m"] <= 0.35  # the followers fly the plan
-        assert r["formed_after_over_capt_min"] <= 1.4  # formed in the new slots (0.1 m)
+        # the followers fly the plan: 0.007 m with the slots' acceleration fed forward (0.28 m
+        # without), handed over formed (0.1 m) 7 ms after the paths end
+        assert r["max_error_from_planned_slot_m"] <= 0.02
+        assert r["hand_over"] == "formed" and _flown_over_capt(r) <= 1.01  # the bar: 1.2
     for r in rows[0::2]:
         assert r["formation_time_s"] is not None and r["final_formation_error_m"] <= 0.1
     assert res.metrics["separation_corrections"] == 0
@@ -346,19 +383,22 @@ def test_a_phase_with_its_own_graph_and_gains_flies_a_fresh_law() -> None:
         "graph": {"kind": "ring", "pinned": [1, 9]},
         "alpha_1_s": 1.0,
     }
-    doc["timing"]["duration_s"] = 55.0  # the ring is not held its 10 s: the last stretch
+    doc["timing"]["duration_s"] = 55.0
     doc["outputs"]["snapshot_times_s"] = [0.0, 55.0]
     res = simulate(parse_mission(doc, "ring_graph.yaml"))
     rows = res.metrics["phases"]
     assert [(r["kind"], r.get("ended_by")) for r in rows] == [
         ("phase", "formed"),
         ("transition", None),
-        ("phase", "mission_end"),
+        ("phase", "formed"),
+        ("transition", None),
     ]
-    # the ring graph's law starts with the ring: formed 4.6 s in (the grid law, kept over a
-    # geometry-only change, forms the ring 0.6 s after its transition)
-    assert rows[2]["formation_time_s"] == pytest.approx(4.58, abs=0.05)
-    assert rows[2]["final_formation_error_m"] <= 0.2
+    # handed over formed (after the grid law flew the transition), the ring graph's fresh
+    # law keeps the ring from its first sample: formed at once and held its 10 s
+    ring = rows[2]
+    assert rows[1]["hand_over"] == "formed" and ring["formation_time_s"] == 0.0
+    assert ring["t_end_s"] - ring["t_start_s"] == pytest.approx(10.0, abs=0.05)
+    assert ring["max_formation_error_after_formed_m"] <= 0.2
     assert min(r["min_separation_m"] for r in rows) >= 6.5
 
 
@@ -386,7 +426,7 @@ def test_grid_circle_16_about_a_virtual_leader_flies_its_ring_and_grid_separated
     ]
     assert min(r["min_separation_m"] for r in rows) >= 2.0
     for r in rows[1::2]:
-        assert r["formed_after_over_capt_min"] <= 1.2  # back-stepping flies the moving slots
+        assert r["hand_over"] == "formed" and _flown_over_capt(r) <= 1.05  # 1.02: 0.6 s wait
         assert r["max_error_from_planned_slot_m"] <= 0.3  # 0.25 m: the lead inner loop's lag
     rec = res.recording
     ring = next(r for r in rows if r["name"] == "ring")

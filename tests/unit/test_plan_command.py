@@ -53,11 +53,11 @@ def test_plan_writes_the_phases_on_a_map_and_exits_0(tmp_path: Path) -> None:
     [
         (
             lambda d: d.update(safety={"geofence": {"radius_m": 150.0, "min_alt_m": 0.0, "max_alt_m": 50.0}}),
-            "safety.geofence: vehicle 4 outside the fence at t = 155.3 s",  # lag carries it over
+            "safety.geofence: vehicle 6 outside the fence at t = 152.2 s",  # lag carries it over
         ),
         (
             lambda d: d["phases"][1]["end"].update(formed_for_s=10.0, timeout_s=1.0),
-            "phases[1]: v: never formed within 0.1 m",
+            "phases[1].end: v: not formed for 10 s before timeout_s (1 s)",
         ),
         (
             lambda d: d["phases"][0].update(end={"leader_reaches_ne_m": [50.0, 90.0], "timeout_s": 70.0}),

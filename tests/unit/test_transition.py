@@ -130,6 +130,11 @@ def test_finite_differences_stay_within_limits_and_reach_them(distance_m: float,
     assert speed[:, 2].max() == pytest.approx(0.1 * peak_m_s, rel=1e-3)  # same beta, 1/10 the path
     ff = np.array([plan.velocities_at(float(t)) for t in ts])
     np.testing.assert_allclose(ff, vel, atol=2 * a_max * h)
+    # the acceleration feed-forward is the second difference, away from its switching times
+    ff_acc = np.array([plan.accelerations_at(float(t)) for t in ts])
+    smooth = np.abs(ff_acc - acc).max(axis=(1, 2)) < 1e-3
+    assert smooth.mean() >= 0.99  # only the samples within h of a switch differ
+    assert np.abs(ff_acc).max() == pytest.approx(a_max, rel=1e-12)
 
 
 def test_a_per_vehicle_speed_limit_binds_the_vehicle_with_the_smallest_v_over_d() -> None:
