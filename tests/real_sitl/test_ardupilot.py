@@ -25,7 +25,7 @@ AP_SPEEDUP = 5.0  # 4 instances at 5x leave a core to fly them on these 2 cores
 #: idle machine gives 0.29 m): these two fly slower
 PIGEON_SPEEDUP = 3.0
 ZT1_SPEEDUP = 2.5
-PHASES_SPEEDUP = 3.0  # 6 instances: as the pigeon's 5
+PHASES_SPEEDUP = 2.0  # 6 instances: at 3x, 85-134 late ticks in some runs (transitions 1.8-4.2 m off)
 
 
 def test_diamond_flies_with_one_command_and_every_instance_stops(arducopter: Path, tmp_path: Path) -> None:
@@ -139,7 +139,7 @@ def test_backstepping_3_z_t1(arducopter: Path, tmp_path: Path) -> None:
 
 
 def test_phases_6_changes_shape_on_real_firmware(arducopter: Path, tmp_path: Path) -> None:
-    # formed within 0.3 m, not the offline 0.1 m: ArduCopter holds the diamond at 0.14 m. A
+    # handed over within 0.3 m, not the offline 0.1 m: ArduCopter holds the diamond at 0.14 m. A
     # 20 Hz law, not the mission's 100 Hz: 300 Hz of law at 3x beside 6 SITL instances starved
     # fly on 2 cores (601 law samples skipped, a 5.1 m transition in one run of two)
     timing = {"formation_tolerance_m": 0.3, "law_period_s": 0.05}
@@ -165,14 +165,19 @@ def test_phases_6_changes_shape_on_real_firmware(arducopter: Path, tmp_path: Pat
     assert [e["name"] for e in started] == ["v", "line abreast"]
     assert [p["kind"] for p in phases] == ["phase", "transition", "phase", "transition", "phase"]
     assert min(p["min_separation_m"] for p in phases) >= 2.0  # safety.min_separation_m
-    for p in phases[0::2]:
-        assert p["formation_time_s"] is not None and p["final_formation_error_m"] <= 0.3, p
-    # Today's figure, not the bar: 0.97-0.99 m from the planned slot in two runs when this
-    # was added (stub 0.33 m): the slots accelerate at 0.5 m/s^2 and ArduCopter's velocity
-    # loop lags them; the DES position correction (~0.2 1/s) takes it back slowly (the
-    # real-firmware tracking of issue 10)
+    counters = f.metrics["counters"]
+    load = (
+        f"(skipped law samples {counters['skipped_law_samples']}, late ticks {counters['late_stream_ticks']})"
+    )
+    for p in phases[0::2]:  # held: the median error of each phase once it is under way
+        held = np.median(f.error_m(p["t_start_s"] + 5.0, p["t_end_s"]).max(axis=1))
+        assert held <= 0.2, (p["name"], held, load)
+    # Today's figure, not the bar: 0.70 m from the planned slot at 2x with the slots'
+    # acceleration fed forward (0.97-0.99 m without; stub 0.04-0.07 m): ArduCopter's
+    # velocity loop lags more than the mission's 0.2 s model the feed-forward is folded with,
+    # and the DES position correction (~0.2 1/s) takes it back slowly (issue 10's tracking)
     for p in phases[1::2]:
-        assert p["max_error_from_planned_slot_m"] <= 1.5, p
+        assert p["max_error_from_planned_slot_m"] <= 1.2 and p["hand_over"] == "formed", (p, load)
     assert all(r.final_landed for r in f.result.reports.values())
 
 
