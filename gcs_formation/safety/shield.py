@@ -55,9 +55,8 @@ condition (closing speed <= gamma_1 h) to hold initially and has no answer when 
 make its constraint infeasible; a fixed margin is either unsafe at speed or wasteful in
 formation. And the shield never touches a pair whose manoeuvre is clear: the paper
 missions, whose vehicles stay >= 6.4 m apart even when braking from their fastest
-transients, fly bit-for-bit as with the shield off, which is why it can be on by default
-(``safety.min_separation_m`` 2 m). Its cost, on the
-2-core bench machine (bench/shield_cost.py): a sample costs 0.28 ms for the 4 vehicles of
+transients, fly bit-for-bit as with the shield off. It is not on by default yet: on the
+2-core bench machine (bench/shield_cost.py) a sample costs 0.28 ms for the 4 vehicles of
 the diamond cruising (the shaper alone 0.04 ms), p99 12 ms for 250 vehicles converging on
 one point and 11.6 ms at 2,000, 1.8 ms cruising 2,000: the level search below runs several
 rounds of numpy calls per sample, and small fleets pay its fixed cost at every sample.

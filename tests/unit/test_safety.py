@@ -208,14 +208,13 @@ def test_many_vehicles_use_the_neighbour_search() -> None:
 # ---------------------------------------------------------------- the shaper
 
 
-def test_separation_is_on_by_default_and_off_switches_it_off() -> None:
+def test_separation_runs_when_configured_and_off_overrides_it() -> None:
     m = parse_mission(small_backstepping(), "bs.yaml")
-    assert m.safety.separation == "on" and m.safety.separation_m == 2.0  # the default
-    shaper = SetpointShaper(m)
-    assert shaper.separation is not None and shaper.separation.min_separation_m == 2.0
+    assert m.safety.separation == "on" and m.safety.separation_m is None
+    assert SetpointShaper(m).separation is None  # not yet on by default (its cost)
     data = small_backstepping()
-    data["safety"] = {"min_separation_m": None}
-    assert SetpointShaper(parse_mission(data, "bs.yaml")).separation is None
+    data["safety"] = {"min_separation_m": 2.0}
+    assert SetpointShaper(parse_mission(data, "bs.yaml")).separation is not None
     for off in ({"separation": "off"}, {"separation": False}):
         data = small_backstepping()
         data["safety"] = {"min_separation_m": 2.0, **off}
