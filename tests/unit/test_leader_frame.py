@@ -12,6 +12,7 @@ import pytest
 from gcs_formation.laws.base import LawInput, LeaderSample
 from gcs_formation.laws.des_follower import DesFollowerLaw
 from gcs_formation.laws.leader_frame import CourseFrame, course_yaw_rad
+from gcs_formation.metrics import min_pairwise_separation_m
 from gcs_formation.mission.loader import load_mission
 from gcs_formation.mission.schema import Mission
 from gcs_formation.mission.schema_leader import StagesProfile
@@ -80,10 +81,17 @@ def test_on_the_circle_the_diamond_turns_with_the_leader() -> None:
     assert err[t >= 60.0].max() >= 20.0
 
 
-def test_after_a_sudden_90_degree_turn_the_diamond_reforms_about_the_new_course() -> None:
+@pytest.mark.parametrize(
+    ("separation", "back_under_1_m_s", "closest_m"),
+    [("on", (20.5, 22.5), (2.0, 2.1)), ("off", (16.0, 18.0), (0.8, 1.0))],
+)
+def test_after_a_sudden_90_degree_turn_the_diamond_reforms_about_the_new_course(
+    separation: str, back_under_1_m_s: tuple[float, float], closest_m: tuple[float, float]
+) -> None:
     """3 m/s East, then North at 30 s: the slots jump 90 degrees about the leader (28 m for the
     rear one). With the paper's saturation (V_m 3 m/s, D_m 15 m) the followers are back under
-    1 m after 16.9 s and at 0.52 m by 50-60 s; the fixed frame stays 28.3 m off."""
+    1 m after 16.9 s with the shield off, but two of them pass 0.88 m apart; with the shield
+    at 2 m they keep 2.02 m and are back after 21.4 s. The fixed frame stays 28.3 m off."""
     profile = StagesProfile.model_validate(
         {
             "kind": "stages",
@@ -97,13 +105,16 @@ def test_after_a_sudden_90_degree_turn_the_diamond_reforms_about_the_new_course(
     update = {
         "leader": m.leader.model_copy(update={"profile": profile}),
         "timing": m.timing.model_copy(update={"duration_s": 60.0}),
+        "safety": m.safety.model_copy(update={"min_separation_m": 2.0, "separation": separation}),
     }
-    t, err, _ = _slot_error_about_the_course(_diamond("course", **update))
+    mission = _diamond("course", **update)
+    t, err, _ = _slot_error_about_the_course(mission)
     worst = err.max(axis=1)
     assert worst[(t > 20.0) & (t < 30.0)].max() <= 0.15  # straight at 3 m/s: 0.128 m
     late = np.nonzero((t >= 30.0) & (worst > 1.0))[0]
-    assert 15.0 <= t[late[-1]] - 30.0 <= 19.0
-    assert worst[t >= 50.0].max() <= 0.6
+    assert back_under_1_m_s[0] <= t[late[-1]] - 30.0 <= back_under_1_m_s[1]
+    closest = min_pairwise_separation_m(simulate(mission).recording.pos_ned_m)
+    assert closest_m[0] <= closest <= closest_m[1]
 
 
 def test_course_frame_yaws_the_followers_with_the_leader() -> None:
