@@ -82,11 +82,14 @@ def test_on_the_circle_the_diamond_turns_with_the_leader() -> None:
 
 
 @pytest.mark.parametrize(
-    ("separation", "back_under_1_m_s", "closest_m"),
-    [("on", (20.5, 22.5), (2.0, 2.1)), ("off", (16.0, 18.0), (0.8, 1.0))],
+    ("separation", "back_under_1_m_s", "closest_m", "late_max_m"),
+    [("on", (20.5, 22.5), (2.0, 2.1), 1.4), ("off", (16.0, 18.0), (0.8, 1.0), 0.6)],
 )
 def test_after_a_sudden_90_degree_turn_the_diamond_reforms_about_the_new_course(
-    separation: str, back_under_1_m_s: tuple[float, float], closest_m: tuple[float, float]
+    separation: str,
+    back_under_1_m_s: tuple[float, float],
+    closest_m: tuple[float, float],
+    late_max_m: float,
 ) -> None:
     """3 m/s East, then North at 30 s: the slots jump 90 degrees about the leader (28 m for the
     rear one). With the paper's saturation (V_m 3 m/s, D_m 15 m) the followers are back under
@@ -113,6 +116,7 @@ def test_after_a_sudden_90_degree_turn_the_diamond_reforms_about_the_new_course(
     assert worst[(t > 20.0) & (t < 30.0)].max() <= 0.15  # straight at 3 m/s: 0.128 m
     late = np.nonzero((t >= 30.0) & (worst > 1.0))[0]
     assert back_under_1_m_s[0] <= t[late[-1]] - 30.0 <= back_under_1_m_s[1]
+    assert worst[t >= 50.0].max() <= late_max_m  # 0.52 m off, 1.33 m with the shield
     closest = min_pairwise_separation_m(simulate(mission).recording.pos_ned_m)
     assert closest_m[0] <= closest <= closest_m[1]
 
