@@ -105,6 +105,9 @@ class FleetPhysics:
         self.vel_t = np.zeros((n, 3))
         self.acc_t = np.zeros((n, 3))
         self.kp_1_s = np.full(n, 0.4)
+        #: rows whose position target moves on by its velocity target between setpoints
+        #: (ArduCopter's GUIDED position+velocity: AC_PosControl advances the target)
+        self.pos_t_moves = np.zeros(n, dtype=bool)
         self.xy_max_m_s = np.full(n, 10.0)
         self.up_max_m_s = np.full(n, 2.5)
         self.dn_max_m_s = np.full(n, 1.5)
@@ -179,6 +182,9 @@ class FleetPhysics:
         acc_axes = m == ACC
         if nz(acc_axes):
             self.vel_t[acc_axes] += self.acc_t[acc_axes] * dt_s
+        if nz(self.pos_t_moves):
+            moving = (m == POS) & self.pos_t_moves[:, None]
+            self.pos_t[moving] += self.vel_t[moving] * dt_s
         # no thrust when disarmed; an autopilot that holds the vehicle landed
         off = ~self.armed
         falling = off & ~self.on_ground

@@ -69,6 +69,7 @@ class ArduPilotVehicle(SimVehicle):
     """
 
     ARM_DELAY_S = 0.4
+    POS_TARGET_MOVES = True  # AC_PosControl::input_pos_vel_accel_xy advances the target
     ORIGIN_AT_WARMUP_FRACTION = 1.0  # no position before the EKF is ready (real: ~42 s)
 
     AUTOPILOT = MAV_AUTOPILOT_ARDUPILOTMEGA

@@ -27,6 +27,7 @@ class VehicleGuidance(VehicleTelemetry):
         ph_ = self.phys
         r = self.row
         ph_.axis_mode[r] = modes
+        ph_.pos_t_moves[r] = False
         ph_.pos_t[r] = self._pos() if pos_t is None else pos_t
         ph_.vel_t[r] = (0.0, 0.0, 0.0) if vel_t is None else vel_t
         ph_.acc_t[r] = (0.0, 0.0, 0.0) if acc_t is None else acc_t

@@ -116,6 +116,10 @@ class VehicleSetpoints(VehicleGuidance):
             "yaw_rate": msg.yaw_rate if use_rate else None,
         }
 
+    #: does a position target sent with a velocity move on by it until the next setpoint?
+    #: (ArduCopter: yes; PX4 holds the last trajectory setpoint as sent)
+    POS_TARGET_MOVES = False
+
     def _mask_acceptable(self, groups: dict[str, Any]) -> bool:
         return True
 
@@ -148,6 +152,9 @@ class VehicleSetpoints(VehicleGuidance):
                     pos_t[i] = float(self.phys.pos_t[r, i])
         self._limit_velocity(vel_t)
         self.phys.axis_mode[r] = modes
+        self.phys.pos_t_moves[r] = self.POS_TARGET_MOVES and any(
+            p and v for p, v in zip(sp["pos_used"], sp["vel_used"], strict=True)
+        )
         self.phys.pos_t[r] = pos_t
         self.phys.vel_t[r] = vel_t
         self.phys.acc_t[r] = acc_t

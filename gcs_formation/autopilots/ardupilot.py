@@ -45,6 +45,9 @@ class ArduPilotCopter:
     name = "ardupilot"
     #: GUIDED takes setpoints as soon as it is entered
     setpoints_before_formation_mode_s = 0.0
+    #: PSC_POSXY_P's default (Copter 4.x): GUIDED flies v + P (p_target - p), the target
+    #: moving on by the velocity between our setpoints (AC_PosControl::input_pos_vel_accel_xy)
+    position_gain_1_s = 1.0
 
     def mode_name(self, custom_mode: int) -> str:
         return COPTER_MODES.get(custom_mode, f"MODE{custom_mode}")

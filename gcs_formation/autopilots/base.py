@@ -107,6 +107,9 @@ class AutopilotAdapter(Protocol):
     #: how long [s] our setpoints must already be streaming when :meth:`formation_mode` is
     #: sent (PX4 refuses OFFBOARD until they have for > 1 s); 0: no wait
     setpoints_before_formation_mode_s: float
+    #: the default gain [1/s] of the autopilot's horizontal position loop, which flies a
+    #: position target sent with a velocity (``flight.tracking``)
+    position_gain_1_s: float
 
     def mode_name(self, custom_mode: int) -> str: ...
     def formation_mode(self) -> CommandSpec: ...

@@ -73,6 +73,9 @@ class Px4:
 
     name = "px4"
     setpoints_before_formation_mode_s = SETPOINTS_BEFORE_OFFBOARD_S
+    #: MPC_XY_P's default: OFFBOARD flies v + P (p_target - p), the target held between
+    #: our setpoints
+    position_gain_1_s = 0.95
 
     def mode_name(self, custom_mode_value: int) -> str:
         main, sub = split_mode(custom_mode_value)

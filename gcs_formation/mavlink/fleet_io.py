@@ -12,7 +12,14 @@ import math
 
 import numpy as np
 
-from gcs_formation.mavlink.messages import MASK_ACCEL, MASK_ALL, MASK_VELOCITY, MASK_YAW, Setpoint
+from gcs_formation.mavlink.messages import (
+    MASK_ACCEL,
+    MASK_ALL,
+    MASK_POSITION,
+    MASK_VELOCITY,
+    MASK_YAW,
+    Setpoint,
+)
 from gcs_formation.mavlink.vehicle import VehicleSession
 
 _MASK_VEL = MASK_ALL & ~MASK_VELOCITY
@@ -24,16 +31,19 @@ def send_velocity_setpoints(
     accel_ff_ned_m_s2: np.ndarray | None = None,
     yaw_rad: np.ndarray | None = None,
     time_boot_ms: int = 0,
+    pos_local_ned_m: np.ndarray | None = None,
 ) -> None:
     """Send row r of the arrays to ``sessions[r]`` (None rows are skipped), for a fleet tick.
 
     The frames are those of ``sessions[r].send_setpoint(Setpoint(vel_ned_m_s=vel[r],
-    accel_ff_ned_m_s2=accel[r], yaw_rad=yaw[r]), time_boot_ms)`` (LOCAL_NED), where an
-    all-NaN ``accel_ff_ned_m_s2`` row and a non-finite ``yaw_rad`` mean "not sent" (None),
-    without building a Setpoint per vehicle. Arrays: (n, 3) NED [m/s], (n, 3) [m/s^2],
-    (n,) [rad].
+    pos=pos[r], accel_ff_ned_m_s2=accel[r], yaw_rad=yaw[r]), time_boot_ms)`` (LOCAL_NED),
+    where an all-NaN ``accel_ff_ned_m_s2`` or ``pos_local_ned_m`` row and a non-finite
+    ``yaw_rad`` mean "not sent" (None), without building a Setpoint per vehicle. Arrays:
+    (n, 3) NED [m/s], (n, 3) [m/s^2], (n,) [rad], (n, 3) [m] in each vehicle's own
+    LOCAL_POSITION_NED frame.
     """
     vel = vel_ned_m_s.tolist()
+    pos = None if pos_local_ned_m is None else pos_local_ned_m.tolist()
     acc = None if accel_ff_ned_m_s2 is None else accel_ff_ned_m_s2.tolist()
     yaw = None if yaw_rad is None else yaw_rad.tolist()
     t_ms = int(time_boot_ms) & 0xFFFFFFFF
@@ -42,7 +52,13 @@ def send_velocity_setpoints(
             continue
         vx, vy, vz = vel[r]
         mask = _MASK_VEL
-        ax = ay = az = y = 0.0
+        ax = ay = az = y = px = py = pz = 0.0
+        if pos is not None:
+            px, py, pz = pos[r]
+            if px == px and py == py and pz == pz:  # finite row (NaN: velocity only)
+                mask &= ~MASK_POSITION
+            else:
+                px = py = pz = 0.0
         if acc is not None:
             ax, ay, az = acc[r]
             if ax == ax or ay == ay or az == az:  # not all NaN
@@ -67,13 +83,14 @@ def send_velocity_setpoints(
             s.send_setpoint(
                 Setpoint(
                     vel_ned_m_s=(vx, vy, vz),
+                    pos=(px, py, pz) if not mask & MASK_POSITION else None,
                     accel_ff_ned_m_s2=(ax, ay, az) if not mask & MASK_ACCEL else None,
                     yaw_rad=y if not mask & MASK_YAW else None,
                 ),
                 t_ms,
             )
             continue
-        s.link.send(enc.encode(t_ms, mask, 1, 0.0, 0.0, 0.0, vx, vy, vz, ax, ay, az, y, 0.0), s.addr)
+        s.link.send(enc.encode(t_ms, mask, 1, px, py, pz, vx, vy, vz, ax, ay, az, y, 0.0), s.addr)
         s.setpoints_sent += 1
 
 

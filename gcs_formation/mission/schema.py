@@ -33,6 +33,7 @@ from gcs_formation.mission.schema_flight import (
     Probability,
     SigningConfig,
     TakeoffConfig,
+    TrackingConfig,
 )
 from gcs_formation.mission.schema_formation import (
     BacksteppingFormation,
@@ -113,6 +114,7 @@ __all__ = [
     "SystemId",
     "TakeoffConfig",
     "TimingConfig",
+    "TrackingConfig",
     "TransitionConfig",
     "Vec2",
     "Vec3",

@@ -213,6 +213,27 @@ class EntryConfig(StrictModel):
     )
 
 
+class TrackingConfig(StrictModel):
+    """How the formation's velocities are sent (``flight.tracking``).
+
+    ``position_velocity``: each velocity setpoint carries a position target that integrates
+    the velocities commanded (where a vehicle that flew them exactly would be), so the
+    autopilot's own position loop removes its velocity loop's deficit; the target is kept
+    within ``leash_m`` of the vehicle and the correction within the vehicles' velocity
+    limits. ``velocity``: velocities only (what the laws' models fly; also what is sent while
+    the separation shield is on: it certifies velocities, not a position loop on top)."""
+
+    setpoint: Literal["position_velocity", "velocity"] = Field(
+        "position_velocity", description="What each formation setpoint carries."
+    )
+    leash_m: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = Field(
+        1.0,
+        description="Largest distance of a position target from the vehicle [m]: about a "
+        "second of ArduCopter's velocity lag at 1 m/s; the autopilot flies at most its "
+        "position gain (about 1 1/s) times this on top of the velocity.",
+    )
+
+
 class FlightConfig(StrictModel):
     """How ``gcs-formation fly`` flies the mission on MAVLink vehicles.
 
@@ -273,4 +294,7 @@ class FlightConfig(StrictModel):
     takeoff: TakeoffConfig = Field(default_factory=TakeoffConfig, description="Takeoff altitudes.")
     entry: EntryConfig = Field(
         default_factory=EntryConfig, description="Gains and tolerances of the transits."
+    )
+    tracking: TrackingConfig = Field(
+        default_factory=TrackingConfig, description="What the formation's setpoints carry."
     )

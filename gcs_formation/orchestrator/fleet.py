@@ -17,6 +17,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from gcs_formation.estimation.velocity_scale import VelocityScale
 from gcs_formation.mavlink.fleet_io import mission_states
 from gcs_formation.mavlink.vehicle import VehicleSession
 from gcs_formation.orchestrator.core import FleetObservation
@@ -81,6 +82,8 @@ class FleetEstimate:
         self._dr_vel = np.zeros((n, 3))
         self._dr_tau_s = np.asarray(lag_tau_s, dtype=float)
         self._dr_at_s = 0.0
+        #: reported velocities put on their positions' terms (ArduCopter SITL: 2-2.5 % low, turned)
+        self.velocity_scale = VelocityScale(n)
         #: rows a failsafe took out of the formation: the law sees them as never heard
         self._out = np.zeros(n, dtype=bool)
         #: the latest observation (before the first update: nobody heard, age inf)
@@ -94,12 +97,14 @@ class FleetEstimate:
 
         Each report is up to one telemetry period old (50 ms at 20 Hz); at 12 m/s that
         staleness alone biases a tracking law by 0.3 m, so positions are extrapolated with
-        the reported velocity over their age (bounded by the link timeout). The age is from
+        the reported velocity over their age (bounded by the link timeout); velocities are put
+        on the scale of the positions first (:class:`VelocityScale`). The age is from
         the vehicle's own sample time (``time_boot_ms``), not from when we read it. Rows
         never heard are zeros with age inf; rows taken out of the formation keep their
         predicted state with age inf (the law re-forms without them).
         """
         pos, vel, sampled = mission_states(sessions)
+        self.velocity_scale.correct(pos, vel, sampled)
         if self._observed.any():
             self._learn_turn_rate(vel, sampled)
         age = now_s - sampled

@@ -27,6 +27,7 @@ from gcs_formation.logs import EventLog
 from gcs_formation.mavlink.messages import Setpoint
 from gcs_formation.mavlink.vehicle import VehicleSession
 from gcs_formation.mission.schema import FlightConfig, Mission
+from gcs_formation.models.reference import PositionReference
 from gcs_formation.orchestrator import plans
 from gcs_formation.orchestrator.core import FleetObservation, FormationController
 from gcs_formation.orchestrator.failsafes import FailsafeResponse
@@ -56,6 +57,7 @@ class FlightPhases:
     observed_only: set[int]
     failsafes: FailsafeResponse
     controller: FormationController | None
+    reference: PositionReference | None
     stream: dict[int, Setpoint]
     stream_period_s: float
     setpoint_hold_s: float
@@ -192,6 +194,21 @@ class FlightPhases:
             self.mission, link_timeout_s=self.flight.link_timeout_s, setpoint_hold_s=self.setpoint_hold_s
         )
         self.failsafes.controller = self.controller
+        tracking = self.flight.tracking
+        if tracking.setpoint == "position_velocity" and self.controller.shaper.separation is not None:
+            # the shield certifies velocities flown through the vehicles' lag (feed-forward
+            # folded in); a position loop's correction on top is outside what it proves
+            self.events.write(
+                "tracking", self.clock(), setpoint="velocity", why="safety.min_separation_m: the shield"
+            )
+        elif tracking.setpoint == "position_velocity":
+            gains = [
+                self.adapters[vid].position_gain_1_s if vid in self.adapters else 1.0
+                for vid in self.mission.vehicle_ids
+            ]
+            self.reference = PositionReference(
+                self.controller.shaper.limits, np.array(gains, dtype=float), tracking.leash_m
+            )
         # why: a full collection walking the set-up objects mid-formation is a multi-ms stall
         # of the control tick; freeze them out of the collector until the formation ends.
         assert self._frozen_depth > 0, "build the controller inside _frozen_heap()"

@@ -38,7 +38,8 @@ from gcs_formation.mavlink.router import FleetRouter
 from gcs_formation.mavlink.vehicle import VehicleSession
 from gcs_formation.mission.schema import Mission
 from gcs_formation.models import velocity_lag_s
-from gcs_formation.orchestrator.core import FleetObservation, FormationController
+from gcs_formation.models.reference import PositionReference
+from gcs_formation.orchestrator.core import FleetObservation, FleetSetpoints, FormationController
 from gcs_formation.orchestrator.failsafes import FailsafeAbort, FailsafeResponse
 from gcs_formation.orchestrator.fleet import FleetEstimate
 from gcs_formation.orchestrator.ladder import Rung
@@ -148,6 +149,8 @@ class FlightRunner(FlightPhases):
         self.next_heartbeat_s = 0.0
         self.phase = Phase.DISCOVERY
         self.controller: FormationController | None = None
+        #: the formation's position targets (``flight.tracking``), built with the controller
+        self.reference: PositionReference | None = None
         self.frame_height_m = self.flight.frame_height_m
         self.late_stream_ticks = 0
         self.fail_silent = False
@@ -282,13 +285,9 @@ class FlightRunner(FlightPhases):
             if out is not None:
                 self.fleet.record_command(out.rows, out.vel_ned_m_s)
                 row_sessions = self._streamed_sessions()
-                send_velocity_setpoints(
-                    [row_sessions[r] for r in out.rows.tolist()],
-                    out.vel_ned_m_s,
-                    out.accel_ff_ned_m_s2,
-                    out.yaw_rad,
-                    int(now_s * 1000),
-                )
+                sessions = [row_sessions[r] for r in out.rows.tolist()]
+                pos, accel = self._position_targets(now_s, out, sessions)
+                send_velocity_setpoints(sessions, out.vel_ned_m_s, accel, out.yaw_rad, int(now_s * 1000), pos)
             if self.controller.phases is not None and self.controller.phases.events:
                 self._write_phase_events(self.controller.phases)
             return
@@ -298,6 +297,33 @@ class FlightRunner(FlightPhases):
             s = self.sessions.get(vid)
             if s is not None:
                 s.send_setpoint(sp, int(now_s * 1000))
+
+    def _position_targets(
+        self, now_s: float, out: FleetSetpoints, sessions: list[VehicleSession | None]
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The position targets (m, 3) sent with ``out``'s velocities, each in its vehicle's
+        own LOCAL_POSITION_NED frame [m] (NaN rows: velocity only), and the acceleration
+        feed-forward [m/s^2]: the law's where it gives one, else the commanded velocities'
+        smoothed rate of change, so that the target is a consistent kinematic path (with
+        a separation shield on, none: the shield folds feed-forward into the velocity).
+        Targets None (and the law's acceleration) when ``flight.tracking`` sends velocities."""
+        if self.reference is None:
+            return None, out.accel_ff_ned_m_s2
+        rows = out.rows
+        ref = self.reference.advance(now_s, rows, self.fleet.observation.pos_ned_m[rows], out.vel_ned_m_s)
+        local = np.full_like(ref, np.nan)
+        for k, s in enumerate(sessions):
+            origin = None if s is None else s.local_origin_in_mission_ned()
+            if origin is not None:
+                local[k] = ref[k] - origin
+        local[:, 2] -= self.frame_height_m
+        accel = out.accel_ff_ned_m_s2
+        if self.controller is not None and self.controller.shaper.folds_feedforward:
+            return local, accel
+        implied = self.reference.accel_ned_m_s2[rows]
+        if accel is None:
+            return local, implied
+        return local, np.where(np.isfinite(accel).any(axis=1)[:, None], accel, implied)
 
     def _write_phase_events(self, phases: PhaseRun) -> None:
         """The mission phases' events since the last tick (mission times), flushed: each

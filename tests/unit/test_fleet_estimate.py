@@ -47,5 +47,7 @@ def test_any_other_silent_vehicle_stays_where_the_link_timeout_left_it(
 ) -> None:
     predicted, truth = _fly(monkeypatch, observed=False)
     last_pos, last_vel = _circle(5.0)
-    np.testing.assert_allclose(predicted, last_pos + last_vel * 1.0, atol=1e-9)
+    # extrapolated with its last velocity for the link timeout; that velocity is put on its
+    # positions' terms (VelocityScale), whose trapezoid of a turning velocity is 2e-6 off
+    np.testing.assert_allclose(predicted, last_pos + last_vel * 1.0, atol=1e-5)
     assert np.linalg.norm(predicted - truth) >= 10.0

@@ -1,0 +1,97 @@
+"""How each vehicle's reported horizontal velocity differs from the way its positions move.
+
+Real ArduCopter 4.7 SITL reports velocities 2-2.5 % smaller than its own positions move,
+and turned by about 10 mrad, the sign depending on how the vehicle is yawed to its track
+(LOCAL_POSITION_NED over ``time_boot_ms`` on the diamond: the displacement over the integral
+of the reported velocity is 1.020-1.027; the reported direction leads the positions' by
++11 mrad on the leader, which faces along its track, and trails by 9 mrad on followers
+flown with a fixed yaw). A law feeds the leader's velocity forward, so a follower that flies
+exactly what it is told trails its slot by that deficit over the law's position gain: on
+the diamond 0.09 m along track and 0.06 m across it, behind a 0.2 1/s DES follower.
+Positions are what a formation is made of, so velocities are put on their terms.
+
+Per vehicle, horizontally, with exponential forgetting over ``memory_s``: the complex
+least-squares factor ``z`` (a scale and a turn) of ``dp ~ z * integral(v dt)`` between
+successive reports (North + i East; trapezoidal integral of the reported velocity), used
+once the vehicle has flown ``min_travel_m`` within that memory and bounded to
+``|z - 1| <= max_correction``. Position noise is uncorrelated with the integral and
+averages out; a vehicle at rest keeps its last factor; vertical velocity is left as
+reported (it averages zero in a formation and its noise would dominate).
+
+Frames: NED, positions [m], velocities [m/s], times [s].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["VelocityScale"]
+
+
+class VelocityScale:
+    """Per-row factor from reported to position-consistent horizontal velocity.
+
+    Args:
+        n: number of rows (vehicles).
+        memory_s: time constant of the forgetting [s].
+        min_travel_m: distance flown within the memory before a factor is used [m].
+        max_correction: largest correction, ``|z - 1|`` (no unit).
+        max_gap_s: reports further apart than this are not paired [s].
+    """
+
+    def __init__(
+        self,
+        n: int,
+        memory_s: float = 10.0,
+        min_travel_m: float = 3.0,
+        max_correction: float = 0.1,
+        max_gap_s: float = 0.5,
+    ) -> None:
+        self.memory_s = memory_s
+        self.min_travel_m = min_travel_m
+        self.max_correction = max_correction
+        self.max_gap_s = max_gap_s
+        #: the factor in use per row, North + i East (1 until enough travel)
+        self.factor = np.ones(n, dtype=complex)
+        self._pos = np.full(n, np.nan + 0j)
+        self._vel = np.full(n, np.nan + 0j)
+        self._at_s = np.full(n, np.nan)
+        self._s_pv = np.zeros(n, dtype=complex)
+        self._s_vv = np.zeros(n)
+        self._travel_m = np.zeros(n)
+
+    def correct(self, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray, sampled_s: np.ndarray) -> None:
+        """Learn from each row's latest report (n, 3), (n, 3), (n,) (``-inf``/NaN: none; a
+        report already seen changes nothing), then put ``vel_ned_m_s`` (changed in place)
+        on its positions' terms."""
+        new = np.isfinite(sampled_s) & (sampled_s != self._at_s)
+        if new.any():
+            self._learn(new, pos_ned_m, vel_ned_m_s, sampled_s)
+        if (self.factor != 1.0).any():
+            v = (vel_ned_m_s[:, 0] + 1j * vel_ned_m_s[:, 1]) * self.factor
+            vel_ned_m_s[:, 0] = v.real
+            vel_ned_m_s[:, 1] = v.imag
+
+    def _learn(self, new: np.ndarray, pos: np.ndarray, vel: np.ndarray, sampled_s: np.ndarray) -> None:
+        p = pos[:, 0] + 1j * pos[:, 1]
+        v = vel[:, 0] + 1j * vel[:, 1]
+        dt = sampled_s - self._at_s
+        paired = new & (dt > 0.0) & (dt <= self.max_gap_s)
+        if paired.any():
+            r = np.flatnonzero(paired)
+            d = dt[r]
+            dp = p[r] - self._pos[r]
+            iv = 0.5 * (v[r] + self._vel[r]) * d
+            keep = np.exp(-d / self.memory_s)
+            self._s_pv[r] = keep * self._s_pv[r] + dp * np.conj(iv)
+            self._s_vv[r] = keep * self._s_vv[r] + (iv * np.conj(iv)).real
+            self._travel_m[r] = keep * self._travel_m[r] + np.abs(iv)
+            ready = r[(self._travel_m[r] >= self.min_travel_m) & (self._s_vv[r] > 0.0)]
+            if ready.size:
+                z = self._s_pv[ready] / self._s_vv[ready] - 1.0
+                big = np.abs(z) > self.max_correction
+                z[big] *= self.max_correction / np.abs(z[big])
+                self.factor[ready] = 1.0 + z
+        self._pos[new] = p[new]
+        self._vel[new] = v[new]
+        self._at_s[new] = sampled_s[new]

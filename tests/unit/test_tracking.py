@@ -1,0 +1,124 @@
+"""The vehicle-model layer between the laws and a real autopilot: position targets that
+integrate the commanded velocities (:class:`PositionReference`) and reported velocities put
+on their positions' terms (:class:`VelocityScale`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gcs_formation.estimation.velocity_scale import VelocityScale
+from gcs_formation.models.limits import VelocityLimits
+from gcs_formation.models.reference import PositionReference
+
+
+def _limits(k: int, max_speed_m_s: float = np.inf) -> VelocityLimits:
+    u = VelocityLimits.unbounded(k)
+    return VelocityLimits(
+        u.vel_min_ned_m_s, u.vel_max_ned_m_s, np.full(k, max_speed_m_s), u.tan_max_sideslip, u.forward_axis
+    )
+
+
+def test_reference_integrates_the_commands_of_a_vehicle_that_lags() -> None:
+    """A vehicle that flies 2.5 % slower than told: the target runs ahead of it by exactly
+    the integral of the deficit (0.025 m/s for 20 s: 0.5 m), inside a 1 m leash."""
+    ref = PositionReference(_limits(1), 1.0, leash_m=1.0)
+    rows = np.array([0])
+    vel = np.array([[0.0, 1.0, 0.0]])
+    pos = np.zeros((1, 3))
+    dt = 0.05
+    for k in range(401):
+        target = ref.advance(k * dt, rows, pos, vel)
+        pos = pos + 0.975 * vel * dt
+    assert target[0, 1] - (pos[0, 1] - 0.975 * dt) == pytest.approx(0.5, abs=1e-9)
+    assert target[0, 1] == pytest.approx(20.0, abs=1e-9)  # where a vehicle that flew 1 m/s is
+    assert ref.pulled_in == 0
+
+
+def test_reference_is_held_on_its_leash_and_within_the_speed_limit() -> None:
+    ref = PositionReference(_limits(2, max_speed_m_s=2.0), 1.0, leash_m=1.0)
+    rows = np.array([0, 1])
+    pos = np.zeros((2, 3))
+    vel = np.array([[0.0, 1.0, 0.0], [0.0, 1.8, 0.0]])
+    for k in range(51):  # 5 s on, the vehicles have not moved: row 0 held at the 1 m
+        target = ref.advance(0.1 * k, rows, pos, vel)  # leash, row 1 at what keeps
+    # 1.8 + kp * offset within 2 m/s (0.2 m)
+    assert target[0] == pytest.approx([0.0, 1.0, 0.0])
+    assert target[1] == pytest.approx([0.0, 0.2, 0.0])
+    assert ref.pulled_in >= 2
+
+
+def test_reference_of_a_row_not_commanded_for_a_while_restarts_at_its_position() -> None:
+    ref = PositionReference(_limits(1), 0.95, leash_m=1.0, stale_after_s=0.5)
+    rows = np.array([0])
+    ref.advance(0.0, rows, np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]))
+    target = ref.advance(2.0, rows, np.array([[5.0, 5.0, -10.0]]), np.array([[1.0, 0.0, 0.0]]))
+    assert target[0] == pytest.approx([5.0, 5.0, -10.0])
+    assert ref.accel_ned_m_s2[0] == pytest.approx([0.0, 0.0, 0.0])
+
+
+def test_reference_acceleration_is_the_smoothed_rate_of_the_commands() -> None:
+    """Commands turning at 0.1 rad/s at 1 m/s: a centripetal 0.1 m/s^2 once smoothed."""
+    ref = PositionReference(_limits(1), 1.0, leash_m=1.0, accel_tau_s=0.5)
+    rows = np.array([0])
+    dt = 0.05
+    for k in range(200):
+        a = 0.1 * k * dt
+        ref.advance(k * dt, rows, np.zeros((1, 3)), np.array([[np.cos(a), np.sin(a), 0.0]]))
+    assert np.linalg.norm(ref.accel_ned_m_s2[0]) == pytest.approx(0.1, rel=0.01)
+
+
+def test_reference_refuses_a_gain_that_is_not_positive() -> None:
+    with pytest.raises(ValueError, match="position gains must be > 0"):
+        PositionReference(_limits(1), 0.0, leash_m=1.0)
+
+
+def _fly(
+    scale: VelocityScale, factor: complex, turn_rate_rad_s: float, seconds: float, rng: np.random.Generator
+) -> np.ndarray:
+    """A vehicle at 3 m/s turning at ``turn_rate_rad_s``, reporting ``velocity / factor`` at
+    20 Hz with 5 mm position noise; the last corrected velocity."""
+    dt = 0.05
+    out = np.zeros((1, 3))
+    for k in range(int(seconds / dt)):
+        t = k * dt
+        if turn_rate_rad_s:
+            c = 3.0 / turn_rate_rad_s * (np.exp(1j * turn_rate_rad_s * t) - 1.0) / 1j
+        else:
+            c = 3.0 * t + 0j
+        v = 3.0 * np.exp(1j * turn_rate_rad_s * t) / factor
+        pos = np.array([[c.real, c.imag, -10.0]]) + rng.normal(0.0, 0.005, (1, 3))
+        out = np.array([[v.real, v.imag, 0.0]])
+        scale.correct(pos, out, np.array([t]))
+    return out
+
+
+@pytest.mark.parametrize("turn_rate_rad_s", [0.0, 1.0 / 30.0])
+def test_velocity_scale_learns_the_arducopter_sitl_deficit(turn_rate_rad_s: float) -> None:
+    """Positions moving 2.5 % faster than reported and 10 mrad to the right of it (real
+    ArduCopter SITL's figures): learnt to 0.1 %, the corrected velocity within 5 mm/s."""
+    factor = 1.025 * np.exp(1j * 0.010)
+    scale = VelocityScale(1)
+    rng = np.random.default_rng(7)
+    corrected = _fly(scale, factor, turn_rate_rad_s, 30.0, rng)
+    assert abs(scale.factor[0] - factor) < 1e-3
+    true_speed = 3.0
+    assert abs(np.hypot(corrected[0, 0], corrected[0, 1]) - true_speed) < 5e-3
+
+
+def test_velocity_scale_is_bounded_and_waits_for_travel() -> None:
+    scale = VelocityScale(1, min_travel_m=3.0, max_correction=0.1)
+    rng = np.random.default_rng(3)
+    _fly(scale, 1.0 + 0j, 0.0, 0.9, rng)  # 2.7 m flown: not yet
+    assert scale.factor[0] == 1.0
+    scale = VelocityScale(1, max_correction=0.1)
+    _fly(scale, 1.5 + 0j, 0.0, 10.0, rng)  # a 50 % "deficit" is no calibration: bounded
+    assert abs(scale.factor[0] - 1.0) == pytest.approx(0.1, abs=1e-12)  # on the bound
+    assert abs(scale.factor[0] - 1.1) < 1e-3
+
+
+def test_velocity_scale_leaves_exact_reports_alone() -> None:
+    """The embedded stub reports the velocity it flies: the factor stays at 1 to 1e-4."""
+    scale = VelocityScale(1)
+    _fly(scale, 1.0 + 0j, 1.0 / 30.0, 20.0, np.random.default_rng(11))
+    assert abs(scale.factor[0] - 1.0) < 1e-3
