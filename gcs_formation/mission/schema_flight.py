@@ -223,8 +223,13 @@ class TrackingConfig(StrictModel):
     limits. ``velocity``: velocities only (what the laws' models fly; also what is sent while
     the separation shield is on: it certifies velocities, not a position loop on top)."""
 
-    setpoint: Literal["position_velocity", "velocity"] = Field(
-        "position_velocity", description="What each formation setpoint carries."
+    setpoint: Literal["auto", "position_velocity", "velocity"] = Field(
+        "auto",
+        description="What each formation setpoint carries; 'auto': position_velocity behind a "
+        "DES follower law (whose weak position gain, ~0.2 1/s, leaves a real velocity loop's "
+        "deficit standing), velocity for pigeon_apf and backstepping (back-stepping closes a "
+        "firm position loop itself: a second one in the autopilot doubled Z-T1's error at 10 s "
+        "on the stub, 0.29 -> 0.59 m; pigeon_apf is not yet measured with targets).",
     )
     leash_m: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = Field(
         1.0,

@@ -50,7 +50,6 @@ class PositionReference:
         position_gain_1_s: float | np.ndarray,
         leash_m: float,
         stale_after_s: float = 0.5,
-        accel_tau_s: float = 0.5,
     ) -> None:
         n = limits.max_speed_m_s.shape[0]
         kp = np.broadcast_to(np.asarray(position_gain_1_s, dtype=float), (n,)).copy()
@@ -60,9 +59,6 @@ class PositionReference:
         self.kp_1_s = kp
         self.leash_m = float(leash_m)
         self.stale_after_s = float(stale_after_s)
-        self.accel_tau_s = float(accel_tau_s)
-        #: the commanded velocities' rate of change, smoothed over ``accel_tau_s`` [m/s^2]
-        self.accel_ned_m_s2 = np.zeros((n, 3))
         self.pos_ned_m = np.full((n, 3), np.nan)
         self._vel_ned_m_s = np.zeros((n, 3))
         self._at_s = np.full(n, -np.inf)
@@ -85,10 +81,8 @@ class PositionReference:
         ref = self.pos_ned_m[rows]
         dt = t_s - self._at_s[rows]
         fresh = ~np.isfinite(ref[:, 0]) | ~(dt <= self.stale_after_s)
-        step = np.where(fresh, 0.0, dt)
-        ref += self._vel_ned_m_s[rows] * step[:, None]
+        ref += self._vel_ned_m_s[rows] * np.where(fresh, 0.0, dt)[:, None]
         ref[fresh] = pos_ned_m[fresh]
-        self._smooth_accel(rows, fresh, step, vel_cmd_ned_m_s)
         offset = ref - pos_ned_m
         dist = np.linalg.norm(offset, axis=1)
         far = dist > self.leash_m
@@ -108,18 +102,6 @@ class PositionReference:
         self._vel_ned_m_s[rows] = vel_cmd_ned_m_s
         self._at_s[rows] = t_s
         return ref
-
-    def _smooth_accel(self, rows: np.ndarray, fresh: np.ndarray, dt_s: np.ndarray, vel: np.ndarray) -> None:
-        """First-order smoothing of the commanded velocities' finite differences."""
-        acc = self.accel_ned_m_s2[rows]
-        moved = ~fresh & (dt_s > 0.0)
-        if moved.any():
-            d = dt_s[moved, None]
-            raw = (vel[moved] - self._vel_ned_m_s[rows[moved]]) / d
-            w = 1.0 - np.exp(-d / self.accel_tau_s)
-            acc[moved] += w * (raw - acc[moved])
-        acc[fresh] = 0.0
-        self.accel_ned_m_s2[rows] = acc
 
     def forget(self, row: int) -> None:
         """Row ``row`` restarts from its position at its next :meth:`advance`."""

@@ -201,7 +201,9 @@ class FlightPhases:
             self.events.write(
                 "tracking", self.clock(), setpoint="velocity", why="safety.min_separation_m: the shield"
             )
-        elif tracking.setpoint == "position_velocity":
+        elif tracking.setpoint == "position_velocity" or (
+            tracking.setpoint == "auto" and self.mission.formation.law == "des_follower"
+        ):
             gains = [
                 self.adapters[vid].position_gain_1_s if vid in self.adapters else 1.0
                 for vid in self.mission.vehicle_ids

@@ -286,7 +286,8 @@ class FlightRunner(FlightPhases):
                 self.fleet.record_command(out.rows, out.vel_ned_m_s)
                 row_sessions = self._streamed_sessions()
                 sessions = [row_sessions[r] for r in out.rows.tolist()]
-                pos, accel = self._position_targets(now_s, out, sessions)
+                pos = self._position_targets(now_s, out, sessions)
+                accel = out.accel_ff_ned_m_s2
                 send_velocity_setpoints(sessions, out.vel_ned_m_s, accel, out.yaw_rad, int(now_s * 1000), pos)
             if self.controller.phases is not None and self.controller.phases.events:
                 self._write_phase_events(self.controller.phases)
@@ -300,15 +301,14 @@ class FlightRunner(FlightPhases):
 
     def _position_targets(
         self, now_s: float, out: FleetSetpoints, sessions: list[VehicleSession | None]
-    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    ) -> np.ndarray | None:
         """The position targets (m, 3) sent with ``out``'s velocities, each in its vehicle's
-        own LOCAL_POSITION_NED frame [m] (NaN rows: velocity only), and the acceleration
-        feed-forward [m/s^2]: the law's where it gives one, else the commanded velocities'
-        smoothed rate of change, so that the target is a consistent kinematic path (with
-        a separation shield on, none: the shield folds feed-forward into the velocity).
-        Targets None (and the law's acceleration) when ``flight.tracking`` sends velocities."""
+        own LOCAL_POSITION_NED frame [m] (NaN rows: velocity only); None when
+        ``flight.tracking`` sends velocities only. (The commanded velocities' own rate of
+        change is not fed forward with them: on ArduCopter SITL it changed the diamond by
+        0.6 mm, and smoothed enough to be quiet it lags Z-T1's fast transients.)"""
         if self.reference is None:
-            return None, out.accel_ff_ned_m_s2
+            return None
         rows = out.rows
         ref = self.reference.advance(now_s, rows, self.fleet.observation.pos_ned_m[rows], out.vel_ned_m_s)
         local = np.full_like(ref, np.nan)
@@ -317,13 +317,7 @@ class FlightRunner(FlightPhases):
             if origin is not None:
                 local[k] = ref[k] - origin
         local[:, 2] -= self.frame_height_m
-        accel = out.accel_ff_ned_m_s2
-        if self.controller is not None and self.controller.shaper.folds_feedforward:
-            return local, accel
-        implied = self.reference.accel_ned_m_s2[rows]
-        if accel is None:
-            return local, implied
-        return local, np.where(np.isfinite(accel).any(axis=1)[:, None], accel, implied)
+        return local
 
     def _write_phase_events(self, phases: PhaseRun) -> None:
         """The mission phases' events since the last tick (mission times), flushed: each

@@ -236,9 +236,10 @@ def test_diamond_tlog_reads_with_mavlogdump(diamond: Flown) -> None:
     lines = [ln for ln in proc.stdout.splitlines() if "SET_POSITION_TARGET_LOCAL_NED" in ln]
     sent = sum(diamond.metrics["counters"]["setpoints_sent"].values())
     assert len(lines) == sent  # every setpoint we sent is in the log, readable
-    # the DES followers fly velocity + yaw (mask 2503) holding yaw 90 deg (laws.md 2.8)
+    # the DES followers fly position + velocity + yaw (mask 2496: flight.tracking's position
+    # target with the law's velocity) holding yaw 90 deg (laws.md 2.8)
     for sysid in (2, 3, 4):
-        mine = [ln for ln in lines if f"target_system : {sysid}," in ln and "type_mask : 2503" in ln]
+        mine = [ln for ln in lines if f"target_system : {sysid}," in ln and "type_mask : 2496" in ln]
         assert len(mine) > 1000
         assert all("yaw : 1.57079" in ln for ln in mine)
 

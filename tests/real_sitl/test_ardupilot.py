@@ -65,7 +65,9 @@ def test_diamond_flies_with_one_command_and_every_instance_stops(arducopter: Pat
         f"mean {late['formation_error_m'].mean():.3f} m, final {metrics['final_formation_error_m']:.3f} m"
     )
     assert late.size > 100
-    assert late["formation_error_m"].max() <= 0.2
+    # 0.022 m (mean 0.008) with flight.tracking's position targets and velocities put on
+    # their positions' terms; 0.138 m (mean 0.125) with velocities only, as reported
+    assert late["formation_error_m"].max() <= 0.07
 
 
 def test_setup_and_flight_survive_30_percent_loss_200_ms_from_boot(arducopter: Path, tmp_path: Path) -> None:

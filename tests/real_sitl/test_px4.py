@@ -27,9 +27,10 @@ def test_diamond_b_t2(px4: Path, tmp_path: Path) -> None:
     assert processes_left(started) == []
     assert not any(Path(f"/tmp/px4_lock-{i}").exists() for i in started["instances"].values())
     assert all(r.final_landed and r.autopilot == "px4" for r in f.result.reports.values())
-    # today's PX4 SIH figure, not the bar (issue: <= 0.3 m): 60-120 s max 2.45-4.50 m over
-    # four runs (mean 1.16-1.53 m): the slow tail of its velocity loop, on 2 busy cores at 1x
-    assert late.max() <= 6.0 and late.mean() <= 2.0
+    # today's PX4 SIH figure, not the bar (issue: <= 0.3 m): 60-120 s max 1.20 m (mean 0.58 m)
+    # with flight.tracking's position targets, 2.45-4.50 m (mean 1.16-1.53 m) over four runs
+    # with velocities only: its position loop on its slow velocity loop swings ~0.5 m
+    assert late.max() <= 4.0 and late.mean() <= 1.2
 
 
 def test_backstepping_3_z_t1(px4: Path, tmp_path: Path) -> None:

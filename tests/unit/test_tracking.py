@@ -54,18 +54,6 @@ def test_reference_of_a_row_not_commanded_for_a_while_restarts_at_its_position()
     ref.advance(0.0, rows, np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]))
     target = ref.advance(2.0, rows, np.array([[5.0, 5.0, -10.0]]), np.array([[1.0, 0.0, 0.0]]))
     assert target[0] == pytest.approx([5.0, 5.0, -10.0])
-    assert ref.accel_ned_m_s2[0] == pytest.approx([0.0, 0.0, 0.0])
-
-
-def test_reference_acceleration_is_the_smoothed_rate_of_the_commands() -> None:
-    """Commands turning at 0.1 rad/s at 1 m/s: a centripetal 0.1 m/s^2 once smoothed."""
-    ref = PositionReference(_limits(1), 1.0, leash_m=1.0, accel_tau_s=0.5)
-    rows = np.array([0])
-    dt = 0.05
-    for k in range(200):
-        a = 0.1 * k * dt
-        ref.advance(k * dt, rows, np.zeros((1, 3)), np.array([[np.cos(a), np.sin(a), 0.0]]))
-    assert np.linalg.norm(ref.accel_ned_m_s2[0]) == pytest.approx(0.1, rel=0.01)
 
 
 def test_reference_refuses_a_gain_that_is_not_positive() -> None:
