@@ -69,9 +69,13 @@ def last_csv_time_s(path: Path) -> float:
     """Mission time of the newest whole row of timeseries.csv [s] (-inf: none yet)."""
     if not path.exists():
         return -math.inf
-    text = path.read_text(encoding="utf-8")
+    with path.open("rb") as f:  # the tail only: a poll loop reads this hundreds of times
+        size = f.seek(0, os.SEEK_END)
+        f.seek(max(0, size - 8192))
+        text = f.read().decode("utf-8", errors="replace")
     lines = text[: text.rfind("\n") + 1].splitlines()
-    return float(lines[-1].split(",")[0]) if len(lines) > 1 else -math.inf
+    rows = lines[1:]  # the header, or a line the seek cut
+    return float(rows[-1].split(",")[0]) if rows else -math.inf
 
 
 def wait_for(

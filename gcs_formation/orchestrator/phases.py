@@ -195,15 +195,16 @@ class FlightPhases:
         )
         self.failsafes.controller = self.controller
         tracking = self.flight.tracking
-        if tracking.setpoint == "position_velocity" and self.controller.shaper.separation is not None:
+        wants_targets = tracking.setpoint == "position_velocity" or (
+            tracking.setpoint == "auto" and self.mission.formation.law == "des_follower"
+        )
+        if wants_targets and self.controller.shaper.separation is not None:
             # the shield certifies velocities flown through the vehicles' lag (feed-forward
             # folded in); a position loop's correction on top is outside what it proves
             self.events.write(
                 "tracking", self.clock(), setpoint="velocity", why="safety.min_separation_m: the shield"
             )
-        elif tracking.setpoint == "position_velocity" or (
-            tracking.setpoint == "auto" and self.mission.formation.law == "des_follower"
-        ):
+        elif wants_targets:
             gains = [
                 self.adapters[vid].position_gain_1_s if vid in self.adapters else 1.0
                 for vid in self.mission.vehicle_ids

@@ -10,8 +10,9 @@ random bytes (0..300 long), mutated copies of real vehicle frames built with pym
 (bit flips, truncations, wrong length fields, a valid STX then garbage, the signed flag
 set under a stale CRC, wrong CRCs), valid frames from system ids not expected on that
 socket (some signed, some MAVLink 1, some a vehicle's id on another vehicle's socket),
-and datagrams mixing them. The flood is sent over ~8 wall seconds starting at mission
-time 40 s, so it runs inside the B-T2 band (error <= 0.04 m from 48 s), which must hold.
+and datagrams mixing them. The flood is spread over mission time 40-70 s (paced by the
+flight's own clock, which a loaded machine slows; no faster than 8 wall seconds), so it
+runs inside the B-T2 band (error <= 0.04 m from 48 s), which must hold.
 
 What is counted, exactly (gcs_formation/mavlink/router.py, codec.py ``CodecStats``): one
 codec per (socket, sender address); ``counters.invalid_datagrams`` is the sum of their
@@ -36,6 +37,7 @@ from __future__ import annotations
 import json
 import random
 import socket
+import subprocess
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -59,7 +61,8 @@ pytestmark = [pytest.mark.network, pytest.mark.slow]
 N_DATAGRAMS = 100_000
 SEED = 20_240_601
 FLOOD_FROM_MISSION_S = 40.0  # start of the flood, mission time [s]
-FLOOD_WALL_S = 8.0  # its length [s, wall]
+FLOOD_MISSION_S = 30.0  # its length [s, mission time]: paced by the flight's own clock
+FLOOD_WALL_S = 8.0  # and no faster than this [s, wall] (the receive buffers)
 N_SENDERS = 4
 BAND_FROM_S, BAND_M = 48.0, 0.04  # B-T2: <= 0.02 m from 40 s, widened 2x and +20 % (test_fly_missions)
 
@@ -251,8 +254,10 @@ def udp_drops(ports: list[int]) -> int:
     return drops
 
 
-def send_flood(flood: Flood, ports: list[int], wall_s: float) -> float:
-    """Send the flood evenly over ``wall_s`` [s] from our sockets; returns the time taken [s]."""
+def send_flood(flood: Flood, ports: list[int], csv_path: Path, proc: subprocess.Popen[bytes]) -> float:
+    """Send the flood from our sockets spread evenly over mission time
+    ``FLOOD_FROM_MISSION_S`` + ``FLOOD_MISSION_S`` (read from ``csv_path``, the flight's
+    clock) and over at least ``FLOOD_WALL_S``; returns the wall time taken [s]."""
     senders = []
     for _ in range(N_SENDERS):
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -263,12 +268,19 @@ def send_flood(flood: Flood, ports: list[int], wall_s: float) -> float:
     start = time.monotonic()
     try:
         for k in range(0, n, batch):
-            for link, sender, data in flood.datagrams[k : k + batch]:
-                senders[sender].sendto(data, ("127.0.0.1", ports[link]))
-            # pace by the clock: the batch after this one is due at its share of wall_s
-            lag = start + (k + batch) / n * wall_s - time.monotonic()
+            # the batch is due at its share of the flood, in mission time and in wall time
+            due_mission_s = FLOOD_FROM_MISSION_S + k / n * FLOOD_MISSION_S
+            wait_for(
+                f"mission time {due_mission_s:.1f} s",
+                lambda due_s=due_mission_s: last_csv_time_s(csv_path) >= due_s,
+                60.0,
+                proc,
+            )
+            lag = start + k / n * FLOOD_WALL_S - time.monotonic()
             if lag > 0:
                 time.sleep(lag)
+            for link, sender, data in flood.datagrams[k : k + batch]:
+                senders[sender].sendto(data, ("127.0.0.1", ports[link]))
     finally:
         for s in senders:
             s.close()
@@ -305,7 +317,7 @@ def test_fly_keeps_the_formation_under_100k_hostile_datagrams_and_counts_them(tm
             proc,
         )
         drops_before = udp_drops(ports)
-        sent_s = send_flood(flood, ports, FLOOD_WALL_S)
+        sent_s = send_flood(flood, ports, csv_path, proc)
         drops = udp_drops(ports) - drops_before  # read while fly still holds the sockets
         flood_end_mission_s = last_csv_time_s(csv_path)
         assert proc.wait(timeout=max(1.0, 85.0 - (time.monotonic() - t0))) == 0, (
@@ -342,7 +354,7 @@ def test_fly_keeps_the_formation_under_100k_hostile_datagrams_and_counts_them(tm
     band = float(err[t >= BAND_FROM_S].max())
     under_attack = float(err[(t >= BAND_FROM_S) & (t <= flood_end_mission_s)].max())
     assert band <= BAND_M, band
-    assert flood_end_mission_s > BAND_FROM_S + 10.0  # the flood really ran inside the band
+    assert flood_end_mission_s > BAND_FROM_S + 20.0  # the flood really ran inside the band
     unexpected = sum(c["unexpected_systems"].values())
     print(
         f"\n{N_DATAGRAMS} datagrams ({dict(flood.kinds)}; drawn again: {dict(flood.drawn_again)}) made in "

@@ -212,12 +212,14 @@ def test_an_external_leader_is_predicted_through_10_s_of_lost_data(tmp_path: Pat
     mission = _with(
         base,
         leader=base.leader.model_copy(update={"external": True, "profile": None}),
-        timing=base.timing.model_copy(update={"duration_s": 110.0}),
+        # the loss at mission ~85 s, after the catch-up's tail (the error decays at the DES
+        # gain, ~0.2 1/s: still 0.08-0.12 m at 55-64 s)
+        timing=base.timing.model_copy(update={"duration_s": 130.0}),
         flight=base.flight.model_copy(update=QUICK_GROUND_FLIGHT),
         failsafe=failsafe,
     )
     speedup = 8.0
-    result = _fly_behind_circling_pilot(mission, path, tmp_path, speedup, "95:105:down@1")
+    result = _fly_behind_circling_pilot(mission, path, tmp_path, speedup, "115:125:down@1")
     assert result.ok, result.error
     events = [json.loads(ln) for ln in (tmp_path / "events.jsonl").read_text().splitlines()]
     (lost,) = [e for e in events if e["event"] == "link_lost" and e["vehicle"] == 1]
@@ -227,9 +229,9 @@ def test_an_external_leader_is_predicted_through_10_s_of_lost_data(tmp_path: Pat
     err = rec.formation_error_m[:, rec.follower_rows].max(axis=1)
     before = (rec.t_s >= lost["t_s"] - 10.0) & (rec.t_s < lost["t_s"] - 1.0)
     at_return = (rec.t_s >= back["t_s"] + 0.5) & (rec.t_s < back["t_s"] + 1.5)  # measured again
-    print(f"\nexternal leader, 10 s lost: before {err[before].max():.3f} m, at return ", end="")
-    print(f"{err[at_return].max():.3f} m")
-    assert err[before].max() <= 0.1
+    print(f"\nexternal leader, 10 s lost at {lost['t_s']:.1f} s: before {err[before].max():.3f} m, ", end="")
+    print(f"at return {err[at_return].max():.3f} m")
+    assert err[before].max() <= 0.05  # 0.007-0.009 m steady (the circle with position targets)
     assert err[at_return].max() <= 0.5  # the bar; 0.06-0.29 m in 5 runs
     # metrics.json says how long the leader was predicted, and that its error then is an estimate
     predicted = json.loads((tmp_path / "metrics.json").read_text())["leader_predicted"]
