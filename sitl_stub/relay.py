@@ -205,6 +205,8 @@ class LossyRelay:
         self._stopping = False
         self._closed = False
         self.error: BaseException | None = None  # what ended the relay thread, if anything did
+        #: (pair, direction) dropping everything now; replaced whole, read by the relay thread
+        self._cut: frozenset[tuple[int, str]] = frozenset()
 
     # ------------------------------------------------------------------ public API
 
@@ -263,6 +265,15 @@ class LossyRelay:
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         self.stop()
+
+    def cut(self, pair: int, direction: str, cut: bool = True) -> None:
+        """Drop everything on ``pair`` in ``direction`` (up, down or both) from now until
+        called again with ``cut=False``: a blackout a caller times itself (counted as dropped)."""
+        directions = DIRECTIONS if direction == "both" else (direction,)
+        if pair not in range(len(self._links)) or not set(directions) <= set(DIRECTIONS):
+            raise ValueError(f"no pair {pair} or direction {direction!r} (up, down, both)")
+        keys = {(pair, d) for d in directions}
+        self._cut = self._cut | keys if cut else self._cut - keys
 
     def counters(self, pair: int, direction: str) -> DirectionCounters:
         """A snapshot of the counters of pair ``pair`` (0-based), direction ``up`` or ``down``."""
@@ -344,6 +355,8 @@ class LossyRelay:
                 continue  # a queued ICMP error (port unreachable) surfaces here on some systems
             now = time.monotonic()
             delays = link.injector.delays(direction, now - self._t0)
+            if (link.index, direction) in self._cut:
+                delays = []
             with self._lock:
                 c = link.counters[direction]
                 c.received += 1

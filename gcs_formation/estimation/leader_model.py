@@ -86,6 +86,8 @@ class LeaderModelEstimator:
         self.turn_rate_rad_s = 0.0
         self._rx_prev: complex | None = None
         self._rx_unchanged_s = 0.0
+        self._last_rx = 0j  # the last leader velocity received, NED [m/s]
+        self._blind = np.zeros(k, dtype=bool)  # rows blind at the last sample
 
     def _learn_turn_rate(self, v_rx: complex) -> None:
         """Update :attr:`turn_rate_rad_s` from the received leader velocity (NED, complex)
@@ -169,6 +171,7 @@ class LeaderModelEstimator:
         none_up = not all_up and not link_up.any()
         if not none_up:
             self._learn_turn_rate(leader_vel_rx_ned)
+            self._last_rx = leader_vel_rx_ned
         if not self.initialised:
             # P_m = P_L_hat and V_m = R^T V_L_rx (zero where no message has arrived).
             self._pos = np.array(leader_pos_est_ned, dtype=complex)
@@ -201,7 +204,20 @@ class LeaderModelEstimator:
         u_m = rot.conjugate() * drive
         if blind is not None and blind.any():
             turn = complex(np.exp(1j * self.turn_rate_rad_s * self.period_s))
-            u_m = np.where(blind, self._input * turn, u_m)
+            # A row going blind holds the leader's last reported velocity, turned on at the
+            # turn rate for as long as that report was repeated, not its last U_m: the K e_m
+            # in U_m is the camera's pull on the model, and real telemetry's jitter times K
+            # (5 1/s) had it 0.8 m/s off on ArduCopter SITL (4 m after 10 s blind).
+            start = blind & ~self._blind
+            if start.any():
+                stale = complex(np.exp(1j * self.turn_rate_rad_s * self._rx_unchanged_s))
+                held = np.where(start, rot.conjugate() * self._last_rx * stale, self._input)
+            else:
+                held = self._input
+            u_m = np.where(blind, held * turn, u_m)
+            self._blind = blind
+        elif self._blind.any():
+            self._blind = np.zeros(self.k, dtype=bool)
         if iso:
             self._pos = self._pos + rot * (self._s_disp_u * u_m + self._s_disp_v * v_m)
             self._vel = u_m + self._s_decay * (v_m - u_m)

@@ -128,6 +128,7 @@ def start(
     origin: GeoPoint | None = None,
     observer: bool = False,
     link_faults: LinkFaultsConfig | None = None,
+    serial0_ports: list[int] | None = None,
 ) -> SimulatorRun:
     """Start one ArduCopter SITL per mission vehicle, each streaming to a link we bind.
 
@@ -140,6 +141,9 @@ def start(
         observer: also give each vehicle a second link (SERIAL1) to a port we bind, for an
             independent observer (``info["observer_ports"]``, :attr:`SimulatorRun.observer_links`).
         link_faults: put a lossy relay (:mod:`.relay`) between each SERIAL0 and our link.
+        serial0_ports: send vehicle ``k``'s SERIAL0 to the caller's 127.0.0.1 port
+            ``serial0_ports[k]`` (a relay of its own) instead of a link bound here: the run's
+            ``links`` are then empty.
 
     Raises:
         FormationError: no binary, no defaults file, or a process would not start.
@@ -157,10 +161,15 @@ def start(
     children: list[ChildProcess] = []
     info: dict[str, Any] = {"binary": str(exe), "defaults": str(defaults)}
     try:
-        for v in mission.vehicles:
-            links[v.id] = UdpLink(("127.0.0.1", 0))
+        if serial0_ports is None:
+            for v in mission.vehicles:
+                links[v.id] = UdpLink(("127.0.0.1", 0))
         ours = [cast(UdpLink, link).local_addr[1] for link in links.values()]
-        serial0 = ours
+        serial0 = ours if serial0_ports is None else list(serial0_ports)
+        if len(serial0) != len(mission.vehicles):
+            raise FormationError(
+                f"ArduCopter SITL: {len(serial0)} SERIAL0 ports for {len(mission.vehicles)} vehicles"
+            )
         if link_faults is not None:
             relay, serial0 = start_relay([0] * len(ours), ours, link_faults, root, speedup)
             children.append(relay)
@@ -190,12 +199,13 @@ def start(
         if isinstance(exc, FormationError):
             raise
         raise FormationError(f"ArduCopter SITL: cannot start {exe}: {exc}") from exc
-    sitls = children[-len(links) :]
+    ids = [v.id for v in mission.vehicles]
+    sitls = children[-len(ids) :]
     info.update(
         {
-            "pids": {v: c.pid for v, c in zip(links, sitls, strict=True)},
-            "ports": dict(zip(links, ours, strict=True)),
-            "dirs": {v: str(c.workdir) for v, c in zip(links, sitls, strict=True)},
+            "pids": {v: c.pid for v, c in zip(ids, sitls, strict=True)},
+            "ports": dict(zip(ids, ours or serial0, strict=True)),  # where SERIAL0 lands
+            "dirs": {v: str(c.workdir) for v, c in zip(ids, sitls, strict=True)},
         }
     )
     if observer:

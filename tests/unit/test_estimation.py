@@ -187,9 +187,10 @@ def test_leader_model_survives_a_missing_fix() -> None:
 
 
 def test_leader_model_without_fix_or_message_flies_the_last_input_turning() -> None:
-    """Blind (no camera fix, no message): the model is told nothing, so it flies its last
-    input, turned at the turn rate learnt from the messages (changes only: a message
-    repeated until the link is declared lost teaches nothing), instead of decaying to 0."""
+    """Blind (no camera fix, no message): the model is told nothing, so it flies the last
+    reported velocity, turned at the turn rate learnt from the messages (changes only: a
+    message repeated until the link is declared lost teaches nothing) from when it was
+    new, instead of decaying to 0."""
     model = LeaderModelEstimator((0.2, 0.2), (5.0, 5.0), 0.0, T_E, k=1)
     omega, speed = 0.1, 2.0  # rad/s, m/s: a 20 m circle
     p = np.zeros(2)
@@ -205,9 +206,26 @@ def test_leader_model_without_fix_or_message_flies_the_last_input_turning() -> N
         v_hat = model.step(np.full((1, 2), np.nan), np.zeros(2), np.array([False]))
     course = math.atan2(v_hat[0, 1], v_hat[0, 0])
     assert np.hypot(*v_hat[0]) == pytest.approx(speed, rel=1e-3)
-    # the camera kept the model on the true course through the repeated last second, and
-    # 10 s blind it is within 0.03 rad of where the circling leader really heads (2.0 rad)
+    # turned on through the repeated last second, and 10 s blind it is within 0.03 rad of
+    # where the circling leader really heads (2.0 rad)
     assert course == pytest.approx(omega * 20.0, abs=0.03)
+
+
+def test_a_blind_leader_model_holds_the_report_not_the_cameras_pull() -> None:
+    """The model's input U_m = V_rx + K e_m carries the camera's pull on the model (K = 5
+    1/s): a 0.16 m jump of the fix at the last sample is 0.8 m/s in U_m. Going blind,
+    the model flies the leader's report (3 m/s North), not that pull."""
+    model = LeaderModelEstimator((0.2, 0.2), (5.0, 5.0), 0.0, T_E, k=1)
+    v_rx = np.array([3.0, 0.0])
+    p = np.zeros(2)
+    for _ in range(500):
+        model.step(p[None, :], v_rx, np.array([True]))
+        p = p + v_rx * T_E
+    model.step((p + np.array([0.0, 0.16]))[None, :], v_rx, np.array([True]))  # a jittered fix, then blind
+    assert abs(model.last_input_body[0] - (3.0 + 0.8j)) < 0.01
+    for _ in range(300):
+        v_hat = model.step(np.full((1, 2), np.nan), np.zeros(2), np.array([False]))
+    assert_allclose(v_hat[0], [3.0, 0.0], atol=1e-6)
 
 
 def test_leader_model_rejects_non_positive_parameters() -> None:

@@ -116,6 +116,29 @@ def test_clean_link_relays_both_ways_intact_and_in_order(udp):
     relay.stop()  # idempotent
 
 
+def test_a_cut_drops_one_direction_of_one_pair_until_it_is_lifted(udp):
+    gcs1, gcs2, v1, v2 = udp(), udp(), udp(), udp()
+    relay = LossyRelay([RelayPair(0, gcs1.getsockname()), RelayPair(0, gcs2.getsockname())])
+    with relay:
+        p1, p2 = relay.ports
+        v1.sendto(b"hello", (HOST, p1))
+        (_, relay_addr, _), *_ = recv_n(gcs1, 1, 5.0)
+        relay.cut(0, "down")
+        for i in range(10):
+            v1.sendto(b"lost %d" % i, (HOST, p1))
+            v2.sendto(b"other %d" % i, (HOST, p2))
+        assert [g[0] for g in recv_n(gcs2, 10, 5.0)] == [b"other %d" % i for i in range(10)]
+        gcs1.sendto(b"up still", relay_addr)  # the other direction of the cut pair passes
+        assert [b[0] for b in recv_n(v1, 1, 5.0)] == [b"up still"]
+        assert wait_until(lambda: relay.counters(0, "down").dropped == 10, 2.0)
+        relay.cut(0, "down", cut=False)
+        v1.sendto(b"back", (HOST, p1))
+        assert [g[0] for g in recv_n(gcs1, 1, 5.0)] == [b"back"]  # nothing of the cut came late
+        assert relay.counters(0, "down").delivered == 2 and relay.counters(1, "down").dropped == 0
+        with pytest.raises(ValueError, match="no pair 2 or direction 'sideways'"):
+            relay.cut(2, "sideways")
+
+
 def test_pairs_are_independent_and_follow_the_vehicles_last_address(udp):
     gcs0, gcs1, veh0, veh1 = udp(), udp(), udp(), udp()
     with LossyRelay([(0, gcs0.getsockname()), (0, gcs1.getsockname())]) as relay:
