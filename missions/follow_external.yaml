@@ -35,7 +35,7 @@ formation:
   frame: course
   # a leader at 5 m/s on a turn needs more than the paper's 3 m/s of (B9)
   v_max_m_s: [10.0, 10.0]
-  d_max_m: [30.0, 30.0]
+  d_max_m: [20.0, 20.0]
 failsafe:
   # 3 s: four SITL instances at 5x and our loop on 2 cores (0.6 wall s of stall at 5x)
   stall_margin_s: 3.0

@@ -25,7 +25,12 @@ Inside, a horizontal vector (x, y) is the complex number x + iy, so R(delta) v i
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
+
+#: the turn rate is the course change over this much of the leader's messages [s]
+TURN_WINDOW_S = 4.0
 
 
 def _per_axis(z: np.ndarray, factor: np.ndarray, isotropic: bool) -> np.ndarray:
@@ -81,32 +86,50 @@ class LeaderModelEstimator:
         self._error = np.zeros(k, dtype=complex)  # last e_m, NED
         self._input = np.zeros(k, dtype=complex)  # last U_m, leader body
         self.initialised = False
-        #: the leader's turn rate from its messages [rad/s], filtered over about a second;
+        #: the leader's turn rate from its messages [rad/s], over TURN_WINDOW_S of them;
         #: a follower with neither fix nor message turns its held U_m at this rate
         self.turn_rate_rad_s = 0.0
         self._rx_prev: complex | None = None
         self._rx_unchanged_s = 0.0
+        self._clock_s = 0.0  # law time since the start [s]
+        #: (law time [s], unwrapped course [rad]) of the changed messages in the last TURN_WINDOW_S
+        self._course_history: deque[tuple[float, float]] = deque()
+        self._course_prev = 0j  # the last changed message's velocity, NED [m/s]
         self._last_rx = 0j  # the last leader velocity received, NED [m/s]
         self._blind = np.zeros(k, dtype=bool)  # rows blind at the last sample
 
     def _learn_turn_rate(self, v_rx: complex) -> None:
         """Update :attr:`turn_rate_rad_s` from the received leader velocity (NED, complex)
-        [m/s] when it changes: the course change since the last different one, over the time
-        between them (0 below 0.5 m/s). Messages come slower than law samples, and a lost
-        link repeats the last one until it is declared lost: repeats teach nothing, except
-        that one unchanged for 3 s is not turning."""
+        [m/s] when it changes: the least-squares slope of its course over the last
+        ``TURN_WINDOW_S`` of changed messages (0 below 0.5 m/s). One message to the next is
+        far too short: real telemetry's 1 cm/s of noise on a 1 m/s leader is 0.2 rad/s of
+        noise from message to message, and 5 mrad/s still over 3 s end to end. Messages
+        come slower than law samples, and a lost link repeats the last one until it is
+        declared lost: repeats teach nothing, except that one unchanged for 3 s is not
+        turning."""
+        self._clock_s += self.period_s
         self._rx_unchanged_s += self.period_s
         prev = self._rx_prev
         if prev is not None and v_rx == prev:
             if self._rx_unchanged_s > 3.0:
                 self.turn_rate_rad_s = 0.0
             return
-        elapsed, self._rx_unchanged_s, self._rx_prev = self._rx_unchanged_s, 0.0, v_rx
-        if prev is None:
+        self._rx_unchanged_s, self._rx_prev = 0.0, v_rx
+        history = self._course_history
+        if abs(v_rx) < 0.5:
+            history.clear()
+            self.turn_rate_rad_s = 0.0
             return
-        moving = abs(v_rx) >= 0.5 and abs(prev) >= 0.5
-        raw = float(np.angle(v_rx * prev.conjugate())) / elapsed if moving else 0.0
-        self.turn_rate_rad_s += elapsed / (1.0 + elapsed) * (raw - self.turn_rate_rad_s)
+        # the course unwrapped along the messages: each one's change from the one before
+        course = history[-1][1] + float(np.angle(v_rx * self._course_prev.conjugate())) if history else 0.0
+        self._course_prev = v_rx
+        history.append((self._clock_s, course))
+        while self._clock_s - history[0][0] > TURN_WINDOW_S:
+            history.popleft()
+        if len(history) >= 3:
+            t, c = np.array(history).T
+            t = t - t.mean()
+            self.turn_rate_rad_s = float(t @ (c - c.mean()) / (t @ t))
 
     # (k, 2) float views of the complex state: column 0 = x (North / forward), 1 = y.
     @property

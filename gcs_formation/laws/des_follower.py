@@ -361,6 +361,14 @@ class DesFollowerLaw:
             # Unwrap against the smoothed bearing S_theta (always finite, even after a gap).
             ref = des.level[nf:]
             theta = ref + ((theta - ref + math.pi) % _TWO_PI - math.pi)
+        missing = np.isnan(meas_f).any(axis=1)
+        if missing.any():
+            # Blind (no fix and no message: an external leader's lost telemetry is both):
+            # hold the geometry, do not coast it on its trend. Holt's trend at 50 Hz is
+            # mostly noise, and 500 samples of it put a follower 1 m off on ArduCopter SITL.
+            blind = missing & ~inp.leader_link_up[fsel]
+            if blind.any():
+                des.trend[np.concatenate((blind, blind))] = 0.0
         des.update(np.concatenate((meas_f[:, 0], theta)))
         level = des.level
         s_d, s_th = level[:nf], level[nf:]

@@ -211,6 +211,23 @@ def test_leader_model_without_fix_or_message_flies_the_last_input_turning() -> N
     assert course == pytest.approx(omega * 20.0, abs=0.03)
 
 
+def test_the_turn_rate_is_learnt_over_seconds_not_from_one_noisy_message_to_the_next() -> None:
+    """A 1 m/s leader on a 90 m circle (1/90 rad/s) reporting its velocity at 20 Hz with
+    1 cm/s of noise (ArduCopter SITL's): message to message that is 0.2 rad/s of noise; the
+    slope of its course over 4 s of messages is within 0.003 rad/s all along (1 mrad/s rms)."""
+    model = LeaderModelEstimator((0.2, 0.2), (5.0, 5.0), 0.0, T_E, k=1)
+    rng = np.random.default_rng(5)
+    omega, rates, v = 1.0 / 90.0, [], 1.0 + 0j
+    for k in range(3000):  # 30 s at 100 Hz, a new report every 5th sample
+        if k % 5 == 0:
+            v = complex(np.exp(1j * omega * k * T_E)) + complex(*rng.normal(0.0, 0.01, 2))
+        model.step(np.zeros((1, 2)), np.array([v.real, v.imag]), np.array([True]))
+        rates.append(model.turn_rate_rad_s)
+    rates_after_4_s = np.array(rates[400:])
+    assert np.abs(rates_after_4_s - omega).max() < 0.003
+    assert np.sqrt(np.mean((rates_after_4_s - omega) ** 2)) < 0.0012
+
+
 def test_a_blind_leader_model_holds_the_report_not_the_cameras_pull() -> None:
     """The model's input U_m = V_rx + K e_m carries the camera's pull on the model (K = 5
     1/s): a 0.16 m jump of the fix at the last sample is 0.8 m/s in U_m. Going blind,
