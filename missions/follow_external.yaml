@@ -29,6 +29,15 @@ vehicles:
 leader:
   vehicle_id: 1
   external: true
+  # flown by its pilot; offline (`simulate`) this stands in for the pilot: the bench's
+  # first two legs, 3 m/s North, then a sudden turn East
+  profile:
+    kind: stages
+    stages:
+      - {until_s: 10.0, velocity_ned_m_s: [0.0, 0.0, 0.0]}
+      - {until_s: 50.0, velocity_ned_m_s: [3.0, 0.0, 0.0]}
+      - {until_s: 120.0, velocity_ned_m_s: [0.0, 3.0, 0.0]}
+      - {until_s: null, velocity_ned_m_s: [0.0, 0.0, 0.0]}
 formation:
   law: des_follower
   shape: {name: diamond, spacing_m: 10.0}
@@ -43,7 +52,7 @@ failsafe:
     1: {hold_after_s: 15.0, final_after_s: 30.0}
 timing:
   law_period_s: 0.02
-  duration_s: 420.0
+  duration_s: 420.0  # the bench's legs take ~320 s after the formation is formed
   formation_tolerance_m: 0.5
 flight:
   speedup: 5.0

@@ -126,8 +126,8 @@ def _strip_union_tags(loc: tuple[Any, ...], data: Any) -> tuple[Any, ...]:
             elif isinstance(part, int):
                 kept.append(part)
             continue  # a str here is a union tag
-        if not last and isinstance(part, str) and not isinstance(node, (dict, list)):
-            continue
+        if isinstance(part, str) and not isinstance(node, (dict, list)):
+            continue  # below a scalar only a union member's tag ('constrained-int')
         kept.append(part)
     return tuple(kept)
 

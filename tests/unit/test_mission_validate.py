@@ -123,6 +123,13 @@ BROKEN = [
         "faults.comm_loss[0]",
         "after start_s",
     ),
+    (  # an id-or-'leader' union: the path stops at the key, not at pydantic's member tag
+        "comm-loss-source-nan",
+        "diamond",
+        _set(["faults"], {"comm_loss": [{"source": float("nan"), "start_s": 40, "end_s": 50}]}),
+        "faults.comm_loss[0].source",
+        "finite number",
+    ),
     (
         "des-missing-setpoint",
         "diamond",
