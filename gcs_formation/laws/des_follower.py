@@ -68,7 +68,6 @@ class DesFollowerParams:
         alpha, lam: (2,) DES factors for (range, bearing).
         forecast_steps: m of (B3).
         a_y: A_y of (B9); v_max_m_s (2,) (V_xm, V_ym); d_max_m (2,) (D_xm, D_ym).
-        correction_accel_m_s2: |Gamma| <= sqrt(2 a |eps|) (not in the paper); None: off.
         use_prediction: eps = e_tilde instead of e_hat.
         estimator: 'leader_model' | 'off' | 'hold_last' | 'kalman'.
         model_tau_s (2,), model_gain_1_s (2,): T_m and K of (B13)/(B14).
@@ -101,7 +100,6 @@ class DesFollowerParams:
     altitude_rate_max_m_s: float
     period_s: float
     frame: str = "fixed"
-    correction_accel_m_s2: float | None = None
     course_min_speed_m_s: float = 0.5
     course_rate_filter_s: float = 0.5
 
@@ -157,7 +155,6 @@ def params_from_mission(mission: Mission) -> DesFollowerParams:
         altitude_rate_max_m_s=f.altitude_rate_max_m_s,
         period_s=mission.timing.law_period_s,
         frame=f.frame,
-        correction_accel_m_s2=f.correction_accel_m_s2,
         course_min_speed_m_s=f.course_min_speed_m_s,
         course_rate_filter_s=f.course_rate_filter_s,
     )
@@ -387,12 +384,6 @@ class DesFollowerLaw:
         gamma2 = sigma * p.v_max_m_s
         gamma2[:, 0] *= 1.0 - p.a_y * np.abs(sigma[:, 1])
         gamma = gamma2.view(complex)[:, 0]
-        if p.correction_accel_m_s2 is not None:
-            # closing no faster than braking at a lets the vehicle stop at the slot: a high
-            # gain for small errors without overshooting large ones (ArduCopter after a turn)
-            cap = np.sqrt(2.0 * p.correction_accel_m_s2 * np.abs(eps))
-            size = np.abs(gamma)
-            gamma = np.where(size > cap, gamma * (cap / np.maximum(size, 1e-12)), gamma)
 
         link = inp.leader_link_up[fsel]
         v_rx_ned = inp.leader.vel_ned_m_s

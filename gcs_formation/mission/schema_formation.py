@@ -104,12 +104,6 @@ class DesFormation(StrictModel):
     d_max_m: tuple[PositiveFloat, PositiveFloat] = Field(
         (15.0, 15.0), description="(D_xm, D_ym) of (B8) [m]."
     )
-    correction_accel_m_s2: PositiveFloat | None = Field(
-        None,
-        description="Not in the paper: the correction Gamma never closes on a slot faster than "
-        "a vehicle braking at this deceleration can stop there, |Gamma| <= sqrt(2 a |eps|) "
-        "[m/s^2] (a large error after a turn without overshoot); null = (B9) alone.",
-    )
     use_prediction: bool = Field(False, description="epsilon = forecast error (use_pred).")
     estimator: Literal["leader_model", "off", "hold_last", "kalman"] = Field(
         "leader_model",

@@ -185,27 +185,6 @@ def test_step_maps_the_law_to_ned_setpoints_with_altitude_hold() -> None:
     assert_allclose(out.diagnostics["e_hat_body_m"][1:], e, atol=1e-12)
 
 
-def test_correction_closes_no_faster_than_braking_lets_it_stop() -> None:
-    """formation.correction_accel_m_s2 (not in the paper): |Gamma| <= sqrt(2 a |eps|). With
-    V_m = D_m (gain 1 1/s, unsaturated) and A_y 0, (B9) alone is Gamma = eps; braking at
-    1 m/s^2 caps a follower |eps| m off at sqrt(2 |eps|) m/s and leaves one under 2 m alone."""
-    m = _mission("diamond")
-    gains = {"v_max_m_s": (30.0, 30.0), "d_max_m": (30.0, 30.0), "a_y": 0.0}
-    for shift_m in (0.0, 6.0):
-        pos = _initial_pos(m)
-        pos[1:, 0] -= shift_m
-        speeds = {}
-        for a in (None, 1.0):
-            law = _law("diamond", **gains, correction_accel_m_s2=a)
-            for _ in range(2):  # two equal samples: S = y exactly, the true error
-                out = _step(law, pos, (0.0, 0.0), True)
-            speeds[a] = np.linalg.norm(out.vel_sp_ned_m_s[1:, :2], axis=1)
-            eps = np.linalg.norm(out.diagnostics["e_hat_body_m"][1:], axis=1)
-        assert_allclose(speeds[None], eps, rtol=1e-9)
-        assert_allclose(speeds[1.0], np.minimum(eps, np.sqrt(2.0 * eps)), rtol=1e-9)
-        assert (eps > 2.0).any()  # the cap acted on some
-
-
 def test_leader_row_is_nan_and_diagnostics_are_complete() -> None:
     m = _mission()
     out = _step(_law(), _initial_pos(m), (0.3, 0.3), True)
