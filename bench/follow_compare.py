@@ -20,8 +20,10 @@ The scenario ArduCopter's own FOLLOW mode was measured on (issue 10), flown by `
 Prints one JSON document: the machine, per leg the figures the issue's bars are about,
 FOLLOW's figures (measured on the same firmware, from the issue) and the bars beside them.
 
-Usage: ``python bench/follow_compare.py [--ardupilot PATH] [--speedup 5] [--out DIR]``
-(``GCS_FORMATION_ARDUPILOT_SITL`` by default; about 2 minutes on 2 cores).
+Usage: ``python bench/follow_compare.py [--ardupilot PATH] [--speedup 3] [--out DIR]``
+(``GCS_FORMATION_ARDUPILOT_SITL`` by default; about 3 minutes on 2 cores). At 5x a slow
+host starves ``fly`` (law samples skipped, a stall that ends the flight, as it should):
+``metrics.json`` of the flight, under ``--out``, says so.
 
 """
 
@@ -503,7 +505,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--ardupilot", default=None, help=f"arducopter SITL binary (default ${ardupilot_sitl.BINARY_ENV})"
     )
-    p.add_argument("--speedup", type=float, default=5.0, help="ArduPilot --speedup (default 5)")
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=3.0,
+        help="ArduPilot --speedup (default 3: headroom for fly on 2 cores)",
+    )
     p.add_argument("--out", type=Path, default=None, help="keep the flight's files here")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="follow-compare-") as tmp:
@@ -527,6 +534,7 @@ def main(argv: list[str] | None = None) -> int:
         "fly_error": r.fly_error,
         "pilot_error": r.pilot_error,
         "leader_data_cut_s": r.cuts_s,
+        "leader_datagrams_dropped_at_the_relay": r.relay_dropped,
         "legs": r.legs,
         "wall_s": r.wall_s,
     }

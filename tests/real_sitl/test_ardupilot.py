@@ -66,8 +66,8 @@ def test_diamond_flies_with_one_command_and_every_instance_stops(arducopter: Pat
     )
     assert late.size > 100
     # with flight.tracking's position targets and velocities put on their positions' terms:
-    # 0.022 m (mean 0.008) in one run, 1.69 m (mean 0.064) in another (a 1.7 m spike at 85 s
-    # not yet understood, 0.004-0.012 m before it); velocities only: 0.138 m (mean 0.125)
+    # 0.016-0.022 m (mean 0.006-0.008) in two runs, 1.69 m (mean 0.064) in a third (a 1.7 m
+    # spike at 85 s not understood, 0.004-0.012 m before it); velocities only: 0.138 m
     assert late["formation_error_m"].max() <= 2.5
     assert late["formation_error_m"].mean() <= 0.1
 
