@@ -53,6 +53,7 @@ from gcs_formation.errors import FormationError
 from gcs_formation.geodesy import GeoPoint, geodetic_to_ned
 from gcs_formation.laws.leader_frame import course_yaw_rad
 from gcs_formation.mission.loader import load_mission
+from gcs_formation.mission.schema import NamedShape
 from gcs_formation.mission.shapes import shape_offsets_frd
 from gcs_formation.simulators import ardupilot_sitl
 from sitl_stub.relay import LossyRelay
@@ -224,6 +225,9 @@ class Pilot(threading.Thread):
         self.legs_done = threading.Event()
         self.land = threading.Event()
         self.error: str | None = None
+        self._course = 0.0  # the course last commanded [rad]
+        self._in_slots_since: float | None = None  # leader boot time [s]
+        self._sent_at = 0.0  # when the last command was sent [s, monotonic]
 
     def run(self) -> None:
         try:
@@ -245,9 +249,6 @@ class Pilot(threading.Thread):
             self.error = repr(exc)
             self.legs_done.set()
 
-    _course = 0.0
-    _in_slots_since: float | None = None
-
     def _until(self, cond: Any, wall_timeout_s: float, what: str) -> None:
         deadline = time.monotonic() + wall_timeout_s
         while not cond():
@@ -262,7 +263,7 @@ class Pilot(threading.Thread):
         if t.rows and check(t):
             return True
         now = time.monotonic()
-        if now - getattr(self, "_sent_at", 0.0) > 1.0:  # resent each second until it shows
+        if now - self._sent_at > 1.0:  # resent each second until it shows
             self._sent_at = now
             p = list(params) + [0.0] * (7 - len(params))
             self.conn.mav.command_long_send(1, 1, command, 0, *p)
@@ -436,7 +437,10 @@ def fly_command(*args: str) -> list[str]:
 def fly_scenario(binary: Path | str | None, speedup: float, out: Path) -> FollowRun:
     """Fly :data:`LEGS` once on four ArduCopter SITL instances (see the module's text)."""
     mission = load_mission(MISSION)
-    offsets = shape_offsets_frd(mission.formation.shape, len(mission.vehicles) - 1)  # type: ignore[union-attr]
+    shape = getattr(mission.formation, "shape", None)
+    if not isinstance(shape, NamedShape):
+        raise FormationError(f"{MISSION}: the bench needs formation.shape (the FOLLOW offsets)")
+    offsets = shape_offsets_frd(shape, len(mission.vehicles) - 1)
     ids = [v.id for v in mission.vehicles]
     fly_ports = [_free_udp_port() for _ in ids]
     wall0 = time.monotonic()
@@ -465,14 +469,14 @@ def fly_scenario(binary: Path | str | None, speedup: float, out: Path) -> Follow
         pilot.join(timeout=30.0)
         metrics = json.loads((out / "fly" / "metrics.json").read_text())
         t_s, err = true_errors(observer, offsets)
-        np.savez_compressed(  # what the observer heard, for a second look at the figures
-            out / "observed.npz",
-            t_s=t_s,
-            err_m=err,
-            leg_starts_s=np.array([pilot.leg_starts_s.get(leg.name, np.nan) for leg in LEGS]),
-            **{f"rows_{v}": np.array(tr.rows) for v, tr in observer.tracks.items()},
-            **{f"origin_ne_{v}": observer.origin_ne_m(v) for v in observer.tracks},
-        )
+        heard: dict[str, Any] = {
+            "t_s": t_s,
+            "err_m": err,
+            "leg_starts_s": np.array([pilot.leg_starts_s.get(leg.name, np.nan) for leg in LEGS]),
+        }
+        for v, tr in observer.tracks.items():
+            heard[f"rows_{v}"], heard[f"origin_ne_{v}"] = np.array(tr.rows), observer.origin_ne_m(v)
+        np.savez_compressed(out / "observed.npz", **heard)  # for a second look at the figures
         return FollowRun(
             legs=leg_figures(t_s, err, pilot),
             fly_ok=code == 0 and bool(metrics["ok"]),
