@@ -31,7 +31,7 @@ def send_velocity_setpoints(
     accel_ff_ned_m_s2: np.ndarray | None = None,
     yaw_rad: np.ndarray | None = None,
     time_boot_ms: int = 0,
-    pos_local_ned_m: np.ndarray | None = None,
+    pos_ned_m: np.ndarray | None = None,
 ) -> None:
     """Send row r of the arrays to ``sessions[r]`` (None rows are skipped), for a fleet tick.
 
@@ -39,11 +39,13 @@ def send_velocity_setpoints(
     pos=pos[r], accel_ff_ned_m_s2=accel[r], yaw_rad=yaw[r]), time_boot_ms)`` (LOCAL_NED),
     where an all-NaN ``accel_ff_ned_m_s2`` or ``pos_local_ned_m`` row and a non-finite
     ``yaw_rad`` mean "not sent" (None), without building a Setpoint per vehicle. Arrays:
-    (n, 3) NED [m/s], (n, 3) [m/s^2], (n,) [rad], (n, 3) [m] in each vehicle's own
-    LOCAL_POSITION_NED frame.
+    (n, 3) NED [m/s], (n, 3) [m/s^2], (n,) [rad], and position targets (n, 3) [m] in the
+    frame of :func:`mission_states`, sent in each vehicle's own LOCAL_POSITION_NED frame
+    (shifted by its cached home offset; a vehicle whose offset is not known yet gets the
+    velocity only).
     """
     vel = vel_ned_m_s.tolist()
-    pos = None if pos_local_ned_m is None else pos_local_ned_m.tolist()
+    pos = None if pos_ned_m is None else pos_ned_m.tolist()
     acc = None if accel_ff_ned_m_s2 is None else accel_ff_ned_m_s2.tolist()
     yaw = None if yaw_rad is None else yaw_rad.tolist()
     t_ms = int(time_boot_ms) & 0xFFFFFFFF
@@ -55,8 +57,12 @@ def send_velocity_setpoints(
         ax = ay = az = y = px = py = pz = 0.0
         if pos is not None:
             px, py, pz = pos[r]
-            if px == px and py == py and pz == pz:  # finite row (NaN: velocity only)
+            off = s._offset_xyz
+            if off is None and s.local_origin_in_mission_ned() is not None:
+                off = s._offset_xyz
+            if off is not None and px == px and py == py and pz == pz:  # finite (NaN: velocity only)
                 mask &= ~MASK_POSITION
+                px, py, pz = px - off[0], py - off[1], pz - off[2]
             else:
                 px = py = pz = 0.0
         if acc is not None:

@@ -118,3 +118,20 @@ def limit_rate(previous: np.ndarray, target: np.ndarray, max_step: np.ndarray | 
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(size > step, step / size, 1.0)
     return previous + np.nan_to_num(scale, nan=1.0)[:, None] * change
+
+
+class RowLimits:
+    """The limits of the rows last asked for, kept until other rows are asked for: a fleet
+    tick asks for the same rows every time, and :meth:`VelocityLimits.subset` copies."""
+
+    def __init__(self, limits: VelocityLimits) -> None:
+        self.limits = limits
+        self._key: bytes | None = None
+        self._rows_limits = limits
+
+    def of(self, rows: np.ndarray) -> VelocityLimits:
+        """The limits of ``rows`` (m,) of :attr:`limits`."""
+        key = rows.tobytes()
+        if key != self._key:
+            self._key, self._rows_limits = key, self.limits.subset(rows)
+        return self._rows_limits

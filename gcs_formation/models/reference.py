@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gcs_formation.models.limits import VelocityLimits
+from gcs_formation.models.limits import RowLimits, VelocityLimits
 
 __all__ = ["PositionReference"]
 
@@ -62,8 +62,7 @@ class PositionReference:
         self.pos_ned_m = np.full((n, 3), np.nan)
         self._vel_ned_m_s = np.zeros((n, 3))
         self._at_s = np.full(n, -np.inf)
-        self._rows_key: bytes | None = None
-        self._rows_limits = limits
+        self._row_limits = RowLimits(limits)
         #: how often a target was pulled in by the leash or the limits (diagnostics)
         self.pulled_in = 0
 
@@ -91,7 +90,7 @@ class PositionReference:
         # what the autopilot will fly, kept within the velocity limits; never a larger
         # correction than the leash allowed (a velocity outside the limits: none at all)
         kp = self.kp_1_s[rows, None]
-        flown = self._limits_of(rows).project(vel_cmd_ned_m_s + kp * offset)
+        flown = self._row_limits.of(rows).project(vel_cmd_ned_m_s + kp * offset)
         kept = (flown - vel_cmd_ned_m_s) / kp
         grew = np.linalg.norm(kept, axis=1) > np.linalg.norm(offset, axis=1) + 1e-12
         kept[grew] = 0.0
@@ -106,9 +105,3 @@ class PositionReference:
     def forget(self, row: int) -> None:
         """Row ``row`` restarts from its position at its next :meth:`advance`."""
         self.pos_ned_m[row] = np.nan
-
-    def _limits_of(self, rows: np.ndarray) -> VelocityLimits:
-        key = rows.tobytes()
-        if key != self._rows_key:
-            self._rows_key, self._rows_limits = key, self.limits.subset(rows)
-        return self._rows_limits

@@ -286,7 +286,7 @@ class FlightRunner(FlightPhases):
                 self.fleet.record_command(out.rows, out.vel_ned_m_s)
                 row_sessions = self._streamed_sessions()
                 sessions = [row_sessions[r] for r in out.rows.tolist()]
-                pos = self._position_targets(now_s, out, sessions)
+                pos = self._position_targets(now_s, out)
                 accel = out.accel_ff_ned_m_s2
                 send_velocity_setpoints(sessions, out.vel_ned_m_s, accel, out.yaw_rad, int(now_s * 1000), pos)
             if self.controller.phases is not None and self.controller.phases.events:
@@ -299,11 +299,10 @@ class FlightRunner(FlightPhases):
             if s is not None:
                 s.send_setpoint(sp, int(now_s * 1000))
 
-    def _position_targets(
-        self, now_s: float, out: FleetSetpoints, sessions: list[VehicleSession | None]
-    ) -> np.ndarray | None:
-        """The position targets (m, 3) sent with ``out``'s velocities, each in its vehicle's
-        own LOCAL_POSITION_NED frame [m] (NaN rows: velocity only); None when
+    def _position_targets(self, now_s: float, out: FleetSetpoints) -> np.ndarray | None:
+        """The position targets (m, 3) sent with ``out``'s velocities, in the frame of the
+        vehicles' own reports (the mission frame before ``frame_height_m`` lifts it; the
+        send shifts each into its vehicle's LOCAL_POSITION_NED frame) [m]; None when
         ``flight.tracking`` sends velocities only. (The commanded velocities' own rate of
         change is not fed forward with them: on ArduCopter SITL it changed the diamond by
         0.6 mm, and smoothed enough to be quiet it lags Z-T1's fast transients.)"""
@@ -311,13 +310,8 @@ class FlightRunner(FlightPhases):
             return None
         rows = out.rows
         ref = self.reference.advance(now_s, rows, self.fleet.observation.pos_ned_m[rows], out.vel_ned_m_s)
-        local = np.full_like(ref, np.nan)
-        for k, s in enumerate(sessions):
-            origin = None if s is None else s.local_origin_in_mission_ned()
-            if origin is not None:
-                local[k] = ref[k] - origin
-        local[:, 2] -= self.frame_height_m
-        return local
+        ref[:, 2] -= self.frame_height_m
+        return ref
 
     def _write_phase_events(self, phases: PhaseRun) -> None:
         """The mission phases' events since the last tick (mission times), flushed: each

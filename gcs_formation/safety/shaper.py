@@ -17,7 +17,7 @@ import numpy as np
 
 from gcs_formation.mission.schema import FirstOrderModelConfig, Mission, PointMass3DOFModelConfig
 from gcs_formation.models import VelocityLimits, limits_from_config
-from gcs_formation.models.limits import limit_rate
+from gcs_formation.models.limits import RowLimits, limit_rate
 from gcs_formation.safety.backup import shield_lag_s
 from gcs_formation.safety.fence import fence_from_config
 from gcs_formation.safety.shield import SeparationShield
@@ -87,14 +87,7 @@ class SetpointShaper:
         self._previous: np.ndarray | None = None
         self._c: np.ndarray | None = None
         self._level = np.zeros(n, dtype=int)
-        self._rows_key: bytes | None = None
-        self._rows_limits = self.limits
-
-    def _limits_of(self, rows: np.ndarray) -> VelocityLimits:
-        key = rows.tobytes()
-        if key != self._rows_key:
-            self._rows_key, self._rows_limits = key, self.limits.subset(rows)
-        return self._rows_limits
+        self._row_limits = RowLimits(self.limits)
 
     def shape(
         self,
@@ -120,7 +113,7 @@ class SetpointShaper:
             vel = self._previous
         else:
             vel = np.where(np.isfinite(command), command, 0.0)
-        lim = self._limits_of(rows)
+        lim = self._row_limits.of(rows)
         if self._previous is None:  # reference of the first step: the velocity flown now
             previous = self.limits.project(np.where(np.isfinite(vel), vel, 0.0))
         else:
