@@ -58,5 +58,10 @@ outputs:
 flight:
   frame_height_m: 30.0
   speedup: 2.0
-  # the law's 10 ms sample needs setpoints faster than 20 Hz on the wire (see timing)
-  telemetry_rate_hz: 50.0
+  # the law's 10 ms sample needs setpoints faster than 20 Hz on the wire (see timing), and
+  # fresh velocities: the S1 mapping (setpoint = measured v + tau * a) with a velocity d old
+  # falls short of the leader's acceleration by d / tau; at 50 Hz (d ~ 10-20 ms against tau
+  # 0.1 s) the flown floor at 20 s was 0.013-0.021 m, at 100 Hz (the most fly asks for)
+  # 0.012-0.014 m (band 0.02), and the 5-15 s decay rate 1.12-1.15x the expected one
+  # (band 1.2x; 1.14-1.22x at 50 Hz)
+  telemetry_rate_hz: 100.0
