@@ -38,7 +38,9 @@ arrival and the tick: up to 1/(40 N) s, i.e. 2.5 ms at N = 10 and 0.1 ms at N = 
 ``--pymavlink`` runs everything through pymavlink (no fast path) for comparison;
 ``--gc-freeze`` freezes the set-up objects before formation here too (``fly``'s runner
 freezes its heap when it builds the law: FlightPhases._build_controller); ``--tlog`` records
-the traffic as ``fly`` does.
+the traffic as ``fly`` does. ``--profile`` runs the latency runs' formation loop under
+cProfile and adds ``profile``: the CPU per tick [us] by module and the functions with the
+most own time (cProfile's own overhead inflates the figures: read them as shares).
 
 Usage: ``python bench/orchestrator_capacity.py [--trial-s 8] [--layout shared] [--law pigeon_apf]``
 """
@@ -47,6 +49,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import cProfile
 import fcntl
 import gc
 import inspect
@@ -54,6 +57,7 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import pstats
 import resource
 import selectors
 import socket
@@ -75,6 +79,7 @@ from gcs_formation.mission.schema import Mission, TimingConfig, VehicleConfig
 from gcs_formation.orchestrator.fly import _TeeLink
 from gcs_formation.orchestrator.runner import FlightRunner
 
+ROOT = Path(__file__).resolve().parents[1]
 HOME = GeoPoint(-35.363261, 149.165230, 584.0)
 STREAM_HZ = 20.0
 PERIOD_S = 1.0 / STREAM_HZ
@@ -511,6 +516,58 @@ def _busy_cpu_s() -> float:
     return busy / os.sysconf("SC_CLK_TCK")
 
 
+def _where(filename: str) -> str:
+    """A profiled function's module: the repository path, else the library or builtin."""
+    path = Path(filename)
+    with contextlib.suppress(ValueError):
+        return str(path.relative_to(ROOT))
+    parts = path.parts
+    if "site-packages" in parts:
+        return parts[parts.index("site-packages") + 1]
+    return "python" if filename not in ("~", "") else "builtins"
+
+
+# what the loop blocks in while it waits (the profile counts it as time, not as work)
+_WAITS = ("<method 'poll' of 'select.epoll' objects>", "<method 'select' of 'select.epoll' objects>")
+
+
+def profile_breakdown(prof: cProfile.Profile, ticks: int, top: int = 25) -> dict[str, Any]:
+    """Own CPU per tick [us] by module and the ``top`` functions by own time."""
+    raw: dict[tuple[str, int, str], tuple[Any, ...]] = pstats.Stats(prof).stats  # type: ignore[attr-defined]
+    per_tick = 1e6 / max(ticks, 1)
+    modules: dict[str, float] = {}
+    funcs = []
+    waiting = 0.0
+    for (filename, line, name), (_cc, ncalls, tottime, cumtime, _callers) in raw.items():
+        if name in _WAITS:  # the loop idling until the next datagram or tick: not work
+            waiting += tottime
+            continue
+        where = _where(filename)
+        modules[where] = modules.get(where, 0.0) + tottime
+        funcs.append((tottime, cumtime, ncalls, f"{where}:{line}:{name}"))
+    total = sum(modules.values())
+    funcs.sort(reverse=True)
+    return {
+        "ticks": ticks,
+        "own_cpu_us_per_tick": round(total * per_tick, 1),
+        "waiting_us_per_tick": round(waiting * per_tick, 1),
+        "by_module_us_per_tick": {
+            k: round(v * per_tick, 1)
+            for k, v in sorted(modules.items(), key=lambda kv: -kv[1])
+            if v * per_tick >= 1.0
+        },
+        "top_functions": [
+            {
+                "function": f,
+                "own_us_per_tick": round(tt * per_tick, 1),
+                "cum_us_per_tick": round(ct * per_tick, 1),
+                "calls_per_tick": round(nc / max(ticks, 1), 2),
+            }
+            for tt, ct, nc, f in funcs[:top]
+        ],
+    }
+
+
 def trial(n: int, args: argparse.Namespace, *, stamped: bool, fast: bool, trial_s: float) -> dict[str, Any]:
     """One run with n vehicles; returns its figures and ``ok``."""
     keys = layout(n, args.layout)
@@ -578,7 +635,12 @@ def trial(n: int, args: argparse.Namespace, *, stamped: bool, fast: bool, trial_
         meter = Meter(runner, tap, t_a, stamped)
         gcw = GcWatch(t_a)
         drops0, _ = _udp_drops(set(ports))
+        prof = cProfile.Profile() if stamped and args.profile else None
+        if prof is not None:
+            prof.enable()
         runner.formation()
+        if prof is not None:
+            prof.disable()
         t_b = clock()
         gc_pauses = gcw.close()
         rx_b, cpu_b, busy_b = router.datagrams_received, time.process_time(), _busy_cpu_s()
@@ -653,6 +715,8 @@ def trial(n: int, args: argparse.Namespace, *, stamped: bool, fast: bool, trial_
             and g["invalid_setpoints"] == 0
         )
         result["void"] = not gen_ok
+        if prof is not None:
+            result["profile"] = profile_breakdown(prof, len(ticks))
         return result
     finally:
         stop.set()
@@ -745,6 +809,7 @@ def main() -> None:
         help="gc.freeze() the set-up objects before formation (fly's runner does as it builds the law)",
     )
     ap.add_argument("--tlog", action="store_true", help="record a .tlog of all traffic, as fly does")
+    ap.add_argument("--profile", action="store_true", help="cProfile the latency runs (adds 'profile')")
     ap.add_argument("--skip-capacity", action="store_true")
     ap.add_argument("--skip-latency", action="store_true")
     args = ap.parse_args()
