@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 import yaml
 from helpers import MISSIONS
 
@@ -71,6 +72,21 @@ def fly_real(path: Path, simulator: str, binary: Path, out: Path, speedup: float
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     assert result.controller is not None, result.error
     return Flown(mission, result, metrics, result.controller.recording(), events, out)
+
+
+#: more law samples skipped than this and a flight measured this host, not the loop
+STARVED_LAW_SAMPLES = 50
+
+
+def skip_if_starved(metrics: dict[str, Any], where: Path) -> None:
+    """Skip the control-quality checks of a flight whose loop the host starved.
+
+    SITL instances and our loop share the cores; when the host is slow, ``fly`` skips law
+    samples it had no CPU for (B-T3 at 5x on a slowed host: 5,455 and 14,680 of 80,000),
+    and the errors then measure the host. The flight's other checks still run first."""
+    skipped = metrics["counters"]["skipped_law_samples"]
+    if skipped > STARVED_LAW_SAMPLES:
+        pytest.skip(f"this host starved fly: {skipped} law samples skipped (see {where})")
 
 
 def processes_left(started: dict[str, Any]) -> list[int]:

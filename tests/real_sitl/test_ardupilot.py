@@ -17,13 +17,15 @@ import numpy as np
 import pytest
 from flyproc import fly_command
 from helpers import MISSIONS, ROOT
-from realsitl import first, fly_real, mission_file, processes_left
+from realsitl import first, fly_real, mission_file, processes_left, skip_if_starved
 
 AP_SPEEDUP = 5.0  # 4 instances at 5x leave a core to fly them on these 2 cores
 #: the 5 instances of pigeon_v5 and the 100 Hz law of backstepping_3_copter at 5x starved
 #: `fly` on 2 cores (64 law samples skipped, 85 late ticks in Z-T1's 20 s: 10.3 m where an
 #: idle machine gives 0.29 m): these two fly slower
 PIGEON_SPEEDUP = 3.0
+#: B-T3's 800 s at 5x starved `fly` on a slowed host (5,455 and 14,680 law samples skipped)
+BT3_SPEEDUP = 3.0
 ZT1_SPEEDUP = 2.5
 PHASES_SPEEDUP = 2.0  # 6 instances: at 3x, 85-134 late ticks in some runs (transitions 1.8-4.2 m off)
 
@@ -99,9 +101,10 @@ def test_setup_and_flight_survive_30_percent_loss_200_ms_from_boot(arducopter: P
 
 def test_des_commloss_b_t3(arducopter: Path, tmp_path: Path) -> None:
     f = fly_real(
-        mission_file(tmp_path, "des_commloss"), "ardupilot_sitl", arducopter, tmp_path / "out", AP_SPEEDUP
+        mission_file(tmp_path, "des_commloss"), "ardupilot_sitl", arducopter, tmp_path / "out", BT3_SPEEDUP
     )
     assert f.result.ok, f.result.error
+    skip_if_starved(f.metrics, f.out)
     link_up = f.error_m(300.0, 400.0)
     lost = f.error_m(400.0, 800.0)
     print(
@@ -116,6 +119,7 @@ def test_pigeon_v5_d_t1(arducopter: Path, tmp_path: Path) -> None:
     f = fly_real(
         mission_file(tmp_path, "pigeon_v5"), "ardupilot_sitl", arducopter, tmp_path / "out", PIGEON_SPEEDUP
     )
+    skip_if_starved(f.metrics, f.out)
     formed = f.metrics["formation_time_s"]
     final = f.error_m(290.0)
     print(

@@ -18,8 +18,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 from helpers import ROOT
+from realsitl import skip_if_starved
 
 from gcs_formation.simulators import ardupilot_sitl
 
@@ -47,9 +47,8 @@ def test_followers_hold_the_diamond_behind_a_scripted_leader_and_through_lost_da
         timeout=BENCH_TIMEOUT_S,
     )
     metrics = tmp_path / "fly" / "metrics.json"
-    skipped = json.loads(metrics.read_text())["counters"]["skipped_law_samples"] if metrics.exists() else 0
-    if skipped > 50:  # the host, not the loop: no control-quality figure to hold
-        pytest.skip(f"this host starved fly: {skipped} law samples skipped (see {metrics})")
+    if metrics.exists():
+        skip_if_starved(json.loads(metrics.read_text()), metrics)
     assert done.returncode == 0, (done.stdout[-2000:], done.stderr[-2000:])
     doc = json.loads(done.stdout)
     legs = doc["legs"]

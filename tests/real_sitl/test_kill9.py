@@ -124,8 +124,8 @@ def test_arducopter_vehicles_brake_by_guid_timeout(arducopter: Path, tmp_path: P
     try:
         observer_ports = run.info["observer_ports"]
         ports = _free(run)
-        proc, out = _fly_connect(tmp_path, path, ports, AP_SPEEDUP)
-        killed = _kill_mid_formation(proc, out, AP_SPEEDUP)
+        # bound again at once: a port left free for the whole flight was once taken by
+        # another socket (EADDRINUSE after the kill)
         by_sysid = {}
         for vid, port in observer_ports.items():
             conn = mavutil.mavlink_connection(
@@ -133,6 +133,11 @@ def test_arducopter_vehicles_brake_by_guid_timeout(arducopter: Path, tmp_path: P
             )
             conns.append(conn)
             by_sysid[mission.vehicles[mission.vehicle_ids.index(vid)].mavlink_system_id] = conn
+        proc, out = _fly_connect(tmp_path, path, ports, AP_SPEEDUP)
+        killed = _kill_mid_formation(proc, out, AP_SPEEDUP)
+        for conn in conns:  # what queued before the kill would be stamped after it
+            while conn.recv_match(blocking=False) is not None:
+                pass
 
         def ask(c: Any, sysid: int) -> None:  # SERIAL1 streams only what is asked of it
             c.mav.heartbeat_send(6, 8, 0, 0, 4)
