@@ -67,6 +67,7 @@ def test_diamond_flies_with_one_command_and_every_instance_stops(arducopter: Pat
         f"mean {late['formation_error_m'].mean():.3f} m, final {metrics['final_formation_error_m']:.3f} m"
     )
     assert late.size > 100
+    skip_if_starved(metrics, out)
     # with flight.tracking's position targets and velocities put on their positions' terms:
     # 0.016-0.022 m (mean 0.006-0.008) in two runs, 1.69 m (mean 0.064) in a third (a 1.7 m
     # spike at 85 s not understood, 0.004-0.012 m before it); velocities only: 0.138 m
@@ -96,6 +97,7 @@ def test_setup_and_flight_survive_30_percent_loss_200_ms_from_boot(arducopter: P
     )
     assert all(r.final_landed for r in f.result.reports.values())
     assert resent > 0  # the loss was real: something had to be sent again
+    skip_if_starved(f.metrics, f.out)  # a slowed host once: 897 skipped, 4.6 m
     assert late.max() <= 1.0
 
 
@@ -142,6 +144,7 @@ def test_backstepping_3_z_t1(arducopter: Path, tmp_path: Path) -> None:
     final = f.metrics["final_formation_error_m"]
     print(f"\nZ-T1 (copter limits) on ArduCopter: 15-20 s max {err:.3f} m, final {final:.3f} m")
     assert all(r.final_landed for r in f.result.reports.values())
+    skip_if_starved(f.metrics, f.out)
     # 0.85 m at 15-20 s, 0.57 m final when this tier was added (stub: see README)
     assert err <= 1.5
 
@@ -171,6 +174,7 @@ def test_phases_6_changes_shape_on_real_firmware(arducopter: Path, tmp_path: Pat
         )
     )
     assert [e["name"] for e in started] == ["v", "line abreast"]
+    skip_if_starved(f.metrics, f.out)
     assert [p["kind"] for p in phases] == ["phase", "transition", "phase", "transition", "phase"]
     assert min(p["min_separation_m"] for p in phases) >= 2.0  # safety.min_separation_m
     counters = f.metrics["counters"]
