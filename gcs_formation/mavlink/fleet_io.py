@@ -57,9 +57,7 @@ def send_velocity_setpoints(
         ax = ay = az = y = px = py = pz = 0.0
         if pos is not None:
             px, py, pz = pos[r]
-            off = s._offset_xyz
-            if off is None and s.local_origin_in_mission_ned() is not None:
-                off = s._offset_xyz
+            off = s.local_offset_xyz()
             if off is not None and px == px and py == py and pz == pz:  # finite (NaN: velocity only)
                 mask &= ~MASK_POSITION
                 px, py, pz = px - off[0], py - off[1], pz - off[2]
@@ -121,9 +119,7 @@ def mission_states(sessions: list[VehicleSession | None]) -> tuple[np.ndarray, n
         if s is None:
             continue
         f = s._local_fields
-        off = s._offset_xyz
-        if f is not None and off is None and s.local_origin_in_mission_ned() is not None:
-            off = s._offset_xyz
+        off = None if f is None else s.local_offset_xyz()
         if f is not None and off is not None:
             fields.append(f)
             offsets.append(off)

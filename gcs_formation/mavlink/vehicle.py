@@ -284,6 +284,14 @@ class VehicleSession:
             self._offset_xyz = tuple(float(v) for v in self._local_offset)  # type: ignore[assignment]
         return self._local_offset
 
+    def local_offset_xyz(self) -> tuple[float, float, float] | None:
+        """:meth:`local_origin_in_mission_ned` as a cached (N, E, D) tuple [m], for the
+        per-vehicle loops of a fleet tick (a tuple, not a new array); None until known."""
+        off = self._offset_xyz
+        if off is None and self.local_origin_in_mission_ned() is not None:
+            off = self._offset_xyz
+        return off
+
     def mission_state(self) -> tuple[np.ndarray, np.ndarray, float] | None:
         """(position NED [m] in the mission frame, velocity NED [m/s], time sampled [s]).
 
@@ -295,9 +303,7 @@ class VehicleSession:
         """
         fields = self._local_fields
         if fields is not None:
-            off = self._offset_xyz
-            if off is None and self.local_origin_in_mission_ned() is not None:
-                off = self._offset_xyz
+            off = self.local_offset_xyz()
             if off is not None:
                 _, x, y, z, vx, vy, vz = fields
                 return (
