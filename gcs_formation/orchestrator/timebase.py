@@ -3,10 +3,11 @@
 Why: a SITL asked for a speed-up K does not run at exactly K. PX4 SIH asked for 2x ran at
 1.95x here; ArduCopter asked for 5x ran at 5.015x, and slower when the machine is busy. On
 a clock of wall time times K, every vehicle then moves 2.5 % slower than it says it does
-(its reported velocity is in its own time), and ``BootClock``'s running-minimum offset
-(gcs_formation.mavlink.vehicle) grows by 25 ms each second: positions are read as up to a
-second old, extrapolated that far (1 m at 1 m/s), and every link looks lost once a minute
-(PX4's ``link_lost`` pairs "with 1.01 s silences"). Real vehicles at 1x drift by parts per
+(its reported velocity is in its own time), the law's time steps are not the vehicles', and
+``BootClock`` (gcs_formation.mavlink.boot_clock) must follow an offset that grows by 25 ms
+each second (before it followed drift at all, positions were read as up to a second old and
+every link looked lost once a minute: PX4's ``link_lost`` pairs "with 1.01 s silences").
+Real vehicles at 1x drift by parts per
 million, which this leaves alone.
 
 :class:`FollowingClock` is simulated seconds, ``rate`` per wall second, starting at the

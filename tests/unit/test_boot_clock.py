@@ -44,3 +44,49 @@ def test_reboot_restarts_and_frozen_stamp_falls_back_to_receive_time():
     frozen = BootClock()
     times = [frozen.sampled_at(0, 1.0 + 0.05 * k) for k in range(30)]
     assert times[-1] == pytest.approx(1.0 + 0.05 * 29)
+
+
+def _fly_clock(rate_at, seconds: float, seed: int = 3) -> list[tuple[float, float]]:
+    """(our time [s], |taken - truth| [s]) for 20 Hz reports of a vehicle whose clock runs
+    ``rate_at(our time)`` vehicle seconds per ours (0 while stalled), delivered with jitter."""
+    rng = random.Random(seed)
+    clock = BootClock()
+    out = []
+    ours_s, vehicle_s, next_report_s, dt = 0.0, 0.0, 0.0, 0.001
+    while ours_s < seconds:
+        ours_s += dt
+        vehicle_s += rate_at(ours_s) * dt
+        if vehicle_s >= next_report_s:
+            next_report_s += 0.05
+            delay_s = 0.002 + (rng.expovariate(1 / 0.004) if rng.random() < 0.5 else 0.0)
+            taken = clock.sampled_at(round(vehicle_s * 1e3), ours_s + delay_s)
+            assert taken <= ours_s + delay_s
+            out.append((ours_s, abs(taken - ours_s)))
+    return out
+
+
+def _worst(errors: list[tuple[float, float]], t0: float, t1: float) -> float:
+    return max(e for t, e in errors if t0 <= t < t1)
+
+
+def test_a_vehicle_that_ran_slow_for_a_while_is_followed_not_trailed():
+    # a SITL instance on a busy host: 4 % slow for 10 s (0.4 s lost, never caught up), as
+    # CI's ArduCopter vehicle 3 ran (2.96x, 2.88x on a 3x clock). The old running minimum
+    # (0.2 %/s creep) read its reports as 0.4 s old for minutes afterwards.
+    errors = _fly_clock(lambda t: 0.96 if 20.0 <= t < 30.0 else 1.0, 60.0)
+    assert _worst(errors, 5.0, 20.0) < 0.003
+    # the slope is followed within a few blocks, and its end too (old clock: 0.376 s, 0.375 s)
+    assert _worst(errors, 20.0, 30.0) < 0.045
+    assert _worst(errors, 32.0, 60.0) < 0.003
+
+
+def test_a_vehicle_clock_that_stalled_is_taken_at_its_new_offset_within_a_second():
+    # the process not scheduled for 0.4 s of ours: its clock stops, then runs on
+    errors = _fly_clock(lambda t: 0.0 if 20.0 <= t < 20.4 else 1.0, 40.0)
+    assert _worst(errors, 5.0, 20.0) < 0.003
+    assert _worst(errors, 21.5, 40.0) < 0.003  # old clock: 0.395 s
+
+
+def test_follows_a_steadily_slow_vehicle_clock():
+    errors = _fly_clock(lambda t: 0.97, 30.0)  # a SITL at 2.91x on our 3x clock
+    assert _worst(errors, 5.0, 30.0) < 0.007  # old clock: 0.84 s
