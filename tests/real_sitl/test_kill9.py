@@ -76,9 +76,10 @@ def _kill_mid_formation(proc: subprocess.Popen[bytes], out: Path, speedup: float
 
 
 def _watch(conns: dict[int, Any], until_s: float, request: Any = None) -> dict[int, list[tuple]]:
-    """(wall, speed [m/s], custom_mode, armed) per system id from LOCAL_POSITION_NED and
-    HEARTBEAT, read from every connection (system id -> pymavlink connection; several ids
-    may share one) until wall time ``until_s``; ``request(conn, sysid)`` once a second."""
+    """(wall, speed [m/s], custom_mode, armed, x, y, z [m], time_boot [s]) per system id
+    from LOCAL_POSITION_NED and HEARTBEAT, read from every connection (system id ->
+    pymavlink connection; several ids may share one) until wall time ``until_s``;
+    ``request(conn, sysid)`` once a second."""
     seen: dict[int, list[tuple]] = {s: [] for s in conns}
     modes: dict[int, tuple[int, bool]] = {}
     next_request = 0.0
@@ -99,20 +100,23 @@ def _watch(conns: dict[int, Any], until_s: float, request: Any = None) -> dict[i
                 modes[sysid] = (m.custom_mode, bool(m.base_mode & ARMED))
             elif sysid in modes:
                 speed = math.sqrt(m.vx**2 + m.vy**2 + m.vz**2)
-                seen[sysid].append((time.time(), speed, *modes[sysid], m.x, m.y, m.z))
+                seen[sysid].append((time.time(), speed, *modes[sysid], m.x, m.y, m.z, m.time_boot_ms * 1e-3))
         if not got:
             time.sleep(0.002)
     return seen
 
 
 def _stopped_after_s(samples: list[tuple], killed: float) -> float | None:
-    """Wall seconds from the kill to the first report under 0.2 m/s after which it stays so."""
+    """Vehicle seconds (its time_boot_ms) from the kill to the first report under 0.2 m/s
+    after which it stays so. Its own time, not wall time x speed-up: a SITL on a busy host
+    runs slower than asked (CI: 11.8 "vehicle" s by the wall for a 3 s timeout)."""
+    after_kill = [s for s in samples if s[0] >= killed]
+    if not after_kill:
+        return None
     still = None
-    for wall, speed, *_ in samples:
-        if wall < killed:
-            continue
-        still = (still or wall) if speed < 0.2 else None
-    return None if still is None else still - killed
+    for _, speed, *_, boot_s in after_kill:
+        still = (still or boot_s) if speed < 0.2 else None
+    return None if still is None else still - after_kill[0][-1]
 
 
 def test_arducopter_vehicles_brake_by_guid_timeout(arducopter: Path, tmp_path: Path) -> None:
@@ -150,8 +154,8 @@ def test_arducopter_vehicles_brake_by_guid_timeout(arducopter: Path, tmp_path: P
             after = _stopped_after_s(samples, killed)
             assert after is not None, f"vehicle {sysid} still moving: {samples[-3:]}"
             # not before its timeout (no command stopped it), and within timeout + braking
-            print(f"\nArduCopter vehicle {sysid} after kill -9: still {after * AP_SPEEDUP:.1f} s (vehicle)")
-            assert 0.5 * guid_timeout_s / AP_SPEEDUP <= after <= (guid_timeout_s + 6.0) / AP_SPEEDUP, after
+            print(f"\nArduCopter vehicle {sysid} after kill -9: still after {after:.1f} s of its time")
+            assert 0.5 * guid_timeout_s <= after <= guid_timeout_s + 6.0, after
             assert samples[-1][2] == COPTER_GUIDED and samples[-1][3], samples[-1]  # its own timeout
     finally:
         for conn in conns:
