@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -76,17 +78,44 @@ def fly_real(path: Path, simulator: str, binary: Path, out: Path, speedup: float
 
 #: more law samples skipped than this and a flight measured this host, not the loop
 STARVED_LAW_SAMPLES = 50
+#: a vehicle's clock that lost more than this against ours [s, its time] stood still
+#: meanwhile while the mission ran on (BootClock.lost_s): its simulator was starved
+STARVED_LOST_S = 0.2
 
 
-def skip_if_starved(metrics: dict[str, Any], where: Path) -> None:
-    """Skip the control-quality checks of a flight whose loop the host starved.
-
-    SITL instances and our loop share the cores; when the host is slow, ``fly`` skips law
-    samples it had no CPU for (B-T3 at 5x on a slowed host: 5,455 and 14,680 of 80,000),
-    and the errors then measure the host. The flight's other checks still run first."""
-    skipped = metrics["counters"]["skipped_law_samples"]
+def starved(metrics: dict[str, Any]) -> str | None:
+    """Why the host starved this flight (fly or a simulator), or None."""
+    counters = metrics.get("counters", {})  # none: fly wrote no metrics
+    skipped = counters.get("skipped_law_samples") or 0
     if skipped > STARVED_LAW_SAMPLES:
-        pytest.skip(f"this host starved fly: {skipped} law samples skipped (see {where})")
+        return f"this host starved fly: {skipped} law samples skipped"
+    lost = (counters.get("vehicle_clock") or {}).get("time_lost_s", {})
+    worst = max(lost, key=lost.get, default=None)
+    if worst is not None and lost[worst] > STARVED_LOST_S:
+        return (
+            f"this host starved the simulator: vehicle {worst}'s clock lost {lost[worst]:.2f} s against ours"
+        )
+    return None
+
+
+@contextlib.contextmanager
+def unless_starved(metrics: dict[str, Any], where: Path) -> Iterator[None]:
+    """Control-quality checks of a real-SITL flight: a failed one fails the test, unless the
+    host starved the flight, when it skips saying both.
+
+    SITL instances and our loop share the cores; on a slow host ``fly`` skips law samples
+    it had no CPU for (B-T3 at 5x on a slowed host: 5,455 and 14,680 of 80,000), or a SITL
+    instance stands still for a while (CI's Z-T1: every vehicle lost 1.0-1.5 s, 15 m behind
+    the virtual leader at 10 m/s), and the errors then measure the host. A flight the host
+    did not starve is held to every band; the flight's other checks run before this."""
+    try:
+        yield
+    except AssertionError as exc:
+        why = starved(metrics)
+        if why is None:
+            raise
+        first_line = str(exc).splitlines()[0] if str(exc) else "assert"
+        pytest.skip(f"{why} (see {where}); the band it then missed: {first_line}")
 
 
 def processes_left(started: dict[str, Any]) -> list[int]:

@@ -24,6 +24,10 @@ class BootClock:
     is the median of the last ``drift_blocks`` block-to-block slopes of the block minima (a
     step shows in one slope only, so the median passes it by).
 
+    ``lost_s`` sums the steps by which the vehicle's clock fell behind ours (each over
+    ``step_s`` beyond the drift, or a restart upwards): real vehicles never lose time, a
+    simulator on a starved host does, and its vehicles then stood still while ours ran on.
+
     A clock that jumps by more than ``reset_s`` against ours (a reboot, a wrap, a stall that
     long) restarts the estimate; a clock that does not advance while reports keep coming
     (a device that leaves the field at 0) falls back to receive times.
@@ -34,16 +38,20 @@ class BootClock:
         block_s: float = 0.5,
         drift_blocks: int = 5,
         max_drift: float = 0.5,
+        step_s: float = 0.05,
         reset_s: float = 1.0,
         frozen_s: float = 0.5,
     ) -> None:
         self.block_s = block_s
+        self.step_s = step_s
         self.max_drift = max_drift
         self.reset_s = reset_s
         self.frozen_s = frozen_s
         self.offset_s: float | None = None
         #: how fast the offset grows [s/s]: our clock against the vehicle's, less one
         self.drift = 0.0
+        #: vehicle seconds lost against ours in steps [s] (see above)
+        self.lost_s = 0.0
         self._slopes: deque[float] = deque(maxlen=drift_blocks)
         self._block_start_s = 0.0
         self._block_min_s = 0.0  # smallest offset of the open block, and when it came
@@ -66,6 +74,8 @@ class BootClock:
         sample = now_s - vehicle_s
         est = self.offset_s
         if est is None or abs(sample - est) > self.reset_s:
+            if est is not None and sample > est:
+                self.lost_s += sample - est
             self._restart(sample, now_s)
             return vehicle_s + sample
         if now_s - self._block_start_s >= self.block_s:
@@ -96,7 +106,10 @@ class BootClock:
         if prev is not None:
             # over the blocks' starts, not their minima's times: those can be one report apart
             span_s = self._block_start_s - self._prev_start_s
-            self._slopes.append((self._block_min_s - prev) / span_s)
+            rise_s = self._block_min_s - prev
+            self._slopes.append(rise_s / span_s)
+            if rise_s - self.drift * span_s > self.step_s:
+                self.lost_s += rise_s - self.drift * span_s
             if len(self._slopes) >= 3:
                 drift = statistics.median(self._slopes)
                 self.drift = max(-self.max_drift, min(self.max_drift, drift))

@@ -473,10 +473,16 @@ class FlightRunner(FlightPhases):
             "skipped_law_samples": self.controller.skipped_law_samples if self.controller else None,
             "failsafe_rungs": {str(v): r.value for v, r in self.rung.items() if r != Rung.OK},
             "fail_silent": self.fail_silent,
-            # our clock's rate at the end [simulated s per wall s], when it followed the vehicles'
+            # our clock's rate at the end [simulated s per wall s], when it followed the
+            # vehicles', and the time each vehicle's clock lost against ours in steps [s]
+            # (BootClock.lost_s: a simulator starved by its host)
             "vehicle_clock": None
             if self.timebase is None
-            else {"rate": round(self.timebase.rate, 5), "adjustments": self.timebase.adjustments},
+            else {
+                "rate": round(self.timebase.rate, 5),
+                "adjustments": self.timebase.adjustments,
+                "time_lost_s": {str(v): round(s.boot_clock.lost_s, 3) for v, s in self.sessions.items()},
+            },
         }
 
 

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from flyproc import fly_command
 from helpers import MISSIONS, ROOT
-from realsitl import first, fly_real, mission_file, processes_left, skip_if_starved
+from realsitl import first, fly_real, mission_file, processes_left, unless_starved
 
 AP_SPEEDUP = 5.0  # 4 instances at 5x leave a core to fly them on these 2 cores
 #: the 5 instances of pigeon_v5 and the 100 Hz law of backstepping_3_copter at 5x starved
@@ -67,12 +67,12 @@ def test_diamond_flies_with_one_command_and_every_instance_stops(arducopter: Pat
         f"mean {late['formation_error_m'].mean():.3f} m, final {metrics['final_formation_error_m']:.3f} m"
     )
     assert late.size > 100
-    skip_if_starved(metrics, out)
-    # with flight.tracking's position targets and velocities put on their positions' terms:
-    # 0.016-0.022 m (mean 0.006-0.008) in two runs, 1.69 m (mean 0.064) in a third (a 1.7 m
-    # spike at 85 s not understood, 0.004-0.012 m before it); velocities only: 0.138 m
-    assert late["formation_error_m"].max() <= 2.5
-    assert late["formation_error_m"].mean() <= 0.1
+    with unless_starved(metrics, out):
+        # with flight.tracking's position targets and velocities put on their positions' terms:
+        # 0.016-0.022 m (mean 0.006-0.008) in two runs, 1.69 m (mean 0.064) in a third (a 1.7 m
+        # spike at 85 s not understood, 0.004-0.012 m before it); velocities only: 0.138 m
+        assert late["formation_error_m"].max() <= 2.5
+        assert late["formation_error_m"].mean() <= 0.1
 
 
 def test_setup_and_flight_survive_30_percent_loss_200_ms_from_boot(arducopter: Path, tmp_path: Path) -> None:
@@ -97,8 +97,8 @@ def test_setup_and_flight_survive_30_percent_loss_200_ms_from_boot(arducopter: P
     )
     assert all(r.final_landed for r in f.result.reports.values())
     assert resent > 0  # the loss was real: something had to be sent again
-    skip_if_starved(f.metrics, f.out)  # a slowed host once: 897 skipped, 4.6 m
-    assert late.max() <= 1.0
+    with unless_starved(f.metrics, f.out):  # a slowed host once: 897 skipped, 4.6 m
+        assert late.max() <= 1.0
 
 
 def test_des_commloss_b_t3(arducopter: Path, tmp_path: Path) -> None:
@@ -106,34 +106,34 @@ def test_des_commloss_b_t3(arducopter: Path, tmp_path: Path) -> None:
         mission_file(tmp_path, "des_commloss"), "ardupilot_sitl", arducopter, tmp_path / "out", BT3_SPEEDUP
     )
     assert f.result.ok, f.result.error
-    skip_if_starved(f.metrics, f.out)
-    link_up = f.error_m(300.0, 400.0)
-    lost = f.error_m(400.0, 800.0)
-    print(
-        f"\nB-T3 on ArduCopter: 300-400 s max {link_up.max():.3f} m; leader lost 400-800 s "
-        f"max {lost.max():.3f} m, last 100 s max {f.error_m(700.0, 800.0).max():.3f} m"
-    )
-    assert link_up.max() <= 0.2
-    assert lost.max() <= 1.0
+    with unless_starved(f.metrics, f.out):
+        link_up = f.error_m(300.0, 400.0)
+        lost = f.error_m(400.0, 800.0)
+        print(
+            f"\nB-T3 on ArduCopter: 300-400 s max {link_up.max():.3f} m; leader lost 400-800 s "
+            f"max {lost.max():.3f} m, last 100 s max {f.error_m(700.0, 800.0).max():.3f} m"
+        )
+        assert link_up.max() <= 0.2
+        assert lost.max() <= 1.0
 
 
 def test_pigeon_v5_d_t1(arducopter: Path, tmp_path: Path) -> None:
     f = fly_real(
         mission_file(tmp_path, "pigeon_v5"), "ardupilot_sitl", arducopter, tmp_path / "out", PIGEON_SPEEDUP
     )
-    skip_if_starved(f.metrics, f.out)
-    formed = f.metrics["formation_time_s"]
-    final = f.error_m(290.0)
-    print(
-        f"\nD-T1 on ArduCopter: formed at {formed} s, 290-300 s max {final.max():.3f} m, "
-        f"100-300 s max {f.error_m(100.0).max():.3f} m"
-    )
-    # not formed (0.1 d = 0.75 m) when this tier was added: 2.17 m at 290-300 s, 2.38 m over
-    # 100-300 s, the outer followers 4 and 5 off by 1-2 m in steady flight while ArduCopter
-    # reports 2.5 % less velocity than it is asked for (stub: formed, see README). Today's
-    # figure, not the bar: 2.17-3.14 m at 290-300 s and 2.32-6.36 m over 100-300 s in four runs
-    assert final.max() <= 4.0
-    assert f.error_m(100.0).max() <= 7.5
+    with unless_starved(f.metrics, f.out):
+        formed = f.metrics["formation_time_s"]
+        final = f.error_m(290.0)
+        print(
+            f"\nD-T1 on ArduCopter: formed at {formed} s, 290-300 s max {final.max():.3f} m, "
+            f"100-300 s max {f.error_m(100.0).max():.3f} m"
+        )
+        # not formed (0.1 d = 0.75 m) when this tier was added: 2.17 m at 290-300 s, 2.38 m over
+        # 100-300 s, the outer followers 4 and 5 off by 1-2 m in steady flight while ArduCopter
+        # reports 2.5 % less velocity than it is asked for (stub: formed, see README). Today's
+        # figure, not the bar: 2.17-3.14 m at 290-300 s and 2.32-6.36 m over 100-300 s in four runs
+        assert final.max() <= 4.0
+        assert f.error_m(100.0).max() <= 7.5
 
 
 def test_backstepping_3_z_t1(arducopter: Path, tmp_path: Path) -> None:
@@ -144,9 +144,9 @@ def test_backstepping_3_z_t1(arducopter: Path, tmp_path: Path) -> None:
     final = f.metrics["final_formation_error_m"]
     print(f"\nZ-T1 (copter limits) on ArduCopter: 15-20 s max {err:.3f} m, final {final:.3f} m")
     assert all(r.final_landed for r in f.result.reports.values())
-    skip_if_starved(f.metrics, f.out)
-    # 0.85 m at 15-20 s, 0.57 m final when this tier was added (stub: see README)
-    assert err <= 1.5
+    with unless_starved(f.metrics, f.out):
+        # 0.85 m at 15-20 s, 0.57 m final when this tier was added (stub: see README)
+        assert err <= 1.5
 
 
 def test_phases_6_changes_shape_on_real_firmware(arducopter: Path, tmp_path: Path) -> None:
@@ -174,23 +174,24 @@ def test_phases_6_changes_shape_on_real_firmware(arducopter: Path, tmp_path: Pat
         )
     )
     assert [e["name"] for e in started] == ["v", "line abreast"]
-    skip_if_starved(f.metrics, f.out)
-    assert [p["kind"] for p in phases] == ["phase", "transition", "phase", "transition", "phase"]
-    assert min(p["min_separation_m"] for p in phases) >= 2.0  # safety.min_separation_m
-    counters = f.metrics["counters"]
-    load = (
-        f"(skipped law samples {counters['skipped_law_samples']}, late ticks {counters['late_stream_ticks']})"
-    )
-    for p in phases[0::2]:  # held: the median error of each phase once it is under way
-        held = np.median(f.error_m(p["t_start_s"] + 5.0, p["t_end_s"]).max(axis=1))
-        assert held <= 0.2, (p["name"], held, load)
-    # Today's figure, not the bar: 0.70 m from the planned slot at 2x with the slots'
-    # acceleration fed forward (0.97-0.99 m without; stub 0.04-0.07 m): ArduCopter's
-    # velocity loop lags more than the mission's 0.2 s model the feed-forward is folded with,
-    # and the DES position correction (~0.2 1/s) takes it back slowly (issue 10's tracking)
-    for p in phases[1::2]:
-        assert p["max_error_from_planned_slot_m"] <= 1.2 and p["hand_over"] == "formed", (p, load)
-    assert all(r.final_landed for r in f.result.reports.values())
+    with unless_starved(f.metrics, f.out):
+        assert [p["kind"] for p in phases] == ["phase", "transition", "phase", "transition", "phase"]
+        assert min(p["min_separation_m"] for p in phases) >= 2.0  # safety.min_separation_m
+        counters = f.metrics["counters"]
+        load = (
+            f"(skipped law samples {counters['skipped_law_samples']}, "
+            f"late ticks {counters['late_stream_ticks']})"
+        )
+        for p in phases[0::2]:  # held: the median error of each phase once it is under way
+            held = np.median(f.error_m(p["t_start_s"] + 5.0, p["t_end_s"]).max(axis=1))
+            assert held <= 0.2, (p["name"], held, load)
+        # Today's figure, not the bar: 0.70 m from the planned slot at 2x with the slots'
+        # acceleration fed forward (0.97-0.99 m without; stub 0.04-0.07 m): ArduCopter's
+        # velocity loop lags more than the mission's 0.2 s model the feed-forward is folded with,
+        # and the DES position correction (~0.2 1/s) takes it back slowly (issue 10's tracking)
+        for p in phases[1::2]:
+            assert p["max_error_from_planned_slot_m"] <= 1.2 and p["hand_over"] == "formed", (p, load)
+        assert all(r.final_landed for r in f.result.reports.values())
 
 
 pytestmark = [pytest.mark.real_sitl]

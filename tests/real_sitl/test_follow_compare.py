@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from helpers import ROOT
-from realsitl import skip_if_starved
+from realsitl import unless_starved
 
 from gcs_formation.simulators import ardupilot_sitl
 
@@ -47,36 +47,36 @@ def test_followers_hold_the_diamond_behind_a_scripted_leader_and_through_lost_da
         timeout=BENCH_TIMEOUT_S,
     )
     metrics = tmp_path / "fly" / "metrics.json"
-    if metrics.exists():
-        skip_if_starved(json.loads(metrics.read_text()), metrics)
-    assert done.returncode == 0, (done.stdout[-2000:], done.stderr[-2000:])
-    doc = json.loads(done.stdout)
-    legs = doc["legs"]
-    print("\n" + json.dumps(legs, indent=1))
-    assert doc["pilot_error"] is None and doc["fly_ok"] is True, doc
-    assert set(legs) == {
-        "straight_3",
-        "turn_90_3",
-        "loss_straight_3",
-        "circle_1",
-        "loss_circle_1",
-        "circle_5",
-    }
-    # the leader's data really was cut twice for 10 s of its time, and fly saw it go and come back
-    assert [round(b - a) for a, b in doc["leader_data_cut_s"]] == [10, 10]
-    assert doc["leader_datagrams_dropped_at_the_relay"] > 100
-    events = [json.loads(ln) for ln in (tmp_path / "fly" / "events.jsonl").read_text().splitlines()]
-    lost = [e for e in events if e["event"] == "link_lost" and e["vehicle"] == 1]
-    back = [e for e in events if e["event"] == "link_restored" and e["vehicle"] == 1]
-    assert len(lost) == len(back) == 2
-    # Bands from today's eight runs, 5x and 3x (max [m]; the bar in brackets):
-    # straight 3 m/s 0.035-0.131, mean 0.015-0.031 [0.02]; 1 m/s circle 0.099-0.157 [0.1];
-    # 5 m/s circle 0.094-0.190 [0.3]; 10 s lost, straight 0.046-0.23, on the circle
-    # 0.082-0.24 [0.5]; the sudden 90 deg turn peaks at 21 m (FOLLOW 15-22 m), under 1 m
-    # again after 11.8-12.9 s (FOLLOW 5.5-6.3 s) [5 m, 4 s]
-    assert legs["straight_3"]["max_m"] <= 0.2 and legs["straight_3"]["mean_m"] <= 0.05
-    assert legs["circle_1"]["max_m"] <= 0.25
-    assert legs["circle_5"]["max_m"] <= 0.35
-    assert legs["loss_straight_3"]["max_m"] <= 0.5
-    assert legs["loss_circle_1"]["max_m"] <= 0.5
-    assert legs["turn_90_3"]["peak_m"] <= 25.0 and legs["turn_90_3"]["under_1m_after_s"] <= 20.0
+    fly_metrics = json.loads(metrics.read_text()) if metrics.exists() else {}
+    with unless_starved(fly_metrics, metrics):
+        assert done.returncode == 0, (done.stdout[-2000:], done.stderr[-2000:])
+        doc = json.loads(done.stdout)
+        legs = doc["legs"]
+        print("\n" + json.dumps(legs, indent=1))
+        assert doc["pilot_error"] is None and doc["fly_ok"] is True, doc
+        assert set(legs) == {
+            "straight_3",
+            "turn_90_3",
+            "loss_straight_3",
+            "circle_1",
+            "loss_circle_1",
+            "circle_5",
+        }
+        # the leader's data really was cut twice for 10 s of its time, and fly saw it go and come back
+        assert [round(b - a) for a, b in doc["leader_data_cut_s"]] == [10, 10]
+        assert doc["leader_datagrams_dropped_at_the_relay"] > 100
+        events = [json.loads(ln) for ln in (tmp_path / "fly" / "events.jsonl").read_text().splitlines()]
+        lost = [e for e in events if e["event"] == "link_lost" and e["vehicle"] == 1]
+        back = [e for e in events if e["event"] == "link_restored" and e["vehicle"] == 1]
+        assert len(lost) == len(back) == 2
+        # Bands from today's eight runs, 5x and 3x (max [m]; the bar in brackets):
+        # straight 3 m/s 0.035-0.131, mean 0.015-0.031 [0.02]; 1 m/s circle 0.099-0.157 [0.1];
+        # 5 m/s circle 0.094-0.190 [0.3]; 10 s lost, straight 0.046-0.23, on the circle
+        # 0.082-0.24 [0.5]; the sudden 90 deg turn peaks at 21 m (FOLLOW 15-22 m), under 1 m
+        # again after 11.8-12.9 s (FOLLOW 5.5-6.3 s) [5 m, 4 s]
+        assert legs["straight_3"]["max_m"] <= 0.2 and legs["straight_3"]["mean_m"] <= 0.05
+        assert legs["circle_1"]["max_m"] <= 0.25
+        assert legs["circle_5"]["max_m"] <= 0.35
+        assert legs["loss_straight_3"]["max_m"] <= 0.5
+        assert legs["loss_circle_1"]["max_m"] <= 0.5
+        assert legs["turn_90_3"]["peak_m"] <= 25.0 and legs["turn_90_3"]["under_1m_after_s"] <= 20.0

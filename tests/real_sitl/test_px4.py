@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers import MISSIONS
-from realsitl import first, fly_real, mission_file, processes_left, skip_if_starved
+from realsitl import first, fly_real, mission_file, processes_left, unless_starved
 
 #: PX4 SIH paces itself on wall time: asked for 2x on these 2 cores with 4 instances it ran
 #: 1.4-1.9x, unevenly; at 1x it keeps 0.993x, which fly's clock follows (orchestrator/timebase.py)
@@ -27,11 +27,11 @@ def test_diamond_b_t2(px4: Path, tmp_path: Path) -> None:
     assert processes_left(started) == []
     assert not any(Path(f"/tmp/px4_lock-{i}").exists() for i in started["instances"].values())
     assert all(r.final_landed and r.autopilot == "px4" for r in f.result.reports.values())
-    skip_if_starved(f.metrics, f.out)
-    # today's PX4 SIH figure, not the bar (issue: <= 0.3 m): 60-120 s max 1.20 m (mean 0.58 m)
-    # with flight.tracking's position targets, 2.45-4.50 m (mean 1.16-1.53 m) over four runs
-    # with velocities only: its position loop on its slow velocity loop swings ~0.5 m
-    assert late.max() <= 4.0 and late.mean() <= 1.2
+    with unless_starved(f.metrics, f.out):
+        # today's PX4 SIH figure, not the bar (issue: <= 0.3 m): 60-120 s max 1.20 m (mean 0.58 m)
+        # with flight.tracking's position targets, 2.45-4.50 m (mean 1.16-1.53 m) over four runs
+        # with velocities only: its position loop on its slow velocity loop swings ~0.5 m
+        assert late.max() <= 4.0 and late.mean() <= 1.2
 
 
 def test_backstepping_3_z_t1(px4: Path, tmp_path: Path) -> None:
@@ -40,8 +40,8 @@ def test_backstepping_3_z_t1(px4: Path, tmp_path: Path) -> None:
     assert all(r.final_landed for r in f.result.reports.values())
     final = f.metrics["final_formation_error_m"]
     print(f"\nZ-T1 (copter limits) on PX4: 15-20 s max {err:.3f} m, final {final:.3f} m")
-    skip_if_starved(f.metrics, f.out)
-    assert err <= 10.0
+    with unless_starved(f.metrics, f.out):
+        assert err <= 10.0
 
 
 pytestmark = [pytest.mark.real_sitl]

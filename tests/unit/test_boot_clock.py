@@ -22,6 +22,7 @@ def test_stamps_map_to_sample_time_despite_jittery_delivery():
             worst = max(worst, abs(taken - (boot_offset_s + vehicle_s)))
     # the 2 ms floor of the delay remains (unknowable), the up to ~40 ms of jitter does not
     assert worst < 0.004
+    assert clock.lost_s == 0.0
 
 
 def test_follows_a_drifting_vehicle_clock():
@@ -46,11 +47,13 @@ def test_reboot_restarts_and_frozen_stamp_falls_back_to_receive_time():
     assert times[-1] == pytest.approx(1.0 + 0.05 * 29)
 
 
-def _fly_clock(rate_at, seconds: float, seed: int = 3) -> list[tuple[float, float]]:
+def _fly_clock(
+    rate_at, seconds: float, seed: int = 3, clock: BootClock | None = None
+) -> list[tuple[float, float]]:
     """(our time [s], |taken - truth| [s]) for 20 Hz reports of a vehicle whose clock runs
     ``rate_at(our time)`` vehicle seconds per ours (0 while stalled), delivered with jitter."""
     rng = random.Random(seed)
-    clock = BootClock()
+    clock = clock or BootClock()
     out = []
     ours_s, vehicle_s, next_report_s, dt = 0.0, 0.0, 0.0, 0.001
     while ours_s < seconds:
@@ -73,18 +76,24 @@ def test_a_vehicle_that_ran_slow_for_a_while_is_followed_not_trailed():
     # a SITL instance on a busy host: 4 % slow for 10 s (0.4 s lost, never caught up), as
     # CI's ArduCopter vehicle 3 ran (2.96x, 2.88x on a 3x clock). The old running minimum
     # (0.2 %/s creep) read its reports as 0.4 s old for minutes afterwards.
-    errors = _fly_clock(lambda t: 0.96 if 20.0 <= t < 30.0 else 1.0, 60.0)
+    clock = BootClock()
+    errors = _fly_clock(lambda t: 0.96 if 20.0 <= t < 30.0 else 1.0, 60.0, clock=clock)
     assert _worst(errors, 5.0, 20.0) < 0.003
     # the slope is followed within a few blocks, and its end too (old clock: 0.376 s, 0.375 s)
     assert _worst(errors, 20.0, 30.0) < 0.045
     assert _worst(errors, 32.0, 60.0) < 0.003
+    assert clock.lost_s == 0.0  # a slope, not a stall
 
 
-def test_a_vehicle_clock_that_stalled_is_taken_at_its_new_offset_within_a_second():
-    # the process not scheduled for 0.4 s of ours: its clock stops, then runs on
-    errors = _fly_clock(lambda t: 0.0 if 20.0 <= t < 20.4 else 1.0, 40.0)
+@pytest.mark.parametrize("stall_s", [0.4, 1.5])
+def test_a_vehicle_clock_that_stalled_is_taken_at_its_new_offset_and_counted_lost(stall_s):
+    # the process not scheduled for a while of ours: its clock stops, then runs on (1.5 s:
+    # beyond reset_s, the estimate restarts)
+    clock = BootClock()
+    errors = _fly_clock(lambda t: 0.0 if 20.0 <= t < 20.0 + stall_s else 1.0, 40.0, clock=clock)
     assert _worst(errors, 5.0, 20.0) < 0.003
-    assert _worst(errors, 21.5, 40.0) < 0.003  # old clock: 0.395 s
+    assert _worst(errors, 21.0 + stall_s, 40.0) < 0.003  # old clock: 0.395 s after 0.4 s
+    assert clock.lost_s == pytest.approx(stall_s, abs=0.01)
 
 
 def test_follows_a_steadily_slow_vehicle_clock():
