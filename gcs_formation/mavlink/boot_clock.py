@@ -86,8 +86,11 @@ class BootClock:
         est = self._block_min_s + drift * (now_s - self._block_min_at_s)
         prev = self._prev_min_s
         if prev is not None:
-            est = min(est, prev + drift * (now_s - self._prev_min_at_s))
-        est = min(est, sample)
+            prev += drift * (now_s - self._prev_min_at_s)
+            if prev < est:
+                est = prev
+        if sample < est:  # comparisons, not min(): this runs for every position report
+            est = sample
         self.offset_s = est
         return vehicle_s + est
 
