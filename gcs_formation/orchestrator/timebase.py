@@ -7,8 +7,7 @@ a clock of wall time times K, every vehicle then moves 2.5 % slower than it says
 ``BootClock`` (gcs_formation.mavlink.boot_clock) must follow an offset that grows by 25 ms
 each second (before it followed drift at all, positions were read as up to a second old and
 every link looked lost once a minute: PX4's ``link_lost`` pairs "with 1.01 s silences").
-Real vehicles at 1x drift by parts per
-million, which this leaves alone.
+Real vehicles at 1x drift by parts per million, which this leaves alone.
 
 :class:`FollowingClock` is simulated seconds, ``rate`` per wall second, starting at the
 asked speed-up. The runner feeds it, about once a second, each vehicle's newest position
