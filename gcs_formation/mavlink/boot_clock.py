@@ -10,23 +10,26 @@ class BootClock:
     """Maps a vehicle's ``time_boot_ms`` stamps onto our clock [s].
 
     ``offset = our receive time - vehicle time`` is smallest for the report that met the
-    least delay, so the smallest offset of the last one to two blocks of ``block_s`` (our
-    seconds), moved along the offset's drift, turns each stamp into the time the sample was
+    least delay, so a running minimum of it turns each stamp into the time the sample was
     taken, free of the receive jitter (a 10 ms scheduler stall at 1 m/s is a 1 cm error the
-    law would see). Never later than the receive time.
+    law would see). Never later than the receive time. The minimum may creep up by
+    ``relax_s_per_s`` (a crystal's drift) plus the drift measured, and takes a step up that
+    every report of ``step_blocks`` blocks of ``block_s`` (our seconds) shows: any step
+    while the clock drifts, over ``step_s`` when it does not.
 
-    Why a window and a drift, not a running minimum: a SITL on a busy host loses time
-    against ours and against its neighbours, in steps (a process not scheduled for 0.4 s)
-    and in slopes (4 % slow for 10 s), and does not catch up. A running minimum that may
-    creep up by 0.2 % per second kept such a vehicle's reports 0.4 s "older" than they were
-    for minutes: extrapolated 1.2 m ahead at 3 m/s, flown 1.2 m behind its slot while we
-    saw it in it. Here a step is taken within two blocks and a slope is followed: the drift
-    is the median of the last ``drift_blocks`` block-to-block slopes of the block minima (a
-    step shows in one slope only, so the median passes it by).
+    Why the drift and the steps: a SITL on a busy host loses time against ours and against
+    its neighbours, in steps (a process not scheduled for 0.4 s) and in slopes (4 % slow
+    for 10 s), and does not catch up. A running minimum that could only creep up by 0.2 %
+    per second kept such a vehicle's reports 0.4 s "older" than they were for minutes:
+    extrapolated 1.2 m ahead at 3 m/s, flown 1.2 m behind its slot while we saw it in it.
+    The drift is the median of the last ``drift_blocks`` block-to-block slopes of the block
+    minima (a step shows in one slope only, so the median passes it by), taken as zero
+    under ``drift_deadband``: the embedded stub's shared clock is exact, and there a long
+    memory of the smallest offset is what keeps its steps' 10 ms out of the law.
 
     ``lost_s`` sums the steps by which the vehicle's clock fell behind ours (each over
-    ``step_s`` beyond the drift, or a restart upwards): real vehicles never lose time, a
-    simulator on a starved host does, and its vehicles then stood still while ours ran on.
+    ``step_s``, or a restart upwards): real vehicles never lose time; a simulator on a
+    starved host does, and its vehicles then stood still while ours ran on.
 
     A clock that jumps by more than ``reset_s`` against ours (a reboot, a wrap, a stall that
     long) restarts the estimate; a clock that does not advance while reports keep coming
@@ -35,30 +38,36 @@ class BootClock:
 
     def __init__(
         self,
+        relax_s_per_s: float = 2e-3,
         block_s: float = 0.5,
         drift_blocks: int = 5,
+        drift_deadband: float = 5e-3,
         max_drift: float = 0.5,
+        step_blocks: int = 2,
         step_s: float = 0.05,
         reset_s: float = 1.0,
         frozen_s: float = 0.5,
     ) -> None:
+        self.relax_s_per_s = relax_s_per_s
         self.block_s = block_s
-        self.step_s = step_s
+        self.drift_deadband = drift_deadband
         self.max_drift = max_drift
+        self.step_s = step_s
         self.reset_s = reset_s
         self.frozen_s = frozen_s
         self.offset_s: float | None = None
-        #: how fast the offset grows [s/s]: our clock against the vehicle's, less one
+        #: how fast the offset grows [s/s] (our clock against the vehicle's, less one)
         self.drift = 0.0
         #: vehicle seconds lost against ours in steps [s] (see above)
         self.lost_s = 0.0
+        self._creep = relax_s_per_s  # relax plus the drift, when it grows
+        self._at_s = 0.0
         self._slopes: deque[float] = deque(maxlen=drift_blocks)
+        # (smallest offset, when) of the last closed blocks, and of the open one
+        self._minima: deque[tuple[float, float]] = deque(maxlen=step_blocks)
         self._block_start_s = 0.0
-        self._block_min_s = 0.0  # smallest offset of the open block, and when it came
+        self._block_min_s = 0.0
         self._block_min_at_s = 0.0
-        self._prev_min_s: float | None = None  # the same of the block before
-        self._prev_min_at_s = 0.0
-        self._prev_start_s = 0.0
         self._last_stamp_ms: float = -1
         self._stamp_changed_at_s = 0.0
 
@@ -73,49 +82,55 @@ class BootClock:
         vehicle_s = time_boot_ms * 1e-3
         sample = now_s - vehicle_s
         est = self.offset_s
-        if est is None or abs(sample - est) > self.reset_s:
+        if est is None or sample - est > self.reset_s or est - sample > self.reset_s:
             if est is not None and sample > est:
                 self.lost_s += sample - est
             self._restart(sample, now_s)
             return vehicle_s + sample
+        est += self._creep * (now_s - self._at_s)
         if now_s - self._block_start_s >= self.block_s:
-            self._close_block(sample, now_s)
+            est = self._close_block(est, now_s)
+            self._block_min_s, self._block_min_at_s = sample, now_s
         elif sample < self._block_min_s:
             self._block_min_s, self._block_min_at_s = sample, now_s
-        drift = self.drift
-        est = self._block_min_s + drift * (now_s - self._block_min_at_s)
-        prev = self._prev_min_s
-        if prev is not None:
-            prev += drift * (now_s - self._prev_min_at_s)
-            if prev < est:
-                est = prev
         if sample < est:  # comparisons, not min(): this runs for every position report
             est = sample
         self.offset_s = est
+        self._at_s = now_s
         return vehicle_s + est
 
     def _restart(self, sample: float, now_s: float) -> None:
         self.offset_s = sample
+        self._at_s = now_s
         self.drift = 0.0
+        self._creep = self.relax_s_per_s
         self._slopes.clear()
-        self._prev_min_s = None
+        self._minima.clear()
         self._block_start_s = now_s
         self._block_min_s, self._block_min_at_s = sample, now_s
 
-    def _close_block(self, sample: float, now_s: float) -> None:
-        """The open block becomes the previous one; its slope from the one before joins the
-        drift's median; ``sample`` opens the next block."""
-        prev = self._prev_min_s
-        if prev is not None:
-            # over the blocks' starts, not their minima's times: those can be one report apart
-            span_s = self._block_start_s - self._prev_start_s
-            rise_s = self._block_min_s - prev
-            self._slopes.append(rise_s / span_s)
-            if rise_s - self.drift * span_s > self.step_s:
-                self.lost_s += rise_s - self.drift * span_s
+    def _close_block(self, est: float, now_s: float) -> float:
+        """Closes the open block: its minimum's slope from the block before joins the
+        drift's median, and a step up every report of the last blocks shows is taken.
+        Returns the estimate [s] after the step."""
+        minima = self._minima
+        block_min = self._block_min_s
+        if minima:
+            self._slopes.append((block_min - minima[-1][0]) / (now_s - self._block_start_s))
             if len(self._slopes) >= 3:
                 drift = statistics.median(self._slopes)
+                if abs(drift) < self.drift_deadband:
+                    drift = 0.0
                 self.drift = max(-self.max_drift, min(self.max_drift, drift))
-        self._prev_min_s, self._prev_min_at_s = self._block_min_s, self._block_min_at_s
-        self._prev_start_s, self._block_start_s = self._block_start_s, now_s
-        self._block_min_s, self._block_min_at_s = sample, now_s
+                self._creep = self.relax_s_per_s + max(self.drift, 0.0)
+        minima.append((block_min, self._block_min_at_s))
+        self._block_start_s = now_s
+        if len(minima) == minima.maxlen:
+            drift = self.drift
+            rise_s = min(m + drift * (now_s - at) for m, at in minima) - est
+            if rise_s > 0.0 and drift != 0.0:  # a drift, and what it lost before it was seen
+                return est + rise_s
+            if rise_s > self.step_s:  # a stall
+                self.lost_s += rise_s
+                return est + rise_s
+        return est

@@ -80,8 +80,8 @@ def test_a_vehicle_that_ran_slow_for_a_while_is_followed_not_trailed():
     errors = _fly_clock(lambda t: 0.96 if 20.0 <= t < 30.0 else 1.0, 60.0, clock=clock)
     assert _worst(errors, 5.0, 20.0) < 0.003
     # the slope is followed within a few blocks, and its end too (old clock: 0.376 s, 0.375 s)
-    assert _worst(errors, 20.0, 30.0) < 0.045
-    assert _worst(errors, 32.0, 60.0) < 0.003
+    assert _worst(errors, 20.0, 30.0) < 0.07
+    assert _worst(errors, 32.0, 60.0) < 0.005
     assert clock.lost_s == 0.0  # a slope, not a stall
 
 
@@ -92,10 +92,29 @@ def test_a_vehicle_clock_that_stalled_is_taken_at_its_new_offset_and_counted_los
     clock = BootClock()
     errors = _fly_clock(lambda t: 0.0 if 20.0 <= t < 20.0 + stall_s else 1.0, 40.0, clock=clock)
     assert _worst(errors, 5.0, 20.0) < 0.003
-    assert _worst(errors, 21.0 + stall_s, 40.0) < 0.003  # old clock: 0.395 s after 0.4 s
+    assert _worst(errors, 21.5 + stall_s, 40.0) < 0.003  # old clock: 0.395 s after 0.4 s
     assert clock.lost_s == pytest.approx(stall_s, abs=0.01)
 
 
 def test_follows_a_steadily_slow_vehicle_clock():
     errors = _fly_clock(lambda t: 0.97, 30.0)  # a SITL at 2.91x on our 3x clock
     assert _worst(errors, 5.0, 30.0) < 0.007  # old clock: 0.84 s
+
+
+def test_a_shared_clock_keeps_its_exact_offset_through_seconds_of_late_reads():
+    # the embedded stub's shared clock: fly's clock moves in the stub's 10 ms steps, so a
+    # report is read in its own step (exact) or a step or two late; on a busy host every
+    # read for seconds can be late. The smallest offset ever seen is the exact one: a
+    # windowed minimum took the late one (B-T1 flown: 0.03 m where 0.01 m holds)
+    rng = random.Random(11)
+    clock = BootClock()
+    errors = []
+    for k in range(4000):  # 50 Hz for 80 s
+        vehicle_s = 0.02 * k
+        late = (k // 100) % 3 == 1  # every third 2 s stretch: every read a step late
+        steps = rng.choice((1, 2)) if late else rng.choice((0, 0, 0, 1))
+        taken = clock.sampled_at(round(vehicle_s * 1e3), 500.0 + vehicle_s + 0.01 * steps)
+        errors.append(abs(taken - (500.0 + vehicle_s)))
+    # what remains is the crystal relax (2 ms per second of late reads), not the 10 ms step
+    assert max(errors[50:]) < 0.0045
+    assert clock.lost_s == 0.0 and clock.drift == 0.0
