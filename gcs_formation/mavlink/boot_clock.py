@@ -24,8 +24,9 @@ class BootClock:
     extrapolated 1.2 m ahead at 3 m/s, flown 1.2 m behind its slot while we saw it in it.
     The drift is the median of the last ``drift_blocks`` block-to-block slopes of the block
     minima (a step shows in one slope only, so the median passes it by), taken as zero
-    under ``drift_deadband``: the embedded stub's shared clock is exact, and there a long
-    memory of the smallest offset is what keeps its steps' 10 ms out of the law.
+    under ``drift_deadband`` or unless every slope has its sign: the embedded stub's shared
+    clock is exact, and there a long memory of the smallest offset is what keeps its steps'
+    10 ms out of the law.
 
     ``lost_s`` sums the steps by which the vehicle's clock fell behind ours (each over
     ``step_s``, or a restart upwards): real vehicles never lose time; a simulator on a
@@ -117,9 +118,13 @@ class BootClock:
         block_min = self._block_min_s
         if minima:
             self._slopes.append((block_min - minima[-1][0]) / (now_s - self._block_start_s))
-            if len(self._slopes) >= 3:
-                drift = statistics.median(self._slopes)
-                if abs(drift) < self.drift_deadband:
+            slopes = self._slopes
+            if len(slopes) >= 3:
+                drift = statistics.median(slopes)
+                # a drift shows in every slope; receive noise (a late step's 10 ms in a block
+                # of the shared clock is 0.02 s/s) changes sign or is 0 from block to block
+                same_sign = min(slopes) > 0.0 or max(slopes) < 0.0
+                if not same_sign or abs(drift) < self.drift_deadband:
                     drift = 0.0
                 self.drift = max(-self.max_drift, min(self.max_drift, drift))
                 self._creep = self.relax_s_per_s + max(self.drift, 0.0)
@@ -128,7 +133,7 @@ class BootClock:
         if len(minima) == minima.maxlen:
             drift = self.drift
             rise_s = min(m + drift * (now_s - at) for m, at in minima) - est
-            if rise_s > 0.0 and drift != 0.0:  # a drift, and what it lost before it was seen
+            if rise_s > 0.0 and drift > 0.0:  # a drift, and what it lost before it was seen
                 return est + rise_s
             if rise_s > self.step_s:  # a stall
                 self.lost_s += rise_s
