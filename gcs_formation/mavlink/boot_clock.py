@@ -29,8 +29,9 @@ class BootClock:
     10 ms out of the law.
 
     ``lost_s`` sums the steps by which the vehicle's clock fell behind ours (each over
-    ``step_s``, or a restart upwards): real vehicles never lose time; a simulator on a
-    starved host does, and its vehicles then stood still while ours ran on.
+    ``step_s``, or a restart upwards; less one that came back, :meth:`_count_step`): real
+    vehicles never lose time; a simulator on a starved host does, and its vehicles then
+    stood still while ours ran on.
 
     A clock that jumps by more than ``reset_s`` against ours (a reboot, a wrap, a stall that
     long) restarts the estimate; a clock that does not advance while reports keep coming
@@ -48,6 +49,7 @@ class BootClock:
         step_s: float = 0.05,
         reset_s: float = 1.0,
         frozen_s: float = 0.5,
+        undo_within_s: float = 5.0,
     ) -> None:
         self.relax_s_per_s = relax_s_per_s
         self.block_s = block_s
@@ -56,11 +58,17 @@ class BootClock:
         self.step_s = step_s
         self.reset_s = reset_s
         self.frozen_s = frozen_s
+        self.undo_within_s = undo_within_s
         self.offset_s: float | None = None
         #: how fast the offset grows [s/s] (our clock against the vehicle's, less one)
         self.drift = 0.0
         #: vehicle seconds lost against ours in steps [s] (see above)
         self.lost_s = 0.0
+        # the last step counted lost: its size, the offset after it, how much came back, when
+        self._step_s = 0.0
+        self._step_top_s = 0.0
+        self._step_undone_s = 0.0
+        self._step_at_s = -1e9
         self._creep = relax_s_per_s  # relax plus the drift, when it grows
         self._at_s = 0.0
         self._slopes: deque[float] = deque(maxlen=drift_blocks)
@@ -85,7 +93,9 @@ class BootClock:
         est = self.offset_s
         if est is None or sample - est > self.reset_s or est - sample > self.reset_s:
             if est is not None and sample > est:
-                self.lost_s += sample - est
+                self._count_step(sample - est, now_s, sample)
+            elif est is not None and self._step_s > 0.0:
+                self._came_back(sample, now_s)
             self._restart(sample, now_s)
             return vehicle_s + sample
         est += self._creep * (now_s - self._at_s)
@@ -95,6 +105,8 @@ class BootClock:
         elif sample < self._block_min_s:
             self._block_min_s, self._block_min_at_s = sample, now_s
         if sample < est:  # comparisons, not min(): this runs for every position report
+            if self._step_s > 0.0:
+                self._came_back(sample, now_s)
             est = sample
         self.offset_s = est
         self._at_s = now_s
@@ -136,6 +148,24 @@ class BootClock:
             if rise_s > 0.0 and drift > 0.0:  # a drift, and what it lost before it was seen
                 return est + rise_s
             if rise_s > self.step_s:  # a stall
-                self.lost_s += rise_s
+                self._count_step(rise_s, now_s, est + rise_s)
                 return est + rise_s
         return est
+
+    def _count_step(self, step_s: float, now_s: float, top_s: float) -> None:
+        """A step of the offset up by ``step_s`` [s] to ``top_s`` [s]: the vehicle lost
+        time (counted), unless it comes back (:meth:`_came_back`)."""
+        self.lost_s += step_s
+        self._step_s, self._step_top_s, self._step_undone_s, self._step_at_s = step_s, top_s, 0.0, now_s
+
+    def _came_back(self, offset_s: float, now_s: float) -> None:
+        """The offset fell to ``offset_s`` [s]: back under a step counted within
+        ``undo_within_s``, that much of it is undone. Not the vehicle but our own loop stood
+        still (every report read late, then the backlog), which moves every vehicle's offset
+        up and back."""
+        if now_s - self._step_at_s > self.undo_within_s:
+            self._step_s = 0.0
+            return
+        undone = min(self._step_s, max(0.0, self._step_top_s - offset_s))
+        self.lost_s -= undone - self._step_undone_s
+        self._step_undone_s = undone

@@ -118,3 +118,16 @@ def test_a_shared_clock_keeps_its_exact_offset_through_seconds_of_late_reads():
     # what remains is the crystal relax (2 ms per second of late reads), not the 10 ms step
     assert max(errors[50:]) < 0.0045
     assert clock.lost_s == 0.0 and clock.drift == 0.0
+
+
+def test_our_own_loop_standing_still_is_not_counted_as_the_vehicle_losing_time():
+    # fly not scheduled for 1.5 s of its clock: every report of that while is read late,
+    # at once (the backlog), then on time again; the vehicle lost nothing
+    clock = BootClock()
+    for k in range(2000):  # 20 Hz for 100 s
+        vehicle_s = 0.05 * k
+        read_s = 10.0 + vehicle_s + 0.002
+        if 50.0 <= vehicle_s < 51.5:
+            read_s = 10.0 + 51.5 + 0.002  # the backlog, read when we run again
+        clock.sampled_at(round(vehicle_s * 1e3), read_s)
+    assert clock.lost_s == 0.0
