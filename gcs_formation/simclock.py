@@ -18,8 +18,8 @@ The protocol (both sides optional; nothing on the wire changes):
   time after its reads, a report stamped ``time_boot_ms`` is then never received at an
   earlier time of ours, and ``BootClock``'s offset (gcs_formation.mavlink.vehicle) is
   exact. Extrapolated, or with the receive time read before the socket, a report now and
-  then met a clock behind its stamp; the offset (then a running minimum) dropped by 20-40 ms
-  and stayed there, and B-T3 showed it as 1-2 cm steps that took 20 s to relax.
+  then met a clock behind its stamp; the running-minimum offset dropped by 20-40 ms and
+  stayed there, and B-T3 showed it as 1-2 cm steps that took 20 s to relax.
   :meth:`wall_until` says how long to sleep.
 * ``fly`` promises, before every wait, the wall time by which it will run again
   (:meth:`promise`). A simulator that finds the promise broken by more than its slack

@@ -202,7 +202,7 @@ class FleetRouter:
         again after the reads instead: a report sent between the caller's clock read and
         ours would otherwise be received "before" its own ``time_boot_ms`` by a clock that
         moves in the sender's steps (the shared simulated clock), and :class:`BootClock`'s
-        windowed minimum would keep that too-small offset for up to a second.
+        running minimum would keep that too-small offset.
 
         Returns ``(session, telemetry record)`` pairs for the records the caller may log:
         heartbeats, acks, status texts, home positions. Position telemetry only updates
