@@ -91,7 +91,7 @@ class BootClock:
         vehicle_s = time_boot_ms * 1e-3
         sample = now_s - vehicle_s
         est = self.offset_s
-        if est is None or sample - est > self.reset_s or est - sample > self.reset_s:
+        if est is None or abs(sample - est) > self.reset_s:
             if est is not None and sample > est:
                 self._count_step(sample - est, now_s, sample)
             elif est is not None and self._step_s > 0.0:

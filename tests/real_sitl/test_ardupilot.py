@@ -106,13 +106,13 @@ def test_des_commloss_b_t3(arducopter: Path, tmp_path: Path) -> None:
         mission_file(tmp_path, "des_commloss"), "ardupilot_sitl", arducopter, tmp_path / "out", BT3_SPEEDUP
     )
     assert f.result.ok, f.result.error
+    link_up = f.error_m(300.0, 400.0)
+    lost = f.error_m(400.0, 800.0)
+    print(
+        f"\nB-T3 on ArduCopter: 300-400 s max {link_up.max():.3f} m; leader lost 400-800 s "
+        f"max {lost.max():.3f} m, last 100 s max {f.error_m(700.0, 800.0).max():.3f} m"
+    )
     with unless_starved(f.metrics, f.out):
-        link_up = f.error_m(300.0, 400.0)
-        lost = f.error_m(400.0, 800.0)
-        print(
-            f"\nB-T3 on ArduCopter: 300-400 s max {link_up.max():.3f} m; leader lost 400-800 s "
-            f"max {lost.max():.3f} m, last 100 s max {f.error_m(700.0, 800.0).max():.3f} m"
-        )
         assert link_up.max() <= 0.2
         assert lost.max() <= 1.0
 
@@ -121,13 +121,13 @@ def test_pigeon_v5_d_t1(arducopter: Path, tmp_path: Path) -> None:
     f = fly_real(
         mission_file(tmp_path, "pigeon_v5"), "ardupilot_sitl", arducopter, tmp_path / "out", PIGEON_SPEEDUP
     )
+    formed = f.metrics["formation_time_s"]
+    final = f.error_m(290.0)
+    print(
+        f"\nD-T1 on ArduCopter: formed at {formed} s, 290-300 s max {final.max():.3f} m, "
+        f"100-300 s max {f.error_m(100.0).max():.3f} m"
+    )
     with unless_starved(f.metrics, f.out):
-        formed = f.metrics["formation_time_s"]
-        final = f.error_m(290.0)
-        print(
-            f"\nD-T1 on ArduCopter: formed at {formed} s, 290-300 s max {final.max():.3f} m, "
-            f"100-300 s max {f.error_m(100.0).max():.3f} m"
-        )
         # not formed (0.1 d = 0.75 m) when this tier was added: 2.17 m at 290-300 s, 2.38 m over
         # 100-300 s, the outer followers 4 and 5 off by 1-2 m in steady flight while ArduCopter
         # reports 2.5 % less velocity than it is asked for (stub: formed, see README). Today's
@@ -174,9 +174,11 @@ def test_phases_6_changes_shape_on_real_firmware(arducopter: Path, tmp_path: Pat
         )
     )
     assert [e["name"] for e in started] == ["v", "line abreast"]
+    assert [p["kind"] for p in phases] == ["phase", "transition", "phase", "transition", "phase"]
+    # safety, not control quality: never skipped, starved or not
+    assert min(p["min_separation_m"] for p in phases) >= 2.0  # safety.min_separation_m
+    assert all(r.final_landed for r in f.result.reports.values())
     with unless_starved(f.metrics, f.out):
-        assert [p["kind"] for p in phases] == ["phase", "transition", "phase", "transition", "phase"]
-        assert min(p["min_separation_m"] for p in phases) >= 2.0  # safety.min_separation_m
         counters = f.metrics["counters"]
         load = (
             f"(skipped law samples {counters['skipped_law_samples']}, "
@@ -191,7 +193,6 @@ def test_phases_6_changes_shape_on_real_firmware(arducopter: Path, tmp_path: Pat
         # and the DES position correction (~0.2 1/s) takes it back slowly (issue 10's tracking)
         for p in phases[1::2]:
             assert p["max_error_from_planned_slot_m"] <= 1.2 and p["hand_over"] == "formed", (p, load)
-        assert all(r.final_landed for r in f.result.reports.values())
 
 
 pytestmark = [pytest.mark.real_sitl]

@@ -48,27 +48,27 @@ def test_followers_hold_the_diamond_behind_a_scripted_leader_and_through_lost_da
     )
     metrics = tmp_path / "fly" / "metrics.json"
     fly_metrics = json.loads(metrics.read_text()) if metrics.exists() else {}
+    assert done.returncode == 0, (done.stdout[-2000:], done.stderr[-2000:])
+    doc = json.loads(done.stdout)
+    legs = doc["legs"]
+    print("\n" + json.dumps(legs, indent=1))
+    assert doc["pilot_error"] is None and doc["fly_ok"] is True, doc
+    assert set(legs) == {
+        "straight_3",
+        "turn_90_3",
+        "loss_straight_3",
+        "circle_1",
+        "loss_circle_1",
+        "circle_5",
+    }
+    # the leader's data really was cut twice for 10 s of its time, and fly saw it go and come back
+    assert [round(b - a) for a, b in doc["leader_data_cut_s"]] == [10, 10]
+    assert doc["leader_datagrams_dropped_at_the_relay"] > 100
+    events = [json.loads(ln) for ln in (tmp_path / "fly" / "events.jsonl").read_text().splitlines()]
+    lost = [e for e in events if e["event"] == "link_lost" and e["vehicle"] == 1]
+    back = [e for e in events if e["event"] == "link_restored" and e["vehicle"] == 1]
+    assert len(lost) == len(back) == 2
     with unless_starved(fly_metrics, metrics):
-        assert done.returncode == 0, (done.stdout[-2000:], done.stderr[-2000:])
-        doc = json.loads(done.stdout)
-        legs = doc["legs"]
-        print("\n" + json.dumps(legs, indent=1))
-        assert doc["pilot_error"] is None and doc["fly_ok"] is True, doc
-        assert set(legs) == {
-            "straight_3",
-            "turn_90_3",
-            "loss_straight_3",
-            "circle_1",
-            "loss_circle_1",
-            "circle_5",
-        }
-        # the leader's data really was cut twice for 10 s of its time, and fly saw it go and come back
-        assert [round(b - a) for a, b in doc["leader_data_cut_s"]] == [10, 10]
-        assert doc["leader_datagrams_dropped_at_the_relay"] > 100
-        events = [json.loads(ln) for ln in (tmp_path / "fly" / "events.jsonl").read_text().splitlines()]
-        lost = [e for e in events if e["event"] == "link_lost" and e["vehicle"] == 1]
-        back = [e for e in events if e["event"] == "link_restored" and e["vehicle"] == 1]
-        assert len(lost) == len(back) == 2
         # Bands from today's eight runs, 5x and 3x (max [m]; the bar in brackets):
         # straight 3 m/s 0.035-0.131, mean 0.015-0.031 [0.02]; 1 m/s circle 0.099-0.157 [0.1];
         # 5 m/s circle 0.094-0.190 [0.3]; 10 s lost, straight 0.046-0.23, on the circle
