@@ -7,8 +7,9 @@ vehicles' ticks are spread over the steps of that period, so a large fleet does 
 all at once).
 
 Real time (:meth:`Fleet.run`): step k is due at wall time ``k * dt / speedup``. The loop
-wakes, reads what has arrived, runs every step that is due, and sleeps until the next
-batch is due: on ``epoll`` (millisecond resolution, waking for datagrams) while that is
+wakes, reads what has arrived, runs every step that is due (reading again after each
+batch of ``steps_per_wake``, so a loop that is behind still takes in setpoints), and
+sleeps until the next batch is due: on ``epoll`` (millisecond resolution, waking for datagrams) while that is
 more than a couple of milliseconds away, then with a precise ``time.sleep``. Each wake-up
 costs a cold start (a context switch, cold caches) that at high speed-ups would cost more
 than a step, so wake-ups are at least ``MIN_WAKE_S`` (1 ms) apart: at 40x (0.5 ms steps)
@@ -407,6 +408,11 @@ class Fleet(FleetLinks, FleetSchedule):
             k += 1
             if end_steps is not None and stats.steps >= end_steps:
                 break
+            if ran % per_wake == 0:
+                # an autopilot reads its links every loop: a stub behind its clock (a host
+                # too slow for the speed-up, or catching up) that ran on without reading
+                # flew 3 s on stale setpoints and braked on GUID_TIMEOUT (D-T1 at 25x)
+                self._read(0.0)
             now = clock()
         return k, wall0
 

@@ -287,3 +287,27 @@ def test_fly_side_time_is_the_stubs_continuous_and_runs_on_when_it_is_gone(tmp_p
         assert clock.gcs_now_s(own_now_s=20.0) == pytest.approx(2.99 + 0.2 * 10.0)
     finally:
         clock.close()
+
+
+@pytest.mark.parametrize("with_shared_clock", [False, True])
+def test_a_stub_behind_its_clock_reads_its_links_after_every_batch(fake_time, tmp_path, with_shared_clock):
+    """Every step costing twice its period (a host too slow for 40x): the loop never
+    catches up, and used to run on without reading, so setpoints sent meanwhile were not
+    applied for seconds (GUID_TIMEOUT braked the fleet in D-T1 at 25x)."""
+    fleet = udp_fleet(fake_time, {k: 0.001 for k in range(1, 51)})  # 1 ms per 0.5 ms step
+    steps_at_read: list[int] = []
+
+    def read(timeout_s: float) -> None:
+        steps_at_read.append(fleet.stats.steps)
+        fake_time.sleep(timeout_s)
+
+    fleet._read = read
+    clock = SharedSimClock.create(tmp_path / "clock", speedup=40.0) if with_shared_clock else None
+    try:
+        stats = run_closed(fleet, duration_s=1.0, speedup=40.0, shared_clock=clock)
+    finally:
+        if clock is not None:
+            clock.close()
+    assert stats.steps == 50
+    gaps = np.diff([0, *steps_at_read, stats.steps])
+    assert gaps.max() == fleet.steps_per_wake == 2  # never more than a batch unread
