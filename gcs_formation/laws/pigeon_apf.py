@@ -30,12 +30,19 @@ import numpy as np
 
 from gcs_formation.laws.base import LawInput, LawOutput
 from gcs_formation.laws.hierarchy import Variant, default_superiors, rank_of, slot_offsets_hq_m
+from gcs_formation.laws.leader_frame import course_yaw_rad
 from gcs_formation.mission.schema import Mission, PigeonFormation, StagesProfile
 from gcs_formation.models import VelocityLimits, limits_from_config, velocity_lag_s
 
 # NED (N, E, D) <-> paper (x = E, y = N, z = Up): swap the horizontal axes, flip z.
 _AXES = np.array([1, 0, 2])
 _SIGN = np.array([1.0, 1.0, -1.0])
+#: The V turns with the leader's course only while the leader moves at least this fast
+#: horizontally [m/s]; slower, the last course is held. Not in the paper (Pi keeps u >= 1
+#: m/s there): a hovering or braked copter's velocity is noise whose direction is
+#: meaningless, and a braked leader read at 4 mm/s backwards turned the V by 180 deg (the
+#: outer followers' slots jumped 30 m). The 'course' frame of des_follower holds alike.
+COURSE_MIN_SPEED_M_S = 0.5
 
 
 def ned_to_paper(vec_ned: np.ndarray) -> np.ndarray:
@@ -309,8 +316,9 @@ class PigeonApfLaw:
         # and of the leader by each row (n, 6).
         self._held: np.ndarray | None = None
         self._leader: np.ndarray | None = None
-        # Last valid leader course per receiver; 0 (North) = atan2(0, 0), as formation_error_m.
-        self._course = np.zeros(self.n)
+        # Last valid leader course per receiver; the reference yaw before the leader moves,
+        # as formation_error_m.
+        self._course = np.full(self.n, self.reference_yaw_rad)
 
     # ----------------------------------------------------------------- the law
 
@@ -383,8 +391,8 @@ class PigeonApfLaw:
         force[:, 2] = p.k_2 * (-p.k_h * z_sum - p.k_v * vel_sum[:, 2] - p.w_leader_1_s * dv_leader[:, 2])
 
         # (D6)/(D8): slots from the leader's position and course; hold the last course
-        # while the leader has no horizontal speed (atan2(0, 0) would snap it to North).
-        moving = np.hypot(lead_vel[:, 0], lead_vel[:, 1]) > 1e-6
+        # while the leader is (nearly) still.
+        moving = np.hypot(lead_vel[:, 0], lead_vel[:, 1]) >= COURSE_MIN_SPEED_M_S
         self._course = np.where(moving, np.arctan2(lead_vel[:, 0], lead_vel[:, 1]), self._course)
         slot = self._slots(lead_pos, self._course)
         if self._slot_rows.any():
@@ -420,10 +428,11 @@ class PigeonApfLaw:
         leader_vel_ned_m_s: np.ndarray,
     ) -> np.ndarray:
         """e_slot per row (K, n) [m]: horizontal distance to the slot X*,i built from the
-        leader's true position and course at each sample; 0 for the leader."""
-        slot = self.slots_paper_m(
-            ned_to_paper(np.asarray(leader_pos_ned_m, dtype=float)),
-            ned_to_paper(np.asarray(leader_vel_ned_m_s, dtype=float)),
+        leader's true position (K, 3) and course at each sample, the course held as the law
+        holds it (below :data:`COURSE_MIN_SPEED_M_S`); 0 for the leader."""
+        course = course_yaw_rad(leader_vel_ned_m_s, self.reference_yaw_rad, COURSE_MIN_SPEED_M_S)
+        slot = self._slots(
+            ned_to_paper(np.asarray(leader_pos_ned_m, dtype=float))[:, None, :], course[:, None]
         )
         pos = ned_to_paper(np.asarray(pos_ned_m, dtype=float))
         err = np.hypot(pos[..., 0] - slot[..., 0], pos[..., 1] - slot[..., 1])

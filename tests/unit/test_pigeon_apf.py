@@ -147,6 +147,31 @@ def test_formation_error_at_table2_start() -> None:
     assert err[0, 3] == pytest.approx(math.hypot(2 * D_M * c, 15.0 - 2 * D_M * s))
 
 
+def test_a_braked_leader_does_not_turn_the_v() -> None:
+    """Flying East, then braked to 4 mm/s backwards (D-T1 on a host that starved the stub):
+    the slots keep the last course above 0.5 m/s, in the law and in its error metric. With
+    the course of any non-zero speed the V turned 180 deg: e_slot 15 m and 30 m."""
+    law = PigeonApfLaw(5, reference_yaw_rad=math.pi / 2)
+    east = law.slots_paper_m(np.zeros(3), np.array([3.0, 0.0, 0.0]))
+    pos = ned_to_paper(east)  # back to NED: the map is its own inverse
+    for lead_east_m_s in (3.0, 0.3, -0.004):
+        vel = np.zeros((5, 3))
+        vel[0, 1] = lead_east_m_s
+        out = law.step(_input(pos, vel))
+        assert_allclose(out.diagnostics["slot_ned_m"][1:], pos[1:], atol=1e-12)
+    lead_vel = np.array([[0.0, 3.0, 0.0], [0.0, 0.3, 0.0], [0.0, -0.004, 0.0]])
+    err = law.formation_error_m(
+        np.arange(3.0), np.repeat(pos[None], 3, 0), np.zeros((3, 5, 3)), np.zeros((3, 3)), lead_vel
+    )
+    assert err.max() == pytest.approx(0.0, abs=1e-12)
+    # before the leader first moves, its initial yaw (East) is the course
+    fresh = PigeonApfLaw(5, reference_yaw_rad=math.pi / 2)
+    still = fresh.formation_error_m(
+        np.zeros(1), pos[None], np.zeros((1, 5, 3)), np.zeros((1, 3)), np.zeros((1, 3))
+    )
+    assert still.max() == pytest.approx(0.0, abs=1e-12)
+
+
 # ----------------------------------------------------------------------------- potential
 
 
