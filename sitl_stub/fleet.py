@@ -7,10 +7,10 @@ vehicles' ticks are spread over the steps of that period, so a large fleet does 
 all at once).
 
 Real time (:meth:`Fleet.run`): step k is due at wall time ``k * dt / speedup``. The loop
-wakes, reads what has arrived, runs every step that is due (reading again after each
-batch of ``steps_per_wake``, so a loop that is behind still takes in setpoints), and
-sleeps until the next batch is due: on ``epoll`` (millisecond resolution, waking for datagrams) while that is
-more than a couple of milliseconds away, then with a precise ``time.sleep``. Each wake-up
+wakes, reads what has arrived, runs every step that is due (reading again after every
+``MAX_UNREAD_SIM_S`` of steps, so a loop that is behind still takes in setpoints), and
+sleeps until the next batch is due: on ``epoll`` (millisecond resolution, waking for
+datagrams) while that is more than a couple of milliseconds away, then with a precise ``time.sleep``. Each wake-up
 costs a cold start (a context switch, cold caches) that at high speed-ups would cost more
 than a step, so wake-ups are at least ``MIN_WAKE_S`` (1 ms) apart: at 40x (0.5 ms steps)
 the loop runs 2 steps per wake-up, at 60x 3. Steps run back to back like this (or to catch
@@ -60,6 +60,9 @@ TICK_PERIOD_S = 0.1
 #: wake-up costs a cold start (caches, a context switch) that at high speed-ups would cost
 #: more than the step itself.
 MIN_WAKE_S = 0.001
+#: Real time: steps run back to back take in what arrived at least this often [s, simulated]
+#: (a tenth of ArduCopter's GUID_TIMEOUT, a fifth of PX4's COM_OF_LOSS_T).
+MAX_UNREAD_SIM_S = 0.2
 
 
 def _lag_bucket(periods: int) -> str:
@@ -379,6 +382,7 @@ class Fleet(FleetLinks, FleetSchedule):
         period = pace.period_s
         per_wake = pace.per_wake
         late_after = pace.late_after_s
+        read_every = max(per_wake, round(MAX_UNREAD_SIM_S / self.dt_s))
         slip_after_wall_s = pace.slip_after_wall_s
         ran = 0
         while (k + 1) * period <= now - wall0 + 1e-9:
@@ -408,10 +412,11 @@ class Fleet(FleetLinks, FleetSchedule):
             k += 1
             if end_steps is not None and stats.steps >= end_steps:
                 break
-            if ran % per_wake == 0:
-                # an autopilot reads its links every loop: a stub behind its clock (a host
-                # too slow for the speed-up, or catching up) that ran on without reading
-                # flew 3 s on stale setpoints and braked on GUID_TIMEOUT (D-T1 at 25x)
+            if ran % read_every == 0:
+                # a loop that never catches up (a host too slow for the speed-up) ran on
+                # without reading: setpoints sent meanwhile waited 3 simulated s and
+                # GUID_TIMEOUT braked the fleet (D-T1 at 25x). Reading after every batch
+                # instead doubled B-T1's flown error at 16x (0.0075 -> 0.013 m in 3 runs each).
                 self._read(0.0)
             now = clock()
         return k, wall0

@@ -288,9 +288,11 @@ def test_diamond_tlog_places_every_vehicle_on_a_map(diamond: Flown) -> None:
 
 @pytest.fixture(scope="module")
 def triangle(tmp_path_factory: pytest.TempPathFactory) -> Flown:
-    # on the shared clock (gcs_formation.simclock) the flown errors no longer grow with the
-    # speed-up: 0.0013 m from 72 s at both 8x and 16x
-    return fly("des_triangle_line", tmp_path_factory.mktemp("triangle"), speedup=16.0)
+    # on the shared clock (gcs_formation.simclock) the flown errors do not grow with the
+    # speed-up on an idle machine (0.0013 m from 72 s at both 8x and 16x), but on a slowed
+    # one every wall-clock hiccup of fly within the clock's slack is 16x as long in flight:
+    # 0.008-0.019 m at 16x against the 0.02 m band, 0.0065-0.009 m at 8x (3 runs each)
+    return fly("des_triangle_line", tmp_path_factory.mktemp("triangle"), speedup=8.0)
 
 
 def test_triangle_b_t1_flown(triangle: Flown) -> None:
@@ -306,8 +308,10 @@ def test_triangle_b_t1_flown(triangle: Flown) -> None:
 @pytest.fixture(scope="module")
 def commloss(tmp_path_factory: pytest.TempPathFactory) -> Flown:
     # 800 s of formation: its (a)/(c) windows measured 1e-4 / 8e-4 m of their 0.02 m band at
-    # both 12x and 20x (0.004 m at 12x before the shared clock; 0.012-0.02 at 15-20x)
-    return fly("des_commloss", tmp_path_factory.mktemp("commloss"), speedup=20.0)
+    # both 12x and 20x on an idle machine (0.004 m at 12x before the shared clock; 0.012-0.02
+    # at 15-20x). On a slowed one fly cannot hold 20x anyway (102 s of wall time at 20x, 94 s
+    # at 12x) and its hiccups cost more flight time: (c) 0.022 m at 20x, 0.0035 m at 12x.
+    return fly("des_commloss", tmp_path_factory.mktemp("commloss"), speedup=12.0)
 
 
 def test_commloss_b_t3_rides_through_the_lost_link(commloss: Flown) -> None:

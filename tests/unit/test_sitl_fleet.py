@@ -290,7 +290,7 @@ def test_fly_side_time_is_the_stubs_continuous_and_runs_on_when_it_is_gone(tmp_p
 
 
 @pytest.mark.parametrize("with_shared_clock", [False, True])
-def test_a_stub_behind_its_clock_reads_its_links_after_every_batch(fake_time, tmp_path, with_shared_clock):
+def test_a_stub_behind_its_clock_still_reads_its_links(fake_time, tmp_path, with_shared_clock):
     """Every step costing twice its period (a host too slow for 40x): the loop never
     catches up, and used to run on without reading, so setpoints sent meanwhile were not
     applied for seconds (GUID_TIMEOUT braked the fleet in D-T1 at 25x)."""
@@ -310,4 +310,5 @@ def test_a_stub_behind_its_clock_reads_its_links_after_every_batch(fake_time, tm
             clock.close()
     assert stats.steps == 50
     gaps = np.diff([0, *steps_at_read, stats.steps])
-    assert gaps.max() == fleet.steps_per_wake == 2  # never more than a batch unread
+    # never more than MAX_UNREAD_SIM_S (0.2 s, 10 steps of 20 ms) unread; before, all 50
+    assert gaps.max() == round(fleet_mod.MAX_UNREAD_SIM_S / fleet.dt_s) == 10
