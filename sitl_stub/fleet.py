@@ -10,13 +10,13 @@ Real time (:meth:`Fleet.run`): step k is due at wall time ``k * dt / speedup``. 
 wakes, reads what has arrived, runs every step that is due (reading again after every
 ``MAX_UNREAD_SIM_S`` of steps, so a loop that is behind still takes in setpoints), and
 sleeps until the next batch is due: on ``epoll`` (millisecond resolution, waking for
-datagrams) while that is more than a couple of milliseconds away, then with a precise ``time.sleep``. Each wake-up
-costs a cold start (a context switch, cold caches) that at high speed-ups would cost more
-than a step, so wake-ups are at least ``MIN_WAKE_S`` (1 ms) apart: at 40x (0.5 ms steps)
-the loop runs 2 steps per wake-up, at 60x 3. Steps run back to back like this (or to catch
-up after a stall) are still integrated with the same ``dt``, so the physics is exactly
-that of an on-time run (zero-order hold); what changes is only when their telemetry
-leaves and when input that arrived meanwhile is applied.
+datagrams) while that is more than a couple of milliseconds away, then with a precise
+``time.sleep``. Each wake-up costs a cold start (a context switch, cold caches) that at
+high speed-ups would cost more than a step, so wake-ups are at least ``MIN_WAKE_S`` (1 ms)
+apart: at 40x (0.5 ms steps) the loop runs 2 steps per wake-up, at 60x 3. Steps run back
+to back like this (or to catch up after a stall) are still integrated with the same
+``dt``, so the physics is exactly that of an on-time run (zero-order hold); what changes is
+only when their telemetry leaves and when input that arrived meanwhile is applied.
 
 With ``fly``'s shared clock (``--clock-file``, :mod:`gcs_formation.simclock`) the loop
 publishes its time before every step, slips its clock instead of catching up after a stall
