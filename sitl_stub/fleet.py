@@ -415,8 +415,10 @@ class Fleet(FleetLinks, FleetSchedule):
             if ran % read_every == 0:
                 # a loop that never catches up (a host too slow for the speed-up) ran on
                 # without reading: setpoints sent meanwhile waited 3 simulated s and
-                # GUID_TIMEOUT braked the fleet (D-T1 at 25x). Reading after every batch
-                # instead doubled B-T1's flown error at 16x (0.0075 -> 0.013 m in 3 runs each).
+                # GUID_TIMEOUT braked the fleet (D-T1 at 25x). Read this rarely, an on-time
+                # loop is as before (reading after every batch flew B-T1 at 0.009-0.016 m
+                # against 0.007-0.008 m, 3 runs each at 16x: within the host's noise, but
+                # not better).
                 self._read(0.0)
             now = clock()
         return k, wall0
