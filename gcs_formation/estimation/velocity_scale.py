@@ -18,6 +18,20 @@ once the vehicle has flown ``min_travel_m`` within that memory and bounded to
 averages out; a vehicle at rest keeps its last factor; vertical velocity is left as
 reported (it averages zero in a formation and its noise would dominate).
 
+On top of the factor, an **offset** that follows what no factor can: PX4 SIH SITL's reported
+velocity differs from its positions' motion by a wandering 0.1-0.4 m/s (over 10 s windows
+on the diamond, common to vehicles flying alike), which pinned the factor on its bound for
+a third of the flight and left the followers 1.2-1.8 m off. It is a complementary filter:
+between successive paired reports a predicted position ``p_hat`` moves with the corrected
+velocity, and the offset is ``position_gain_1_s * (p - p_hat)``, bounded to
+``max_offset_m_s``. A constant difference is followed exactly (``p - p_hat`` settles at
+``offset / gain``). Replayed on the four vehicles' reports of a PX4 diamond, a vehicle
+that flies the corrected velocity with a 0.2 1/s position loop keeps within 0.18-0.45 m
+of the positions, where the factor alone leaves 1.2-2.2 m (gain 2 1/s; 1 1/s:
+0.30-0.63 m). Reports that already agree (the stub; ArduCopter once its factor is
+learnt) get an offset of the order of their position noise times the gain, smoothed over
+``offset_smoothing_s``: with 5 mm of noise at 20 Hz, about 3 mm/s.
+
 Frames: NED, positions [m], velocities [m/s], times [s].
 """
 
@@ -37,6 +51,11 @@ class VelocityScale:
         min_travel_m: distance flown within the memory before a factor is used [m].
         max_correction: largest correction, ``|z - 1|`` (no unit).
         max_gap_s: reports further apart than this are not paired [s].
+        position_gain_1_s: gain of the offset on the positions' difference from where the
+            corrected velocity took them [1/s]; 0 = no offset.
+        max_offset_m_s: largest offset [m/s].
+        offset_smoothing_s: time constant of a first-order filter on the offset [s] (it
+            would otherwise carry the reports' position noise times the gain).
     """
 
     def __init__(
@@ -46,13 +65,22 @@ class VelocityScale:
         min_travel_m: float = 3.0,
         max_correction: float = 0.1,
         max_gap_s: float = 0.5,
+        position_gain_1_s: float = 2.0,
+        max_offset_m_s: float = 0.5,
+        offset_smoothing_s: float = 0.25,
     ) -> None:
         self.memory_s = memory_s
         self.min_travel_m = min_travel_m
         self.max_correction = max_correction
         self.max_gap_s = max_gap_s
+        self.position_gain_1_s = position_gain_1_s
+        self.max_offset_m_s = max_offset_m_s
+        self.offset_smoothing_s = offset_smoothing_s
         #: the factor in use per row, North + i East (1 until enough travel)
         self.factor = np.ones(n, dtype=complex)
+        #: the offset in use per row [m/s], North + i East, added after the factor
+        self.offset_m_s = np.zeros(n, dtype=complex)
+        self._pos_hat = np.full(n, np.nan + 0j)
         self._pos = np.full(n, np.nan + 0j)
         self._vel = np.full(n, np.nan + 0j)
         self._at_s = np.full(n, np.nan)
@@ -67,8 +95,8 @@ class VelocityScale:
         new = np.isfinite(sampled_s) & (sampled_s != self._at_s)
         if new.any():
             self._learn(new, pos_ned_m, vel_ned_m_s, sampled_s)
-        if (self.factor != 1.0).any():
-            v = (vel_ned_m_s[:, 0] + 1j * vel_ned_m_s[:, 1]) * self.factor
+        if (self.factor != 1.0).any() or self.offset_m_s.any():
+            v = (vel_ned_m_s[:, 0] + 1j * vel_ned_m_s[:, 1]) * self.factor + self.offset_m_s
             vel_ned_m_s[:, 0] = v.real
             vel_ned_m_s[:, 1] = v.imag
 
@@ -92,6 +120,30 @@ class VelocityScale:
                 big = np.abs(z) > self.max_correction
                 z[big] *= self.max_correction / np.abs(z[big])
                 self.factor[ready] = 1.0 + z
+        if self.position_gain_1_s > 0.0:
+            self._follow_positions(new, paired, p, v, dt)
         self._pos[new] = p[new]
         self._vel[new] = v[new]
         self._at_s[new] = sampled_s[new]
+
+    def _follow_positions(
+        self, new: np.ndarray, paired: np.ndarray, p: np.ndarray, v: np.ndarray, dt: np.ndarray
+    ) -> None:
+        """The offset from the newest reports (complex North + i East): ``p_hat`` moves on
+        with the velocity corrected at the previous report (trapezoid with the newest,
+        corrected by the new factor and the old offset); a row not paired starts again at
+        its position with no offset."""
+        r = np.flatnonzero(paired)
+        if r.size:
+            prev = self._vel[r] * self.factor[r] + self.offset_m_s[r]
+            now = v[r] * self.factor[r] + self.offset_m_s[r]
+            self._pos_hat[r] += 0.5 * (prev + now) * dt[r]
+            target = self.position_gain_1_s * (p[r] - self._pos_hat[r])
+            offset = self.offset_m_s[r]
+            offset += (target - offset) * -np.expm1(-dt[r] / self.offset_smoothing_s)
+            big = np.abs(offset) > self.max_offset_m_s
+            offset[big] *= self.max_offset_m_s / np.abs(offset[big])
+            self.offset_m_s[r] = offset
+        restart = new & ~paired
+        self._pos_hat[restart] = p[restart]
+        self.offset_m_s[restart] = 0.0

@@ -4,6 +4,8 @@ on their positions' terms (:class:`VelocityScale`)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 
@@ -110,3 +112,49 @@ def test_velocity_scale_leaves_exact_reports_alone() -> None:
     scale = VelocityScale(1)
     _fly(scale, 1.0 + 0j, 1.0 / 30.0, 20.0, np.random.default_rng(11))
     assert abs(scale.factor[0] - 1.0) < 1e-3
+
+
+def _replay_offset(scale: VelocityScale, offset_m_s: Callable[[float], complex], seconds: float) -> float:
+    """A vehicle flying 1 m/s East whose reported velocity is off its positions' motion by
+    ``offset_m_s(t)`` (North + i East), 20 Hz, 2 mm position noise: the largest distance,
+    over any 10 s from 20 s on, between its positions and the integral of the corrected
+    velocity (what a follower feeding it forward would fly) [m]."""
+    rng = np.random.default_rng(5)
+    dt = 0.05
+    steps = int(seconds / dt)
+    pos_true = np.zeros(steps, dtype=complex)
+    integ = np.zeros(steps, dtype=complex)
+    for k in range(steps):
+        t = k * dt
+        pos_true[k] = 1j * t
+        v = 1j - offset_m_s(t)
+        pos = np.array([[pos_true[k].real, pos_true[k].imag, -10.0]]) + rng.normal(0.0, 0.002, (1, 3))
+        vel = np.array([[v.real, v.imag, 0.0]])
+        scale.correct(pos, vel, np.array([t]))
+        if k:
+            integ[k] = integ[k - 1] + (vel[0, 0] + 1j * vel[0, 1]) * dt
+    window = int(10.0 / dt)
+    start = int(20.0 / dt)
+    drift = (pos_true - integ)[start:]
+    return float(np.abs(drift[window:] - drift[:-window]).max())
+
+
+def test_velocity_scale_follows_a_wandering_offset() -> None:
+    """PX4 SIH SITL's reports: the velocity off its positions' motion by a wandering
+    0.1-0.4 m/s. Fed forward as reported (or scaled) it drifts a follower 1.8 m in 10 s;
+    with the offset, by what the filter trails the positions: under 0.3 m (the offset's
+    0.4 m/s peak over its 2 1/s gain, twice)."""
+
+    def wander(t: float) -> complex:
+        return 0.3 * np.exp(2j * np.pi * t / 15.0) + 0.1
+
+    assert _replay_offset(VelocityScale(1, position_gain_1_s=0.0), wander, 80.0) > 1.0
+    assert _replay_offset(VelocityScale(1), wander, 80.0) < 0.3
+
+
+def test_velocity_scale_offset_follows_a_constant_difference_exactly() -> None:
+    """A constant 0.2 m/s difference across the track: after 20 s the corrected velocity
+    is within 2 mm/s of the positions' (the factor, bounded, cannot carry it)."""
+    scale = VelocityScale(1)
+    _replay_offset(scale, lambda t: 0.2 + 0j, 40.0)
+    assert abs(scale.factor[0] * (1j - 0.2) + scale.offset_m_s[0] - 1j) < 2e-3
