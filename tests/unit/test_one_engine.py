@@ -217,7 +217,23 @@ def digest(result: SimulationResult) -> dict[str, Any]:
 
 
 def environment() -> dict[str, str]:
-    return {"numpy": np.__version__, "python": platform.python_version(), "machine": platform.machine()}
+    """What bit-exactness depends on: numpy's build, Python, and the SIMD kernels numpy
+    dispatches to on this CPU (an AVX-512 machine rounds the last bit of sin/exp otherwise
+    than an AVX2 one: same numpy, same Python, another digest)."""
+    return {
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "simd": ",".join(sorted(k for k, on in _cpu_features().items() if on)),
+    }
+
+
+def _cpu_features() -> dict[str, bool]:
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__  # type: ignore[attr-defined]
+    except ImportError:  # numpy < 2
+        from numpy.core._multiarray_umath import __cpu_features__  # type: ignore[attr-defined]
+    return dict(__cpu_features__)
 
 
 def _close(a: Any, b: Any) -> bool:
