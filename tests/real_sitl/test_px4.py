@@ -28,10 +28,10 @@ def test_diamond_b_t2(px4: Path, tmp_path: Path) -> None:
     assert not any(Path(f"/tmp/px4_lock-{i}").exists() for i in started["instances"].values())
     assert all(r.final_landed and r.autopilot == "px4" for r in f.result.reports.values())
     with unless_starved(f.metrics, f.out):
-        # today's PX4 SIH figure, not the bar (issue: <= 0.3 m): 60-120 s max 1.20 m (mean 0.58 m)
-        # with flight.tracking's position targets, 2.45-4.50 m (mean 1.16-1.53 m) over four runs
-        # with velocities only: its position loop on its slow velocity loop swings ~0.5 m
-        assert late.max() <= 4.0 and late.mean() <= 1.2
+        # today's PX4 SIH figure, not the bar (issue: <= 0.3 m): 60-120 s max 0.87-0.96 m (mean
+        # 0.28 m) with the velocity offset of estimation/velocity_scale.py, 1.18-1.76 m (mean
+        # 0.54-0.88 m) without it: SIH's reported velocity wanders 0.1-0.4 m/s off its positions
+        assert late.max() <= 2.0 and late.mean() <= 0.5
 
 
 def test_backstepping_3_z_t1(px4: Path, tmp_path: Path) -> None:
