@@ -58,6 +58,7 @@ from gcs_formation.frames import (
 )
 from gcs_formation.laws.base import LawInput, LawOutput
 from gcs_formation.laws.graph import Coupling, mission_coupling, solve
+from gcs_formation.laws.leader_frame import course_yaw_rad, turning_offsets
 from gcs_formation.mission.schema import BacksteppingFormation, Mission
 from gcs_formation.mission.shapes import shape_offsets_frd
 
@@ -88,6 +89,10 @@ class BacksteppingParams:
         min_speed_cmd_m_s: floor on v_c [m/s]. The NED vector setpoint cannot carry v_c < 0:
             the model (and any autopilot) would read |v_c| along the reversed direction
             (course + pi, -gamma). The floor keeps the commanded direction.
+        frame: 'fixed' (the paper's inertial offsets) or 'course' (offsets turning with the
+            virtual leader's course; :class:`CourseOffsets`).
+        course_min_speed_m_s: 'course': below this horizontal leader speed [m/s] the frame
+            holds its yaw.
     """
 
     alpha_1_s: float = 2.0
@@ -101,6 +106,8 @@ class BacksteppingParams:
     singular_eps_m_s: float = 1e-6
     sample_time_s: float | None = None
     min_speed_cmd_m_s: float = 0.01
+    frame: Literal["fixed", "course"] = "fixed"
+    course_min_speed_m_s: float = 0.5
 
     @staticmethod
     def from_config(cfg: BacksteppingFormation, sample_time_s: float | None = None) -> BacksteppingParams:
@@ -114,6 +121,8 @@ class BacksteppingParams:
             inner_loop=cfg.inner_loop,
             tau_ap_s=cfg.tau_ap_s,
             sample_time_s=sample_time_s,
+            frame=cfg.frame,
+            course_min_speed_m_s=cfg.course_min_speed_m_s,
         )
 
     def inner_gain_s(self) -> np.ndarray:
@@ -233,7 +242,13 @@ class BacksteppingLaw:
 
     name = "backstepping"
 
-    def __init__(self, params: BacksteppingParams, offsets_ned_m: np.ndarray, coupling: Coupling) -> None:
+    def __init__(
+        self,
+        params: BacksteppingParams,
+        offsets_ned_m: np.ndarray,
+        coupling: Coupling,
+        initial_course_rad: float = 0.0,
+    ) -> None:
         self.params = params
         self.offsets_ned_m = np.array(offsets_ned_m, dtype=float).reshape(-1, 3)
         self.coupling = coupling
@@ -242,6 +257,13 @@ class BacksteppingLaw:
             raise ValueError(f"graph has {coupling.n} rows, offsets {n}")
         self._offsets_neu = self.offsets_ned_m * _NEU
         self._offset_rates_neu = np.zeros_like(self._offsets_neu)  # moving slots (phases)
+        # 'course': the offsets in the leader's frame (given at its initial course), each
+        # row's frame yaw, and the slots' acceleration fed forward in (Z7)
+        self.initial_course_rad = float(initial_course_rad)
+        o = self.offsets_ned_m
+        self._body_ne_m = (o[:, 0] + 1j * o[:, 1]) * np.exp(-1j * self.initial_course_rad)
+        self._frame_yaw_rad = np.full(n, self.initial_course_rad)
+        self._offset_accels_neu = np.zeros_like(self._offsets_neu)
         self._gain = params.inner_gain_s()
         self._lambda = np.array(
             [params.lambda_speed_1_s, params.lambda_flight_path_1_s, params.lambda_course_1_s]
@@ -273,7 +295,8 @@ class BacksteppingLaw:
         coupling = mission_coupling(cfg.graph, mission.vehicle_ids, sparse=sparse)
         # The setpoints are held for one law period (simulate and fly alike).
         params = BacksteppingParams.from_config(cfg, sample_time_s=mission.timing.law_period_s)
-        return cls(params, offsets_from_config(cfg, mission), coupling)
+        course = mission.leader.virtual.course_rad
+        return cls(params, offsets_from_config(cfg, mission), coupling, initial_course_rad=course)
 
     # ------------------------------------------------------------------ step
 
@@ -328,6 +351,9 @@ class BacksteppingLaw:
         pos = np.asarray(inp.pos_ned_m, dtype=float) * _NEU
         vel = np.asarray(inp.vel_ned_m_s, dtype=float) * _NEU
         lead_pos, lead_vel, lead_acc = self._leader_views(inp)
+        turning = prm.frame == "course"
+        if turning:
+            self._turn_offsets(lead_vel, lead_acc)
         delta = pos - lead_pos - self._offsets_neu  # (Z3)
         delta_dot = vel - lead_vel - self._offset_rates_neu  # zero rates: constant offsets
         if not self._started:
@@ -337,6 +363,8 @@ class BacksteppingLaw:
         if prm.feedforward:
             u = lead_vel + self._offset_rates_neu - alpha * eps  # (Z5), the slot's own motion added
             u_dot = lead_acc - alpha * eps_dot  # (Z7)
+            if turning:
+                u_dot += self._offset_accels_neu  # the turning slot's own acceleration
         else:
             u = -alpha * eps
             u_dot = -alpha * eps_dot
@@ -374,6 +402,26 @@ class BacksteppingLaw:
         self._started = True
         return LawOutput(vel_sp_ned_m_s=vel_sp, accel_ff_ned_m_s2=accel_ff, diagnostics=diagnostics)
 
+    def _turn_offsets(self, lead_vel_neu: np.ndarray, lead_acc_neu: np.ndarray) -> None:
+        """'course': each row's offsets, their rates and accelerations turned by the course of
+        its view of the virtual leader ((n, 3) N, E, Up; the vertical offsets stay)."""
+        yaw, off, rate, acc = turning_offsets(
+            self._body_ne_m,
+            lead_vel_neu[:, 0] + 1j * lead_vel_neu[:, 1],
+            lead_acc_neu[:, 0] + 1j * lead_acc_neu[:, 1],
+            self._frame_yaw_rad,
+            self.params.course_min_speed_m_s,
+        )
+        self._frame_yaw_rad = yaw
+        for out, value in (
+            (self._offsets_neu, off),
+            (self._offset_rates_neu, rate),
+            (self._offset_accels_neu, acc),
+        ):
+            out[:, 0] = value.real
+            out[:, 1] = value.imag
+        self.offsets_ned_m = self._offsets_neu * _NEU
+
     def slot_offsets_ned_m(self) -> np.ndarray:
         """Delta_i (n, 3) NED [m] flown now (a copy)."""
         return self.offsets_ned_m.copy()
@@ -405,8 +453,18 @@ class BacksteppingLaw:
         leader_pos_ned_m: np.ndarray,
         leader_vel_ned_m_s: np.ndarray,
     ) -> np.ndarray:
-        """||delta_i|| = ||p_i - p_r - Delta_i|| (3-D) [m], (K, n) from (K, n, 3) and (K, 3)."""
-        delta = pos_ned_m - leader_pos_ned_m[:, None, :] - self.offsets_ned_m[None, :, :]
+        """||delta_i|| = ||p_i - p_r - Delta_i|| (3-D) [m], (K, n) from (K, n, 3) and (K, 3);
+        in the 'course' frame Delta_i turned by the leader's course at each sample."""
+        if self.params.frame == "course":
+            yaw = course_yaw_rad(
+                leader_vel_ned_m_s, self.initial_course_rad, self.params.course_min_speed_m_s
+            )
+            ne = self._body_ne_m[None, :] * np.exp(1j * yaw)[:, None]
+            slots = np.broadcast_to(self.offsets_ned_m, (len(yaw), *self.offsets_ned_m.shape)).copy()
+            slots[..., 0], slots[..., 1] = ne.real, ne.imag
+        else:
+            slots = self.offsets_ned_m[None, :, :]
+        delta = pos_ned_m - leader_pos_ned_m[:, None, :] - slots
         return np.linalg.norm(delta, axis=-1)
 
     def relative_measurement(self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray) -> np.ndarray | None:

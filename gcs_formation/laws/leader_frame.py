@@ -11,7 +11,9 @@ frame holds its last yaw. A slot at offset ``o`` (leader FRD) is then at ``R(psi
 the leader and moves with ``omega x R(psi) o`` (``i omega R(psi) o``) relative to it, the
 rotational feed-forward a follower needs to stay in its slot on a turn; ``omega`` is the
 course rate, smoothed by a first-order filter of ``rate_filter_s`` because a course taken
-from measured velocities is noisy.
+from measured velocities is noisy. A planned leader (back-stepping's virtual one) has an
+exact velocity and acceleration: :func:`turning_offsets` takes the rate, and its derivative,
+from them without a filter.
 """
 
 from __future__ import annotations
@@ -78,3 +80,33 @@ def course_yaw_rad(
     idx = np.where(moving, np.arange(len(v)), -1)
     last = np.maximum.accumulate(idx) if len(v) else idx
     return np.where(last >= 0, course[np.maximum(last, 0)], float(initial_yaw_rad))
+
+
+def turning_offsets(
+    body_ne_m: np.ndarray,
+    leader_vel_ne_m_s: np.ndarray,
+    leader_acc_ne_m_s2: np.ndarray,
+    held_yaw_rad: np.ndarray,
+    min_speed_m_s: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Offsets that turn with a leader's course, from its exact velocity and acceleration
+    (a planned leader: no filter). All (n,) complex North + i East, one per row.
+
+    ``body_ne_m`` [m] is each offset in the leader's frame (at yaw 0); ``held_yaw_rad`` the
+    yaw each row holds while the leader is slower than ``min_speed_m_s``. Returns the yaw
+    psi [rad], the offsets ``R(psi) b`` [m], their rates ``i omega R(psi) b`` [m/s] and
+    accelerations ``(i domega - omega^2) R(psi) b`` [m/s^2], with the course rate
+    ``omega = (v_N a_E - v_E a_N) / |v|^2`` and ``domega = -omega (v . a) / |v|^2``: exact
+    for a leader whose acceleration across its track is constant (the Z2 virtual leader's
+    a_chi), the turn tightening as it slows.
+    """
+    v, a = leader_vel_ne_m_s, leader_acc_ne_m_s2
+    speed_sq = v.real**2 + v.imag**2
+    moving = speed_sq >= min_speed_m_s * min_speed_m_s
+    safe_sq = np.where(moving, speed_sq, 1.0)
+    cross = np.conj(v) * a  # real part v . a, imaginary part v_N a_E - v_E a_N
+    omega = np.where(moving, cross.imag / safe_sq, 0.0)
+    omega_dot = np.where(moving, -omega * cross.real / safe_sq, 0.0)
+    yaw = np.where(moving, np.angle(v), held_yaw_rad)
+    offsets = body_ne_m * np.exp(1j * yaw)
+    return yaw, offsets, 1j * omega * offsets, (1j * omega_dot - omega * omega) * offsets

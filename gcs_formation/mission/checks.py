@@ -35,6 +35,10 @@ def check_mission(m: Mission) -> list[Problem]:
     return problems
 
 
+#: backstepping's frame in a phased mission: the transitions move NED offsets
+_NED_PHASES = "fixed with phases (their transitions are planned in NED)"
+
+
 def _check_phases(m: Mission, problems: list[Problem]) -> None:
     """Each phase's law fits the mission's leader and its neighbours (:func:`_check_phase_law`),
     each geometry checked as the formation's would be (its key paths under ``phases[k]``),
@@ -53,6 +57,10 @@ def _check_phases(m: Mission, problems: list[Problem]) -> None:
             continue
         own: list[Problem] = []
         pf = m.phase_formation(k)
+        if isinstance(pf, BacksteppingFormation) and pf.frame == "course":
+            key = f"{where}.formation.frame" if phase.formation is not None else "formation.frame"
+            if (key, _NED_PHASES) not in problems:
+                problems.append((key, _NED_PHASES))
         if isinstance(pf, PigeonFormation):
             _check_pigeon(m, pf, own)
         elif isinstance(pf, DesFormation):

@@ -189,6 +189,16 @@ class BacksteppingFormation(StrictModel):
         (0.1, 0.1, 0.1), description="(tau_v, tau_gamma, tau_chi) the inner loop inverts [s]."
     )
     tau_ap_s: PositiveFloat = Field(0.1, description="Autopilot velocity lag for 'lead' [s].")
+    frame: Literal["fixed", "course"] = Field(
+        "fixed",
+        description="'fixed': the offsets are NED, as the paper's (a named shape laid out in "
+        "the leader's initial course); 'course': they turn with the virtual leader's course "
+        "over ground (given as NED at its initial course), with the feed-forward of their "
+        "rotation.",
+    )
+    course_min_speed_m_s: PositiveFloat = Field(
+        0.5, description="'course': below this horizontal leader speed the frame holds [m/s]."
+    )
 
     @model_validator(mode="after")
     def _one_geometry(self) -> BacksteppingFormation:

@@ -397,3 +397,86 @@ def test_velocity_loop_inner_loops_converge(inner: str) -> None:
     lm = res.metrics["law_metrics"]
     assert lm["max_error_20s_m"] <= 0.01
     assert lm["log_slope_5_15_1_s"] == pytest.approx(lm["expected_rate_1_s"], rel=0.10)
+
+
+# ---------------------------------------------------------------- formation.frame: course
+
+
+def _turning_z_t1(frame: str) -> dict:
+    """Z-T1 with its virtual leader in a level 0.1 rad/s turn (a_chi 1.2 m/s^2 at 12 m/s)
+    for 40 s: four radians, the offsets (NED at the leader's initial course 0) turning."""
+    data = yaml.safe_load((MISSIONS / "backstepping_3.yaml").read_text())
+    data["formation"]["frame"] = frame
+    data["leader"]["virtual"].update(course_accel_m_s2=1.2, flight_path_accel_m_s2=0.0)
+    data["timing"]["duration_s"] = 40.0
+    return data
+
+
+def _leader_frame_error_m(data: dict) -> tuple[float, float]:
+    """After 20 s: the recorded positions' largest distance from the offsets turned by the
+    leader's course, computed from the recording alone, and the law's own metric [m]."""
+    rec = simulate(parse_mission(data, "turning.yaml")).recording
+    late = rec.t_s >= 20.0
+    lead_v = rec.leader_vel_ned_m_s[late]
+    rel = rec.pos_ned_m[late] - rec.leader_pos_ned_m[late][:, None, :]
+    rel_ne = (rel[..., 0] + 1j * rel[..., 1]) * np.exp(-1j * np.arctan2(lead_v[:, 1], lead_v[:, 0]))[:, None]
+    body = np.array([0.0, -20.0 - 20.0j, -20.0 + 20.0j])
+    return float(np.abs(rel_ne - body).max()), float(np.nanmax(rec.formation_error_m[late]))
+
+
+def test_course_frame_turns_the_offsets_with_the_virtual_leader() -> None:
+    """On a 0.1 rad/s turn the slots move at omega r = 2.8 m/s about the leader; with their
+    rotation and its acceleration fed forward the vehicles hold them to 1 mm (the paper's
+    fixed NED offsets leave them tens of metres off the leader-relative slots), and the
+    law's metric says what the recording says."""
+    turned, metric = _leader_frame_error_m(_turning_z_t1("course"))
+    assert turned < 1e-3 and metric == pytest.approx(turned, abs=1e-4)
+    fixed, fixed_metric = _leader_frame_error_m(_turning_z_t1("fixed"))
+    assert fixed > 40.0 and fixed_metric < 1e-3  # held, but to offsets that do not turn
+
+
+def test_turning_offsets_rates_are_the_derivatives() -> None:
+    """Offsets, rates and accelerations of a Z2 leader that speeds up in a turn (constant
+    a_chi and tangential acceleration: omega falls as it speeds up) against central
+    differences of the offsets over time; a slow leader holds the frame still."""
+    from gcs_formation.laws.leader_frame import turning_offsets
+
+    a_t, a_chi, v0 = 0.5, 1.2, 12.0
+
+    def leader(t: float) -> tuple[complex, complex]:
+        speed = v0 + a_t * t
+        course = a_chi / a_t * math.log(speed / v0)  # d course/dt = a_chi / speed
+        heading = np.exp(1j * course)
+        return speed * heading, (a_t + 1j * a_chi) * heading
+
+    body = np.array([-20.0 - 20.0j, 5.0 + 3.0j])
+    held = np.zeros(2)
+
+    def at(t: float) -> tuple[np.ndarray, ...]:
+        v, a = leader(t)
+        return turning_offsets(body, np.full(2, v), np.full(2, a), held, 0.5)
+
+    t, h = 7.0, 1e-4
+    _, off, rate, acc = at(t)
+    assert_allclose(rate, (at(t + h)[1] - at(t - h)[1]) / (2 * h), rtol=1e-6)
+    assert_allclose(acc, (at(t + h)[2] - at(t - h)[2]) / (2 * h), rtol=1e-5)
+    yaw, off, rate, acc = turning_offsets(body, np.full(2, 0.3 + 0j), np.full(2, 1j), np.full(2, 0.7), 0.5)
+    assert_allclose(yaw, 0.7) and assert_allclose(off, body * np.exp(0.7j))
+    assert not rate.any() and not acc.any()
+
+
+def test_course_frame_with_phases_is_a_mission_error() -> None:
+    from gcs_formation.errors import MissionConfigError
+
+    data = yaml.safe_load((MISSIONS / "backstepping_3.yaml").read_text())
+    data["formation"]["frame"] = "course"
+    data["schema_version"] = 2
+    data["phases"] = [
+        {"name": "v", "end": {"after_s": 5.0}},
+        {"name": "line", "offsets_ned_m": {1: [0.0, 0.0, 0.0], 2: [-30.0, 0.0, 0.0], 3: [-60.0, 0.0, 0.0]}},
+    ]
+    with pytest.raises(MissionConfigError) as err:
+        parse_mission(data, "phased.yaml")
+    assert str(err.value) == (
+        "phased.yaml: formation.frame: fixed with phases (their transitions are planned in NED)"
+    )
