@@ -70,7 +70,8 @@ FLY_TIMEOUT_S = 900.0  # wall: the flight is ~2 min at 5x; a hang guard only
 class Leg:
     """One manoeuvre of the leader: speed [m/s] and course rate [rad/s] from the course it
     starts on plus ``turn_deg``; ``cut_s``: the leader's data lost over this part of the leg
-    [s]; figures read over ``steady_from_s`` to the leg's end [s, leg time]."""
+    [s]; figures read over ``steady_from_s`` to :data:`LEG_END_GUARD_S` before the leg's
+    end [s, leg time]."""
 
     name: str
     duration_s: float
@@ -80,6 +81,12 @@ class Leg:
     cut_s: tuple[float, float] | None = None
     steady_from_s: float = 0.0
 
+
+#: a leg's steady window ends this long before the next leg [s]: the pilot's next command
+#: reaches the leader up to one of its telemetry periods (0.1 s) before the leg start it
+#: records, and the next manoeuvre is not this leg's steady state (a straight leg's
+#: 0.02 m read 0.073 m on its last sample, the turn already begun)
+LEG_END_GUARD_S = 0.5
 
 LEGS = (
     Leg("straight_3", 40.0, 3.0, steady_from_s=20.0),
@@ -387,7 +394,9 @@ def leg_figures(t_s: np.ndarray, err: np.ndarray, pilot: Pilot) -> dict[str, dic
         if start is None:
             continue
         in_leg = (t_s >= start) & (t_s < start + leg.duration_s)
-        steady = in_leg & (t_s >= start + leg.steady_from_s)
+        steady = (
+            in_leg & (t_s >= start + leg.steady_from_s) & (t_s < start + leg.duration_s - LEG_END_GUARD_S)
+        )
         fig: dict[str, Any] = {
             "max_m": round(float(np.nanmax(worst[steady])), 4),
             "mean_m": round(float(np.nanmean(worst[steady])), 4),
