@@ -48,6 +48,8 @@ class ArduPilotCopter:
     #: PSC_POSXY_P's default (Copter 4.x): GUIDED flies v + P (p_target - p), the target
     #: moving on by the velocity between our setpoints (AC_PosControl::input_pos_vel_accel_xy)
     position_gain_1_s = 1.0
+    #: a GUIDED velocity step is 95 % done after 1.6 s: back-stepping flies velocities only
+    slow_velocity_loop = False
 
     def mode_name(self, custom_mode: int) -> str:
         return COPTER_MODES.get(custom_mode, f"MODE{custom_mode}")

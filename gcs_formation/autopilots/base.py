@@ -110,6 +110,10 @@ class AutopilotAdapter(Protocol):
     #: the default gain [1/s] of the autopilot's horizontal position loop, which flies a
     #: position target sent with a velocity (``flight.tracking``)
     position_gain_1_s: float
+    #: its velocity loop answers a step so slowly that the on-board position loop helps
+    #: even a law that closes a firm position loop itself: ``flight.tracking.setpoint:
+    #: auto`` then sends position targets behind back-stepping too
+    slow_velocity_loop: bool
 
     def mode_name(self, custom_mode: int) -> str: ...
     def formation_mode(self) -> CommandSpec: ...

@@ -76,6 +76,9 @@ class Px4:
     #: MPC_XY_P's default: OFFBOARD flies v + P (p_target - p), the target held between
     #: our setpoints
     position_gain_1_s = 0.95
+    #: SIH answers an OFFBOARD velocity step only 88 % after 5 s; back-stepping's Z-T1 at
+    #: copter scale (15-20 s) flew 3.6-3.9 m with position targets, 6.2-7.2 m without
+    slow_velocity_loop = True
 
     def mode_name(self, custom_mode_value: int) -> str:
         main, sub = split_mode(custom_mode_value)

@@ -196,7 +196,7 @@ class FlightPhases:
         self.failsafes.controller = self.controller
         tracking = self.flight.tracking
         wants_targets = tracking.setpoint == "position_velocity" or (
-            tracking.setpoint == "auto" and self.mission.formation.law == "des_follower"
+            tracking.setpoint == "auto" and self._auto_wants_targets()
         )
         if wants_targets and self.controller.shaper.separation is not None:
             # the shield certifies velocities flown through the vehicles' lag (feed-forward
@@ -212,12 +212,29 @@ class FlightPhases:
             self.reference = PositionReference(
                 self.controller.shaper.limits, np.array(gains, dtype=float), tracking.leash_m
             )
+            self.events.write(
+                "tracking",
+                self.clock(),
+                setpoint="position_velocity",
+                why=f"flight.tracking: {tracking.setpoint}",
+            )
         # why: a full collection walking the set-up objects mid-formation is a multi-ms stall
         # of the control tick; freeze them out of the collector until the formation ends.
         assert self._frozen_depth > 0, "build the controller inside _frozen_heap()"
         gc.collect()
         gc.freeze()
         self._heap_frozen = True
+
+    def _auto_wants_targets(self) -> bool:
+        """``flight.tracking.setpoint: auto``: position targets behind a DES follower (its
+        ~0.2 1/s position gain leaves a real velocity loop's deficit standing), and behind
+        back-stepping on autopilots whose velocity loop is slow (it closes a firm position
+        loop itself: on the stub a second one doubled Z-T1's error at 10 s)."""
+        law = self.mission.formation.law
+        if law == "des_follower":
+            return True
+        adapters = [self.adapters[vid] for vid in self.mission.vehicle_ids if vid in self.adapters]
+        return law == "backstepping" and bool(adapters) and all(a.slow_velocity_loop for a in adapters)
 
     @contextmanager
     def _frozen_heap(self) -> Iterator[None]:

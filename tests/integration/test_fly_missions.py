@@ -440,6 +440,47 @@ def test_backstepping_z_t1_flown(backstepping: Flown) -> None:
     assert err[-1] <= 2 * 0.01
 
 
+def formation_type_masks(out: Path) -> set[int]:
+    """The type_mask of every SET_POSITION_TARGET_LOCAL_NED that ``fly`` sent during the
+    formation (its tlog, read by pymavlink, not by our codec)."""
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    start = next(e["wall"] for e in events if e["event"] == "formation_start")
+    end = next(e["wall"] for e in events if e["event"] == "formation_end")
+    log = mavutil.mavlink_connection(str(out / "flight.tlog"))
+    masks: set[int] = set()
+    while (msg := log.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")) is not None:
+        if msg.get_srcSystem() == 255 and start < msg._timestamp < end:
+            masks.add(msg.type_mask)
+    return masks
+
+
+def test_backstepping_is_sent_velocities_on_ardupilot(backstepping: Flown) -> None:
+    """flight.tracking auto: back-stepping closes its own firm position loop, so behind an
+    ArduCopter (a quick velocity loop) no position target rides on its setpoints."""
+    masks = formation_type_masks(backstepping.out)
+    assert masks and all(m & 0b111 == 0b111 for m in masks), masks
+
+
+def test_backstepping_on_px4_gets_position_targets(tmp_path: Path) -> None:
+    """On PX4 (a slow velocity loop: SIH answers a step 88 % after 5 s) auto sends the
+    position targets with the velocities (real PX4 SIH, Z-T1 at copter scale: 3.6-3.9 m
+    at 15-20 s with them, 6.2-7.2 m without), and says so in the event log."""
+    path = MISSIONS / "backstepping_3_copter.yaml"
+    mission = load_mission(path)
+    mission = mission.model_copy(update={"flight": mission.flight.model_copy(update={"autopilot": "px4"})})
+    result, metrics = fly_mission(mission, path, FlyOptions(out_dir=tmp_path, speedup=4.0, plots=False))
+    assert result.ok, result.error
+    assert result.controller is not None
+    f = Flown(mission, result, metrics, result.controller.recording(), tmp_path)
+    masks = formation_type_masks(f.out)
+    assert masks and all(m & 0b111 == 0 for m in masks), masks
+    events = [json.loads(line) for line in (f.out / "events.jsonl").read_text().splitlines()]
+    assert [(e["setpoint"], e["why"]) for e in events if e["event"] == "tracking"] == [
+        ("position_velocity", "flight.tracking: auto")
+    ]
+    assert_flight_hygiene(f)
+
+
 @pytest.fixture(scope="module")
 def backstepping_noff(tmp_path_factory: pytest.TempPathFactory) -> Flown:
     # its 5 s lag window measured 0.1 % off at 8x (band 10 %)

@@ -41,7 +41,9 @@ def test_backstepping_3_z_t1(px4: Path, tmp_path: Path) -> None:
     final = f.metrics["final_formation_error_m"]
     print(f"\nZ-T1 (copter limits) on PX4: 15-20 s max {err:.3f} m, final {final:.3f} m")
     with unless_starved(f.metrics, f.out):
-        assert err <= 10.0
+        # with position targets (flight.tracking auto on PX4's slow velocity loop) 3.6-3.9 m,
+        # with velocities only 6.2-7.2 m: the band catches a return to velocities only
+        assert err <= 5.5
 
 
 pytestmark = [pytest.mark.real_sitl]
