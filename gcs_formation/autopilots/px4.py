@@ -77,7 +77,7 @@ class Px4:
     #: our setpoints
     position_gain_1_s = 0.95
     #: SIH answers an OFFBOARD velocity step only 88 % after 5 s; back-stepping's Z-T1 at
-    #: copter scale (15-20 s) flew 3.6-3.9 m with position targets, 6.2-7.2 m without
+    #: copter scale (15-20 s) flew 3.6-4.1 m with position targets, 6.2-7.2 m without
     slow_velocity_loop = True
 
     def mode_name(self, custom_mode_value: int) -> str:

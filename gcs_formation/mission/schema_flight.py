@@ -228,7 +228,7 @@ class TrackingConfig(StrictModel):
         description="What each formation setpoint carries; 'auto': position_velocity behind a "
         "DES follower law (whose weak position gain, ~0.2 1/s, leaves a real velocity loop's "
         "deficit standing), and behind backstepping on PX4, whose velocity loop is slow (Z-T1 "
-        "at copter scale 6.2-7.2 -> 3.6-3.9 m); velocity for pigeon_apf and for backstepping "
+        "at copter scale 6.2-7.2 -> 3.6-4.1 m); velocity for pigeon_apf and for backstepping "
         "elsewhere (back-stepping closes a firm position loop itself: a second one in the "
         "autopilot doubled Z-T1's error at 10 s on the stub, 0.29 -> 0.59 m; pigeon_apf is not "
         "yet measured with targets).",

@@ -463,7 +463,7 @@ def test_backstepping_is_sent_velocities_on_ardupilot(backstepping: Flown) -> No
 
 def test_backstepping_on_px4_gets_position_targets(tmp_path: Path) -> None:
     """On PX4 (a slow velocity loop: SIH answers a step 88 % after 5 s) auto sends the
-    position targets with the velocities (real PX4 SIH, Z-T1 at copter scale: 3.6-3.9 m
+    position targets with the velocities (real PX4 SIH, Z-T1 at copter scale: 3.6-4.1 m
     at 15-20 s with them, 6.2-7.2 m without), and says so in the event log."""
     path = MISSIONS / "backstepping_3_copter.yaml"
     mission = load_mission(path)

@@ -28,7 +28,7 @@ def test_diamond_b_t2(px4: Path, tmp_path: Path) -> None:
     assert not any(Path(f"/tmp/px4_lock-{i}").exists() for i in started["instances"].values())
     assert all(r.final_landed and r.autopilot == "px4" for r in f.result.reports.values())
     with unless_starved(f.metrics, f.out):
-        # today's PX4 SIH figure, not the bar (issue: <= 0.3 m): 60-120 s max 0.87-0.96 m (mean
+        # today's PX4 SIH figure, not the bar (issue: <= 0.3 m): 60-120 s max 0.73-0.96 m (mean
         # 0.28 m) with the velocity offset of estimation/velocity_scale.py, 1.18-1.76 m (mean
         # 0.54-0.88 m) without it: SIH's reported velocity wanders 0.1-0.4 m/s off its positions
         assert late.max() <= 2.0 and late.mean() <= 0.5
@@ -41,7 +41,7 @@ def test_backstepping_3_z_t1(px4: Path, tmp_path: Path) -> None:
     final = f.metrics["final_formation_error_m"]
     print(f"\nZ-T1 (copter limits) on PX4: 15-20 s max {err:.3f} m, final {final:.3f} m")
     with unless_starved(f.metrics, f.out):
-        # with position targets (flight.tracking auto on PX4's slow velocity loop) 3.6-3.9 m,
+        # with position targets (flight.tracking auto on PX4's slow velocity loop) 3.6-4.1 m,
         # with velocities only 6.2-7.2 m: the band catches a return to velocities only
         assert err <= 5.5
 
