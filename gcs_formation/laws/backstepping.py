@@ -90,7 +90,7 @@ class BacksteppingParams:
             the model (and any autopilot) would read |v_c| along the reversed direction
             (course + pi, -gamma). The floor keeps the commanded direction.
         frame: 'fixed' (the paper's inertial offsets) or 'course' (offsets turning with the
-            virtual leader's course; :class:`CourseOffsets`).
+            virtual leader's course; :func:`~gcs_formation.laws.leader_frame.turning_offsets`).
         course_min_speed_m_s: 'course': below this horizontal leader speed [m/s] the frame
             holds its yaw.
     """
