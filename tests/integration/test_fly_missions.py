@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from flyproc import read_events
 from helpers import MISSIONS, QUICK_GROUND_FLIGHT, QUICK_GROUND_STUB, ROOT
 from pymavlink import mavutil
 
@@ -53,6 +54,7 @@ def fly(
     speedup: float,
     duration_s: float | None = None,
     formation: dict[str, Any] | None = None,
+    stub_args: tuple[str, ...] = QUICK_GROUND_STUB,
     **flight: Any,
 ) -> Flown:
     path = MISSIONS / f"{name}.yaml"
@@ -65,7 +67,7 @@ def fly(
         timing = mission.timing.model_copy(update={"duration_s": duration_s})
         mission = mission.model_copy(update={"timing": timing})
     result, metrics = fly_mission(
-        mission, path, FlyOptions(out_dir=out, speedup=speedup, plots=False, stub_args=QUICK_GROUND_STUB)
+        mission, path, FlyOptions(out_dir=out, speedup=speedup, plots=False, stub_args=stub_args)
     )
     assert result.ok, result.error
     assert result.controller is not None
@@ -443,7 +445,7 @@ def test_backstepping_z_t1_flown(backstepping: Flown) -> None:
 def formation_type_masks(out: Path) -> set[int]:
     """The type_mask of every SET_POSITION_TARGET_LOCAL_NED that ``fly`` sent during the
     formation (its tlog, read by pymavlink, not by our codec)."""
-    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    events = read_events(out / "events.jsonl")
     start = next(e["wall"] for e in events if e["event"] == "formation_start")
     end = next(e["wall"] for e in events if e["event"] == "formation_end")
     log = mavutil.mavlink_connection(str(out / "flight.tlog"))
@@ -465,16 +467,11 @@ def test_backstepping_on_px4_gets_position_targets(tmp_path: Path) -> None:
     """On PX4 (a slow velocity loop: SIH answers a step 88 % after 5 s) auto sends the
     position targets with the velocities (real PX4 SIH, Z-T1 at copter scale: 3.6-4.1 m
     at 15-20 s with them, 6.2-7.2 m without), and says so in the event log."""
-    path = MISSIONS / "backstepping_3_copter.yaml"
-    mission = load_mission(path)
-    mission = mission.model_copy(update={"flight": mission.flight.model_copy(update={"autopilot": "px4"})})
-    result, metrics = fly_mission(mission, path, FlyOptions(out_dir=tmp_path, speedup=4.0, plots=False))
-    assert result.ok, result.error
-    assert result.controller is not None
-    f = Flown(mission, result, metrics, result.controller.recording(), tmp_path)
+    # no QUICK_GROUND_STUB: its --param names are ArduCopter's
+    f = fly("backstepping_3_copter", tmp_path, speedup=4.0, stub_args=(), autopilot="px4")
     masks = formation_type_masks(f.out)
     assert masks and all(m & 0b111 == 0 for m in masks), masks
-    events = [json.loads(line) for line in (f.out / "events.jsonl").read_text().splitlines()]
+    events = read_events(f.out / "events.jsonl")
     assert [(e["setpoint"], e["why"]) for e in events if e["event"] == "tracking"] == [
         ("position_velocity", "flight.tracking: auto")
     ]
