@@ -252,15 +252,17 @@ class SafetyConfig(StrictModel):
         "set. YAML's bare on/off are accepted.",
     )
     min_separation_m: PositiveFloat | None = Field(
-        None,
+        2.0,
         description="Minimum 3-D distance kept between any two vehicles [m], centre to "
         "centre, in continuous time, by the braking-backup shield (accounts for the vehicles' "
         "velocity lag and their speed and acceleration limits), on the positions the vehicles "
         "report: not GNSS error, a vehicle that ignores its setpoints, or vertical "
         "takeoff/landing columns (fly checks the spots apart and spreads before landing "
-        "instead); 2 m recommended (two 0.7 m quadcopters plus 1.3 m for tracking and "
-        "relative GNSS error). null = no shield (not yet on by default: its cost per sample, "
-        "bench/shield_cost.py). Transitions between phases are planned this far apart.",
+        "instead). Default 2 m: two 0.7 m quadcopters (rotor tip to tip) plus 1.3 m for what "
+        "the reported positions do not show (real ArduCopter SITL holds our formations to "
+        "0.01-0.04 m, PX4 SIH wanders up to 0.4 m off its own path, relative error between two "
+        "GNSS receivers is typically under 1 m). null or separation: off = no shield. "
+        "Transitions between phases are planned this far apart.",
     )
     geofence: GeofenceConfig | None = Field(None, description="Geofence; null = none.")
 

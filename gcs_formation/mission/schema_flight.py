@@ -220,8 +220,10 @@ class TrackingConfig(StrictModel):
     the velocities commanded (where a vehicle that flew them exactly would be), so the
     autopilot's own position loop removes its velocity loop's deficit; the target is kept
     within ``leash_m`` of the vehicle and the correction within the vehicles' velocity
-    limits. ``velocity``: velocities only (what the laws' models fly; also what is sent while
-    the separation shield is on: it certifies velocities, not a position loop on top)."""
+    limits. ``velocity``: velocities only (what the laws' models fly). Under the separation
+    shield the target rides too: the shield charges the position loop's largest correction
+    (gain x leash) over each held setpoint, and a vehicle whose setpoint it changes gets
+    that velocity alone until it lets go."""
 
     setpoint: Literal["auto", "position_velocity", "velocity"] = Field(
         "auto",

@@ -54,13 +54,16 @@ class FleetSetpoints:
 
     ``rows`` (m,) are mission rows commanded; ``vel_ned_m_s`` (m, 3) [m/s];
     ``accel_ff_ned_m_s2`` (m, 3) [m/s^2] with NaN rows where none is sent (or None);
-    ``yaw_rad`` (m,) [rad], NaN = not sent (or None).
+    ``yaw_rad`` (m,) [rad], NaN = not sent (or None); ``shielded`` (m,) True where the
+    separation shield changed the setpoint (sent as a velocity only: no feed-forward, no
+    position target), or None without a shield.
     """
 
     rows: np.ndarray
     vel_ned_m_s: np.ndarray
     accel_ff_ned_m_s2: np.ndarray | None
     yaw_rad: np.ndarray | None
+    shielded: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -96,6 +99,9 @@ class FormationController:
             (offline, the profile stands in for the pilot); else it is only observed.
         refuse_non_finite: raise :class:`SimulationError` when a law sample's setpoints
             (the law's and the scripted leader's, before the safety layer) are not finite.
+        sends_feedforward, position_loop_m_s: how the setpoints go out (``fly``): the
+            law's feed-forward beside them, and a position target whose loop adds at most
+            this velocity [m/s]; what the shield certifies (:class:`SetpointShaper`).
     """
 
     def __init__(
@@ -110,6 +116,8 @@ class FormationController:
         leader_step_s: float | None = None,
         script_external_leader: bool = False,
         refuse_non_finite: bool = False,
+        sends_feedforward: bool = False,
+        position_loop_m_s: np.ndarray | float | None = None,
     ) -> None:
         self.mission = mission
         self.law = law or build_law(mission.phase_mission(0) if mission.phases else mission)
@@ -120,7 +128,12 @@ class FormationController:
         self.period_s = mission.timing.law_period_s
         self.link_timeout_s = link_timeout_s
         self.max_catchup_samples = max(1, round(max_catchup_s / self.period_s))
-        self.shaper = SetpointShaper(mission, hold_s=setpoint_hold_s)
+        self.shaper = SetpointShaper(
+            mission,
+            hold_s=setpoint_hold_s,
+            sends_feedforward=sends_feedforward,
+            position_loop_m_s=position_loop_m_s,
+        )
         self.sensing: Sensing = sensing or Observed()
         self.leader_step_s = leader_step_s or self.period_s
         self._leader_steps = max(1, round(self.period_s / self.leader_step_s))
@@ -446,10 +459,15 @@ class FormationController:
             accel = np.array(accel[rows], dtype=float)
             if self.leader_row is not None:
                 accel[rows == self.leader_row] = np.nan  # the scripted leader flies no law ff
+        shielded = None
+        if self.shaper.separation is not None:
+            shielded = self.shaper.changed_rows[rows]
+            if accel is not None and shielded.any():
+                accel[shielded] = np.nan  # its certified velocity only
         yaw = self._last.yaw_rad
         if yaw is not None:
             yaw = np.asarray(yaw, dtype=float)[rows]
-        return FleetSetpoints(rows, self._command[rows], accel, yaw)
+        return FleetSetpoints(rows, self._command[rows], accel, yaw, shielded)
 
     def formation_error_m(
         self,

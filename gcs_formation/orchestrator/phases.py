@@ -190,28 +190,29 @@ class FlightPhases:
         points (not between the run-up and mission time 0: at speed-up 15 the build and the
         collection below took 3.7 simulated seconds without setpoints, and GUID_TIMEOUT
         stopped the vehicles the run-up had just brought up to speed)."""
-        self.controller = FormationController(
-            self.mission, link_timeout_s=self.flight.link_timeout_s, setpoint_hold_s=self.setpoint_hold_s
-        )
-        self.failsafes.controller = self.controller
         tracking = self.flight.tracking
         wants_targets = tracking.setpoint == "position_velocity" or (
             tracking.setpoint == "auto" and self._auto_wants_targets()
         )
-        if wants_targets and self.controller.shaper.separation is not None:
-            # the shield certifies velocities flown through the vehicles' lag (feed-forward
-            # folded in); a position loop's correction on top is outside what it proves
-            self.events.write(
-                "tracking", self.clock(), setpoint="velocity", why="safety.min_separation_m: the shield"
-            )
-        elif wants_targets:
-            gains = [
+        gains = np.array(
+            [
                 self.adapters[vid].position_gain_1_s if vid in self.adapters else 1.0
                 for vid in self.mission.vehicle_ids
-            ]
-            self.reference = PositionReference(
-                self.controller.shaper.limits, np.array(gains, dtype=float), tracking.leash_m
-            )
+            ],
+            dtype=float,
+        )
+        # the shield certifies each setpoint as flown: feed-forward and the position loop's
+        # correction (at most gain x leash) included; a row it changes goes out velocity only
+        self.controller = FormationController(
+            self.mission,
+            link_timeout_s=self.flight.link_timeout_s,
+            setpoint_hold_s=self.setpoint_hold_s,
+            sends_feedforward=True,
+            position_loop_m_s=gains * tracking.leash_m if wants_targets else None,
+        )
+        self.failsafes.controller = self.controller
+        if wants_targets:
+            self.reference = PositionReference(self.controller.shaper.limits, gains, tracking.leash_m)
             self.events.write(
                 "tracking",
                 self.clock(),

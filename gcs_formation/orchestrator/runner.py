@@ -311,6 +311,12 @@ class FlightRunner(FlightPhases):
         rows = out.rows
         ref = self.reference.advance(now_s, rows, self.fleet.observation.pos_ned_m[rows], out.vel_ned_m_s)
         ref[:, 2] -= self.frame_height_m
+        if out.shielded is not None and out.shielded.any():
+            # the shield certified these velocities flown alone: no position loop on top,
+            # and the target starts again from the vehicle once the shield lets go
+            ref[out.shielded] = np.nan
+            for r in rows[out.shielded].tolist():
+                self.reference.forget(r)
         return ref
 
     def _write_phase_events(self, phases: PhaseRun) -> None:

@@ -33,17 +33,33 @@ class SetpointShaper:
     ``separation_uncertified`` (samples where some pair could not be certified even by
     braking), ``fence_clamps``.
 
-    Acceleration feed-forward: when the shield or an acceleration limit is active
-    (``folds_feedforward``), a law's feed-forward is folded into the velocity setpoint
-    with the vehicle's lag, ``v_sp + tau a_ff`` (rule S1 of laws.md: what a first-order
-    velocity loop does with it), so that the limits and the certificate apply to what is
-    flown; the caller then sends no feed-forward.
+    Acceleration feed-forward: when an acceleration limit is active, or the shield is and
+    the caller does not send feed-forward itself (``folds_feedforward``), a law's
+    feed-forward is folded into the velocity setpoint with the vehicle's lag,
+    ``v_sp + tau a_ff`` (rule S1 of laws.md: what a first-order velocity loop does with
+    it), so that the limits and the certificate apply to what is flown; the caller then
+    sends no feed-forward. With ``sends_feedforward`` (``fly``) the shield certifies
+    ``v_sp + tau a_ff`` as flown while the setpoint and its feed-forward go out as the law
+    made them; a row the shield changes (``changed_rows``) gets its certified velocity
+    only, no feed-forward and no position target.
     """
 
-    def __init__(self, mission: Mission, *, hold_s: float | None = None) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        *,
+        hold_s: float | None = None,
+        sends_feedforward: bool = False,
+        position_loop_m_s: np.ndarray | float | None = None,
+    ) -> None:
         """``hold_s``: how long a shaped setpoint is really held before the next one reaches
         the vehicle [s] (``fly`` streams at 1/stream_rate, so it can be longer than the law
-        period called here); the shield certifies that hold. Default: the law period."""
+        period called here); the shield certifies that hold. Default: the law period.
+        ``sends_feedforward``: the caller sends the law's feed-forward beside the setpoint
+        (see the class docstring). ``position_loop_m_s`` (n,) or one for all: the largest
+        velocity an autopilot's position loop adds on top of a setpoint [m/s] (its gain
+        times the target's leash, :class:`gcs_formation.models.PositionReference`); the
+        shield charges it over the hold to rows it leaves unchanged."""
         n = len(mission.vehicles)
         self.limits = VelocityLimits.stack([limits_from_config(v.limits) for v in mission.vehicles])
         self.period_s = mission.timing.law_period_s
@@ -71,7 +87,13 @@ class SetpointShaper:
         )
         self.fence = fence_from_config(cfg.geofence)
         #: True when feed-forward is folded into the setpoints (then send none).
-        self.folds_feedforward = self.separation is not None or self._rate_limited
+        self.folds_feedforward = self._rate_limited or (self.separation is not None and not sends_feedforward)
+        #: path [m] a position loop may add over a held setpoint (None: no position loop)
+        self._loop_m = (
+            None
+            if position_loop_m_s is None
+            else np.broadcast_to(np.asarray(position_loop_m_s, dtype=float) * shield_hold_s, (n,)).copy()
+        )
         # Lag that turns a feed-forward into a setpoint offset: the first-order model's
         # tau (the models that ignore feed-forward get 0, so folding changes nothing).
         self._ff_lag = np.array(
@@ -85,6 +107,10 @@ class SetpointShaper:
         self.separation_uncertified = 0
         self.fence_clamps = 0
         self._previous: np.ndarray | None = None
+        #: setpoints as flown over the last sample, feed-forward in (the shield's reference)
+        self._previous_flown: np.ndarray | None = None
+        #: (n,) rows the shield changed in the last sample (sent velocity only)
+        self.changed_rows = np.zeros(n, dtype=bool)
         self._c: np.ndarray | None = None
         self._level = np.zeros(n, dtype=int)
         self._row_limits = RowLimits(self.limits)
@@ -116,11 +142,18 @@ class SetpointShaper:
         lim = self._row_limits.of(rows)
         if self._previous is None:  # reference of the first step: the velocity flown now
             previous = self.limits.project(np.where(np.isfinite(vel), vel, 0.0))
+            previous_flown = previous
         else:
             previous = self._previous
-        if accel_ff_ned_m_s2 is not None and self.folds_feedforward:
+            previous_flown = self._previous if self._previous_flown is None else self._previous_flown
+        ff_flown = None  # what the sent feed-forward adds to the flown setpoint [m/s]
+        if accel_ff_ned_m_s2 is not None:
             ff = np.asarray(accel_ff_ned_m_s2, dtype=float)[rows]
-            command[rows] += self._ff_lag[rows] * np.where(np.isfinite(ff), ff, 0.0)
+            ff_m_s = self._ff_lag[rows] * np.where(np.isfinite(ff), ff, 0.0)
+            if self.folds_feedforward:
+                command[rows] += ff_m_s
+            else:
+                ff_flown = ff_m_s
         if self.fence is not None:
             fenced = self.fence.apply(pos_ned_m[rows], command[rows])
             self.fence_clamps += int(np.any(np.abs(fenced - command[rows]) > 1e-12, axis=1).sum())
@@ -129,24 +162,37 @@ class SetpointShaper:
         if self._rate_limited:  # on the segment from the previous setpoint: stays in Pi
             wanted = limit_rate(previous[rows], wanted, self.max_accel_m_s2[rows] * self.period_s)
         command[rows] = wanted
+        flown = None
         if self.separation is not None:
             active = np.zeros(n, dtype=bool)
             active[rows] = True
             if self._c is None:  # the state flown now is certified (or not) braking to this
-                self._c = self.separation.braking_velocity(previous, active, vel)
+                self._c = self.separation.braking_velocity(previous_flown, active, vel)
             nominal = np.where(active[:, None], command, 0.0)
+            if ff_flown is not None:
+                nominal[rows] += ff_flown
             result = self.separation.apply(
-                pos_ned_m, vel, nominal, previous, self._c, active, self._level - 1
+                pos_ned_m, vel, nominal, previous_flown, self._c, active, self._level - 1, self._loop_m
             )
             self._c = result.c_m_s
             self._level = result.level
             self.separation_uncertified += int(not result.certified)
             changed = active & (result.level > 0)
+            self.changed_rows = changed
+            if ff_flown is not None:
+                flown = nominal.copy()
             if changed.any():
                 self.separation_corrections += int(changed.sum())
                 # last: nothing leaves Pi (a round-off guard; the shield stays inside)
-                command[rows] = lim.project(result.setpoints[rows])
+                shielded = np.where(changed[:, None], result.setpoints, command)
+                command[rows] = lim.project(shielded[rows])
+                if flown is not None:
+                    flown[changed] = command[changed]
         stored = previous.copy()
         stored[rows] = command[rows]
         self._previous = stored
+        self._previous_flown = None
+        if flown is not None:
+            self._previous_flown = previous_flown.copy()
+            self._previous_flown[rows] = flown[rows]
         return command

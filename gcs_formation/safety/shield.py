@@ -257,15 +257,18 @@ class SeparationShield:
         c: np.ndarray,
         target: np.ndarray,
         active: np.ndarray,
+        loop_m: np.ndarray | None = None,
         rows: np.ndarray | None = None,
     ) -> BrakingPlan:
         """Plans for all n rows (or only ``rows``, row by row the same values): active
         rows hold ``sp`` then brake toward ``target``; obstacles keep their measured
-        velocity."""
+        velocity. ``loop_m`` (n,) [m]: extra path a row may cover during the hold (see
+        :meth:`apply`), charged as margin."""
         T = self.period_s
         tau_s, a_max, a_finite, turn_gain = self.tau_s, self._accel, self._accel_finite, self._turn_gain
         if rows is not None:
             pos, vel, sp, target, active = pos[rows], vel[rows], sp[rows], target[rows], active[rows]
+            loop_m = None if loop_m is None else loop_m[rows]
             tau_s, a_max, a_finite, turn_gain = tau_s[rows], a_max[rows], a_finite[rows], turn_gain[rows]
         sh = np.where(active[:, None], sp - target, vel - c)
         vh = np.where(active[:, None], vel - target, vel - c)
@@ -281,6 +284,8 @@ class SeparationShield:
             margin = margin + turn_gain * (
                 turn_excess(vel, sp) + turn_excess(sp, np.where(active[:, None], target, vel))
             )
+        if loop_m is not None:
+            margin = margin + loop_m
         drift = np.where(active[:, None], target - c, 0.0)
         moving_obstacle = ~active & (np.linalg.norm(vh, axis=1) > 1e-12)
         endless = moving_obstacle | (np.abs(drift).max(axis=1) > 1e-12)
@@ -309,6 +314,7 @@ class SeparationShield:
         c_previous_m_s: np.ndarray | None,
         active: np.ndarray,
         start_level: np.ndarray | None = None,
+        loop_m: np.ndarray | None = None,
     ) -> ShieldResult:
         """Certified setpoints for the ``active`` rows (n, 3) [m/s].
 
@@ -320,24 +326,31 @@ class SeparationShield:
         is where each row's search starts (a warm start: the previous sample's level minus
         one, so a vehicle that had to brake relaxes one level per sample instead of being
         searched from the top; only a cost saving, the certificate is the same).
+
+        ``loop_m`` (n,) [m]: how far a row kept at its law setpoint (level 0) may stray
+        from that setpoint's motion during the hold, charged as a margin: an autopilot's
+        position loop on a target sent with it adds a velocity of at most delta, which
+        moves q = p + tau v by at most delta T, and p, a lagged q, no further (the caller
+        sends a row the shield changes velocity only, so it is not charged there, nor on
+        the braking, which is velocity only too).
         """
         active = np.asarray(active, dtype=bool)
         c_new = self.braking_velocity(nominal_ned_m_s, active, vel_ned_m_s)
         known = np.isfinite(pos_ned_m).all(axis=1) & np.isfinite(vel_ned_m_s).all(axis=1)
         # One pair search per call (positions do not change while the shield searches).
         cand = _Candidates(np.where(known[:, None], pos_ned_m, 0.0), self._triu)
-        if known.all() and self._clear(pos_ned_m, vel_ned_m_s, nominal_ned_m_s, c_new, active, cand):
+        if known.all() and self._clear(pos_ned_m, vel_ned_m_s, nominal_ned_m_s, c_new, active, cand, loop_m):
             return ShieldResult(nominal_ned_m_s, np.zeros(active.size, dtype=int), c_new, True)
         args = (pos_ned_m, vel_ned_m_s, nominal_ned_m_s, previous_ned_m_s)
         if c_previous_m_s is None:
-            return self._certify(*args, c_new, active, start_level, cand=cand)
+            return self._certify(*args, c_new, active, start_level, cand=cand, loop_m=loop_m)
         # c follows the fleet only while the law's setpoints certify as they are; once the
         # shield has to act, it keeps the c under which the current state was certified,
         # whose backup is still available (recursive feasibility).
-        as_is = self._certify(*args, c_new, active, None, max_level=0, cand=cand)
+        as_is = self._certify(*args, c_new, active, None, max_level=0, cand=cand, loop_m=loop_m)
         if as_is.certified:
             return as_is
-        return self._certify(*args, c_previous_m_s, active, start_level, cand=cand)
+        return self._certify(*args, c_previous_m_s, active, start_level, cand=cand, loop_m=loop_m)
 
     def _clear(
         self,
@@ -347,6 +360,7 @@ class SeparationShield:
         c: np.ndarray,
         active: np.ndarray,
         cand: _Candidates,
+        loop_m: np.ndarray | None = None,
     ) -> bool:
         """Fast path: True if no pair can come within d_min whatever the manoeuvre, by the
         path-length bound of :meth:`BrakingPlan.reach_m` with the law's setpoints (every row
@@ -371,6 +385,8 @@ class SeparationShield:
         if self._turn_gain.any():
             to_c = turn_excess(nominal, np.broadcast_to(c, nominal.shape))
             reach = reach + self._turn_gain * (turn_excess(vel, nominal) + to_c)
+        if loop_m is not None:
+            reach = reach + loop_m
         if not np.isfinite(reach).all():
             return False  # NaN or unbounded: the full certificate decides
         return cand.close(self.min_separation_m, reach).size == 0
@@ -386,6 +402,7 @@ class SeparationShield:
         start_level: np.ndarray | None,
         max_level: int = 1 + len(BLENDS),
         cand: _Candidates | None = None,
+        loop_m: np.ndarray | None = None,
     ) -> ShieldResult:
         """Search the candidates (levels) until every pair is certified under braking
         velocity ``c``; ``max_level`` = 0 only checks the law's setpoints.
@@ -412,7 +429,11 @@ class SeparationShield:
         sp = np.where(active[:, None], nominal, 0.0)
         slide = nominal.copy()  # level-1 candidate: closing components removed
         level = np.zeros(n, dtype=int)
-        plan = self._plan(pos, vel, sp, c, target, active)
+        # charged while a row keeps level 0 (changed rows are sent velocity only)
+        loop_m = None if loop_m is None else np.array(loop_m, dtype=float)
+        if loop_m is not None and start_level is not None:
+            loop_m[np.where(active, np.clip(start_level, 0, max_level), 0) > 0] = 0.0
+        plan = self._plan(pos, vel, sp, c, target, active, loop_m)
         settle = float(plan.settle.max(initial=0.0))
         reach = plan.reach_m(settle)
         if start_level is not None:
@@ -424,7 +445,9 @@ class SeparationShield:
                 i, j = cand.i[sel], cand.j[sel]
                 slide[warm] = self._slide(pos, nominal, prev, i, j, warm, active)
                 sp[warm] = backup[warm] + factor[level[warm]][:, None] * (slide[warm] - backup[warm])
-                settle, reach = self._replan(plan, settle, reach, (pos, vel, sp, c, target, active), warm)
+                settle, reach = self._replan(
+                    plan, settle, reach, (pos, vel, sp, c, target, active, loop_m), warm
+                )
         certified = True
         version = -1
         cache = _TrackCache(n)
@@ -468,8 +491,10 @@ class SeparationShield:
             if starting.size:
                 slide[starting] = self._slide(pos, nominal, prev, bi, bj, starting, active)
             level[k] += 1
+            if loop_m is not None:
+                loop_m[k] = 0.0
             sp[k] = backup[k] + factor[level[k]][:, None] * (slide[k] - backup[k])
-            settle, reach = self._replan(plan, settle, reach, (pos, vel, sp, c, target, active), k)
+            settle, reach = self._replan(plan, settle, reach, (pos, vel, sp, c, target, active, loop_m), k)
             cache.invalidate(k)
             changed = np.zeros(n, dtype=bool)
             changed[k] = True
@@ -518,7 +543,9 @@ class SeparationShield:
         plan: BrakingPlan,
         settle: float,
         reach: np.ndarray,
-        state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+        state: tuple[
+            np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None
+        ],
         rows: np.ndarray,
     ) -> tuple[float, np.ndarray]:
         """Only ``rows`` changed their setpoint: update their plans in place (the same

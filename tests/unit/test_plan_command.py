@@ -53,7 +53,8 @@ def test_plan_writes_the_phases_on_a_map_and_exits_0(tmp_path: Path) -> None:
     [
         (
             lambda d: d.update(safety={"geofence": {"radius_m": 150.0, "min_alt_m": 0.0, "max_alt_m": 50.0}}),
-            "safety.geofence: vehicle 6 outside the fence at t = 152.2 s",  # lag carries it over
+            # lag carries it over (under the default 2 m shield: without it, vehicle 6 at 152.2 s)
+            "safety.geofence: vehicle 5 outside the fence at t = 152.7 s",
         ),
         (
             lambda d: d["phases"][1]["end"].update(formed_for_s=10.0, timeout_s=1.0),

@@ -208,13 +208,14 @@ def test_many_vehicles_use_the_neighbour_search() -> None:
 # ---------------------------------------------------------------- the shaper
 
 
-def test_separation_runs_when_configured_and_off_overrides_it() -> None:
+def test_separation_is_on_by_default_and_off_switches_it_off() -> None:
     m = parse_mission(small_backstepping(), "bs.yaml")
-    assert m.safety.separation == "on" and m.safety.separation_m is None
-    assert SetpointShaper(m).separation is None  # not yet on by default (its cost)
+    assert m.safety.separation == "on" and m.safety.separation_m == 2.0  # the default
+    shaper = SetpointShaper(m)
+    assert shaper.separation is not None and shaper.separation.min_separation_m == 2.0
     data = small_backstepping()
-    data["safety"] = {"min_separation_m": 2.0}
-    assert SetpointShaper(parse_mission(data, "bs.yaml")).separation is not None
+    data["safety"] = {"min_separation_m": None}
+    assert SetpointShaper(parse_mission(data, "bs.yaml")).separation is None
     for off in ({"separation": "off"}, {"separation": False}):
         data = small_backstepping()
         data["safety"] = {"min_separation_m": 2.0, **off}
@@ -279,6 +280,59 @@ def test_feedforward_is_folded_when_the_shield_is_on() -> None:
     pos = np.array([[0.0, 0.0, 0.0], [0.0, 50.0, 0.0], [0.0, 100.0, 0.0]])
     out = shaper.shape(pos, np.ones((3, 3)), np.arange(3), np.ones((3, 3)), np.full((3, 3), 2.0))
     np.testing.assert_allclose(out, 1.0 + 0.3 * 2.0)
+
+
+def _pair_shaper(**kwargs: object) -> SetpointShaper:
+    """Two first-order vehicles (tau 1 s) under the default 2 m shield."""
+    data = small_backstepping()
+    data["vehicles"] = data["vehicles"][:2]
+    for v in data["vehicles"]:
+        v["model"] = {"kind": "first_order", "tau_s": [1.0, 1.0, 1.0]}
+        v["initial"] = {"position_ned_m": v["initial"]["position_ned_m"], "velocity_ned_m_s": [0.0, 0, 0]}
+    data["formation"]["offsets_ned_m"] = {1: [0, 0, 0], 2: [-20, -20, 0]}
+    data["formation"]["graph"] = {"kind": "complete", "pinned": [1]}
+    return SetpointShaper(parse_mission(data, "pair.yaml"), **kwargs)  # type: ignore[arg-type]
+
+
+def test_a_sent_feedforward_is_certified_as_flown_and_dropped_where_the_shield_acts() -> None:
+    """fly sends the law's feed-forward beside the setpoint: the shield certifies
+    v + tau a (what a first-order loop flies with it) over the hold, and the setpoint goes
+    out as the law made it where that is clear. Two vehicles 12 m apart closing at 3 m/s
+    each, setpoints held 0.5 s: braking at once they travel ~3 m each (clear); a 5 m/s^2
+    feed-forward toward each other is flown as 5 m/s for the hold, ~5.5 m each (not)."""
+    pos = np.array([[0.0, 0.0, -10.0], [12.0, 0.0, -10.0]])
+    vel = np.array([[3.0, 0.0, 0.0], [-3.0, 0.0, 0.0]])
+    rows = np.arange(2)
+    zero = np.zeros((2, 3))
+    toward = np.array([[5.0, 0.0, 0.0], [-5.0, 0.0, 0.0]])
+    shaper = _pair_shaper(sends_feedforward=True, hold_s=0.5)
+    assert not shaper.folds_feedforward
+    out = shaper.shape(pos, zero.copy(), rows, vel, None)
+    np.testing.assert_array_equal(out, zero)
+    assert not shaper.changed_rows.any()  # velocities alone: clear
+    out = shaper.shape(pos, zero.copy(), rows, vel, -toward)
+    np.testing.assert_array_equal(out, zero)  # sent as made, the feed-forward beside it
+    assert not shaper.changed_rows.any()  # opening feed-forward: clear
+    shaper = _pair_shaper(sends_feedforward=True, hold_s=0.5)
+    out = shaper.shape(pos, zero.copy(), rows, vel, toward)
+    assert shaper.changed_rows.all() and shaper.separation_uncertified == 0
+    assert out[0, 0] - out[1, 0] < 10.0  # what is sent instead closes slower than 5 + 5 m/s
+
+
+def test_a_position_loop_on_top_is_charged_only_where_the_setpoint_is_kept() -> None:
+    """Hovering 2.06 m apart: clear for velocities alone; a position loop that may add
+    1 m/s over the 0.01 s hold (kp 1 1/s, leash 1 m) costs each 1 cm, 2.06 - 0.02 m is
+    still clear; 4 m/s of loop (4 cm each) is not, and the shield takes the rows (then
+    velocity only, so its own candidate is charged nothing and certifies)."""
+    pos = np.array([[0.0, 0.0, -10.0], [2.06, 0.0, -10.0]])
+    rows = np.arange(2)
+    zero = np.zeros((2, 3))
+    for loop_m_s, changed in ((None, False), (1.0, False), (4.0, True)):
+        shaper = _pair_shaper(sends_feedforward=True, position_loop_m_s=loop_m_s)
+        out = shaper.shape(pos, zero.copy(), rows, zero)
+        assert shaper.changed_rows.all() == changed, loop_m_s
+        assert shaper.separation_uncertified == 0
+        np.testing.assert_array_equal(out, zero)  # nothing to slide: it keeps hovering
 
 
 def test_zt1_with_separation_on_flies_exactly_as_off() -> None:
