@@ -42,7 +42,13 @@ the traffic as ``fly`` does. ``--profile`` runs the latency runs' formation loop
 cProfile and adds ``profile``: the CPU per tick [us] by module and the functions with the
 most own time (cProfile's own overhead inflates the figures: read them as shares).
 
-Usage: ``python bench/orchestrator_capacity.py [--trial-s 8] [--layout shared] [--law pigeon_apf]``
+The mission has the separation shield on (its default, 2 m) unless ``--separation off``.
+The generator's vehicles stand still whatever they are told, so a law that wants them to
+move keeps the shield's full certificate running every tick (its worst case, not its fast
+path).
+
+Usage: ``python bench/orchestrator_capacity.py [--trial-s 8] [--layout shared] [--law pigeon_apf]
+[--separation on|off]``
 """
 
 from __future__ import annotations
@@ -94,8 +100,9 @@ MIX = {"LOCAL_POSITION_NED": 20, "GLOBAL_POSITION_INT": 19, "HEARTBEAT": 1}
 # --------------------------------------------------------------------------- mission
 
 
-def build_mission(n: int, law: str, duration_s: float) -> Mission:
-    """An n-vehicle mission of ``law`` flying a 20 Hz law (one law sample per tick).
+def build_mission(n: int, law: str, duration_s: float, separation: str = "on") -> Mission:
+    """An n-vehicle mission of ``law`` flying a 20 Hz law (one law sample per tick), with the
+    separation shield at its default (2 m) or ``separation: off``.
 
     Validated with 3 vehicles, then given n (mission ids are system ids and stop at 254,
     so n > 254 cannot pass the schema; the ids here are row numbers 1..n).
@@ -138,6 +145,7 @@ def build_mission(n: int, law: str, duration_s: float) -> Mission:
             "stream_rate_hz": STREAM_HZ,
         },
         "outputs": {"plots": False},
+        "safety": {"separation": separation},
         **base,
     }
     small = Mission.model_validate(doc)
@@ -586,7 +594,7 @@ def trial(n: int, args: argparse.Namespace, *, stamped: bool, fast: bool, trial_
     for u in udp:
         link: Any = StampedLink(u, tap) if stamped else u
         router.add_link(_TeeLink(link, tlog) if tlog is not None else link)
-    mission = build_mission(n, args.law, args.warmup_s + trial_s)
+    mission = build_mission(n, args.law, args.warmup_s + trial_s, args.separation)
     ctx = mp.get_context("spawn")
     setup_done, stop, q = ctx.Event(), ctx.Event(), ctx.Queue()
     ncpu = os.cpu_count() or 1
@@ -798,6 +806,12 @@ def main() -> None:
     ap.add_argument("--latency-s", type=float, default=20.0, help="measured seconds per latency run")
     ap.add_argument("--layout", choices=["shared", "per-vehicle"], default="shared")
     ap.add_argument("--law", choices=["pigeon_apf", "backstepping"], default="pigeon_apf")
+    ap.add_argument(
+        "--separation",
+        choices=["on", "off"],
+        default="on",
+        help="the separation shield (on: the default 2 m; every mission has it unless it opts out)",
+    )
     ap.add_argument("--start", type=int, default=250)
     ap.add_argument("--resolution", type=int, default=100)
     ap.add_argument("--max-vehicles", type=int, default=8000)
@@ -836,6 +850,7 @@ def main() -> None:
             "stream_hz": STREAM_HZ,
             "telemetry_per_vehicle_s": MIX,
             "law": args.law,
+            "separation": args.separation,
             "law_period_s": PERIOD_S,
             "layout": args.layout,
             "ids_per_port": IDS_PER_PORT,

@@ -7,7 +7,10 @@ in the vehicle's own time (``time_boot_ms``, so a SITL speed-up does not matter)
 * ``unasked``: the messages it streams before anything is requested (id -> rate [Hz]);
 * ``heartbeat``: type, autopilot, custom_mode and base_mode at boot;
 * ``sys_status``: the present / enabled / health sensor bits, and the ones present and
-  enabled but unhealthy (what MAVProxy reports, e.g. a geofence bit as "fence breach");
+  enabled but unhealthy (what MAVProxy reports, e.g. a geofence bit as "fence breach"),
+  once none is unhealthy (``healthy_after_s``, vehicle time; ArduCopter 4.7 can still
+  report its GPS and pre-arm check unhealthy when its first position arrives), or as last
+  seen after 30 s wall (``healthy_after_s`` null);
 * ``position_after_s``: vehicle time of the first LOCAL_POSITION_NED once asked for;
 * ``interval_ack``: what a SET_MESSAGE_INTERVAL is answered with (command id, result);
 * ``velocity_step`` (with ``--fly``): arm, take off to 10 m, then a 1 m/s North velocity
@@ -190,6 +193,12 @@ def main(argv: list[str] | None = None) -> int:
     got_pos = p.until("LOCAL_POSITION_NED", lambda: "LOCAL_POSITION_NED" in p.last, 120)
     report["position_after_s"] = round(p.boot_s, 1) if got_pos else None
     report["position_asked_at_s"] = round(t_ask, 1)
+    healthy = p.until(
+        "SYS_STATUS with no unhealthy sensor",
+        lambda: "SYS_STATUS" in p.last and not sys_status_bits(p.last["SYS_STATUS"])["unhealthy"],
+        30,
+    )
+    report["healthy_after_s"] = round(p.boot_s, 1) if healthy else None
     if "SYS_STATUS" in p.last:
         report["sys_status"] = sys_status_bits(p.last["SYS_STATUS"])
     texts = []

@@ -55,12 +55,17 @@ def fly(
     duration_s: float | None = None,
     formation: dict[str, Any] | None = None,
     stub_args: tuple[str, ...] = QUICK_GROUND_STUB,
+    leader: dict[str, Any] | None = None,
     **flight: Any,
 ) -> Flown:
     path = MISSIONS / f"{name}.yaml"
     mission = load_mission(path)
     if formation is not None:
         mission = mission.model_copy(update={"formation": mission.formation.model_copy(update=formation)})
+    if leader is not None:
+        mission = mission.model_copy(
+            update={"leader": mission.leader.model_validate({**dict(mission.leader), **leader})}
+        )
     flight = {**QUICK_GROUND_FLIGHT, **flight}
     mission = mission.model_copy(update={"flight": mission.flight.model_copy(update=flight)})
     if duration_s is not None:
@@ -489,3 +494,48 @@ def test_backstepping_z_t2_lag_flown(backstepping_noff: Flown) -> None:
     last = rec.t_s >= rec.t_s[-1] - 5.0
     lag = rec.formation_error_m[last].mean(axis=0)
     np.testing.assert_allclose(lag, [18.0, 24.0, 24.0], rtol=2 * 0.05)
+
+
+def test_the_shield_acts_under_position_targets_and_keeps_the_separation(tmp_path: Path) -> None:
+    """The diamond behind a leader turning 90 degrees at 30 s (formation.frame: course).
+    Under the default 2 m shield, position targets ride with the DES velocities (auto)
+    wherever the shield keeps the law's setpoint, and a follower whose setpoint it changes
+    gets that velocity alone (no target, no feed-forward), read from the tlog by pymavlink.
+
+    Flown at 2x on the stub the closest pair kept 1.18-2.24 m (6 runs; 2.17-2.24 in 5),
+    without the shield 0.23-0.54 m (offline 2.02 and 0.88 m): on the wire the certificate
+    is on reported states a telemetry period old and samples it could not certify occur
+    (0-26 per flight), which the shield does not yet charge (see shield.py's limits)."""
+    turn = {
+        "kind": "stages",
+        "stages": [
+            {"until_s": 30.0, "velocity_ned_m_s": [0.0, 3.0, 0.0]},
+            {"until_s": None, "velocity_ned_m_s": [3.0, 0.0, 0.0]},
+        ],
+    }
+    f = fly(
+        "diamond",
+        tmp_path,
+        speedup=2.0,
+        duration_s=45.0,
+        formation={"frame": "course"},
+        leader={"profile": turn},
+    )
+    assert f.mission.safety.separation_m == 2.0  # the default
+    events = read_events(f.out / "events.jsonl")
+    assert [(e["setpoint"], e["why"]) for e in events if e["event"] == "tracking"] == [
+        ("position_velocity", "flight.tracking: auto")
+    ]
+    counts: dict[int, int] = {}
+    start = next(e["wall"] for e in events if e["event"] == "formation_start")
+    end = next(e["wall"] for e in events if e["event"] == "formation_end")
+    log = mavutil.mavlink_connection(str(f.out / "flight.tlog"))
+    while (msg := log.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")) is not None:
+        if msg.get_srcSystem() == 255 and start < msg._timestamp < end and msg.target_system != 1:
+            counts[msg.type_mask] = counts.get(msg.type_mask, 0) + 1
+    with_target = sum(c for m, c in counts.items() if m & 0b111 == 0)
+    alone = {m: c for m, c in counts.items() if m & 0b111 == 0b111}
+    print(f"\nshield under targets: {with_target} setpoints with a target, velocity alone {alone}")
+    assert with_target >= 0.8 * sum(counts.values())  # the shield acts around the turn only
+    assert alone and all(m & 0b111000000 == 0b111000000 for m in alone)  # no feed-forward either
+    assert f.metrics["min_separation_m"] >= 1.0  # without the shield 0.23-0.54 m flown

@@ -190,6 +190,10 @@ def test_arducopter_sys_status_bits_and_no_fence_breach(arducopter_facts: dict[s
     real, stub = arducopter_facts["real"], arducopter_facts["stub"]
     fence = 0x100000
     for facts in (real, stub):
+        # its GPS and pre-arm check bits may still be unhealthy as the first position comes
+        # (seen once in the tier); the probe reads the bits once none is, within 30 s wall
+        assert facts["healthy_after_s"] is not None
+        assert facts["healthy_after_s"] <= facts["position_after_s"] + 20.0
         bits = facts["sys_status"]
         assert bits["unhealthy"] == []  # MAVProxy: no "fence breach", no bad sensor
         assert bits["present"] & fence and not bits["enabled"] & fence and bits["health"] & fence
