@@ -284,17 +284,21 @@ class FormationController:
         pos[r], vel[r], age[r] = pos_ned_m, vel_ned_m_s, 0.0
         return FleetObservation(pos, vel, age)
 
-    def run_law_sample(self, fleet: FleetObservation) -> tuple[LawOutput, np.ndarray]:
+    def run_law_sample(self, fleet: FleetObservation, *, sent: bool = True) -> tuple[LawOutput, np.ndarray]:
         """Run the next law sample (mission time ``next_sample * law_period_s``) on ``fleet``
         as of that time, whatever the clock (``simulate``'s step; ``tick`` calls it for each
         sample due). Returns the law's output in mission rows and the shaped setpoints
-        (n, 3) [m/s] of every row (those outside :attr:`commanded_rows` are not sent)."""
+        (n, 3) [m/s] of every row (those outside :attr:`commanded_rows` are not sent).
+        ``sent`` False: a later sample of the same tick supersedes it before anything is
+        sent, so the shield does not certify it (the limits still apply)."""
         t_k = self.next_sample * self.period_s
-        self._last, self._command = self._law_sample(t_k, fleet)
+        self._last, self._command = self._law_sample(t_k, fleet, sent)
         self.next_sample += 1
         return self._last, self._command
 
-    def _law_sample(self, t_s: float, fleet: FleetObservation) -> tuple[LawOutput, np.ndarray]:
+    def _law_sample(
+        self, t_s: float, fleet: FleetObservation, sent: bool = True
+    ) -> tuple[LawOutput, np.ndarray]:
         measured = self.sensing.states(fleet)
         real = measured  # what the shaper protects: a lost leader where it really is
         if self._stand_in is not None:
@@ -344,7 +348,7 @@ class FormationController:
         )
         if not whole:
             out = scatter_output(out, rows, self.n)
-        command = self._with_leader(t_s, out.vel_sp_ned_m_s, fleet, out.accel_ff_ned_m_s2, real)
+        command = self._with_leader(t_s, out.vel_sp_ned_m_s, fleet, out.accel_ff_ned_m_s2, real, sent)
         self.recorder.append(
             t_s,
             fleet.pos_ned_m,
@@ -396,6 +400,7 @@ class FormationController:
         fleet: FleetObservation,
         accel_ff: np.ndarray | None = None,
         real: FleetObservation | None = None,
+        sent: bool = True,
     ) -> np.ndarray:
         """The law's setpoints plus the scripted leader's (from ``fleet``, the fleet as
         given, with a virtual stand-in in the leader's row), shaped against the ``real``
@@ -409,7 +414,9 @@ class FormationController:
                 f"{self.mission.name}: law produced a non-finite setpoint at t = {t_s:.3f} s"
             )
         real = real or fleet
-        return self.shaper.shape(real.pos_ned_m, command, self.commanded_rows, real.vel_ned_m_s, accel_ff)
+        return self.shaper.shape(
+            real.pos_ned_m, command, self.commanded_rows, real.vel_ned_m_s, accel_ff, certify=sent
+        )
 
     def tick(self, now_s: float, fleet: FleetObservation) -> list[VelocitySetpoint]:
         """Run every law sample due by ``now_s`` and return the setpoints to stream now.
@@ -448,7 +455,15 @@ class FormationController:
                     if self.virtual is not None:
                         self.virtual.advance(behind * self.period_s)
                 break
-            self.run_law_sample(fleet.at(self.next_sample * self.period_s - t))
+            # only the tick's last sample is sent (and held): the shield certifies that one,
+            # from the setpoint flown before it (the ones in between never reach a vehicle)
+            after = (self.next_sample + 1) * self.period_s
+            sent = (
+                after > t + 1e-9
+                or after > self.mission.timing.duration_s + 1e-9
+                or ran + 1 == self.max_catchup_samples
+            )
+            self.run_law_sample(fleet.at(self.next_sample * self.period_s - t), sent=sent)
             ran += 1
         if self._last is None:
             return None

@@ -122,6 +122,8 @@ class SetpointShaper:
         rows: np.ndarray,
         vel_ned_m_s: np.ndarray | None = None,
         accel_ff_ned_m_s2: np.ndarray | None = None,
+        *,
+        certify: bool = True,
     ) -> np.ndarray:
         """Shape the setpoints of ``rows`` (the vehicles we command) in place and return them.
 
@@ -129,9 +131,10 @@ class SetpointShaper:
         obstacles only. ``vel_ned_m_s`` (n, 3) is the measured fleet velocity [m/s];
         without it the vehicles are assumed to fly their previous setpoints.
         ``accel_ff_ned_m_s2`` (n, 3) is the law's feed-forward [m/s^2], folded in when
-        ``folds_feedforward``.
+        ``folds_feedforward``. ``certify`` False: these setpoints are superseded before they
+        are sent (``fly`` runs several law samples per stream tick and sends the last), so the
+        limits apply but the shield neither certifies them nor takes them as flown.
         """
-        n = command.shape[0]
         rows = np.asarray(rows, dtype=int)
         if vel_ned_m_s is not None:
             vel = np.asarray(vel_ned_m_s, dtype=float)
@@ -162,37 +165,50 @@ class SetpointShaper:
         if self._rate_limited:  # on the segment from the previous setpoint: stays in Pi
             wanted = limit_rate(previous[rows], wanted, self.max_accel_m_s2[rows] * self.period_s)
         command[rows] = wanted
-        flown = None
-        if self.separation is not None:
-            active = np.zeros(n, dtype=bool)
-            active[rows] = True
-            if self._c is None:  # the state flown now is certified (or not) braking to this
-                self._c = self.separation.braking_velocity(previous_flown, active, vel)
-            nominal = np.where(active[:, None], command, 0.0)
-            if ff_flown is not None:
-                nominal[rows] += ff_flown
-            result = self.separation.apply(
-                pos_ned_m, vel, nominal, previous_flown, self._c, active, self._level - 1, self._loop_m
-            )
-            self._c = result.c_m_s
-            self._level = result.level
-            self.separation_uncertified += int(not result.certified)
-            changed = active & (result.level > 0)
-            self.changed_rows = changed
-            if ff_flown is not None:
-                flown = nominal.copy()
-            if changed.any():
-                self.separation_corrections += int(changed.sum())
-                # last: nothing leaves Pi (a round-off guard; the shield stays inside)
-                shielded = np.where(changed[:, None], result.setpoints, command)
-                command[rows] = lim.project(shielded[rows])
-                if flown is not None:
-                    flown[changed] = command[changed]
+        if self.separation is not None and certify:
+            flown = self._shield(pos_ned_m, command, rows, vel, previous_flown, ff_flown, lim)
+            self._previous_flown = previous_flown.copy()  # the shield's reference: what is flown
+            self._previous_flown[rows] = flown[rows]
         stored = previous.copy()
         stored[rows] = command[rows]
-        self._previous = stored
-        self._previous_flown = None
-        if flown is not None:
-            self._previous_flown = previous_flown.copy()
-            self._previous_flown[rows] = flown[rows]
+        self._previous = stored  # the limits' reference: every sample
         return command
+
+    def _shield(
+        self,
+        pos_ned_m: np.ndarray,
+        command: np.ndarray,
+        rows: np.ndarray,
+        vel: np.ndarray,
+        previous_flown: np.ndarray,
+        ff_flown: np.ndarray | None,
+        lim: VelocityLimits,
+    ) -> np.ndarray:
+        """Certify ``command`` (changed in place where the shield acts) as flown, with the
+        sent feed-forward ``ff_flown`` (m, 3) [m/s] on top; returns what is flown (n, 3)."""
+        assert self.separation is not None
+        n = command.shape[0]
+        active = np.zeros(n, dtype=bool)
+        active[rows] = True
+        if self._c is None:  # the state flown now is certified (or not) braking to this
+            self._c = self.separation.braking_velocity(previous_flown, active, vel)
+        nominal = np.where(active[:, None], command, 0.0)
+        if ff_flown is not None:
+            nominal[rows] += ff_flown
+        result = self.separation.apply(
+            pos_ned_m, vel, nominal, previous_flown, self._c, active, self._level - 1, self._loop_m
+        )
+        self._c = result.c_m_s
+        self._level = result.level
+        self.separation_uncertified += int(not result.certified)
+        changed = active & (result.level > 0)
+        self.changed_rows = changed
+        if changed.any():
+            self.separation_corrections += int(changed.sum())
+            # last: nothing leaves Pi (a round-off guard; the shield stays inside)
+            shielded = np.where(changed[:, None], result.setpoints, command)
+            command[rows] = lim.project(shielded[rows])
+        if ff_flown is None:
+            return command.copy()
+        nominal[changed] = command[changed]  # sent without the feed-forward
+        return nominal

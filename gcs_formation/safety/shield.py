@@ -55,11 +55,13 @@ condition (closing speed <= gamma_1 h) to hold initially and has no answer when 
 make its constraint infeasible; a fixed margin is either unsafe at speed or wasteful in
 formation. And the shield never touches a pair whose manoeuvre is clear: the paper
 missions, whose vehicles stay >= 6.4 m apart even when braking from their fastest
-transients, fly bit-for-bit as with the shield off. It is not on by default yet: on the
-2-core bench machine (bench/shield_cost.py) a sample costs 0.28 ms for the 4 vehicles of
-the diamond cruising (the shaper alone 0.04 ms), p99 12 ms for 250 vehicles converging on
-one point and 11.6 ms at 2,000, 1.8 ms cruising 2,000: the level search below runs several
-rounds of numpy calls per sample, and small fleets pay its fixed cost at every sample.
+transients, fly bit-for-bit as with the shield off, which is why it is on by default
+(``safety.min_separation_m`` 2 m). Its cost (bench/shield_cost.py, one core of a 2-core AMD
+EPYC, 50 samples): 0.06 ms p50 for 4 vehicles cruising, 0.26 ms p99 for 250 and 1.0 ms for
+2,000; converging on one point p99 1.2 ms at 4, 4.5 ms at 250, 7.7 ms at 2,000 (22 ms at 250
+over 200 samples, as the fleet piles up). The level search below runs several rounds of
+numpy calls per sample, and small fleets pay their fixed cost at every sample that the
+path-length fast path cannot clear.
 
 Per sample, the shield tries the law's (limited) setpoint; for each vehicle of a pair that
 fails the certificate it tries, in turn, that setpoint with the pair's closing component
@@ -95,8 +97,14 @@ velocity over the braking horizon; nothing can be promised against one that stee
 us. A pair already closer than d_min (an unsafe initial state, or model error) may not get
 closer than 90 % of its current distance. Symmetric head-on pairs can stop nose to nose
 (safe, but the formation waits): the shield guarantees separation, not progress. The
-orchestrator sends a law's acceleration feed-forward separately unless it folds it in as
-``simulate`` does (``SetpointShaper.folds_feedforward``); the certificate assumes it is.
+orchestrator (``fly``) sends a law's acceleration feed-forward beside the setpoint and a
+position target with it; the certificate counts them as flown (``v + tau a``, and the
+position loop's largest correction over the hold, ``loop_m``), and a vehicle whose setpoint
+the shield changes gets its certified velocity alone. ``fly`` certifies only the law sample
+each stream tick sends (several DES samples run per tick), from the setpoint flown before
+it. On the wire the certificate is on reported states up to a telemetry period old, which
+it does not charge: behind a diamond's leader turning 90 degrees on the stub the closest pair
+kept 2.09-2.55 m of 2 m, with 0-1 samples per flight that could not be certified.
 """
 
 from __future__ import annotations

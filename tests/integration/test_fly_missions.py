@@ -502,10 +502,12 @@ def test_the_shield_acts_under_position_targets_and_keeps_the_separation(tmp_pat
     wherever the shield keeps the law's setpoint, and a follower whose setpoint it changes
     gets that velocity alone (no target, no feed-forward), read from the tlog by pymavlink.
 
-    Flown at 2x on the stub the closest pair kept 1.18-2.24 m (6 runs; 2.17-2.24 in 5),
-    without the shield 0.23-0.54 m (offline 2.02 and 0.88 m): on the wire the certificate
-    is on reported states a telemetry period old and samples it could not certify occur
-    (0-26 per flight), which the shield does not yet charge (see shield.py's limits)."""
+    The shield certifies only the law sample each stream tick sends, from the setpoint flown
+    before it (certifying the 4 of 5 DES samples that never reach a vehicle as if flown let
+    the closest pair come to 1.18-2.24 m at 2x). Flown on the stub: 2.09-2.55 m at 2x
+    (5 runs), 2.21 m at 8x, velocities alone 2.03 m; without the shield 0.23-0.54 m (offline
+    2.02 and 0.88 m). 0-1 samples per flight cannot be certified: the certificate is on
+    reported states up to a telemetry period old, which it does not charge."""
     turn = {
         "kind": "stages",
         "stages": [
@@ -516,7 +518,7 @@ def test_the_shield_acts_under_position_targets_and_keeps_the_separation(tmp_pat
     f = fly(
         "diamond",
         tmp_path,
-        speedup=2.0,
+        speedup=4.0,
         duration_s=45.0,
         formation={"frame": "course"},
         leader={"profile": turn},
@@ -538,4 +540,4 @@ def test_the_shield_acts_under_position_targets_and_keeps_the_separation(tmp_pat
     print(f"\nshield under targets: {with_target} setpoints with a target, velocity alone {alone}")
     assert with_target >= 0.8 * sum(counts.values())  # the shield acts around the turn only
     assert alone and all(m & 0b111000000 == 0b111000000 for m in alone)  # no feed-forward either
-    assert f.metrics["min_separation_m"] >= 1.0  # without the shield 0.23-0.54 m flown
+    assert f.metrics["min_separation_m"] >= 1.8  # without the shield 0.23-0.54 m flown

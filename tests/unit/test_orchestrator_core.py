@@ -55,6 +55,41 @@ def test_core_catches_up_and_counts_skipped_samples() -> None:
     assert len(controller.recorder) == 5
 
 
+def test_the_shield_certifies_only_the_sample_each_tick_sends(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The diamond's DES runs at 100 Hz; ticks at 20 Hz send the last of 5 samples. The
+    shield certifies that one (from the setpoint sent before it), not the 4 no vehicle
+    flies: certified as if flown, they let the closest pair of a turning diamond come to
+    1.18 m on the stub (2 m asked). A catch-up of 3 ticks still certifies one sample."""
+    from gcs_formation.safety.shield import SeparationShield
+
+    mission = load_mission(MISSIONS / "diamond.yaml")
+    assert mission.timing.law_period_s == 0.01 and mission.safety.separation_m == 2.0
+    calls: list[int] = []
+    apply = SeparationShield.apply
+
+    def counted(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        calls.append(1)
+        return apply(self, *args, **kwargs)
+
+    monkeypatch.setattr(SeparationShield, "apply", counted)
+    controller = FormationController(mission, sends_feedforward=True)
+    plant = FleetModel(list(mission.vehicles))
+    controller.start(0.0)
+    obs = FleetObservation(plant.pos_ned_m, plant.vel_ned_m_s, np.zeros(4))
+    per_tick = []
+    for now in (0.0, 0.05, 0.10, 0.25):
+        before = controller.next_sample
+        calls.clear()
+        controller.tick_arrays(now, obs)
+        per_tick.append((controller.next_sample - before, len(calls)))
+    assert per_tick == [(1, 1), (5, 1), (5, 1), (15, 1)]
+    offline = FormationController(mission)  # simulate's use: every sample is flown
+    calls.clear()
+    for _ in range(5):
+        offline.run_law_sample(obs)
+    assert len(calls) == 5
+
+
 def test_setpoints_are_saturated_to_vehicle_limits() -> None:
     mission = load_mission(MISSIONS / "pigeon_v5.yaml")
     controller = FormationController(mission)
