@@ -416,10 +416,13 @@ def leg_figures(t_s: np.ndarray, err: np.ndarray, pilot: Pilot) -> dict[str, dic
 # --------------------------------------------------------------------------- the flight
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def _reserve_udp_port() -> socket.socket:
+    """A socket bound to a free 127.0.0.1 port, held until ``fly`` is about to bind it: a
+    port probed and released at once was handed out again to the relay's or the SITL's own
+    ephemeral sockets in the meantime ('cannot bind UDP 127.0.0.1:58452', once in a tier)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    return s
 
 
 @dataclass
@@ -451,7 +454,8 @@ def fly_scenario(binary: Path | str | None, speedup: float, out: Path) -> Follow
         raise FormationError(f"{MISSION}: the bench needs formation.shape (the FOLLOW offsets)")
     offsets = shape_offsets_frd(shape, len(mission.vehicles) - 1)
     ids = [v.id for v in mission.vehicles]
-    fly_ports = [_free_udp_port() for _ in ids]
+    reserved = [_reserve_udp_port() for _ in ids]
+    fly_ports = [int(s.getsockname()[1]) for s in reserved]
     wall0 = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
     relay = LossyRelay([(0, ("127.0.0.1", p)) for p in fly_ports]).start()
@@ -469,6 +473,8 @@ def fly_scenario(binary: Path | str | None, speedup: float, out: Path) -> Follow
         pilot.start()
         connect = [f"--connect={v}=udpin:127.0.0.1:{p}" for v, p in zip(ids, fly_ports, strict=True)]
         args = ["fly", str(MISSION), *connect, "--speedup", f"{speedup:g}", "--out", str(out / "fly")]
+        for s in reserved:  # released for fly, last (everything else is bound by now)
+            s.close()
         with (out / "fly.log").open("wb") as log:
             fly = subprocess.Popen(
                 fly_command(*args, "--quiet", "--no-plots"), stdout=log, stderr=subprocess.STDOUT, cwd=ROOT
@@ -511,6 +517,8 @@ def fly_scenario(binary: Path | str | None, speedup: float, out: Path) -> Follow
         if run is not None:
             run.stop()
         relay.stop()
+        for s in reserved:
+            s.close()
 
 
 def main(argv: list[str] | None = None) -> int:
