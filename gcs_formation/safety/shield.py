@@ -104,7 +104,8 @@ the shield changes gets its certified velocity alone. ``fly`` certifies only the
 each stream tick sends (several DES samples run per tick), from the setpoint flown before
 it. On the wire the certificate is on reported states up to a telemetry period old, which
 it does not charge: behind a diamond's leader turning 90 degrees on the stub the closest pair
-kept 2.09-2.55 m of 2 m, with 0-1 samples per flight that could not be certified.
+kept 2.09-2.55 m of 2 m in 9 of 11 flights, but 1.17 m in one, with 14 samples just after
+the leader's turn that could not be certified.
 """
 
 from __future__ import annotations
