@@ -477,6 +477,15 @@ class FlightRunner(FlightPhases):
             },
             "setpoints_sent": {str(v): s.setpoints_sent for v, s in self.sessions.items()},
             "skipped_law_samples": self.controller.skipped_law_samples if self.controller else None,
+            # the formation's shield: vehicle-samples it changed, samples it could not certify
+            # even by braking (the certificate is on reported states: see safety/shield.py)
+            "separation_shield": None
+            if self.controller is None or self.controller.shaper.separation is None
+            else {
+                "min_separation_m": self.controller.shaper.separation.min_separation_m,
+                "corrections": self.controller.shaper.separation_corrections,
+                "uncertified_samples": self.controller.shaper.separation_uncertified,
+            },
             "failsafe_rungs": {str(v): r.value for v, r in self.rung.items() if r != Rung.OK},
             "fail_silent": self.fail_silent,
             # our clock's rate at the end [simulated s per wall s], when it followed the

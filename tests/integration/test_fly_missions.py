@@ -542,3 +542,6 @@ def test_the_shield_acts_under_position_targets_and_keeps_the_separation(tmp_pat
     assert with_target >= 0.8 * sum(counts.values())  # the shield acts around the turn only
     assert alone and all(m & 0b111000000 == 0b111000000 for m in alone)  # no feed-forward either
     assert f.metrics["min_separation_m"] >= 1.0  # without the shield 0.23-0.54 m flown
+    shield = f.metrics["counters"]["separation_shield"]
+    print(f"shield counters {shield}, closest pair {f.metrics['min_separation_m']:.3f} m")
+    assert shield["min_separation_m"] == 2.0 and shield["corrections"] > 0
