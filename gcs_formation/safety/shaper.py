@@ -155,7 +155,7 @@ class SetpointShaper:
             ff_m_s = self._ff_lag[rows] * np.where(np.isfinite(ff), ff, 0.0)
             if self.folds_feedforward:
                 command[rows] += ff_m_s
-            else:
+            elif self.separation is not None:  # sent beside the setpoint: certified as flown
                 ff_flown = ff_m_s
         if self.fence is not None:
             fenced = self.fence.apply(pos_ned_m[rows], command[rows])
@@ -185,7 +185,8 @@ class SetpointShaper:
         lim: VelocityLimits,
     ) -> np.ndarray:
         """Certify ``command`` (changed in place where the shield acts) as flown, with the
-        sent feed-forward ``ff_flown`` (m, 3) [m/s] on top; returns what is flown (n, 3)."""
+        sent feed-forward ``ff_flown`` (m, 3) [m/s] on top; returns what is flown (n, 3),
+        not to be changed by the caller."""
         assert self.separation is not None
         n = command.shape[0]
         active = np.zeros(n, dtype=bool)
@@ -209,6 +210,6 @@ class SetpointShaper:
             shielded = np.where(changed[:, None], result.setpoints, command)
             command[rows] = lim.project(shielded[rows])
         if ff_flown is None:
-            return command.copy()
+            return command  # read only (the caller copies what it keeps)
         nominal[changed] = command[changed]  # sent without the feed-forward
         return nominal
