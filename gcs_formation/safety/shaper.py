@@ -88,12 +88,14 @@ class SetpointShaper:
         self.fence = fence_from_config(cfg.geofence)
         #: True when feed-forward is folded into the setpoints (then send none).
         self.folds_feedforward = self._rate_limited or (self.separation is not None and not sends_feedforward)
-        #: path [m] a position loop may add over a held setpoint (None: no position loop)
-        self._loop_m = (
+        #: velocity [m/s] a position loop may add on top of a setpoint (None: no position loop)
+        self._loop_m_s = (
             None
             if position_loop_m_s is None
-            else np.broadcast_to(np.asarray(position_loop_m_s, dtype=float) * shield_hold_s, (n,)).copy()
+            else np.broadcast_to(np.asarray(position_loop_m_s, dtype=float), (n,)).copy()
         )
+        #: path [m] that loop may add over a held setpoint
+        self._loop_m = None if self._loop_m_s is None else self._loop_m_s * shield_hold_s
         # Lag that turns a feed-forward into a setpoint offset: the first-order model's
         # tau (the models that ignore feed-forward get 0, so folding changes nothing).
         self._ff_lag = np.array(
@@ -124,6 +126,7 @@ class SetpointShaper:
         accel_ff_ned_m_s2: np.ndarray | None = None,
         *,
         certify: bool = True,
+        age_s: np.ndarray | None = None,
     ) -> np.ndarray:
         """Shape the setpoints of ``rows`` (the vehicles we command) in place and return them.
 
@@ -134,6 +137,9 @@ class SetpointShaper:
         ``folds_feedforward``. ``certify`` False: these setpoints are superseded before they
         are sent (``fly`` runs several law samples per stream tick and sends the last), so the
         limits apply but the shield neither certifies them nor takes them as flown.
+        ``age_s`` (n,) [s]: how old each row's state is, a report extrapolated at constant
+        velocity (``fly``; None: exact, as in ``simulate``); the shield charges what the
+        vehicle may have done meanwhile (:meth:`SeparationShield.report_age_m`).
         """
         rows = np.asarray(rows, dtype=int)
         if vel_ned_m_s is not None:
@@ -166,7 +172,7 @@ class SetpointShaper:
             wanted = limit_rate(previous[rows], wanted, self.max_accel_m_s2[rows] * self.period_s)
         command[rows] = wanted
         if self.separation is not None and certify:
-            flown = self._shield(pos_ned_m, command, rows, vel, previous_flown, ff_flown, lim)
+            flown = self._shield(pos_ned_m, command, rows, vel, previous_flown, ff_flown, lim, age_s)
             self._previous_flown = previous_flown.copy()  # the shield's reference: what is flown
             self._previous_flown[rows] = flown[rows]
         stored = previous.copy()
@@ -183,10 +189,11 @@ class SetpointShaper:
         previous_flown: np.ndarray,
         ff_flown: np.ndarray | None,
         lim: VelocityLimits,
+        age_s: np.ndarray | None = None,
     ) -> np.ndarray:
         """Certify ``command`` (changed in place where the shield acts) as flown, with the
-        sent feed-forward ``ff_flown`` (m, 3) [m/s] on top; returns what is flown (n, 3),
-        not to be changed by the caller."""
+        sent feed-forward ``ff_flown`` (m, 3) [m/s] on top, on states ``age_s`` old (n,)
+        [s]; returns what is flown (n, 3), not to be changed by the caller."""
         assert self.separation is not None
         n = command.shape[0]
         active = np.zeros(n, dtype=bool)
@@ -196,8 +203,13 @@ class SetpointShaper:
         nominal = np.where(active[:, None], command, 0.0)
         if ff_flown is not None:
             nominal[rows] += ff_flown
+        state_m = None
+        if age_s is not None:  # what each vehicle flew while its report aged, loop included
+            state_m = self.separation.report_age_m(vel, previous_flown, age_s)
+            if self._loop_m_s is not None:
+                state_m += self._loop_m_s * age_s
         result = self.separation.apply(
-            pos_ned_m, vel, nominal, previous_flown, self._c, active, self._level - 1, self._loop_m
+            pos_ned_m, vel, nominal, previous_flown, self._c, active, self._level - 1, self._loop_m, state_m
         )
         self._c = result.c_m_s
         self._level = result.level

@@ -102,10 +102,13 @@ position target with it; the certificate counts them as flown (``v + tau a``, an
 position loop's largest correction over the hold, ``loop_m``), and a vehicle whose setpoint
 the shield changes gets its certified velocity alone. ``fly`` certifies only the law sample
 each stream tick sends (several DES samples run per tick), from the setpoint flown before
-it. On the wire the certificate is on reported states up to a telemetry period old, which
-it does not charge: behind a diamond's leader turning 90 degrees on the stub the closest pair
-kept 2.09-2.55 m of 2 m in 9 of 11 flights, but 1.17 m in one, with 14 samples just after
-the leader's turn that could not be certified.
+it. On the wire the certificate is on reported states up to a telemetry period old,
+extrapolated at constant velocity: it charges each vehicle what it may have flown
+meanwhile (``state_m``, :meth:`SeparationShield.report_age_m`: |s - v| times the age, plus
+the position loop's share), at every level. Behind a diamond's leader turning 90 degrees
+on the stub that took the closest pair from 1.17-2.55 m (12 flights, 1.17 m once with 14
+samples it could not certify) to 2.02-2.38 m (15 flights at 2-8x). Not charged: the
+setpoint's own way to the vehicle (link latency, beyond the hold).
 """
 
 from __future__ import annotations
@@ -271,8 +274,8 @@ class SeparationShield:
     ) -> BrakingPlan:
         """Plans for all n rows (or only ``rows``, row by row the same values): active
         rows hold ``sp`` then brake toward ``target``; obstacles keep their measured
-        velocity. ``loop_m`` (n,) [m]: extra path a row may cover during the hold (see
-        :meth:`apply`), charged as margin."""
+        velocity. ``loop_m`` (n,) [m]: extra path a row may stray from its plan (see
+        :meth:`apply`'s ``loop_m`` and ``state_m``), charged as margin."""
         T = self.period_s
         tau_s, a_max, a_finite, turn_gain = self.tau_s, self._accel, self._accel_finite, self._turn_gain
         if rows is not None:
@@ -324,6 +327,7 @@ class SeparationShield:
         active: np.ndarray,
         start_level: np.ndarray | None = None,
         loop_m: np.ndarray | None = None,
+        state_m: np.ndarray | None = None,
     ) -> ShieldResult:
         """Certified setpoints for the ``active`` rows (n, 3) [m/s].
 
@@ -342,24 +346,50 @@ class SeparationShield:
         moves q = p + tau v by at most delta T, and p, a lagged q, no further (the caller
         sends a row the shield changes velocity only, so it is not charged there, nor on
         the braking, which is velocity only too).
+
+        ``state_m`` (n,) [m]: how far an active row's true future path may lie from the one
+        predicted from the state given, whatever it is sent (:meth:`report_age_m`: reports
+        extrapolated over their age); charged at every level.
         """
         active = np.asarray(active, dtype=bool)
         c_new = self.braking_velocity(nominal_ned_m_s, active, vel_ned_m_s)
         known = np.isfinite(pos_ned_m).all(axis=1) & np.isfinite(vel_ned_m_s).all(axis=1)
         # One pair search per call (positions do not change while the shield searches).
         cand = _Candidates(np.where(known[:, None], pos_ned_m, 0.0), self._triu)
-        if known.all() and self._clear(pos_ned_m, vel_ned_m_s, nominal_ned_m_s, c_new, active, cand, loop_m):
+        if known.all() and self._clear(
+            pos_ned_m, vel_ned_m_s, nominal_ned_m_s, c_new, active, cand, _sum_of(loop_m, state_m)
+        ):
             return ShieldResult(nominal_ned_m_s, np.zeros(active.size, dtype=int), c_new, True)
         args = (pos_ned_m, vel_ned_m_s, nominal_ned_m_s, previous_ned_m_s)
         if c_previous_m_s is None:
-            return self._certify(*args, c_new, active, start_level, cand=cand, loop_m=loop_m)
+            return self._certify(*args, c_new, active, start_level, cand=cand, loop_m=loop_m, state_m=state_m)
         # c follows the fleet only while the law's setpoints certify as they are; once the
         # shield has to act, it keeps the c under which the current state was certified,
         # whose backup is still available (recursive feasibility).
-        as_is = self._certify(*args, c_new, active, None, max_level=0, cand=cand, loop_m=loop_m)
+        as_is = self._certify(
+            *args, c_new, active, None, max_level=0, cand=cand, loop_m=loop_m, state_m=state_m
+        )
         if as_is.certified:
             return as_is
-        return self._certify(*args, c_previous_m_s, active, start_level, cand=cand, loop_m=loop_m)
+        return self._certify(
+            *args, c_previous_m_s, active, start_level, cand=cand, loop_m=loop_m, state_m=state_m
+        )
+
+    def report_age_m(
+        self, vel_ned_m_s: np.ndarray, flown_ned_m_s: np.ndarray, age_s: np.ndarray
+    ) -> np.ndarray:
+        """How far each row's future path may lie from the one predicted from a report
+        extrapolated at constant velocity over its age (n,) [m] (:meth:`apply`'s ``state_m``).
+
+        In the first-order model q = p + tau v moves at the setpoint s, whatever tau, so
+        over the age the true q leaves the extrapolated one by (s - v) age; afterwards the
+        two paths differ by that minus a velocity error's decaying share, never more. Per
+        axis: |s - v| age. ``vel_ned_m_s`` (n, 3) reported [m/s], ``flown_ned_m_s`` (n, 3)
+        the setpoint flown meanwhile [m/s], ``age_s`` (n,) [s]. Rows with no finite value
+        are charged 0 (they take no part)."""
+        per_axis = np.abs(flown_ned_m_s - vel_ned_m_s) * np.asarray(age_s, dtype=float)[:, None]
+        charge = np.sqrt(np.einsum("ij,ij->i", per_axis, per_axis))
+        return np.where(np.isfinite(charge), charge, 0.0)
 
     def _clear(
         self,
@@ -412,6 +442,7 @@ class SeparationShield:
         max_level: int = 1 + len(BLENDS),
         cand: _Candidates | None = None,
         loop_m: np.ndarray | None = None,
+        state_m: np.ndarray | None = None,
     ) -> ShieldResult:
         """Search the candidates (levels) until every pair is certified under braking
         velocity ``c``; ``max_level`` = 0 only checks the law's setpoints.
@@ -438,11 +469,14 @@ class SeparationShield:
         sp = np.where(active[:, None], nominal, 0.0)
         slide = nominal.copy()  # level-1 candidate: closing components removed
         level = np.zeros(n, dtype=int)
-        # charged while a row keeps level 0 (changed rows are sent velocity only)
-        loop_m = None if loop_m is None else np.array(loop_m, dtype=float)
-        if loop_m is not None and start_level is not None:
-            loop_m[np.where(active, np.clip(start_level, 0, max_level), 0) > 0] = 0.0
-        plan = self._plan(pos, vel, sp, c, target, active, loop_m)
+        # loop_m is charged while a row keeps level 0 (changed rows are sent velocity
+        # only), state_m at every level: ``extra_m`` is what a row is charged now.
+        state = np.zeros(n) if state_m is None else np.asarray(state_m, dtype=float)
+        extra_m = _sum_of(loop_m, state_m)
+        if extra_m is not None and loop_m is not None and start_level is not None:
+            warm_rows = np.where(active, np.clip(start_level, 0, max_level), 0) > 0
+            extra_m[warm_rows] = state[warm_rows]
+        plan = self._plan(pos, vel, sp, c, target, active, extra_m)
         settle = float(plan.settle.max(initial=0.0))
         reach = plan.reach_m(settle)
         if start_level is not None:
@@ -455,7 +489,7 @@ class SeparationShield:
                 slide[warm] = self._slide(pos, nominal, prev, i, j, warm, active)
                 sp[warm] = backup[warm] + factor[level[warm]][:, None] * (slide[warm] - backup[warm])
                 settle, reach = self._replan(
-                    plan, settle, reach, (pos, vel, sp, c, target, active, loop_m), warm
+                    plan, settle, reach, (pos, vel, sp, c, target, active, extra_m), warm
                 )
         certified = True
         version = -1
@@ -500,10 +534,10 @@ class SeparationShield:
             if starting.size:
                 slide[starting] = self._slide(pos, nominal, prev, bi, bj, starting, active)
             level[k] += 1
-            if loop_m is not None:
-                loop_m[k] = 0.0
+            if extra_m is not None and loop_m is not None:
+                extra_m[k] = state[k]
             sp[k] = backup[k] + factor[level[k]][:, None] * (slide[k] - backup[k])
-            settle, reach = self._replan(plan, settle, reach, (pos, vel, sp, c, target, active, loop_m), k)
+            settle, reach = self._replan(plan, settle, reach, (pos, vel, sp, c, target, active, extra_m), k)
             cache.invalidate(k)
             changed = np.zeros(n, dtype=bool)
             changed[k] = True
@@ -723,6 +757,17 @@ class _TrackCache:
         tr.margin[rows] = sub.margin
         tr.endless[rows] = sub.endless
         self.valid[rows] = True
+
+
+def _sum_of(*margins_m: np.ndarray | None) -> np.ndarray | None:
+    """The sum of the margins given (n,) [m], a new array; None if none is."""
+    given = [np.asarray(m, dtype=float) for m in margins_m if m is not None]
+    if not given:
+        return None
+    total = given[0].copy()
+    for m in given[1:]:
+        total += m
+    return total
 
 
 def _rows_of(plan: BrakingPlan, rows: np.ndarray) -> BrakingPlan:

@@ -504,10 +504,9 @@ def test_the_shield_acts_under_position_targets_and_keeps_the_separation(tmp_pat
 
     The shield certifies only the law sample each stream tick sends, from the setpoint flown
     before it (certifying the 4 of 5 DES samples that never reach a vehicle as if flown let
-    the closest pair come to 1.18-2.24 m at 2x). Flown on the stub at 2-8x: 2.09-2.55 m in
-    9 runs, >= 1.8 m in 2 more, 1.17 m once at 4x (pair 1-4 just after the leader's turn,
-    14 samples the shield could not certify: the certificate is on reported states up to a
-    telemetry period old, which it does not charge); without the shield 0.23-0.54 m
+    the closest pair come to 1.18-2.24 m at 2x), and charges what each vehicle may have
+    flown while its report aged (without that charge 1.17-2.55 m in 12 flights at 2-8x).
+    Flown on the stub at 2-8x: 2.02-2.38 m in 15 flights; without the shield 0.23-0.54 m
     (offline 2.02 and 0.88 m)."""
     turn = {
         "kind": "stages",
@@ -541,7 +540,7 @@ def test_the_shield_acts_under_position_targets_and_keeps_the_separation(tmp_pat
     print(f"\nshield under targets: {with_target} setpoints with a target, velocity alone {alone}")
     assert with_target >= 0.8 * sum(counts.values())  # the shield acts around the turn only
     assert alone and all(m & 0b111000000 == 0b111000000 for m in alone)  # no feed-forward either
-    assert f.metrics["min_separation_m"] >= 1.0  # without the shield 0.23-0.54 m flown
+    assert f.metrics["min_separation_m"] >= 1.8  # 2.02-2.38 m flown; without the shield 0.23-0.54 m
     shield = f.metrics["counters"]["separation_shield"]
     print(f"shield counters {shield}, closest pair {f.metrics['min_separation_m']:.3f} m")
     assert shield["min_separation_m"] == 2.0 and shield["corrections"] > 0

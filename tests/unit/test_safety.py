@@ -335,6 +335,41 @@ def test_a_position_loop_on_top_is_charged_only_where_the_setpoint_is_kept() -> 
         np.testing.assert_array_equal(out, zero)  # nothing to slide: it keeps hovering
 
 
+def test_a_reports_age_is_charged_at_every_level() -> None:
+    """fly's states are reports extrapolated at constant velocity over their age: a
+    first-order vehicle flying 3 m/s from a report at rest 0.1 s old may be 3 * 0.1 =
+    0.3 m off the predicted path (its q = p + tau v moves at the setpoint); one flying
+    its setpoint is not off at all. Hovering 3.5 m apart (d_min 3 m): 0.2 m each still clears, 0.3 m
+    each cannot be certified even by braking, and unlike the position loop's charge it
+    stays on the rows the shield takes (0.3 m of loop plus 0.2 m of age: taken, then
+    certified on the age alone)."""
+    shield = _shield(3, tau=1.0, accel=5.0, speed=5.0)
+    vel = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [np.nan, 0.0, 0.0]])
+    flown = np.array([[3.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    np.testing.assert_allclose(shield.report_age_m(vel, flown, np.array([0.1, 0.5, 0.1])), [0.3, 0.0, 0.0])
+    shield = _shield(2, tau=1.0, accel=5.0, speed=5.0)
+    pos = np.array([[0.0, 0.0, -10.0], [3.5, 0.0, -10.0]])
+    zero = np.zeros((2, 3))
+    both = np.ones(2, dtype=bool)
+    for loop_m, state_m, level, certified in (
+        (None, None, 0, True),
+        (None, 0.2, 0, True),
+        (None, 0.3, 5, False),
+        (0.3, 0.2, 1, True),
+    ):
+        res = shield.apply(
+            pos,
+            zero,
+            zero,
+            zero,
+            None,
+            both,
+            loop_m=None if loop_m is None else np.full(2, loop_m),
+            state_m=None if state_m is None else np.full(2, state_m),
+        )
+        assert res.level.tolist() == [level, level] and res.certified == certified, (loop_m, state_m)
+
+
 def test_zt1_with_separation_on_flies_exactly_as_off() -> None:
     """The regression of the old filter (Z-T1 diverged to 1e11 m with it on): the shield
     leaves Z-T1 bit-for-bit as without it (its vehicles never come near a braking risk)."""
