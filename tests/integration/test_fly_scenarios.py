@@ -11,7 +11,6 @@ import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -393,8 +392,10 @@ def _sigint_default() -> None:
 )
 def test_ctrl_c_or_sigterm_holds_then_lands_every_vehicle(tmp_path: Path, sig: int, said: str) -> None:
     """SIGTERM (what timeout, systemd and CI send) is Ctrl-C: hold, land, write the outputs,
-    stop the embedded stub and remove its clock file."""
-    clock_files = set(Path(tempfile.gettempdir()).glob("gcs-formation-clock-*"))
+    stop the embedded stub and remove its clock file (from a temporary directory of its
+    own: other tests' flights may run beside it)."""
+    own_tmp = tmp_path / "tmp"
+    own_tmp.mkdir()
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -409,6 +410,7 @@ def test_ctrl_c_or_sigterm_holds_then_lands_every_vehicle(tmp_path: Path, sig: i
             str(tmp_path),
         ],
         cwd=ROOT,
+        env={**os.environ, "TMPDIR": str(own_tmp)},
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -417,6 +419,7 @@ def test_ctrl_c_or_sigterm_holds_then_lands_every_vehicle(tmp_path: Path, sig: i
     events = tmp_path / "events.jsonl"
     try:
         wait_for("formation_start", lambda: first_event(events, "formation_start"), 120.0, proc)
+        assert [p.name.startswith("gcs-formation-clock-") for p in own_tmp.iterdir()] == [True]
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=180)
     finally:
@@ -436,7 +439,7 @@ def test_ctrl_c_or_sigterm_holds_then_lands_every_vehicle(tmp_path: Path, sig: i
     assert all(v["final_landed"] for v in metrics["vehicles"].values())
     stub = first_event(events, "simulator_started")
     assert process_gone(stub["pid"])
-    assert set(Path(tempfile.gettempdir()).glob("gcs-formation-clock-*")) <= clock_files
+    assert not list(own_tmp.iterdir())
 
 
 def test_a_dead_leader_is_replaced_over_udp_and_the_operator_is_told(
