@@ -142,8 +142,9 @@ class FlightRunner(FlightPhases):
         #: setpoints streamed outside the formation (hover, transits), by vehicle id
         self.stream: dict[int, Setpoint] = {}
         self.stream_period_s = 1.0 / mission.timing.stream_rate_hz
-        # what the separation shield must certify: a setpoint is held for a stream period,
-        # and acts on a state it saw up to a telemetry period late (extrapolated)
+        # what the separation shield certifies: a setpoint is held for a stream period, plus
+        # a telemetry period of slack for a tick that comes late or a state seen late (the
+        # state's own age is charged separately, SetpointShaper.shape's age_s)
         self.setpoint_hold_s = self.stream_period_s + 1.0 / self.flight.telemetry_rate_hz
         self.next_stream_s = 0.0
         self.next_heartbeat_s = 0.0
