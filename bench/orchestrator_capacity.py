@@ -100,6 +100,10 @@ MIX = {"LOCAL_POSITION_NED": 20, "GLOBAL_POSITION_INT": 19, "HEARTBEAT": 1}
 # --------------------------------------------------------------------------- mission
 
 
+#: every bench vehicle's speed limit [m/s]
+MAX_SPEED_M_S = 15.0
+
+
 def build_mission(n: int, law: str, duration_s: float, separation: str = "on") -> Mission:
     """An n-vehicle mission of ``law`` flying a 20 Hz law (one law sample per tick), with the
     separation shield at its default (2 m) or ``separation: off``.
@@ -135,6 +139,9 @@ def build_mission(n: int, law: str, duration_s: float, separation: str = "on") -
                 "id": k,
                 "initial": {"position_ned_m": [5.0 * k, 0.0, -20.0]},
                 "model": {"kind": "first_order", "tau_s": [1.0, 1.0, 1.0]},
+                # a multirotor's: without a limit a standing fleet's law asks for 61 m/s and
+                # the shield certifies setpoints it would never send
+                "limits": {"max_speed_m_s": MAX_SPEED_M_S},
             }
             for k in (1, 2, 3)
         ],

@@ -80,6 +80,7 @@ ALERT_EVENTS = frozenset(
         "landing_spread",
         "reform_failed",
         "no_geofence",
+        "no_speed_limit",
     }
 )
 

@@ -345,6 +345,22 @@ def _warn_no_geofence(kind: str, events: EventLog) -> None:
     )
 
 
+def _warn_no_speed_limit(mission: Mission, kind: str, events: EventLog) -> None:
+    """Every setpoint is saturated to the mission's limits; a vehicle without
+    ``limits.max_speed_m_s`` has none of ours, and a law far from its slot (a position jump,
+    a late start) asks for what its gains say: say so before anything flies."""
+    unlimited = [v.id for v in mission.vehicles if v.limits.max_speed_m_s is None]
+    if unlimited:
+        events.write(
+            "no_speed_limit",
+            0.0,
+            simulator=kind,
+            vehicles=unlimited,
+            why="no limits.max_speed_m_s: nothing of ours bounds these vehicles' velocity "
+            "setpoints (the autopilots' own limits are theirs)",
+        )
+
+
 def _fly_on(
     mission: Mission,
     mission_path: Path,
@@ -375,6 +391,8 @@ def _fly_on(
     with stop_on_signals(on_repeat):
         if kind != "embedded" and mission.safety.geofence is None:
             _warn_no_geofence(kind, events)
+        if kind != "embedded":
+            _warn_no_speed_limit(mission, kind, events)
         try:
             if kind != "none":
                 sim = start_simulator(

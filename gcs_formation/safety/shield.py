@@ -129,6 +129,7 @@ from gcs_formation.safety.backup import (
     BrakingPlan,
     Tracks,
     interval_speed_m_s,
+    norm3,
     pair_clearance_m,
     plan_states,
     rest_position,
@@ -707,7 +708,7 @@ class _TrackCache:
         self.t = np.zeros(0)
         self.tracks: Tracks = Tracks(
             self.t,
-            np.zeros((n, 0, 3)),
+            np.zeros((3, n, 0)),
             np.zeros((n, 0)),
             np.zeros((n, 3)),
             np.zeros(n),
@@ -728,7 +729,7 @@ class _TrackCache:
         g, n = self.t.size, self.n
         self.tracks = Tracks(  # rows are filled before use (``valid``)
             self.t,
-            np.empty((n, g, 3)),
+            np.empty((3, n, g)),
             np.empty((n, g)),
             np.empty((n, 3)),
             np.empty(n),
@@ -750,10 +751,10 @@ class _TrackCache:
         sub = _rows_of(plan, rows)
         pos, vel, sp = plan_states(sub, self.t)
         tr = self.tracks
-        tr.pos[rows] = pos
+        tr.pos[:, rows] = np.moveaxis(pos, -1, 0)
         tr.speed[rows] = interval_speed_m_s(vel, sp)
         tr.rest[rows] = rest_position(sub)
-        tr.tail[rows] = sub.tau.max(axis=1) * np.linalg.norm(vel[:, -1], axis=-1)
+        tr.tail[rows] = sub.tau.max(axis=1) * norm3(vel[:, -1])
         tr.margin[rows] = sub.margin
         tr.endless[rows] = sub.endless
         self.valid[rows] = True

@@ -319,6 +319,9 @@ def test_vehicle_that_never_gets_ready_fails_clearly_and_others_land(tmp_path: P
     warned = [i for i, e in enumerate(events) if e["event"] == "no_geofence"]
     assert warned and events[warned[0]]["simulator"] == "none"
     assert warned[0] < min(i for i, e in enumerate(events) if e["event"] == "step_done")  # before setup
+    # and the diamond's vehicles have no limits.max_speed_m_s: told too, each by id
+    unlimited = [e for e in events if e["event"] == "no_speed_limit"]
+    assert [(e["simulator"], e["vehicles"]) for e in unlimited] == [("none", [1, 2, 3, 4])]
 
 
 def test_px4_flavour_flies_the_diamond(tmp_path: Path) -> None:
