@@ -138,7 +138,7 @@ class SetpointShaper:
         are sent (``fly`` runs several law samples per stream tick and sends the last), so the
         limits apply but the shield neither certifies them nor takes them as flown.
         ``age_s`` (n,) [s]: how old each row's state is, a report extrapolated at constant
-        velocity (``fly``; None: exact, as in ``simulate``); the shield charges what the
+        velocity (``fly``; None or 0: exact, as ``simulate``'s models); the shield charges what the
         vehicle may have done meanwhile (:meth:`SeparationShield.report_age_m`).
         """
         rows = np.asarray(rows, dtype=int)
