@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,6 +26,17 @@ QUICK_GROUND_STUB = (
     "--param",
     "LAND_SPEED=200",
 )
+
+
+def load_bench(name: str) -> ModuleType:
+    """``bench/<name>.py`` imported as module ``name`` (registered in ``sys.modules``:
+    dataclasses look their module up)."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "bench" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
 
 
 def small_backstepping() -> dict[str, Any]:

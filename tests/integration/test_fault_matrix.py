@@ -9,29 +9,16 @@ are regression bands about 1.5-2x what the matrix measures (stated at each).
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 from typing import Any
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[2]
+from helpers import load_bench
 
 pytestmark = pytest.mark.slow  # minutes of flights: CI runs them, the working tier does not
 
 
-def _bench() -> Any:
-    spec = importlib.util.spec_from_file_location("fault_matrix", ROOT / "bench" / "fault_matrix.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["fault_matrix"] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
-
-fm = _bench()
+fm = load_bench("fault_matrix")
 
 
 @pytest.fixture(scope="module")

@@ -2,28 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from typing import Any
 
 import pytest
-from helpers import ROOT
-
-
-def _bench() -> Any:
-    spec = importlib.util.spec_from_file_location("shield_cost", ROOT / "bench" / "shield_cost.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["shield_cost"] = module
-    spec.loader.exec_module(module)
-    return module
+from helpers import load_bench
 
 
 def test_shield_bench_cruise_is_untouched_and_converging_fleets_stay_apart(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    rc = _bench().main(["--sizes", "4,16", "--samples", "30"])
+    rc = load_bench("shield_cost").main(["--sizes", "4,16", "--samples", "30"])
     report = json.loads(capsys.readouterr().out)
     assert rc == 0
     by = {(r["n"], r["case"]): r for r in report["results"]}

@@ -2,26 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from typing import Any
 
 import pytest
-from helpers import ROOT
-
-
-def _bench() -> Any:
-    spec = importlib.util.spec_from_file_location("tick_cost", ROOT / "bench" / "tick_cost.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["tick_cost"] = module
-    spec.loader.exec_module(module)
-    return module
+from helpers import load_bench
 
 
 def test_tick_cost_reports_hot_and_after_idle_per_fleet_size(capsys: pytest.CaptureFixture[str]) -> None:
-    rc = _bench().main(["--vehicles", "4,12", "--ticks", "8", "--idle-ms", "1"])
+    rc = load_bench("tick_cost").main(["--vehicles", "4,12", "--ticks", "8", "--idle-ms", "1"])
     report = json.loads(capsys.readouterr().out)
     assert rc == 0
     assert set(report["vehicles"]) == {"4", "12"}
