@@ -414,9 +414,11 @@ class FormationController:
                 f"{self.mission.name}: law produced a non-finite setpoint at t = {t_s:.3f} s"
             )
         real = real or fleet
-        # A report is extrapolated over its age up to the link timeout, dead-reckoned
-        # through the lag beyond (no constant-velocity error there): the shield charges the first.
-        age = np.clip(np.nan_to_num(real.age_s, nan=0.0, posinf=0.0), 0.0, self.link_timeout_s)
+        age = None
+        if sent and self.shaper.separation is not None:  # only the shield reads it
+            # A report is extrapolated over its age up to the link timeout, dead-reckoned
+            # through the lag beyond (no constant-velocity error there): the shield charges the first.
+            age = np.clip(np.nan_to_num(real.age_s, nan=0.0, posinf=0.0), 0.0, self.link_timeout_s)
         return self.shaper.shape(
             real.pos_ned_m, command, self.commanded_rows, real.vel_ned_m_s, accel_ff, certify=sent, age_s=age
         )

@@ -333,22 +333,20 @@ def _loop_clock(
     return clock, idle, timebase
 
 
-def _warn_no_geofence(kind: str, events: EventLog) -> None:
+def _warn_unbounded(mission: Mission, kind: str, events: EventLog) -> None:
     """The stub flies the mission's own plant; real firmware flies an airframe the law was
-    not tuned for, and a transient the law does not bound can reach the ground: say so."""
-    events.write(
-        "no_geofence",
-        0.0,
-        simulator=kind,
-        why="no safety.geofence: nothing of ours keeps these vehicles above "
-        "a floor or inside an area (the autopilots' own fences are theirs)",
-    )
-
-
-def _warn_no_speed_limit(mission: Mission, kind: str, events: EventLog) -> None:
-    """Every setpoint is saturated to the mission's limits; a vehicle without
-    ``limits.max_speed_m_s`` has none of ours, and a law far from its slot (a position jump,
-    a late start) asks for what its gains say: say so before anything flies."""
+    not tuned for: say, before anything flies, what nothing of ours bounds. Without
+    ``safety.geofence`` a transient the law does not bound can reach the ground; a vehicle
+    without ``limits.max_speed_m_s`` gets what its law's gains ask far from its slot (every
+    setpoint is saturated to the mission's limits, and it has none)."""
+    if mission.safety.geofence is None:
+        events.write(
+            "no_geofence",
+            0.0,
+            simulator=kind,
+            why="no safety.geofence: nothing of ours keeps these vehicles above "
+            "a floor or inside an area (the autopilots' own fences are theirs)",
+        )
     unlimited = [v.id for v in mission.vehicles if v.limits.max_speed_m_s is None]
     if unlimited:
         events.write(
@@ -389,10 +387,8 @@ def _fly_on(
         events.write("signal_ignored", 0.0, signal=name, why="the vehicles are being brought down")
 
     with stop_on_signals(on_repeat):
-        if kind != "embedded" and mission.safety.geofence is None:
-            _warn_no_geofence(kind, events)
         if kind != "embedded":
-            _warn_no_speed_limit(mission, kind, events)
+            _warn_unbounded(mission, kind, events)
         try:
             if kind != "none":
                 sim = start_simulator(

@@ -376,9 +376,8 @@ class SeparationShield:
             *args, c_previous_m_s, active, start_level, cand=cand, loop_m=loop_m, state_m=state_m
         )
 
-    def report_age_m(
-        self, vel_ned_m_s: np.ndarray, flown_ned_m_s: np.ndarray, age_s: np.ndarray
-    ) -> np.ndarray:
+    @staticmethod
+    def report_age_m(vel_ned_m_s: np.ndarray, flown_ned_m_s: np.ndarray, age_s: np.ndarray) -> np.ndarray:
         """How far each row's future path may lie from the one predicted from a report
         extrapolated at constant velocity over its age (n,) [m] (:meth:`apply`'s ``state_m``).
 
