@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 from pymavlink import mavutil
 
 from gcs_formation.errors import FormationError
@@ -131,6 +132,8 @@ class Track:
     boot time [s], x, y, z [m], vx, vy, vz [m/s]) in its EKF frame, and that frame's origin."""
 
     rows: list[tuple[float, ...]] = field(default_factory=list)
+    #: GLOBAL_POSITION_INT headings (boot time [s], hdg [rad]), the leader's only
+    headings: list[tuple[float, float]] = field(default_factory=list)
     origin: GeoPoint | None = None
     armed: bool = False
     mode: int = -1
@@ -195,6 +198,10 @@ class Observer(threading.Thread):
                 conn.mav.command_long_send(
                     vid, 1, 511, 0, 32, 1e6 / OBSERVER_RATE_HZ, 0, 0, 0, 0, 0
                 )  # MAV_CMD_SET_MESSAGE_INTERVAL LOCAL_POSITION_NED
+            if vid == 1 and (len(t.headings) < 2 or t.headings[-1][0] < t.rows[-1][1] - 1.0):
+                conn.mav.command_long_send(
+                    vid, 1, 511, 0, 33, 1e6 / OBSERVER_RATE_HZ, 0, 0, 0, 0, 0
+                )  # MAV_CMD_SET_MESSAGE_INTERVAL GLOBAL_POSITION_INT: the leader's heading
             if t.origin is None:
                 conn.mav.command_long_send(vid, 1, 512, 0, 49, 0, 0, 0, 0, 0, 0)  # GPS_GLOBAL_ORIGIN
             conn.mav.heartbeat_send(6, 8, 0, 0, 4)
@@ -205,6 +212,8 @@ class Observer(threading.Thread):
         with self.lock:
             if kind == "LOCAL_POSITION_NED":
                 t.rows.append((wall_s, m.time_boot_ms / 1000.0, m.x, m.y, m.z, m.vx, m.vy, m.vz))
+            elif kind == "GLOBAL_POSITION_INT" and m.hdg != 65535:
+                t.headings.append((m.time_boot_ms / 1000.0, math.radians(m.hdg / 100.0)))
             elif kind == "GPS_GLOBAL_ORIGIN":
                 t.origin = GeoPoint(m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1000.0)
             elif kind == "HEARTBEAT" and m.get_srcComponent() == 1:
@@ -362,13 +371,29 @@ def track_velocity(boot_s: np.ndarray, ne_m: np.ndarray, half_s: float = 0.5) ->
     return vel
 
 
-def true_errors(obs: Observer, offsets_frd_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def leader_frame_yaw_rad(obs: Observer, frame: str) -> np.ndarray:
+    """The formation frame's yaw [rad] at each of the leader's LOCAL_POSITION_NED samples:
+    'heading', its GLOBAL_POSITION_INT heading interpolated on its boot time (FOLLOW's
+    measure: offsets on the heading); 'course', its course over ground."""
+    track = obs.tracks[1]
+    lead = np.array(track.rows)
+    if frame == "heading":
+        if len(track.headings) < 2:
+            raise RuntimeError("observer: the leader's GLOBAL_POSITION_INT (heading) never came")
+        boot, hdg = np.array(track.headings).T
+        return np.interp(lead[:, 1], boot, np.unwrap(hdg))
+    lead_ne = obs.origin_ne_m(1) + lead[:, 2:4]
+    return course_yaw_rad(track_velocity(lead[:, 1], lead_ne), 0.0, COURSE_MIN_SPEED_M_S)
+
+
+def true_errors(obs: Observer, offsets_frd_m: np.ndarray, frame: str) -> tuple[np.ndarray, np.ndarray]:
     """At each of the leader's samples: its boot time (K,) [s] and each follower's distance
-    from its slot (K, n) [m], horizontal, slots turned by the leader's course over ground."""
+    from its slot (K, n) [m], horizontal, slots turned by the leader's heading or course
+    (``frame``, the mission's formation.frame)."""
     lead = np.array(obs.tracks[1].rows)
     lead_wall = wall_of_boot(lead)
     lead_ne = obs.origin_ne_m(1) + lead[:, 2:4]
-    psi = course_yaw_rad(track_velocity(lead[:, 1], lead_ne), 0.0, COURSE_MIN_SPEED_M_S)
+    psi = leader_frame_yaw_rad(obs, frame)
     turn = np.exp(1j * psi)[:, None] * (offsets_frd_m[:, 0] + 1j * offsets_frd_m[:, 1])[None, :]
     slots = (lead_ne[:, 0] + 1j * lead_ne[:, 1])[:, None] + turn
     err = np.full(slots.shape, np.nan)
@@ -438,6 +463,7 @@ class FollowRun:
     t_s: np.ndarray
     err_m: np.ndarray
     wall_s: float
+    frame: str
 
 
 def fly_command(*args: str) -> list[str]:
@@ -446,18 +472,34 @@ def fly_command(*args: str) -> list[str]:
     return [script, *args] if script else [sys.executable, "-m", "gcs_formation.cli", *args]
 
 
-def fly_scenario(binary: Path | str | None, speedup: float, out: Path) -> FollowRun:
-    """Fly :data:`LEGS` once on four ArduCopter SITL instances (see the module's text)."""
-    mission = load_mission(MISSION)
+def mission_in_frame(out: Path, frame: str | None) -> Path:
+    """:data:`MISSION`, or a copy of it in ``out`` with ``formation.frame: frame``."""
+    if frame is None or load_mission(MISSION).formation.model_dump().get("frame") == frame:
+        return MISSION
+    doc = yaml.safe_load(MISSION.read_text())
+    doc["formation"]["frame"] = frame
+    path = out / f"{MISSION.stem}_{frame}.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def fly_scenario(binary: Path | str | None, speedup: float, out: Path, frame: str | None = None) -> FollowRun:
+    """Fly :data:`LEGS` once on four ArduCopter SITL instances (see the module's text), the
+    mission's formation in ``frame`` (None: as the mission says)."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = mission_in_frame(out, frame)
+    mission = load_mission(path)
+    frame = str(mission.formation.model_dump().get("frame", "fixed"))
     shape = getattr(mission.formation, "shape", None)
-    if not isinstance(shape, NamedShape):
-        raise FormationError(f"{MISSION}: the bench needs formation.shape (the FOLLOW offsets)")
+    if not isinstance(shape, NamedShape) or frame == "fixed":
+        raise FormationError(
+            f"{path}: the bench needs formation.shape (the FOLLOW offsets) in a turning frame"
+        )
     offsets = shape_offsets_frd(shape, len(mission.vehicles) - 1)
     ids = [v.id for v in mission.vehicles]
     reserved = [_reserve_udp_port() for _ in ids]
     fly_ports = [int(s.getsockname()[1]) for s in reserved]
     wall0 = time.monotonic()
-    out.mkdir(parents=True, exist_ok=True)
     relay = LossyRelay([(0, ("127.0.0.1", p)) for p in fly_ports]).start()
     run = fly = None
     observer = pilot = None
@@ -472,7 +514,7 @@ def fly_scenario(binary: Path | str | None, speedup: float, out: Path) -> Follow
         pilot = Pilot(observer, relay, offsets)
         pilot.start()
         connect = [f"--connect={v}=udpin:127.0.0.1:{p}" for v, p in zip(ids, fly_ports, strict=True)]
-        args = ["fly", str(MISSION), *connect, "--speedup", f"{speedup:g}", "--out", str(out / "fly")]
+        args = ["fly", str(path), *connect, "--speedup", f"{speedup:g}", "--out", str(out / "fly")]
         for s in reserved:  # released for fly, last (everything else is bound by now)
             s.close()
         with (out / "fly.log").open("wb") as log:
@@ -483,7 +525,7 @@ def fly_scenario(binary: Path | str | None, speedup: float, out: Path) -> Follow
         pilot.land.set()
         pilot.join(timeout=30.0)
         metrics = json.loads((out / "fly" / "metrics.json").read_text())
-        t_s, err = true_errors(observer, offsets)
+        t_s, err = true_errors(observer, offsets, frame)
         heard: dict[str, Any] = {
             "t_s": t_s,
             "err_m": err,
@@ -502,6 +544,7 @@ def fly_scenario(binary: Path | str | None, speedup: float, out: Path) -> Follow
             t_s=t_s,
             err_m=err,
             wall_s=round(time.monotonic() - wall0, 1),
+            frame=frame,
         )
     finally:
         if fly is not None and fly.poll() is None:
@@ -533,11 +576,18 @@ def main(argv: list[str] | None = None) -> int:
         help="ArduPilot --speedup (default 3: headroom for fly on 2 cores)",
     )
     p.add_argument("--out", type=Path, default=None, help="keep the flight's files here")
+    p.add_argument(
+        "--frame",
+        choices=("heading", "course"),
+        default=None,
+        help="fly the formation in this formation.frame (default: the mission's); the true "
+        "error turns the slots with the same",
+    )
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="follow-compare-") as tmp:
         out = args.out or Path(tmp)
         try:
-            r = fly_scenario(args.ardupilot, args.speedup, out)
+            r = fly_scenario(args.ardupilot, args.speedup, out, args.frame)
         except FormationError as exc:  # no binary, a process that would not start
             print(f"follow_compare: error: {exc}", file=sys.stderr)
             return 2
@@ -550,7 +600,7 @@ def main(argv: list[str] | None = None) -> int:
         },
         "firmware": "ArduCopter SITL (GCS_FORMATION_ARDUPILOT_SITL)",
         "speedup": args.speedup,
-        "mission": "missions/follow_external.yaml (DES diamond, formation.frame: course)",
+        "mission": f"missions/follow_external.yaml (DES diamond, formation.frame: {r.frame})",
         "fly_ok": r.fly_ok,
         "fly_error": r.fly_error,
         "pilot_error": r.pilot_error,

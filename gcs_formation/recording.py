@@ -29,6 +29,7 @@ class RecordingBuilder:
         self._sp: list[np.ndarray] = []
         self._lead_pos: list[np.ndarray] = []
         self._lead_vel: list[np.ndarray] = []
+        self._lead_yaw: list[float] = []
         self._diag: list[dict[str, np.ndarray]] = []
 
     def __len__(self) -> int:
@@ -49,9 +50,15 @@ class RecordingBuilder:
             np.stack(self._lead_vel[sl]),
         )
 
-    def latest_leader(self) -> tuple[np.ndarray, np.ndarray]:
-        """The leader's (position, velocity) of the newest sample."""
-        return self._lead_pos[-1], self._lead_vel[-1]
+    def leader_yaws(self, sl: slice) -> np.ndarray | None:
+        """The leader's heading [rad] of samples ``sl`` (k,), NaN where it reported none;
+        None when it never reported one."""
+        yaw = np.asarray(self._lead_yaw[sl], dtype=float)
+        return yaw if np.isfinite(yaw).any() else None
+
+    def latest_leader(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """The leader's (position, velocity, heading) of the newest sample."""
+        return self._lead_pos[-1], self._lead_vel[-1], self._lead_yaw[-1]
 
     def append(
         self,
@@ -62,29 +69,33 @@ class RecordingBuilder:
         leader_pos_ned_m: np.ndarray,
         leader_vel_ned_m_s: np.ndarray,
         diagnostics: dict[str, np.ndarray],
+        leader_yaw_rad: float = float("nan"),
     ) -> None:
-        """Add the sample at ``t_s``: fleet state (n, 3), setpoints (n, 3), leader (3,)."""
+        """Add the sample at ``t_s``: fleet state (n, 3), setpoints (n, 3), leader (3,) and
+        its reported heading [rad] (NaN: none)."""
         self._t.append(t_s)
         self._pos.append(np.array(pos_ned_m, dtype=float))
         self._vel.append(np.array(vel_ned_m_s, dtype=float))
         self._sp.append(np.array(vel_sp_ned_m_s, dtype=float))
         self._lead_pos.append(np.array(leader_pos_ned_m, dtype=float))
         self._lead_vel.append(np.array(leader_vel_ned_m_s, dtype=float))
+        self._lead_yaw.append(float(leader_yaw_rad))
         self._diag.append(diagnostics)
 
     def build(
         self,
         law: FormationLaw,
-        formation_error: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
-        | None = None,
+        formation_error: Callable[..., np.ndarray] | None = None,
     ) -> Recording:
         """Stack the samples and compute every vehicle's formation error with ``law`` (or
-        ``formation_error(t, pos, vel, leader_pos, leader_vel)``: several laws in turn)."""
+        ``formation_error(t, pos, vel, leader_pos, leader_vel, leader_yaw_rad=)``: several
+        laws in turn)."""
         if not self._t:
             raise ValueError("no samples recorded")
         t = np.asarray(self._t)
         pos, vel = np.stack(self._pos), np.stack(self._vel)
         lead_pos, lead_vel = np.stack(self._lead_pos), np.stack(self._lead_vel)
+        lead_yaw = self.leader_yaws(slice(None))
         keys = self._diag[0].keys() if self._diag else ()
         diagnostics = {
             k: np.stack([d[k] for d in self._diag]) for k in keys if all(k in d for d in self._diag)
@@ -98,8 +109,11 @@ class RecordingBuilder:
             vel_sp_ned_m_s=np.stack(self._sp),
             leader_pos_ned_m=lead_pos,
             leader_vel_ned_m_s=lead_vel,
-            formation_error_m=(formation_error or law.formation_error_m)(t, pos, vel, lead_pos, lead_vel),
+            formation_error_m=(formation_error or law.formation_error_m)(
+                t, pos, vel, lead_pos, lead_vel, leader_yaw_rad=lead_yaw
+            ),
             diagnostics=diagnostics,
+            leader_yaw_rad=lead_yaw,
         )
 
 

@@ -452,9 +452,11 @@ class BacksteppingLaw:
         vel_ned_m_s: np.ndarray,
         leader_pos_ned_m: np.ndarray,
         leader_vel_ned_m_s: np.ndarray,
+        leader_yaw_rad: np.ndarray | None = None,
     ) -> np.ndarray:
         """||delta_i|| = ||p_i - p_r - Delta_i|| (3-D) [m], (K, n) from (K, n, 3) and (K, 3);
-        in the 'course' frame Delta_i turned by the leader's course at each sample."""
+        in the 'course' frame Delta_i turned by the leader's course at each sample (a virtual
+        leader's heading is its course: ``leader_yaw_rad`` is not read)."""
         if self.params.frame == "course":
             yaw = course_yaw_rad(
                 leader_vel_ned_m_s, self.initial_course_rad, self.params.course_min_speed_m_s

@@ -21,12 +21,16 @@ import numpy as np
 class LeaderSample:
     """What is known of the leader at one instant, NED, shared origin.
 
-    ``accel_ned_m_s2`` is the planned acceleration (virtual leader) or zeros.
+    ``accel_ned_m_s2`` is the planned acceleration (virtual leader) or zeros. ``yaw_rad``
+    is the heading the leader reports [rad from North toward East; NaN: none reported, as
+    for the offline models] and ``yaw_rate_rad_s`` its rate [rad/s], both at this instant.
     """
 
     pos_ned_m: np.ndarray
     vel_ned_m_s: np.ndarray
     accel_ned_m_s2: np.ndarray
+    yaw_rad: float = float("nan")
+    yaw_rate_rad_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -71,6 +75,8 @@ class Recording:
     Arrays: ``t_s`` (K,); ``pos_ned_m``, ``vel_ned_m_s``, ``vel_sp_ned_m_s`` (K, n, 3);
     ``leader_pos_ned_m``, ``leader_vel_ned_m_s`` (K, 3); ``formation_error_m`` (K, n);
     ``diagnostics`` name -> (K, ...). ``follower_rows`` are the rows that hold a formation.
+    ``leader_yaw_rad`` (K,) is the leader's reported heading [rad] (NaN where none was), or
+    None when nothing reported one.
     """
 
     vehicle_ids: tuple[int, ...]
@@ -83,6 +89,7 @@ class Recording:
     leader_vel_ned_m_s: np.ndarray
     formation_error_m: np.ndarray
     diagnostics: dict[str, np.ndarray]
+    leader_yaw_rad: np.ndarray | None = None
 
 
 class FormationLaw(Protocol):
@@ -103,9 +110,12 @@ class FormationLaw(Protocol):
         vel_ned_m_s: np.ndarray,
         leader_pos_ned_m: np.ndarray,
         leader_vel_ned_m_s: np.ndarray,
+        leader_yaw_rad: np.ndarray | None = None,
     ) -> np.ndarray:
         """Distance of each vehicle from its desired place, (K, n) [m], vectorised over K
-        samples of true states (K, n, 3) and leader states (K, 3); 0 for a fleet leader."""
+        samples of true states (K, n, 3) and leader states (K, 3); 0 for a fleet leader.
+        ``leader_yaw_rad`` (K,) is the leader's heading [rad] (NaN or None: not known); only
+        a formation held in the leader's heading frame reads it."""
         ...
 
     def relative_measurement(self, pos_ned_m: np.ndarray, leader_pos_ned_m: np.ndarray) -> np.ndarray | None:

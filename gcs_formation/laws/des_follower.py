@@ -23,7 +23,10 @@ All geometry is horizontal. Per follower i (the leader row is NaN everywhere):
 (:class:`~gcs_formation.laws.leader_frame.CourseFrame`), so the body-frame setpoints, and
 with them the slots, turn with the leader; the command gains the slot's rotation
 ``omega x R(psi_L) o_i``. The frame is taken from the previous sample's estimate (one law
-period late). ``fixed`` is the paper's law, bit for bit.
+period late). ``formation.frame: heading``: psi_L is the heading the leader reports, and
+omega its rate (predicted one period on, so not late), each follower's frame turning on at
+the last rate while the leader is not heard; where no heading is reported (the offline
+models) the course stands in. ``fixed`` is the paper's law, bit for bit.
 """
 
 from __future__ import annotations
@@ -74,7 +77,8 @@ class DesFollowerParams:
         kalman_accel_sigma_m_s2, kalman_position_sigma_m: Kalman noise levels.
         altitude_ref_m, altitude_gain_1_s, altitude_rate_max_m_s: the §2.8 altitude hold.
         period_s: T_e [s].
-        frame: 'fixed' | 'course'; course_min_speed_m_s, course_rate_filter_s its settings.
+        frame: 'fixed' | 'course' | 'heading'; course_min_speed_m_s, course_rate_filter_s
+            the course frame's settings (also the heading frame's, where no heading is known).
     """
 
     n: int
@@ -252,22 +256,27 @@ class DesFollowerLaw:
         self._diag_nan = np.full((p.n, 4), complex(np.nan, np.nan))
         self._row_nan = np.full(p.n, np.nan)
         self._frame: CourseFrame | None = None
-        if p.frame == "course":
+        if p.frame in ("course", "heading"):
             self._frame = CourseFrame(
                 p.leader_yaw_rad, nf, p.period_s, p.course_min_speed_m_s, p.course_rate_filter_s
             )
             self._yaw_sp = self._yaw_sp.copy()  # turns with the frame from now on
 
-    def _turn_with_the_leader(self, v_hat: np.ndarray) -> np.ndarray:
-        """'course' frame: the slots' rotation ``i omega R(psi_L) o_i`` (nf,) NED [m/s] for
-        this sample, then every follower's frame, yaw and rotation moved to the course of its
-        leader-velocity estimate ``v_hat`` (nf,) complex NED [m/s] for the next one."""
+    def _turn_with_the_leader(self, v_hat: np.ndarray, inp: LawInput) -> np.ndarray:
+        """'course' / 'heading' frame: the slots' rotation ``i omega R(psi_L) o_i`` (nf,) NED
+        [m/s] for this sample, then every follower's frame, yaw and rotation moved for the
+        next one: to the course of its leader-velocity estimate ``v_hat`` (nf,) complex NED
+        [m/s], or to the leader's reported heading (``inp.leader``; NaN: the course)."""
         frame = self._frame
         assert frame is not None
         # slot offset from the leader, NED: R(psi_L) o_i = -R(delta_i) p_SP,i (body setpoint)
         feedforward = 1j * frame.rate_rad_s * (-self._rot * self._sp)
-        frame.update(v_hat)
         p = self.params
+        leader = inp.leader
+        if p.frame == "heading" and math.isfinite(leader.yaw_rad):
+            frame.follow_heading(leader.yaw_rad, leader.yaw_rate_rad_s, inp.leader_link_up[self._fsel])
+        else:
+            frame.update(v_hat)
         rows = p.follower_rows
         yaw = frame.yaw_rad + (p.yaw_rad[rows] - p.leader_yaw_rad)
         self._rot = np.exp(1j * yaw)
@@ -420,7 +429,7 @@ class DesFollowerLaw:
         if self._slots_move:  # the slot moves at p_SP' (body): rho must follow it
             v_ne = v_ne - rot * self._sp_rate
         if self._frame is not None:
-            v_ne = v_ne + self._turn_with_the_leader(v_hat)
+            v_ne = v_ne + self._turn_with_the_leader(v_hat, inp)
         out = self._out_nan.copy()
         out[fsel, :2] = v_ne.view(float).reshape(nf, 2)
         # altitude hold (2.8): h = -down, vD = -sat(k_h (h_ref - h), -r, r)
@@ -469,13 +478,15 @@ class DesFollowerLaw:
         pos_ned_m: np.ndarray,
         leader_pos_ned_m: np.ndarray,
         leader_vel_ned_m_s: np.ndarray | None = None,
+        leader_yaw_rad: np.ndarray | None = None,
     ) -> np.ndarray:
         """True errors e = rho_i - p_SP,i, (K, n, 2) in each follower's body frame [m].
 
         ``rho_i = R(delta_i)^T (P_L - P_i)`` is the leader relative to i's CoG, which equals
         the paper's ``l + d [cos theta, sin theta]``; the leader row is 0. Inputs are true
         positions (K, n, 3) and (K, 3), NED [m]. In the 'course' frame delta_i turns with the
-        true course of ``leader_vel_ned_m_s`` (K, 3) NED [m/s] (required then).
+        true course of ``leader_vel_ned_m_s`` (K, 3) NED [m/s] (required then); in the
+        'heading' frame with ``leader_yaw_rad`` (K,) [rad], the course where it is NaN or None.
         """
         p = self.params
         rel = leader_pos_ned_m[:, None, :2] - pos_ned_m[..., :2]
@@ -483,8 +494,11 @@ class DesFollowerLaw:
             c, s = np.cos(p.yaw_rad), np.sin(p.yaw_rad)
         else:
             if leader_vel_ned_m_s is None:
-                raise ValueError("the 'course' frame's error needs the leader's velocity")
+                raise ValueError(f"the {p.frame!r} frame's error needs the leader's velocity")
             psi = course_yaw_rad(leader_vel_ned_m_s, p.leader_yaw_rad, p.course_min_speed_m_s)
+            if p.frame == "heading" and leader_yaw_rad is not None:
+                heading = np.asarray(leader_yaw_rad, dtype=float)
+                psi = np.where(np.isfinite(heading), heading, psi)
             yaw = psi[:, None] + (p.yaw_rad - p.leader_yaw_rad)[None, :]
             c, s = np.cos(yaw), np.sin(yaw)
         err = np.empty(rel.shape)
@@ -501,7 +515,8 @@ class DesFollowerLaw:
         vel_ned_m_s: np.ndarray,
         leader_pos_ned_m: np.ndarray,
         leader_vel_ned_m_s: np.ndarray,
+        leader_yaw_rad: np.ndarray | None = None,
     ) -> np.ndarray:
         """|e| per vehicle and sample, (K, n) [m]; 0 for the leader (see formation_error_body_m)."""
-        err = self.formation_error_body_m(pos_ned_m, leader_pos_ned_m, leader_vel_ned_m_s)
+        err = self.formation_error_body_m(pos_ned_m, leader_pos_ned_m, leader_vel_ned_m_s, leader_yaw_rad)
         return np.hypot(err[..., 0], err[..., 1])

@@ -1,4 +1,5 @@
-"""The frame a leader-follower formation is held in: fixed, or turning with the leader's course.
+"""The frame a leader-follower formation is held in: fixed, or turning with the leader's
+course or heading.
 
 Pure numpy, no clock. Angles are yaws from North toward East [rad]; a horizontal NED vector
 (North, East) is the complex number North + i East, so ``R(psi) v`` is ``exp(i psi) v``.
@@ -14,6 +15,13 @@ course rate, smoothed by a first-order filter of ``rate_filter_s`` because a cou
 from measured velocities is noisy. A planned leader (back-stepping's virtual one) has an
 exact velocity and acceleration: :func:`turning_offsets` takes the rate, and its derivative,
 from them without a filter.
+
+``heading``: slots turn with the heading the leader reports (GLOBAL_POSITION_INT ``hdg``),
+and with its rate (both from the fleet estimate, which learns the rate from successive
+reports), so a leader that flies sideways or turns on the spot takes its slots with it, and a
+steady turn needs no differentiated course. While the leader's data is lost the frame turns
+on at the last rate (the leader model's turn). Where a leader reports no heading (the
+offline models) the frame falls back to the course.
 """
 
 from __future__ import annotations
@@ -66,6 +74,16 @@ class CourseFrame:
         self.rate_rad_s[~moving] = 0.0
         self.yaw_rad = wrap_rad(self.yaw_rad + step)
         self._started |= moving
+
+    def follow_heading(self, yaw_rad: float, rate_rad_s: float, heard: np.ndarray) -> None:
+        """Move the frame to the leader's reported heading ``yaw_rad`` [rad] and rate
+        ``rate_rad_s`` [rad/s], predicted one law period on (the frame is flown at the next
+        sample), on the rows that heard the leader this sample (``heard`` (n,) bool); the
+        others turn on at their last rate."""
+        self.rate_rad_s = np.where(heard, rate_rad_s, self.rate_rad_s)
+        ahead = self.yaw_rad + self.rate_rad_s * self._period_s
+        self.yaw_rad = wrap_rad(np.where(heard, yaw_rad + rate_rad_s * self._period_s, ahead))
+        self._started |= heard
 
 
 def course_yaw_rad(

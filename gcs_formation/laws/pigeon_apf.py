@@ -426,10 +426,12 @@ class PigeonApfLaw:
         vel_ned_m_s: np.ndarray,
         leader_pos_ned_m: np.ndarray,
         leader_vel_ned_m_s: np.ndarray,
+        leader_yaw_rad: np.ndarray | None = None,
     ) -> np.ndarray:
         """e_slot per row (K, n) [m]: horizontal distance to the slot X*,i built from the
         leader's true position (K, 3) and course at each sample, the course held as the law
-        holds it (below :data:`COURSE_MIN_SPEED_M_S`); 0 for the leader."""
+        holds it (below :data:`COURSE_MIN_SPEED_M_S`); 0 for the leader. The V turns with the
+        course (the paper), so ``leader_yaw_rad`` is not read."""
         course = course_yaw_rad(leader_vel_ned_m_s, self.reference_yaw_rad, COURSE_MIN_SPEED_M_S)
         slot = self._slots(
             ned_to_paper(np.asarray(leader_pos_ned_m, dtype=float))[:, None, :], course[:, None]

@@ -135,3 +135,18 @@ def mission_states(sessions: list[VehicleSession | None]) -> tuple[np.ndarray, n
         vel[rows] = f_arr[:, 4:7]
         at[rows] = heard
     return pos, vel, at
+
+
+def mission_headings(sessions: list[VehicleSession | None]) -> tuple[np.ndarray, np.ndarray]:
+    """Each vehicle's heading from its newest GLOBAL_POSITION_INT (``hdg``) [rad from North
+    toward East, in [0, 2 pi)] and when it was sampled (n,) [s]; NaN and ``-inf`` where
+    none was received or the autopilot sent UINT16_MAX (heading unknown)."""
+    n = len(sessions)
+    yaw = np.full(n, np.nan)
+    at = np.full(n, -math.inf)
+    for r, s in enumerate(sessions):
+        f = None if s is None else s._global_fields
+        if s is not None and f is not None and f[8] != 65535:
+            yaw[r] = math.radians(f[8] / 100.0)
+            at[r] = s.global_sampled_s
+    return yaw, at

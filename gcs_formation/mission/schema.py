@@ -402,6 +402,13 @@ class Mission(StrictModel):
             geometry["offsets_ned_m"] = phase.offsets_ned_m
         return self.formation.model_copy(update=geometry)
 
+    @property
+    def turns_with_leader_heading(self) -> bool:
+        """A formation of the mission (or of one of its phases) turns with the heading the
+        leader reports (``formation.frame: heading``): a flight must then track headings."""
+        count = 1 if self.phases is None else len(self.phases)
+        return any(getattr(self.phase_formation(k), "frame", None) == "heading" for k in range(count))
+
     def phase_mission(self, k: int) -> Mission:
         """This mission with phase ``k``'s formation as its only one (what its law is built from)."""
         return self.model_copy(update={"formation": self.phase_formation(k), "phases": None})

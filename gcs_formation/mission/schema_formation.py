@@ -128,11 +128,12 @@ class DesFormation(StrictModel):
     yaw_deg: dict[SystemId, float] | None = Field(
         None, description="Fixed yaw delta_i per vehicle [deg]; null = initial yaw."
     )
-    frame: Literal["fixed", "course"] = Field(
+    frame: Literal["fixed", "course", "heading"] = Field(
         "fixed",
         description="'fixed': slots and yaws keep the leader yaw of the mission (the paper); "
         "'course': they turn with the leader's course over ground (each follower yaws at "
-        "delta_i - delta_L from it), with the rotational feed-forward omega x r.",
+        "delta_i - delta_L from it), with the rotational feed-forward omega x r; 'heading': "
+        "with the heading the leader reports and its rate (the course where it reports none).",
     )
     course_min_speed_m_s: PositiveFloat = Field(
         0.5, description="'course': below this leader speed the frame holds its yaw [m/s]."

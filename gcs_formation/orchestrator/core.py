@@ -48,6 +48,14 @@ __all__ = [
 STAND_IN_BRAKE_M_S2 = 0.5
 
 
+def _heading(fleet: FleetObservation, row: int) -> tuple[float, float]:
+    """Row ``row``'s heading [rad] and its rate [rad/s] in ``fleet`` (NaN, 0: not known)."""
+    if fleet.yaw_rad is None:
+        return math.nan, 0.0
+    rate = 0.0 if fleet.yaw_rate_rad_s is None else float(fleet.yaw_rate_rad_s[row])
+    return float(fleet.yaw_rad[row]), rate
+
+
 @dataclass(frozen=True)
 class FleetSetpoints:
     """One tick's setpoints as arrays, for the batch send path.
@@ -197,7 +205,7 @@ class FormationController:
         assert self.leader_row is not None
         r = self.leader_row
         accel = self.scripted.input_accel_ned_m_s2(t_s) if self.scripted else np.zeros(3)
-        return LeaderSample(fleet.pos_ned_m[r], fleet.vel_ned_m_s[r], accel)
+        return LeaderSample(fleet.pos_ned_m[r], fleet.vel_ned_m_s[r], accel, *_heading(fleet, r))
 
     def carry_on_with_virtual_leader(self, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray) -> None:
         """Replace the (lost) fleet leader by a virtual one computed here: it starts from
@@ -282,7 +290,11 @@ class FormationController:
         r = self.leader_row
         pos, vel, age = fleet.pos_ned_m.copy(), fleet.vel_ned_m_s.copy(), fleet.age_s.copy()
         pos[r], vel[r], age[r] = pos_ned_m, vel_ned_m_s, 0.0
-        return FleetObservation(pos, vel, age)
+        yaw = fleet.yaw_rad
+        if yaw is not None:  # the stand-in reports no heading: its course stands for it
+            yaw = yaw.copy()
+            yaw[r] = np.nan
+        return FleetObservation(pos, vel, age, yaw, fleet.yaw_rate_rad_s)
 
     def run_law_sample(self, fleet: FleetObservation, *, sent: bool = True) -> tuple[LawOutput, np.ndarray]:
         """Run the next law sample (mission time ``next_sample * law_period_s``) on ``fleet``
@@ -310,7 +322,9 @@ class FormationController:
         seen = leader  # the law's: a fleet leader as measured, with its scripted input
         if measured is not fleet and self.leader_row is not None:
             r = self.leader_row
-            seen = LeaderSample(measured.pos_ned_m[r], measured.vel_ned_m_s[r], leader.accel_ned_m_s2)
+            seen = LeaderSample(
+                measured.pos_ned_m[r], measured.vel_ned_m_s[r], leader.accel_ned_m_s2, *_heading(measured, r)
+            )
         if self.phases is not None:  # may move the law's slots, start a phase or transition
             started = self.phases.before_sample(t_s, measured, seen, self.epochs[-1], len(self.recorder))
             if started is not None:
@@ -357,6 +371,7 @@ class FormationController:
             leader.pos_ned_m,
             leader.vel_ned_m_s,
             out.diagnostics,
+            leader.yaw_rad,
         )
         if self.virtual is not None:
             for _ in range(self._leader_steps):
@@ -496,18 +511,29 @@ class FormationController:
         vel_ned_m_s: np.ndarray,
         leader_pos_ned_m: np.ndarray | None = None,
         leader_vel_ned_m_s: np.ndarray | None = None,
+        leader_yaw_rad: np.ndarray | None = None,
     ) -> np.ndarray:
         """Formation error (K, n) [m] of states (K, n, 3) at mission times (K,), each sample
         measured by the law of its epoch (NaN for a vehicle outside that epoch's
         formation). Leader states (K, 3) default to each epoch's leader row of the states
-        (for true states; the recording has the leader as the law saw it)."""
+        (for true states; the recording has the leader as the law saw it); its heading
+        (K,) [rad] to none (a heading frame then turns with the course)."""
         t = np.asarray(t_s, dtype=float)
         if len(self.epochs) == 1 and leader_pos_ned_m is not None:
             assert leader_vel_ned_m_s is not None
             law = self.epochs[0].law
-            return law.formation_error_m(t, pos_ned_m, vel_ned_m_s, leader_pos_ned_m, leader_vel_ned_m_s)
+            return law.formation_error_m(
+                t, pos_ned_m, vel_ned_m_s, leader_pos_ned_m, leader_vel_ned_m_s, leader_yaw_rad
+            )
         return epochs_formation_error_m(
-            self.epochs, self.ids, t, pos_ned_m, vel_ned_m_s, leader_pos_ned_m, leader_vel_ned_m_s
+            self.epochs,
+            self.ids,
+            t,
+            pos_ned_m,
+            vel_ned_m_s,
+            leader_pos_ned_m,
+            leader_vel_ned_m_s,
+            leader_yaw_rad,
         )
 
     def recording(self) -> Recording:

@@ -44,10 +44,12 @@ def epochs_formation_error_m(
     vel_ned_m_s: np.ndarray,
     leader_pos_ned_m: np.ndarray | None,
     leader_vel_ned_m_s: np.ndarray | None,
+    leader_yaw_rad: np.ndarray | None = None,
 ) -> np.ndarray:
     """Formation error (K, n) [m] of states (K, n, 3) at mission times ``t_s`` (K,), each
     sample measured by the law of its epoch (NaN for a vehicle outside that epoch's
-    formation); leader states (K, 3) default to each epoch's leader row of the states."""
+    formation); leader states (K, 3) default to each epoch's leader row of the states, its
+    heading (K,) [rad] to none."""
     err = np.full(np.shape(pos_ned_m)[:2], np.nan)
     ends = [e.t_start_s for e in epochs[1:]] + [math.inf]
     for k, (epoch, end) in enumerate(zip(epochs, ends, strict=True)):
@@ -62,8 +64,14 @@ def epochs_formation_error_m(
             lead_pos, lead_vel = pos_ned_m[sel, r], vel_ned_m_s[sel, r]
         else:
             lead_pos, lead_vel = leader_pos_ned_m[sel], leader_vel_ned_m_s[sel]
+        lead_yaw = None if leader_yaw_rad is None else leader_yaw_rad[sel]
         err[np.ix_(sel, epoch.rows)] = epoch.law.formation_error_m(
-            t_s[sel], pos_ned_m[sel][:, epoch.rows], vel_ned_m_s[sel][:, epoch.rows], lead_pos, lead_vel
+            t_s[sel],
+            pos_ned_m[sel][:, epoch.rows],
+            vel_ned_m_s[sel][:, epoch.rows],
+            lead_pos,
+            lead_vel,
+            lead_yaw,
         )
     return err
 
@@ -102,6 +110,7 @@ def cut_epochs(
                     vel_sp_ned_m_s=cut(rec.vel_sp_ned_m_s),
                     leader_pos_ned_m=rec.leader_pos_ned_m[a:b],
                     leader_vel_ned_m_s=rec.leader_vel_ned_m_s[a:b],
+                    leader_yaw_rad=None if rec.leader_yaw_rad is None else rec.leader_yaw_rad[a:b],
                     formation_error_m=cut(rec.formation_error_m),
                     diagnostics={k: cut(v) for k, v in rec.diagnostics.items()},
                 ),

@@ -18,7 +18,8 @@ from dataclasses import replace
 import numpy as np
 
 from gcs_formation.estimation.velocity_scale import VelocityScale
-from gcs_formation.mavlink.fleet_io import mission_states
+from gcs_formation.frames import wrap_angle
+from gcs_formation.mavlink.fleet_io import mission_headings, mission_states
 from gcs_formation.mavlink.vehicle import VehicleSession
 from gcs_formation.orchestrator.core import FleetObservation
 
@@ -47,6 +48,42 @@ def _arc(
     return arc, np.column_stack([v1.real, v1.imag, vel_ned_m_s[:, 2]])
 
 
+#: time constant of the filter on a heading's rate learned from successive reports [s]
+HEADING_RATE_FILTER_S = 0.5
+
+
+class HeadingTrack:
+    """Each vehicle's reported heading (GLOBAL_POSITION_INT, up to 5 Hz) and its rate,
+    learned from successive reports and filtered over :data:`HEADING_RATE_FILTER_S`; the
+    heading is turned on at that rate to the time of the look, over the report's age
+    (bounded by the link timeout, except for a row we only observe: it turns on, as its
+    position flies on, at its last rate). Angles [rad from North toward East], rates [rad/s]."""
+
+    def __init__(self, n: int, link_timeout_s: float, observed_rows: np.ndarray) -> None:
+        self.rate_rad_s = np.zeros(n)
+        self._last_rad = np.full(n, np.nan)
+        self._last_at_s = np.full(n, np.nan)
+        self._link_timeout_s = link_timeout_s
+        self._observed = observed_rows
+
+    def update(self, now_s: float, sessions: list[VehicleSession | None]) -> tuple[np.ndarray, np.ndarray]:
+        """Headings (n,) [rad] at ``now_s`` (NaN: never reported) and their rates (n,)."""
+        yaw, at = mission_headings(sessions)
+        new = np.isfinite(at) & (at != self._last_at_s)
+        if new.any():
+            dt = at[new] - self._last_at_s[new]
+            usable = np.isfinite(dt) & (dt > 0.0)
+            step = wrap_angle(yaw[new] - self._last_rad[new])
+            raw = np.where(usable, step / np.where(usable, dt, 1.0), 0.0)
+            blend = np.where(usable, dt / (HEADING_RATE_FILTER_S + np.where(usable, dt, 0.0)), 1.0)
+            rate = self.rate_rad_s[new]
+            self.rate_rad_s[new] = np.where(usable, rate + blend * (raw - rate), 0.0)
+            self._last_rad[new], self._last_at_s[new] = yaw[new], at[new]
+        age = np.where(np.isfinite(at), np.maximum(now_s - at, 0.0), 0.0)
+        lead_s = np.where(self._observed, age, np.minimum(age, self._link_timeout_s))
+        return yaw + self.rate_rad_s * lead_s, self.rate_rad_s.copy()
+
+
 class FleetEstimate:
     """Extrapolated reports of the fleet, dead-reckoned beyond the link timeout.
 
@@ -58,6 +95,8 @@ class FleetEstimate:
         frame_height_m: height of the mission frame above the origin's ground [m].
         observed_rows: (n,) True for rows we observe but never command (an external leader):
             when stale they fly on at their last speed and turn rate, never frozen.
+        headings: also estimate every vehicle's heading and its rate (:class:`HeadingTrack`;
+            a formation in the leader's heading frame reads them).
     """
 
     def __init__(
@@ -66,9 +105,11 @@ class FleetEstimate:
         link_timeout_s: float,
         frame_height_m: float,
         observed_rows: np.ndarray | None = None,
+        headings: bool = False,
     ) -> None:
         n = lag_tau_s.shape[0]
         self._observed = np.zeros(n, dtype=bool) if observed_rows is None else np.asarray(observed_rows)
+        self._headings = HeadingTrack(n, link_timeout_s, self._observed) if headings else None
         #: an observed row's turn rate from its own reports [rad/s], and the report it came from
         self.turn_rate_rad_s = np.zeros(n)
         self._turn_vel = np.full(n, np.nan + 0j)
@@ -123,7 +164,10 @@ class FleetEstimate:
         self._dead_reckon(now_s, pos, vel, known & (age > self.link_timeout_s))
         if self._out.any():
             age[self._out] = np.inf
-        self.observation = FleetObservation(pos, vel, age)
+        yaw = rate = None
+        if self._headings is not None:
+            yaw, rate = self._headings.update(now_s, sessions)
+        self.observation = FleetObservation(pos, vel, age, yaw, rate)
         self.at_s = now_s
         return self.observation
 

@@ -121,7 +121,8 @@ class _LiveTimeseries:
             if len(due):
                 t, pos, vel, sp, lead_pos, lead_vel = rec.rows(slice(due.start, due.stop, due.step))
                 # per-sample (vectorised over samples): the same numbers as on the whole recording
-                err = controller.formation_error_m(t, pos, vel, lead_pos, lead_vel)
+                lead_yaw = rec.leader_yaws(slice(due.start, due.stop, due.step))
+                err = controller.formation_error_m(t, pos, vel, lead_pos, lead_vel, lead_yaw)
                 self.appender.append(due, t, pos, vel, sp, err)
             self.appender.flush()
         except (OSError, ValueError) as exc:

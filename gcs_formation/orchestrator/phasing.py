@@ -49,14 +49,16 @@ class TransitionError:
         vel_ned_m_s: np.ndarray,
         leader_pos_ned_m: np.ndarray,
         leader_vel_ned_m_s: np.ndarray,
+        leader_yaw_rad: np.ndarray | None = None,
     ) -> np.ndarray:
         """(K, n) [m] of states (K, n, 3) at mission times ``t_s`` (K,)."""
         out = np.empty(np.shape(pos_ned_m)[:2])
         for k, t in enumerate(np.asarray(t_s, dtype=float)):
             self._law.move_slots(*self._transition.offsets_at(float(t) - self._t_start_s))
             s = slice(k, k + 1)
+            yaw = None if leader_yaw_rad is None else leader_yaw_rad[s]
             out[s] = self._law.formation_error_m(
-                t_s[s], pos_ned_m[s], vel_ned_m_s[s], leader_pos_ned_m[s], leader_vel_ned_m_s[s]
+                t_s[s], pos_ned_m[s], vel_ned_m_s[s], leader_pos_ned_m[s], leader_vel_ned_m_s[s], yaw
             )
         return out
 
@@ -162,6 +164,7 @@ class PhaseRun:
             fleet.vel_ned_m_s[None],
             np.asarray(leader.pos_ned_m, dtype=float)[None],
             np.asarray(leader.vel_ned_m_s, dtype=float)[None],
+            np.array([leader.yaw_rad]),
         )[0]
         return bool(np.nanmax(err[self._followers]) <= self.mission.timing.formation_tolerance_m)
 

@@ -162,7 +162,13 @@ class FlightRunner(FlightPhases):
         n = len(self.ids)
         lag_tau_s = np.array([velocity_lag_s(v) for v in mission.vehicles], dtype=float).reshape(n, 3)
         observed = np.array([vid in self.observed_only for vid in self.ids])
-        self.fleet = FleetEstimate(lag_tau_s, self.flight.link_timeout_s, self.frame_height_m, observed)
+        self.fleet = FleetEstimate(
+            lag_tau_s,
+            self.flight.link_timeout_s,
+            self.frame_height_m,
+            observed,
+            headings=mission.turns_with_leader_heading,
+        )
         self.failsafes = FailsafeResponse(
             mission,
             events=events,

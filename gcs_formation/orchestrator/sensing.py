@@ -9,7 +9,7 @@ while the recording, the scripted leader and the comm-loss masks keep the truth.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
@@ -22,12 +22,17 @@ class FleetObservation:
     """The fleet as last heard, rows in mission vehicle order.
 
     ``pos_ned_m``/``vel_ned_m_s`` (n, 3) are in the mission frame; ``age_s`` (n,) is how old
-    each vehicle's latest position report is [s] (inf if never heard).
+    each vehicle's latest position report is [s] (inf if never heard). ``yaw_rad`` (n,) is
+    each vehicle's heading at the same instant [rad from North toward East; NaN: not
+    reported] and ``yaw_rate_rad_s`` (n,) its rate [rad/s]; None when nobody asked for them
+    (only a formation in the leader's heading frame does).
     """
 
     pos_ned_m: np.ndarray
     vel_ned_m_s: np.ndarray
     age_s: np.ndarray
+    yaw_rad: np.ndarray | None = None
+    yaw_rate_rad_s: np.ndarray | None = None
 
     def at(self, dt_s: float) -> FleetObservation:
         """The same fleet predicted ``dt_s`` later (constant velocity; ``dt_s`` <= 0 when a
@@ -36,7 +41,16 @@ class FleetObservation:
         up to 0.12 m."""
         if dt_s == 0.0:
             return self
-        return FleetObservation(self.pos_ned_m + self.vel_ned_m_s * dt_s, self.vel_ned_m_s, self.age_s - dt_s)
+        yaw = self.yaw_rad
+        if yaw is not None and self.yaw_rate_rad_s is not None:
+            yaw = yaw + self.yaw_rate_rad_s * dt_s  # (not wrapped: rotations do not care)
+        return FleetObservation(
+            self.pos_ned_m + self.vel_ned_m_s * dt_s,
+            self.vel_ned_m_s,
+            self.age_s - dt_s,
+            yaw,
+            self.yaw_rate_rad_s,
+        )
 
 
 class Sensing(Protocol):
@@ -83,7 +97,7 @@ class MeasurementNoise:
             vel = vel + self.rng.normal(0.0, noise.velocity_sigma_m_s, vel.shape)
         if pos is fleet.pos_ned_m and vel is fleet.vel_ned_m_s:
             return fleet
-        return FleetObservation(pos, vel, fleet.age_s)
+        return replace(fleet, pos_ned_m=pos, vel_ned_m_s=vel)
 
     def relative(self, relative: np.ndarray | None) -> np.ndarray | None:
         noise = self.noise

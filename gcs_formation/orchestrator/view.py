@@ -61,13 +61,14 @@ class LiveView:
         errors: dict[int, float] = {}
         if ctrl is not None and len(ctrl.recorder) > 0 and runner.phase == "formation":
             obs = runner.observe(now)
-            lead_pos, lead_vel = ctrl.recorder.latest_leader()
+            lead_pos, lead_vel, lead_yaw = ctrl.recorder.latest_leader()
             last = ctrl.formation_error_m(
                 np.array([ctrl.mission_time_s(now)]),
                 obs.pos_ned_m[None],
                 obs.vel_ned_m_s[None],
                 lead_pos[None],
                 lead_vel[None],
+                np.array([lead_yaw]),
             )
             errors = {vid: float(last[0, r]) for r, vid in enumerate(runner.ids)}
         for vid in runner.ids:

@@ -31,6 +31,7 @@ from pymavlink import mavutil
 
 from gcs_formation.mission.loader import load_mission
 from gcs_formation.mission.schema import FailsafeLadder, Mission
+from gcs_formation.mission.shapes import shape_offsets_frd
 from gcs_formation.orchestrator.fly import FlyOptions, fly_mission
 from gcs_formation.orchestrator.runner import FlightResult
 from sitl_stub.launch import StubProcess, free_udp_port
@@ -173,6 +174,85 @@ class CirclingPilot(Pilot):
                 time.sleep(0.05)
         except Exception as exc:  # reported by the test, never swallowed
             self.error = repr(exc)
+
+
+class SpinningPilot(Pilot):
+    """The pilot's leader hovering and turning on the spot at :attr:`RATE_RAD_S` (a yaw-rate
+    setpoint, type_mask 1479): it has a heading that turns, and no course at all."""
+
+    RATE_RAD_S = 0.1
+
+    def run(self) -> None:
+        try:
+            self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+            self._until_ack(176, 1, 4)  # GUIDED
+            self._until_ack(400, 1)  # arm
+            self._until_ack(22, 0, 0, 0, 0, 0, 0, 10.0)  # take off to 10 m
+            time.sleep(12.0 / self.speedup)
+            self.flying.set()
+            while not self.stop.is_set():
+                self.conn.mav.set_position_target_local_ned_send(
+                    0, 1, 1, 1, 1479, 0, 0, 0, 0.0, 0.0, 0.0, 0, 0, 0, 0, self.RATE_RAD_S
+                )
+                self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+                time.sleep(0.05)
+        except Exception as exc:  # reported by the test, never swallowed
+            self.error = repr(exc)
+
+
+def test_the_diamond_turns_with_an_external_leaders_heading(tmp_path: Path) -> None:
+    """formation.frame: heading behind a pilot's leader that turns on the spot (no course):
+    the followers go round it in their slots, turned by the heading it reports in
+    GLOBAL_POSITION_INT. The error is computed here from the recorded positions and
+    headings; the heading's rate is checked against the tlog as pymavlink decodes it."""
+    path = MISSIONS / "diamond.yaml"
+    base = load_mission(path)
+    mission = _with(
+        base,
+        leader=base.leader.model_copy(update={"external": True, "profile": None}),
+        formation=base.formation.model_copy(update={"frame": "heading"}),
+        timing=base.timing.model_copy(update={"duration_s": 100.0}),
+        flight=base.flight.model_copy(update=QUICK_GROUND_FLIGHT),
+    )
+    speedup = 8.0
+    port = free_udp_port()
+    with _start_stub(path, speedup, [port] * 4, *QUICK_GROUND_STUB) as stub:
+        pilot = SpinningPilot(stub.vehicle_addr(1), speedup)
+        pilot.start()
+        connections = {vid: f"udpin:127.0.0.1:{port}" for vid in mission.vehicle_ids}
+        result, _ = fly_mission(
+            mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup, connections=connections, plots=False)
+        )
+        pilot.stop.set()
+        pilot.join(timeout=5)
+    assert pilot.error is None, pilot.error
+    assert result.ok, result.error
+    rec = result.controller.recording()  # type: ignore[union-attr]
+    assert rec.leader_yaw_rad is not None and np.isfinite(rec.leader_yaw_rad).all()
+    offsets = shape_offsets_frd(mission.formation.shape, 3)[:, :2]  # type: ignore[arg-type]
+    slots = np.exp(1j * rec.leader_yaw_rad)[:, None] * (offsets[:, 0] + 1j * offsets[:, 1])[None, :]
+    lead = rec.leader_pos_ned_m[:, None, 0] + 1j * rec.leader_pos_ned_m[:, None, 1]
+    err = np.abs(rec.pos_ned_m[:, 1:, 0] + 1j * rec.pos_ned_m[:, 1:, 1] - lead - slots)
+    late = rec.t_s >= 70.0
+    turned = np.unwrap(rec.leader_yaw_rad)
+    spun_rad = turned[-1] - turned[0]
+    print(f"\nheading frame, leader spinning: late {err[late].max():.3f} m, turned {spun_rad:.2f} rad")
+    assert spun_rad >= 5.0  # the leader turned most of a circle in formation
+    assert err[late].max() <= 0.1
+    np.testing.assert_allclose(rec.formation_error_m[:, 1:], err, atol=1e-6)  # the law's measure
+    # the heading we flew by turned at the rate the tlog's GLOBAL_POSITION_INT shows
+    log = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"), dialect="ardupilotmega")
+    t_boot, hdg = [], []
+    while (m := log.recv_match(type="GLOBAL_POSITION_INT")) is not None:
+        if m.get_srcSystem() == 1 and m.hdg != 65535:
+            t_boot.append(m.time_boot_ms / 1e3)
+            hdg.append(math.radians(m.hdg / 100.0))
+    t_boot_s, hdg_rad = np.array(t_boot), np.unwrap(np.array(hdg))
+    spinning = t_boot_s >= t_boot_s[-1] - 40.0
+    tlog_rate = np.polyfit(t_boot_s[spinning], hdg_rad[spinning], 1)[0]
+    our_rate = np.polyfit(rec.t_s[late], turned[late], 1)[0]
+    assert tlog_rate == pytest.approx(SpinningPilot.RATE_RAD_S, rel=0.02)
+    assert our_rate == pytest.approx(tlog_rate, rel=0.02)
 
 
 def _fly_behind_circling_pilot(

@@ -137,3 +137,62 @@ def test_course_frame_yaws_the_followers_with_the_leader() -> None:
     # keeps its yaw relative to the leader (all 90 in diamond.yaml), so yaws 0
     assert np.isnan(out.yaw_rad[0])
     np.testing.assert_allclose(out.yaw_rad[1:], 0.0, atol=1e-12)
+
+
+def _spin_on_the_spot(frame: str, lost_from_s: float = math.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The diamond's followers as perfect vehicles (position += setpoint x T) behind a leader
+    hovering at the origin and turning on the spot at 0.2 rad/s, its heading reported (and
+    its data lost from ``lost_from_s``: what it then says is stale, frozen). Returns time
+    (K,), each follower's distance from its slot turned with the leader's heading (K, 3) [m]
+    and the law's own error of it (K, 3)."""
+    m = _diamond(frame)
+    law = DesFollowerLaw.from_mission(m)
+    period_s, omega = m.timing.law_period_s, 0.2
+    offsets = shape_offsets_frd(m.formation.shape, 3)[:, :2]  # type: ignore[arg-type]
+    body = offsets[:, 0] + 1j * offsets[:, 1]
+    start = np.exp(1j * math.pi / 2) * body  # in their slots
+    pos = np.column_stack([np.r_[0.0, start.real], np.r_[0.0, start.imag], np.full(4, -10.0)])
+    t_all, err, law_err = [], [], []
+    for k in range(int(40.0 / period_s)):
+        t = k * period_s
+        heading = math.pi / 2 + omega * t  # diamond.yaml's leader faces East at first
+        heard = t < lost_from_s
+        said, rate = (heading, omega) if heard else (math.pi / 2 + omega * lost_from_s, 0.0)
+        leader = LeaderSample(np.array([0.0, 0.0, -10.0]), np.zeros(3), np.zeros(3), said, rate)
+        link = np.full(4, heard)
+        out = law.step(LawInput(t, pos, np.zeros((4, 3)), leader, link, np.ones((4, 4), dtype=bool)))
+        slot = np.exp(1j * heading) * body
+        t_all.append(t)
+        err.append(np.abs(pos[1:, 0] + 1j * pos[1:, 1] - slot))
+        law_err.append(
+            law.formation_error_m(
+                np.array([t]),
+                pos[None],
+                np.zeros((1, 4, 3)),
+                leader.pos_ned_m[None],
+                np.zeros((1, 3)),
+                np.array([heading]),
+            )[0, 1:]
+        )
+        pos = pos + np.nan_to_num(out.vel_sp_ned_m_s) * period_s
+    return np.array(t_all), np.array(err), np.array(law_err)
+
+
+def test_heading_frame_takes_the_slots_round_a_leader_turning_on_the_spot() -> None:
+    """formation.frame: heading. A leader that turns without moving has no course: the course
+    frame keeps the slots where they were (8 rad later they are 14-20 m off); the heading
+    frame turns them with the reported heading, and the slots' rotation (4 m/s for the rear
+    one) is fed forward: 0.014 m off."""
+    t, err, law_err = _spin_on_the_spot("heading")
+    assert err.max() <= 0.05 and err[t >= 10.0].max() <= 0.02
+    np.testing.assert_allclose(law_err, err, atol=1e-9)  # the law measures the same
+    t, err, _ = _spin_on_the_spot("course")
+    assert err[t >= 20.0].max() >= 20.0
+
+
+def test_heading_frame_turns_on_at_the_last_rate_while_the_leader_is_not_heard() -> None:
+    """The leader's data lost from 20 s (its stale heading frozen): each follower's frame
+    turns on at the rate it last heard (the leader model's turn), not with the stale
+    heading, so the diamond keeps turning with the leader (4 rad in the 20 s of loss)."""
+    t, err, _ = _spin_on_the_spot("heading", lost_from_s=20.0)
+    assert err[t >= 20.0].max() <= 0.02

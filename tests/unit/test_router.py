@@ -510,6 +510,28 @@ def test_mission_states_equal_mission_state_row_by_row():
             assert heard[r] == state[2]
 
 
+def test_mission_headings_are_the_global_positions_hdg():
+    """GLOBAL_POSITION_INT's hdg [cdeg] as radians, the same as the session's own record;
+    UINT16_MAX (unknown) and a vehicle without GLOBAL_POSITION_INT are NaN."""
+    from gcs_formation.mavlink.fleet_io import mission_headings
+
+    clock = ManualClock()
+    gcs, _ = memory_link_pair(clock)
+    sessions: list[VehicleSession | None] = []
+    for k, hdg in enumerate((27000, 65535, None, 35999)):
+        s = VehicleSession(k + 1, gcs, None, MavCodec(255, 190))
+        if hdg is not None:
+            s.on_global_position_int((900, -353632610, 1491652300, 594000, 10000, 50, 0, -5, hdg), 1.0 + k)
+        sessions.append(s)
+    sessions.append(None)
+    yaw, at = mission_headings(sessions)
+    expected = [sessions[0].global_pos.heading_rad, math.nan, math.nan]  # type: ignore[union-attr]
+    np.testing.assert_allclose(yaw[:3], expected)
+    assert yaw[0] == pytest.approx(1.5 * math.pi) and yaw[3] == pytest.approx(math.radians(359.99))
+    assert math.isnan(yaw[4])
+    assert at[0] == sessions[0].global_sampled_s and at[1] == at[2] == at[4] == -math.inf  # type: ignore[union-attr]
+
+
 @pytest.mark.parametrize("with_accel, with_yaw", [(False, False), (True, False), (False, True), (True, True)])
 def test_send_velocity_setpoints_equals_send_setpoint_per_vehicle(with_accel, with_yaw):
     from gcs_formation.mavlink.fleet_io import send_velocity_setpoints
