@@ -1,26 +1,28 @@
 """Our followers behind a scripted leader on real ArduCopter SITL: ArduCopter FOLLOW's job, measured.
 
 The scenario ArduCopter's own FOLLOW mode was measured on (issue 10), flown by ``fly`` with
-``missions/follow_external.yaml`` (the DES diamond, slots turning with the leader's course):
+``missions/follow_external.yaml`` (the DES diamond, slots turning with the leader's heading;
+``--frame course`` flies a copy turning with its course):
 
 * four ArduCopter SITL instances (``gcs_formation.simulators.ardupilot_sitl``); each one's
   SERIAL0 goes through a relay (``sitl_stub.relay.LossyRelay``, clean, a thread here) to the
   ``--connect`` port of ``gcs-formation fly``, run as a user runs it (its own process: the
   observer's parsing must not share its interpreter), its SERIAL1 to an **observer** of
   ours (pymavlink, not our codec), which records every vehicle's LOCAL_POSITION_NED at
-  10 Hz and its EKF origin;
+  10 Hz, its EKF origin and the leader's GLOBAL_POSITION_INT heading;
 * a **pilot** flies the leader (vehicle 1) over that second link, as a person or another
   program would: GUIDED, arm, take off, then the legs of :data:`LEGS` as velocity setpoints
   with yaw along the course, timed in the leader's own simulated time. For the two loss
   legs it cuts the leader's downlink to ``fly`` at the relay for 10 s (the leader flies on);
 * the error is **true error** from the observer: each follower's position against its slot
-  at the leader's position, turned by the leader's course, the vehicles' clocks put on one
+  at the leader's position, turned by the leader's heading (or course, in the course frame:
+  the mission's ``formation.frame``), the vehicles' clocks put on one
   time line (each instance's boot time mapped to wall time by the earliest arrivals).
 
 Prints one JSON document: the machine, per leg the figures the issue's bars are about,
 FOLLOW's figures (measured on the same firmware, from the issue) and the bars beside them.
 
-Usage: ``python bench/follow_compare.py [--ardupilot PATH] [--speedup 3] [--out DIR]``
+Usage: ``python bench/follow_compare.py [--ardupilot PATH] [--speedup 3] [--out DIR] [--frame F]``
 (``GCS_FORMATION_ARDUPILOT_SITL`` by default; about 3 minutes on 2 cores). At 5x a slow
 host starves ``fly`` (law samples skipped, a stall that ends the flight, as it should):
 ``metrics.json`` of the flight, under ``--out``, says so.
@@ -198,7 +200,8 @@ class Observer(threading.Thread):
                 conn.mav.command_long_send(
                     vid, 1, 511, 0, 32, 1e6 / OBSERVER_RATE_HZ, 0, 0, 0, 0, 0
                 )  # MAV_CMD_SET_MESSAGE_INTERVAL LOCAL_POSITION_NED
-            if vid == 1 and (len(t.headings) < 2 or t.headings[-1][0] < t.rows[-1][1] - 1.0):
+            stale = len(t.headings) < 2 or (bool(t.rows) and t.headings[-1][0] < t.rows[-1][1] - 1.0)
+            if vid == 1 and stale:
                 conn.mav.command_long_send(
                     vid, 1, 511, 0, 33, 1e6 / OBSERVER_RATE_HZ, 0, 0, 0, 0, 0
                 )  # MAV_CMD_SET_MESSAGE_INTERVAL GLOBAL_POSITION_INT: the leader's heading
@@ -371,34 +374,35 @@ def track_velocity(boot_s: np.ndarray, ne_m: np.ndarray, half_s: float = 0.5) ->
     return vel
 
 
-def leader_frame_yaw_rad(obs: Observer, frame: str) -> np.ndarray:
-    """The formation frame's yaw [rad] at each of the leader's LOCAL_POSITION_NED samples:
-    'heading', its GLOBAL_POSITION_INT heading interpolated on its boot time (FOLLOW's
-    measure: offsets on the heading); 'course', its course over ground."""
-    track = obs.tracks[1]
-    lead = np.array(track.rows)
+def leader_frame_yaw_rad(
+    lead: np.ndarray, lead_ne_m: np.ndarray, headings: np.ndarray, frame: str
+) -> np.ndarray:
+    """The formation frame's yaw [rad] at each of the leader's LOCAL_POSITION_NED rows
+    ``lead`` (K, 8), at North/East ``lead_ne_m`` (K, 2) [m]: 'heading', its GLOBAL_POSITION_INT
+    ``headings`` (boot time [s], hdg [rad]) interpolated on its boot time (FOLLOW's measure:
+    offsets on the heading); 'course', its course over ground."""
     if frame == "heading":
-        if len(track.headings) < 2:
+        if len(headings) < 2:
             raise RuntimeError("observer: the leader's GLOBAL_POSITION_INT (heading) never came")
-        boot, hdg = np.array(track.headings).T
-        return np.interp(lead[:, 1], boot, np.unwrap(hdg))
-    lead_ne = obs.origin_ne_m(1) + lead[:, 2:4]
-    return course_yaw_rad(track_velocity(lead[:, 1], lead_ne), 0.0, COURSE_MIN_SPEED_M_S)
+        return np.interp(lead[:, 1], headings[:, 0], np.unwrap(headings[:, 1]))
+    return course_yaw_rad(track_velocity(lead[:, 1], lead_ne_m), 0.0, COURSE_MIN_SPEED_M_S)
 
 
 def true_errors(obs: Observer, offsets_frd_m: np.ndarray, frame: str) -> tuple[np.ndarray, np.ndarray]:
     """At each of the leader's samples: its boot time (K,) [s] and each follower's distance
     from its slot (K, n) [m], horizontal, slots turned by the leader's heading or course
     (``frame``, the mission's formation.frame)."""
-    lead = np.array(obs.tracks[1].rows)
+    with obs.lock:  # one snapshot: the observer may still be recording
+        lead, headings = np.array(obs.tracks[1].rows), np.array(obs.tracks[1].headings)
     lead_wall = wall_of_boot(lead)
     lead_ne = obs.origin_ne_m(1) + lead[:, 2:4]
-    psi = leader_frame_yaw_rad(obs, frame)
+    psi = leader_frame_yaw_rad(lead, lead_ne, headings, frame)
     turn = np.exp(1j * psi)[:, None] * (offsets_frd_m[:, 0] + 1j * offsets_frd_m[:, 1])[None, :]
     slots = (lead_ne[:, 0] + 1j * lead_ne[:, 1])[:, None] + turn
     err = np.full(slots.shape, np.nan)
     for k, vid in enumerate(sorted(obs.tracks)[1:]):
-        f = np.array(obs.tracks[vid].rows)
+        with obs.lock:
+            f = np.array(obs.tracks[vid].rows)
         f_wall = wall_of_boot(f)
         ne = obs.origin_ne_m(vid) + f[:, 2:4]
         inside = (lead_wall >= f_wall[0]) & (lead_wall <= f_wall[-1])
@@ -533,6 +537,7 @@ def fly_scenario(binary: Path | str | None, speedup: float, out: Path, frame: st
         }
         for v, tr in observer.tracks.items():
             heard[f"rows_{v}"], heard[f"origin_ne_{v}"] = np.array(tr.rows), observer.origin_ne_m(v)
+            heard[f"headings_{v}"] = np.array(tr.headings)
         np.savez_compressed(out / "observed.npz", **heard)  # for a second look at the figures
         return FollowRun(
             legs=leg_figures(t_s, err, pilot),

@@ -1,6 +1,6 @@
 # An external leader (a pilot or another program flies it; we only watch it) and three
 # followers holding the DES diamond (seed 001) in the leader's own frame: the slots turn
-# with its course over ground, as ArduCopter's FOLLOW mode turns its offsets with the
+# with the heading it reports, as ArduCopter's FOLLOW mode turns its offsets with the
 # leader's heading. Followers at (-10, -10), (-10, +10) and (-20, 0) m forward/right of the
 # leader: the diamond of spacing 10 m. While the leader's data is lost it is predicted
 # from its own motion (the leader model of seed 001) and the ladder waits 15 s before the
@@ -8,7 +8,7 @@
 # leader. Frames: NED about the mission origin; 10 m up; the leader starts facing North.
 schema_version: 1
 name: follow_external
-description: DES diamond behind an external leader, turning with its course (FOLLOW's job).
+description: DES diamond behind an external leader, turning with its heading (FOLLOW's job).
 vehicles:
   - id: 1
     initial: {position_ned_m: [0.0, 0.0, -10.0], yaw_deg: 0}
@@ -41,7 +41,7 @@ leader:
 formation:
   law: des_follower
   shape: {name: diamond, spacing_m: 10.0}
-  frame: course
+  frame: heading
   # a leader at 5 m/s on a turn needs more than the paper's 3 m/s of (B9)
   v_max_m_s: [10.0, 10.0]
   d_max_m: [20.0, 20.0]

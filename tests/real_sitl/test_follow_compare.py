@@ -53,6 +53,7 @@ def test_followers_hold_the_diamond_behind_a_scripted_leader_and_through_lost_da
     legs = doc["legs"]
     print("\n" + json.dumps(legs, indent=1))
     assert doc["pilot_error"] is None and doc["fly_ok"] is True, doc
+    assert doc["mission"].endswith("formation.frame: heading)")  # the error on the heading, as FOLLOW's
     assert set(legs) == {
         "straight_3",
         "turn_90_3",
@@ -69,17 +70,17 @@ def test_followers_hold_the_diamond_behind_a_scripted_leader_and_through_lost_da
     back = [e for e in events if e["event"] == "link_restored" and e["vehicle"] == 1]
     assert len(lost) == len(back) == 2
     with unless_starved(fly_metrics, metrics):
-        # Bands from today's eight runs, 5x and 3x (max [m]; the bar in brackets):
-        # straight 3 m/s 0.035-0.131, mean 0.015-0.031 [0.02]; 1 m/s circle 0.099-0.157 [0.1];
-        # 5 m/s circle 0.094-0.190 [0.3]; 10 s lost, straight 0.046-0.23, on the circle
-        # 0.082-0.24 [0.5]; the sudden 90 deg turn peaks at 21 m (FOLLOW 15-22 m), under 1 m
-        # again after 11.8-12.9 s (FOLLOW 5.5-6.3 s) [5 m, 4 s]. A ninth run flew the 5 m/s
-        # circle at 0.354 m (mean 0.108): one 2 s excursion of all three followers together,
-        # on a host where the leader's reports came up to 0.26 s apart (0.08 s in the others);
-        # its band is 0.4, still half FOLLOW's 0.66-0.92 m
-        assert legs["straight_3"]["max_m"] <= 0.2 and legs["straight_3"]["mean_m"] <= 0.05
-        assert legs["circle_1"]["max_m"] <= 0.25
-        assert legs["circle_5"]["max_m"] <= 0.4
+        # formation.frame: heading (FOLLOW's measure: offsets on the leader's heading). Bands
+        # from today's two runs at 3x (max [m]; the bar in brackets): straight 3 m/s
+        # 0.029-0.031, mean 0.010-0.011 [0.02]; 1 m/s circle 0.013-0.014 [0.1]; 5 m/s circle
+        # 0.070-0.083 [0.3]; 10 s lost, straight 0.034-0.175, on the circle 0.037-0.107 [0.5];
+        # the sudden 90 deg turn peaks at 24.9 m (the rear slot jumps 28.3 m within the
+        # leader's yaw; FOLLOW 15-22 m), under 1 m again after 11.9-12.3 s (FOLLOW 5.5-6.3 s)
+        # [5 m, 4 s]. In the course frame (before) the circles read 0.099-0.157 and
+        # 0.094-0.354: the course differentiated from positions is noisier than the heading.
+        assert legs["straight_3"]["max_m"] <= 0.1 and legs["straight_3"]["mean_m"] <= 0.03
+        assert legs["circle_1"]["max_m"] <= 0.1
+        assert legs["circle_5"]["max_m"] <= 0.3
         assert legs["loss_straight_3"]["max_m"] <= 0.5
         assert legs["loss_circle_1"]["max_m"] <= 0.5
-        assert legs["turn_90_3"]["peak_m"] <= 25.0 and legs["turn_90_3"]["under_1m_after_s"] <= 20.0
+        assert legs["turn_90_3"]["peak_m"] <= 26.5 and legs["turn_90_3"]["under_1m_after_s"] <= 20.0
