@@ -81,6 +81,7 @@ ALERT_EVENTS = frozenset(
         "reform_failed",
         "no_geofence",
         "no_speed_limit",
+        "no_leader_heading",
     }
 )
 

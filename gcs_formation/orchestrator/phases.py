@@ -265,6 +265,7 @@ class FlightPhases:
             for vid in self.ids:
                 self.reports[vid].phase = Phase.FORMATION.value
             self.events.write("formation_start", 0.0, law=self.mission.formation.law)
+            self._warn_without_leader_heading(now)
             self.next_stream_s = now
             self.pump_until(
                 lambda: controller.finished,
@@ -274,6 +275,22 @@ class FlightPhases:
         self.events.write(
             "formation_end", self._t(self.clock()), skipped_law_samples=controller.skipped_law_samples
         )
+
+    def _warn_without_leader_heading(self, now_s: float) -> None:
+        """``formation.frame: heading`` behind a leader that has reported no heading
+        (GLOBAL_POSITION_INT not received, or its hdg unknown): say so once; the formation
+        turns with the leader's course until it reports one."""
+        leader = self.mission.leader.vehicle_id
+        if leader is None or not self.mission.turns_with_leader_heading:
+            return
+        yaw = self._observe(now_s).yaw_rad
+        if yaw is None or not math.isfinite(float(yaw[self.ids.index(leader)])):
+            self.events.write(
+                "no_leader_heading",
+                0.0,
+                vehicle=leader,
+                why="formation.frame: heading, and no heading reported yet: the slots turn with its course",
+            )
 
     def _spread_before_landing(self) -> None:
         """Vehicles that would land within ``safety.min_separation_m`` of each other (one

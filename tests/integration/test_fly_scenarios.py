@@ -253,6 +253,8 @@ def test_the_diamond_turns_with_an_external_leaders_heading(tmp_path: Path) -> N
     our_rate = np.polyfit(rec.t_s[late], turned[late], 1)[0]
     assert tlog_rate == pytest.approx(SpinningPilot.RATE_RAD_S, rel=0.02)
     assert our_rate == pytest.approx(tlog_rate, rel=0.02)
+    events = [json.loads(ln)["event"] for ln in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert "no_leader_heading" not in events  # it had reported one by the formation's start
 
 
 def _fly_behind_circling_pilot(

@@ -196,3 +196,42 @@ def test_heading_frame_turns_on_at_the_last_rate_while_the_leader_is_not_heard()
     heading, so the diamond keeps turning with the leader (4 rad in the 20 s of loss)."""
     t, err, _ = _spin_on_the_spot("heading", lost_from_s=20.0)
     assert err[t >= 20.0].max() <= 0.02
+
+
+class _Events:
+    def __init__(self) -> None:
+        self.written: list[tuple[str, float, dict[str, object]]] = []
+
+    def write(self, name: str, t_s: float, **fields: object) -> None:
+        self.written.append((name, t_s, fields))
+
+
+@pytest.mark.parametrize(
+    ("frame", "leader_yaw", "warned"),
+    [("heading", math.nan, True), ("heading", 1.0, False), ("course", math.nan, False)],
+)
+def test_fly_says_when_a_heading_frame_has_no_heading_to_turn_with(
+    frame: str, leader_yaw: float, warned: bool
+) -> None:
+    """At the formation's start, behind a leader that has reported no heading, the event
+    ``no_leader_heading`` (printed on the console) says the slots turn with its course."""
+    from gcs_formation.orchestrator.phases import FlightPhases
+    from gcs_formation.orchestrator.sensing import FleetObservation
+
+    class Flight:
+        def __init__(self) -> None:
+            self.mission = _diamond(frame)
+            self.ids = list(self.mission.vehicle_ids)
+            self.events = _Events()
+
+        def _observe(self, now_s: float) -> FleetObservation:
+            n = len(self.ids)
+            yaw = np.full(n, leader_yaw) if frame == "heading" else None
+            return FleetObservation(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), yaw, None)
+
+    flight = Flight()
+    FlightPhases._warn_without_leader_heading(flight, 0.0)  # type: ignore[arg-type]
+    names = [name for name, _, _ in flight.events.written]
+    assert names == (["no_leader_heading"] if warned else [])
+    if warned:
+        assert flight.events.written[0][2]["vehicle"] == flight.mission.leader.vehicle_id
