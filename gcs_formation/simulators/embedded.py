@@ -96,6 +96,10 @@ def start(
         f"--home={origin.lat_deg:.9f},{origin.lon_deg:.9f},{origin.alt_m:.3f}",  # '=': lat may be < 0
         "--gcs",
         ",".join(f"127.0.0.1:{p}" for p in ports),
+        # ephemeral vehicle sockets: the PX4 flavour's own 14580+ would let only one embedded
+        # PX4 flight run on a machine (we learn each vehicle's address from its datagrams)
+        "--vehicle-port",
+        "0",
         "--warmup",
         f"{f.stub_warmup_s:g}",
         "--physics-hz",

@@ -14,8 +14,10 @@ Known gaps to the offline result, and why:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import socket
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -471,9 +473,17 @@ def test_backstepping_is_sent_velocities_on_ardupilot(backstepping: Flown) -> No
 def test_backstepping_on_px4_gets_position_targets(tmp_path: Path) -> None:
     """On PX4 (a slow velocity loop: SIH answers a step 88 % after 5 s) auto sends the
     position targets with the velocities (real PX4 SIH, Z-T1 at copter scale: 3.6-4.1 m
-    at 15-20 s with them, 6.2-7.2 m without), and says so in the event log."""
-    # no QUICK_GROUND_STUB: its --param names are ArduCopter's
-    f = fly("backstepping_3_copter", tmp_path, speedup=4.0, stub_args=(), autopilot="px4")
+    at 15-20 s with them, 6.2-7.2 m without), and says so in the event log. PX4 SITL's own
+    vehicle port 14580 is taken meanwhile (another PX4 flight on this machine): the embedded
+    stub's vehicles bind ephemeral ports."""
+    squatter = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    with contextlib.suppress(OSError):  # someone else has it already: the same proof
+        squatter.bind(("127.0.0.1", 14580))
+    try:
+        # no QUICK_GROUND_STUB: its --param names are ArduCopter's
+        f = fly("backstepping_3_copter", tmp_path, speedup=4.0, stub_args=(), autopilot="px4")
+    finally:
+        squatter.close()
     masks = formation_type_masks(f.out)
     assert masks and all(m & 0b111 == 0 for m in masks), masks
     events = read_events(f.out / "events.jsonl")
