@@ -82,6 +82,7 @@ ALERT_EVENTS = frozenset(
         "no_geofence",
         "no_speed_limit",
         "no_leader_heading",
+        "prediction_checked",
     }
 )
 

@@ -293,6 +293,12 @@ class FailsafeLadder(StrictModel):
     hold_after_s: PositiveFloat = Field(3.0, description="Silence before hold [s].")
     final_after_s: PositiveFloat = Field(10.0, description="Silence before land/RTL [s].")
     final_action: Literal["land", "rtl"] = Field("land", description="Last rung of the ladder.")
+    max_prediction_uncertainty_m: PositiveFloat | None = Field(
+        None,
+        description="A vehicle we only observe (an external leader) leaves the formation "
+        "(hold) before hold_after_s once its prediction's uncertainty, a t^2 / 2 from the rms "
+        "manoeuvre a it flew beyond a constant turn, passes this [m]; null: by time alone.",
+    )
 
     @model_validator(mode="after")
     def _order(self) -> FailsafeLadder:

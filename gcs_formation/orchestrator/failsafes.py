@@ -13,6 +13,7 @@ Times are the runner's clock [s]; positions NED [m] in the mission frame.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from typing import Protocol
 
@@ -27,6 +28,7 @@ from gcs_formation.mission.schema import BacksteppingFormation, Mission, PigeonF
 from gcs_formation.orchestrator.core import FleetObservation, FormationController
 from gcs_formation.orchestrator.fleet import FleetEstimate, heard_s
 from gcs_formation.orchestrator.ladder import Ladder, Rung, RungUpdate
+from gcs_formation.orchestrator.prediction import prediction_uncertainty_m
 from gcs_formation.safety import fence_from_config
 
 
@@ -84,6 +86,7 @@ class FailsafeResponse:
         self._heartbeat_stale: set[int] = set()
         self._fence = fence_from_config(mission.safety.geofence)
         self._breached: set[int] = set()
+        self._returns_seen = 0  # of fleet.prediction.returns, written as events
 
     @property
     def leader_id(self) -> int | None:
@@ -103,13 +106,33 @@ class FailsafeResponse:
         heard = [heard_s(s) for s in rows if s is not None]
         if len(heard) != len(rows):
             return  # formation runs only once every vehicle is discovered
-        for update in self.ladder.assess(now_s - np.array(heard)):
+        self._prediction_watch(now_s)
+        silent_s = now_s - np.array(heard)
+        uncertainty_m = None
+        if self.observed_only:
+            uncertainty_m = prediction_uncertainty_m(self.fleet.prediction.manoeuvre_m_s2, silent_s)
+        for update in self.ladder.assess(silent_s, uncertainty_m):
             if update.changed:
                 self._enter(update, now_s)
                 if update.lost:
                     self._on_lost(update.vehicle_id, now_s)
             if update.rung.out_of_formation and update.vehicle_id not in self.observed_only:
                 self._repeat_command(self.sessions[update.vehicle_id], update.rung, now_s)
+
+    def _prediction_watch(self, now_s: float) -> None:
+        """Each return of an observed vehicle's data: how far its prediction was off, beside
+        the uncertainty it had then (event ``prediction_checked``)."""
+        returns = self.fleet.prediction.returns
+        for ret in returns[self._returns_seen :]:
+            self.events.write(
+                "prediction_checked",
+                self._t(ret.at_s),
+                vehicle=self.ids[ret.row],
+                silent_s=round(ret.silent_s, 3),
+                miss_m=round(ret.miss_m, 3),
+                uncertainty_m=round(ret.uncertainty_m, 3),
+            )
+        self._returns_seen = len(returns)
 
     def _heartbeat_watch(self, now_s: float) -> None:
         """HEARTBEAT watchdog: a vehicle whose positions arrive but whose HEARTBEAT is older
@@ -165,6 +188,7 @@ class FailsafeResponse:
             vehicle=vid,
             previous=update.previous.value,
             silent_s=round(update.silent_s, 3),
+            **({} if math.isnan(update.uncertainty_m) else {"uncertainty_m": round(update.uncertainty_m, 3)}),
         )
         if new.out_of_formation:
             if vid not in self.out_of_formation:

@@ -22,6 +22,7 @@ from gcs_formation.frames import wrap_angle
 from gcs_formation.mavlink.fleet_io import mission_headings, mission_states
 from gcs_formation.mavlink.vehicle import VehicleSession
 from gcs_formation.orchestrator.core import FleetObservation
+from gcs_formation.orchestrator.prediction import PredictionCheck
 
 
 def heard_s(s: VehicleSession) -> float:
@@ -110,6 +111,8 @@ class FleetEstimate:
         n = lag_tau_s.shape[0]
         self._observed = np.zeros(n, dtype=bool) if observed_rows is None else np.asarray(observed_rows)
         self._headings = HeadingTrack(n, link_timeout_s, self._observed) if headings else None
+        #: how much an observed row manoeuvres, and each return of one whose data was lost
+        self.prediction = PredictionCheck(self._observed)
         #: an observed row's turn rate from its own reports [rad/s], and the report it came from
         self.turn_rate_rad_s = np.zeros(n)
         self._turn_vel = np.full(n, np.nan + 0j)
@@ -146,8 +149,11 @@ class FleetEstimate:
         """
         pos, vel, sampled = mission_states(sessions)
         self.velocity_scale.correct(pos, vel, sampled)
+        turn_predicted, manoeuvre = self.turn_rate_rad_s, self.prediction.manoeuvre_m_s2
         if self._observed.any():
+            turn_predicted = turn_predicted.copy()  # what the last look's prediction flew on
             self._learn_turn_rate(vel, sampled)
+            self.prediction.learn(sampled, vel, self.turn_rate_rad_s)
         age = now_s - sampled
         known = np.isfinite(age)
         lead_s = np.clip(age, 0.0, self.link_timeout_s)
@@ -161,7 +167,9 @@ class FleetEstimate:
         if not known.all():
             pos[~known] = 0.0
             vel[~known] = 0.0
-        self._dead_reckon(now_s, pos, vel, known & (age > self.link_timeout_s))
+        stale = known & (age > self.link_timeout_s)
+        self._check_returns(now_s, pos, stale, turn_predicted, manoeuvre)
+        self._dead_reckon(now_s, pos, vel, stale)
         if self._out.any():
             age[self._out] = np.inf
         yaw = rate = None
@@ -170,6 +178,33 @@ class FleetEstimate:
         self.observation = FleetObservation(pos, vel, age, yaw, rate)
         self.at_s = now_s
         return self.observation
+
+    def _check_returns(
+        self,
+        now_s: float,
+        pos: np.ndarray,
+        stale: np.ndarray,
+        turn_rad_s: np.ndarray,
+        manoeuvre_m_s2: np.ndarray,
+    ) -> None:
+        """Observed rows stale at the last look and heard again now: their prediction for
+        ``now_s`` (the last look's, flown on at its speed and turn rate ``turn_rad_s`` (n,)
+        [rad/s]; its uncertainty from ``manoeuvre_m_s2`` (n,) [m/s^2], learnt before the
+        fresh report) against the fresh report brought to now (``pos`` (n, 3) [m], mission frame) goes to
+        :attr:`prediction`."""
+        prev = self.observation
+        back = self._observed & ~stale & (prev.age_s > self.link_timeout_s) & np.isfinite(prev.age_s)
+        back &= ~self._out
+        if not back.any():
+            return
+        dt_s = np.full(int(back.sum()), max(now_s - self.at_s, 0.0))
+        arc, _ = _arc(prev.vel_ned_m_s[back], turn_rad_s[back], dt_s)
+        predicted = prev.pos_ned_m[back] + arc
+        silent_s = prev.age_s[back] + dt_s
+        rows = np.flatnonzero(back)
+        self.prediction.came_back(
+            now_s, rows, silent_s, predicted[:, :2], pos[back, :2], manoeuvre_m_s2[rows]
+        )
 
     def record_command(self, rows: np.ndarray, vel_ned_m_s: np.ndarray) -> None:
         """The formation's velocity setpoints (m, 3) [m/s] just sent to ``rows`` (m,): what a

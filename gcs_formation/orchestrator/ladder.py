@@ -1,6 +1,7 @@
 """The per-vehicle failsafe ladder as a pure state machine (``mission.failsafe``).
 
-ok -> predict -> hold -> land / RTL, by how long the vehicle has been silent: up to
+ok -> predict -> hold -> land / RTL, by how long the vehicle has been silent (a vehicle we
+only observe also by how uncertain its prediction has grown, where the mission says): up to
 ``flight.link_timeout_s`` nothing; then *predict* (the law carries on with the vehicle's
 state extrapolated); after ``hold_after_s`` the vehicle leaves the formation and is told to
 hold; after ``final_after_s`` it is told to land or return. From hold on a vehicle is
@@ -63,6 +64,8 @@ class RungUpdate:
     rung: Rung
     silent_s: float
     lost: bool = False
+    #: the prediction's uncertainty [m] (an observed vehicle's; NaN: not predicted that way)
+    uncertainty_m: float = math.nan
 
     @property
     def changed(self) -> bool:
@@ -87,20 +90,24 @@ class Ladder:
         self._on_ladder: set[int] = set()  # rows not OK: a fleet of thousands is not walked
         self._commanded_at_s: dict[int, float] = {}
 
-    def want(self, vehicle_id: int, silent_s: float) -> Rung:
-        """The rung a vehicle silent for ``silent_s`` [s] belongs on, from where it is."""
+    def want(self, vehicle_id: int, silent_s: float, uncertainty_m: float = math.nan) -> Rung:
+        """The rung a vehicle silent for ``silent_s`` [s], predicted with an uncertainty of
+        ``uncertainty_m`` [m] (NaN: unknown), belongs on, from where it is."""
         ladder = self._ladders[vehicle_id]
         rung = self.rung[vehicle_id]
         if silent_s > ladder.final_after_s:
             return Rung(ladder.final_action)
-        if silent_s > ladder.hold_after_s or rung.out_of_formation:
+        limit_m = ladder.max_prediction_uncertainty_m
+        untrusted = limit_m is not None and silent_s > self.link_timeout_s and uncertainty_m > limit_m
+        if silent_s > ladder.hold_after_s or rung.out_of_formation or untrusted:
             return Rung.HOLD if rung in (Rung.OK, Rung.PREDICT, Rung.HOLD) else rung  # latched from hold on
         if silent_s > self.link_timeout_s:
             return Rung.PREDICT
         return Rung.OK
 
-    def assess(self, silent_s: np.ndarray) -> list[RungUpdate]:
-        """One look at the fleet: ``silent_s`` (n,) [s] per row in mission order.
+    def assess(self, silent_s: np.ndarray, uncertainty_m: np.ndarray | None = None) -> list[RungUpdate]:
+        """One look at the fleet: ``silent_s`` (n,) [s] per row in mission order, and each
+        row's prediction uncertainty (n,) [m] (NaN or None: not known).
 
         Returns an update, in mission order, for every vehicle that is quiet (beyond the link
         timeout) or already on the ladder: the fleet-wide pass is one comparison, only those
@@ -111,11 +118,12 @@ class Ladder:
         for r in rows:
             vid, previous = self.ids[r], self.rung[self.ids[r]]
             quiet = float(silent_s[r])
-            rung = self.want(vid, quiet)
+            unc = math.nan if uncertainty_m is None else float(uncertainty_m[r])
+            rung = self.want(vid, quiet, unc)
             # leaving the formation, whichever rung it lands on: a vehicle silent past
             # final_after_s at the first look (an external leader never heard) is lost too
             lost = rung.out_of_formation and not previous.out_of_formation
-            updates.append(RungUpdate(vid, previous, rung, quiet, lost))
+            updates.append(RungUpdate(vid, previous, rung, quiet, lost, unc))
         return updates
 
     def breach(self, vehicle_id: int, action: Rung) -> RungUpdate:

@@ -494,6 +494,17 @@ class FlightRunner(FlightPhases):
                 "uncertified_samples": self.controller.shaper.separation_uncertified,
             },
             "failsafe_rungs": {str(v): r.value for v, r in self.rung.items() if r != Rung.OK},
+            # each return of an observed vehicle's data: its prediction's miss and uncertainty
+            "predictions_checked": [
+                {
+                    "vehicle": self.ids[r.row],
+                    "t_s": round(self._t(r.at_s), 3),
+                    "silent_s": round(r.silent_s, 3),
+                    "miss_m": round(r.miss_m, 3),
+                    "uncertainty_m": round(r.uncertainty_m, 3),
+                }
+                for r in self.fleet.prediction.returns
+            ],
             "fail_silent": self.fail_silent,
             # our clock's rate at the end [simulated s per wall s], when it followed the
             # vehicles', and the time each vehicle's clock lost against ours in steps [s]

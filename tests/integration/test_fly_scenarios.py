@@ -324,15 +324,36 @@ def test_an_external_leader_is_predicted_through_10_s_of_lost_data(tmp_path: Pat
     total_s = sum(w1 - w0 + period_s for w0, w1 in predicted["windows_s"])
     assert predicted["seconds"] == pytest.approx(total_s, abs=1e-6)
     assert predicted["formation_error_estimated_max_m"] <= 0.5
+    # the prediction checked when the data came back: its miss beside the uncertainty it
+    # had (0.24-0.33 m missed, 0.11-0.24 m of uncertainty in three runs), in the event log
+    # and in metrics.json
+    (checked,) = [e for e in events if e["event"] == "prediction_checked"]
+    print(f"prediction checked: miss {checked['miss_m']} m, uncertainty {checked['uncertainty_m']} m")
+    assert checked["vehicle"] == 1 and 9.5 <= checked["silent_s"] <= 10.5
+    assert checked["miss_m"] <= 0.5 and 0.02 <= checked["uncertainty_m"] <= 1.0
+    (counted,) = json.loads((tmp_path / "metrics.json").read_text())["counters"]["predictions_checked"]
+    assert counted["miss_m"] == checked["miss_m"] and counted["uncertainty_m"] == checked["uncertainty_m"]
 
 
-def test_an_external_leader_lost_for_good_is_replaced_by_a_virtual_one_that_brakes(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("trust", "ladder"),
+    [
+        ("time", FailsafeLadder(hold_after_s=3.0, final_after_s=6.0)),
+        (
+            "uncertainty",
+            FailsafeLadder(hold_after_s=30.0, final_after_s=60.0, max_prediction_uncertainty_m=0.02),
+        ),
+    ],
+)
+def test_an_external_leader_lost_for_good_is_replaced_by_a_virtual_one_that_brakes(
+    tmp_path: Path, trust: str, ladder: FailsafeLadder
+) -> None:
     """leader_loss: virtual with an external leader: once the pilot's leader is out of the
-    formation (hold_after_s of silence), the followers keep the diamond about a virtual stand-in that
+    formation (hold_after_s of silence, or its prediction more uncertain than
+    max_prediction_uncertainty_m), the followers keep the diamond about a virtual stand-in that
     starts where the leader was predicted and brakes to a hover; the operator is told."""
     path = MISSIONS / "diamond.yaml"
     base = load_mission(path)
-    ladder = FailsafeLadder(hold_after_s=3.0, final_after_s=6.0)
     failsafe = base.failsafe.model_copy(update={"per_vehicle": {1: ladder}, "leader_loss": "virtual"})
     mission = _with(
         base,
@@ -346,12 +367,19 @@ def test_an_external_leader_lost_for_good_is_replaced_by_a_virtual_one_that_brak
     speedup = 4.0
     result = _fly_behind_circling_pilot(mission, path, tmp_path, speedup, "95:10000:down@1")
     # the formation flew on, but a lost vehicle is never a clean mission
-    assert (result.ok, result.error) == (False, "vehicle 1 lost during the formation (failsafe: land)")
+    rung = "land" if trust == "time" else "hold"  # the uncertain one: 30 s before land
+    assert (result.ok, result.error) == (False, f"vehicle 1 lost during the formation (failsafe: {rung})")
     events = [json.loads(ln) for ln in (tmp_path / "events.jsonl").read_text().splitlines()]
     (lost,) = [e for e in events if e["event"] == "link_lost" and e["vehicle"] == 1]
     (switch,) = [e for e in events if e["event"] == "leader_virtual"]
+    (hold,) = [e for e in events if e["event"] == "failsafe_hold" and e["vehicle"] == 1]
     assert switch["lost"] == 1
-    assert 1.5 <= switch["t_s"] - lost["t_s"] <= 2.5  # out at hold_after_s of silence, 1 s before 'lost'
+    if trust == "time":
+        assert 1.5 <= switch["t_s"] - lost["t_s"] <= 2.5  # out at hold_after_s of silence, 1 s before 'lost'
+        assert 3.0 <= hold["silent_s"] <= 3.5
+    else:  # out once a t^2 / 2 passed 0.02 m, long before hold_after_s (30 s)
+        print(f"\nuntrusted after {hold['silent_s']} s of silence: uncertainty {hold['uncertainty_m']} m")
+        assert hold["uncertainty_m"] > 0.02 and 1.0 < hold["silent_s"] <= 10.0
     rec = result.controller.recording()  # type: ignore[union-attr]
     assert result.controller.leader_is_virtual_stand_in  # type: ignore[union-attr]
     after = rec.t_s >= switch["t_s"] + 15.0
