@@ -379,7 +379,7 @@ def test_an_external_leader_lost_for_good_is_replaced_by_a_virtual_one_that_brak
         assert 3.0 <= hold["silent_s"] <= 3.5
     else:  # out once a t^2 / 2 passed 0.02 m, long before hold_after_s (30 s)
         print(f"\nuntrusted after {hold['silent_s']} s of silence: uncertainty {hold['uncertainty_m']} m")
-        assert hold["uncertainty_m"] > 0.02 and 1.0 < hold["silent_s"] <= 10.0
+        assert hold["uncertainty_m"] >= 0.02 and 1.0 < hold["silent_s"] <= 10.0  # (rounded to mm)
     rec = result.controller.recording()  # type: ignore[union-attr]
     assert result.controller.leader_is_virtual_stand_in  # type: ignore[union-attr]
     after = rec.t_s >= switch["t_s"] + 15.0
