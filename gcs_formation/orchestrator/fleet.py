@@ -110,6 +110,7 @@ class FleetEstimate:
     ) -> None:
         n = lag_tau_s.shape[0]
         self._observed = np.zeros(n, dtype=bool) if observed_rows is None else np.asarray(observed_rows)
+        self._observing = bool(self._observed.any())
         self._headings = HeadingTrack(n, link_timeout_s, self._observed) if headings else None
         #: how much an observed row manoeuvres, and each return of one whose data was lost
         self.prediction = PredictionCheck(self._observed)
@@ -149,9 +150,10 @@ class FleetEstimate:
         """
         pos, vel, sampled = mission_states(sessions)
         self.velocity_scale.correct(pos, vel, sampled)
-        turn_predicted, manoeuvre = self.turn_rate_rad_s, self.prediction.manoeuvre_m_s2
-        if self._observed.any():
-            turn_predicted = turn_predicted.copy()  # what the last look's prediction flew on
+        observing = self._observing  # an external leader: its prediction is checked
+        if observing:
+            # what the last look's prediction flew on, and its uncertainty then
+            turn_predicted, manoeuvre = self.turn_rate_rad_s.copy(), self.prediction.manoeuvre_m_s2
             self._learn_turn_rate(vel, sampled)
             self.prediction.learn(sampled, vel, self.turn_rate_rad_s)
         age = now_s - sampled
@@ -168,7 +170,8 @@ class FleetEstimate:
             pos[~known] = 0.0
             vel[~known] = 0.0
         stale = known & (age > self.link_timeout_s)
-        self._check_returns(now_s, pos, stale, turn_predicted, manoeuvre)
+        if observing:
+            self._check_returns(now_s, pos, stale, turn_predicted, manoeuvre)
         self._dead_reckon(now_s, pos, vel, stale)
         if self._out.any():
             age[self._out] = np.inf
