@@ -71,11 +71,11 @@ def test_followers_hold_the_diamond_behind_a_scripted_leader_and_through_lost_da
     assert len(lost) == len(back) == 2
     with unless_starved(fly_metrics, metrics):
         # formation.frame: heading (FOLLOW's measure: offsets on the leader's heading). Bands
-        # from today's two runs at 3x (max [m]; the bar in brackets): straight 3 m/s
-        # 0.029-0.031, mean 0.010-0.011 [0.02]; 1 m/s circle 0.013-0.014 [0.1]; 5 m/s circle
-        # 0.070-0.083 [0.3]; 10 s lost, straight 0.034-0.175, on the circle 0.037-0.107 [0.5];
-        # the sudden 90 deg turn peaks at 24.9 m (the rear slot jumps 28.3 m within the
-        # leader's yaw; FOLLOW 15-22 m), under 1 m again after 11.9-12.3 s (FOLLOW 5.5-6.3 s)
+        # from today's four runs at 3x (max [m]; the bar in brackets): straight 3 m/s
+        # 0.025-0.031, mean 0.010-0.011 [0.02]; 1 m/s circle 0.011-0.016 [0.1]; 5 m/s circle
+        # 0.067-0.083 [0.3]; 10 s lost, straight 0.034-0.175, on the circle 0.037-0.107 [0.5];
+        # the sudden 90 deg turn peaks at 24.8-24.9 m (the rear slot jumps 28.3 m within the
+        # leader's yaw; FOLLOW 15-22 m), under 1 m again after 11.9-12.6 s (FOLLOW 5.5-6.3 s)
         # [5 m, 4 s]. In the course frame (before) the circles read 0.099-0.157 and
         # 0.094-0.354: the course differentiated from positions is noisier than the heading.
         assert legs["straight_3"]["max_m"] <= 0.1 and legs["straight_3"]["mean_m"] <= 0.03
