@@ -188,7 +188,12 @@ class FailsafeResponse:
             vehicle=vid,
             previous=update.previous.value,
             silent_s=round(update.silent_s, 3),
-            **({} if math.isnan(update.uncertainty_m) else {"uncertainty_m": round(update.uncertainty_m, 3)}),
+            # a predicted vehicle's uncertainty (prediction_checked gives it at the return)
+            **(
+                {}
+                if new == Rung.OK or math.isnan(update.uncertainty_m)
+                else {"uncertainty_m": round(update.uncertainty_m, 3)}
+            ),
         )
         if new.out_of_formation:
             if vid not in self.out_of_formation:

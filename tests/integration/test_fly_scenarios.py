@@ -306,6 +306,7 @@ def test_an_external_leader_is_predicted_through_10_s_of_lost_data(tmp_path: Pat
     (lost,) = [e for e in events if e["event"] == "link_lost" and e["vehicle"] == 1]
     (back,) = [e for e in events if e["event"] == "link_restored" and e["vehicle"] == 1]
     assert 8.5 <= back["t_s"] - lost["t_s"] <= 9.5  # lost once 1 s silent (flight.link_timeout_s)
+    assert "uncertainty_m" in lost and "uncertainty_m" not in back  # a prediction's, while predicted
     rec = result.controller.recording()  # type: ignore[union-attr]
     err = rec.formation_error_m[:, rec.follower_rows].max(axis=1)
     before = (rec.t_s >= lost["t_s"] - 10.0) & (rec.t_s < lost["t_s"] - 1.0)
