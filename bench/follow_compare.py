@@ -478,7 +478,7 @@ def fly_command(*args: str) -> list[str]:
 
 def mission_in_frame(out: Path, frame: str | None) -> Path:
     """:data:`MISSION`, or a copy of it in ``out`` with ``formation.frame: frame``."""
-    if frame is None or load_mission(MISSION).formation.model_dump().get("frame") == frame:
+    if frame is None or getattr(load_mission(MISSION).formation, "frame", None) == frame:
         return MISSION
     doc = yaml.safe_load(MISSION.read_text())
     doc["formation"]["frame"] = frame
@@ -493,7 +493,7 @@ def fly_scenario(binary: Path | str | None, speedup: float, out: Path, frame: st
     out.mkdir(parents=True, exist_ok=True)
     path = mission_in_frame(out, frame)
     mission = load_mission(path)
-    frame = str(mission.formation.model_dump().get("frame", "fixed"))
+    frame = str(getattr(mission.formation, "frame", "fixed"))
     shape = getattr(mission.formation, "shape", None)
     if not isinstance(shape, NamedShape) or frame == "fixed":
         raise FormationError(

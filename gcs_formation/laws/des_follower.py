@@ -20,7 +20,7 @@ All geometry is horizontal. Per follower i (the leader row is NaN everywhere):
 
 ``formation.frame: course`` (not in the paper, issue 10): each follower's yaw is
 ``psi_L + delta_i - delta_L`` with psi_L the course of its leader-velocity estimate
-(:class:`~gcs_formation.laws.leader_frame.CourseFrame`), so the body-frame setpoints, and
+(:class:`~gcs_formation.laws.leader_frame.LeaderFrame`), so the body-frame setpoints, and
 with them the slots, turn with the leader; the command gains the slot's rotation
 ``omega x R(psi_L) o_i``. The frame is taken from the previous sample's estimate (one law
 period late). ``formation.frame: heading``: psi_L is the heading the leader reports, and
@@ -40,7 +40,7 @@ import numpy as np
 from gcs_formation.estimation.des import HoltDes, holt_forecast
 from gcs_formation.estimation.leader_model import LeaderModelEstimator
 from gcs_formation.laws.base import LawInput, LawOutput
-from gcs_formation.laws.leader_frame import CourseFrame, course_yaw_rad
+from gcs_formation.laws.leader_frame import LeaderFrame, course_yaw_rad
 from gcs_formation.mission.schema import DesFormation, Mission
 from gcs_formation.mission.shapes import shape_offsets_frd
 
@@ -255,9 +255,9 @@ class DesFollowerLaw:
         self._out_nan = np.full((p.n, 3), np.nan)
         self._diag_nan = np.full((p.n, 4), complex(np.nan, np.nan))
         self._row_nan = np.full(p.n, np.nan)
-        self._frame: CourseFrame | None = None
+        self._frame: LeaderFrame | None = None
         if p.frame in ("course", "heading"):
-            self._frame = CourseFrame(
+            self._frame = LeaderFrame(
                 p.leader_yaw_rad, nf, p.period_s, p.course_min_speed_m_s, p.course_rate_filter_s
             )
             self._yaw_sp = self._yaw_sp.copy()  # turns with the frame from now on

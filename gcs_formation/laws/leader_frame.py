@@ -38,8 +38,9 @@ def wrap_rad(angle_rad: np.ndarray) -> np.ndarray:
     return (angle_rad + math.pi) % _TWO_PI - math.pi
 
 
-class CourseFrame:
-    """The leader's course frame as each of ``n`` followers estimates it.
+class LeaderFrame:
+    """The leader's frame (its course, or its reported heading) as each of ``n`` followers
+    estimates it.
 
     Args:
         initial_yaw_rad: the frame's yaw before the leader moves (the mission's leader yaw).

@@ -51,6 +51,17 @@ def _arc(
 
 #: time constant of the filter on a heading's rate learned from successive reports [s]
 HEADING_RATE_FILTER_S = 0.5
+#: ... and on an observed row's turn rate (its course's) [s]
+TURN_RATE_FILTER_S = 1.0
+
+
+def _filtered_rate(
+    rate_rad_s: np.ndarray, step_rad: np.ndarray, dt_s: np.ndarray, usable: np.ndarray, filter_s: float
+) -> np.ndarray:
+    """An angle's rate [rad/s] moved toward ``step_rad / dt_s`` by a first-order filter of
+    ``filter_s`` [s] over ``dt_s``; 0 where the pair of reports is not ``usable``."""
+    dt = np.where(usable, dt_s, 1.0)
+    return np.where(usable, rate_rad_s + dt / (filter_s + dt) * (step_rad / dt - rate_rad_s), 0.0)
 
 
 class HeadingTrack:
@@ -75,10 +86,9 @@ class HeadingTrack:
             dt = at[new] - self._last_at_s[new]
             usable = np.isfinite(dt) & (dt > 0.0)
             step = wrap_angle(yaw[new] - self._last_rad[new])
-            raw = np.where(usable, step / np.where(usable, dt, 1.0), 0.0)
-            blend = np.where(usable, dt / (HEADING_RATE_FILTER_S + np.where(usable, dt, 0.0)), 1.0)
-            rate = self.rate_rad_s[new]
-            self.rate_rad_s[new] = np.where(usable, rate + blend * (raw - rate), 0.0)
+            self.rate_rad_s[new] = _filtered_rate(
+                self.rate_rad_s[new], step, dt, usable, HEADING_RATE_FILTER_S
+            )
             self._last_rad[new], self._last_at_s[new] = yaw[new], at[new]
         age = np.where(np.isfinite(at), np.maximum(now_s - at, 0.0), 0.0)
         lead_s = np.where(self._observed, age, np.minimum(age, self._link_timeout_s))
@@ -196,8 +206,8 @@ class FleetEstimate:
         fresh report) against the fresh report brought to now (``pos`` (n, 3) [m], mission frame) goes to
         :attr:`prediction`."""
         prev = self.observation
+        # (a row out of the formation has age inf: never a return)
         back = self._observed & ~stale & (prev.age_s > self.link_timeout_s) & np.isfinite(prev.age_s)
-        back &= ~self._out
         if not back.any():
             return
         dt_s = np.full(int(back.sum()), max(now_s - self.at_s, 0.0))
@@ -235,10 +245,10 @@ class FleetEstimate:
         dt = sampled[rows] - self._turn_at_s[rows]
         prev = self._turn_vel[rows]
         usable = np.isfinite(dt) & (dt > 0.0) & (np.abs(v) >= 0.5) & (np.abs(prev) >= 0.5)
-        raw = np.where(usable, np.angle(v * np.conj(prev)) / np.where(usable, dt, 1.0), 0.0)
-        blend = np.where(np.isfinite(dt), np.clip(dt / (1.0 + dt), 0.0, 1.0), 1.0)
-        rate = self.turn_rate_rad_s[rows]
-        self.turn_rate_rad_s[rows] = np.where(usable, rate + blend * (raw - rate), 0.0)
+        step = np.angle(v * np.conj(prev))
+        self.turn_rate_rad_s[rows] = _filtered_rate(
+            self.turn_rate_rad_s[rows], step, dt, usable, TURN_RATE_FILTER_S
+        )
         self._turn_vel[rows] = v
         self._turn_at_s[rows] = sampled[rows]
 

@@ -103,6 +103,27 @@ class Pilot(threading.Thread):
             self.error = repr(exc)
 
 
+def _fly_behind(
+    pilot_kind: type[Pilot], mission: Mission, path: Path, out: Path, speedup: float, *stub_args: str
+) -> FlightResult:
+    """Fly ``mission`` (leader external) behind a ``pilot_kind`` flying vehicle 1, all four
+    vehicles streaming to ONE port (the router tells them apart by system id); the stub gets
+    ``stub_args`` too (e.g. a ``--blackout`` of the leader's downlink)."""
+    port = free_udp_port()
+    ports = [port] * len(mission.vehicle_ids)
+    with _start_stub(path, speedup, ports, *QUICK_GROUND_STUB, *stub_args) as stub:
+        pilot = pilot_kind(stub.vehicle_addr(1), speedup)
+        pilot.start()
+        connections = {vid: f"udpin:127.0.0.1:{port}" for vid in mission.vehicle_ids}
+        result, _ = fly_mission(
+            mission, path, FlyOptions(out_dir=out, speedup=speedup, connections=connections, plots=False)
+        )
+        pilot.stop.set()
+        pilot.join(timeout=5)
+    assert pilot.error is None, pilot.error
+    return result
+
+
 def test_external_leader_is_observed_not_commanded(tmp_path: Path) -> None:
     path = MISSIONS / "diamond.yaml"
     base = load_mission(path)
@@ -112,20 +133,7 @@ def test_external_leader_is_observed_not_commanded(tmp_path: Path) -> None:
         timing=base.timing.model_copy(update={"duration_s": 100.0}),
         flight=base.flight.model_copy(update=QUICK_GROUND_FLIGHT),
     )
-    speedup = 8.0
-    # All four vehicles stream to ONE port: the router tells them apart by system id.
-    port = free_udp_port()
-    ports = [port] * len(mission.vehicle_ids)
-    with _start_stub(path, speedup, ports, *QUICK_GROUND_STUB) as stub:
-        pilot = Pilot(stub.vehicle_addr(1), speedup)
-        pilot.start()
-        connections = {vid: f"udpin:127.0.0.1:{port}" for vid in mission.vehicle_ids}
-        result, _ = fly_mission(
-            mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup, connections=connections, plots=False)
-        )
-        pilot.stop.set()
-        pilot.join(timeout=5)
-    assert pilot.error is None, pilot.error
+    result = _fly_behind(Pilot, mission, path, tmp_path, 8.0)
     assert result.ok, result.error
     rec = result.controller.recording()  # type: ignore[union-attr]
     # The pilot's leader was already flying East when the formation started, far from the
@@ -214,18 +222,7 @@ def test_the_diamond_turns_with_an_external_leaders_heading(tmp_path: Path) -> N
         timing=base.timing.model_copy(update={"duration_s": 100.0}),
         flight=base.flight.model_copy(update=QUICK_GROUND_FLIGHT),
     )
-    speedup = 8.0
-    port = free_udp_port()
-    with _start_stub(path, speedup, [port] * 4, *QUICK_GROUND_STUB) as stub:
-        pilot = SpinningPilot(stub.vehicle_addr(1), speedup)
-        pilot.start()
-        connections = {vid: f"udpin:127.0.0.1:{port}" for vid in mission.vehicle_ids}
-        result, _ = fly_mission(
-            mission, path, FlyOptions(out_dir=tmp_path, speedup=speedup, connections=connections, plots=False)
-        )
-        pilot.stop.set()
-        pilot.join(timeout=5)
-    assert pilot.error is None, pilot.error
+    result = _fly_behind(SpinningPilot, mission, path, tmp_path, 8.0)
     assert result.ok, result.error
     rec = result.controller.recording()  # type: ignore[union-attr]
     assert rec.leader_yaw_rad is not None and np.isfinite(rec.leader_yaw_rad).all()
@@ -257,26 +254,6 @@ def test_the_diamond_turns_with_an_external_leaders_heading(tmp_path: Path) -> N
     assert "no_leader_heading" not in events  # it had reported one by the formation's start
 
 
-def _fly_behind_circling_pilot(
-    mission: Mission, path: Path, out: Path, speedup: float, leader_blackout: str
-) -> FlightResult:
-    """Fly ``mission`` (leader external) behind a :class:`CirclingPilot` on vehicle 1, the
-    stub dropping vehicle 1's downlink over ``leader_blackout`` (``--blackout``)."""
-    port = free_udp_port()
-    ports = [port] * len(mission.vehicle_ids)
-    with _start_stub(path, speedup, ports, *QUICK_GROUND_STUB, "--blackout", leader_blackout) as stub:
-        pilot = CirclingPilot(stub.vehicle_addr(1), speedup)
-        pilot.start()
-        connections = {vid: f"udpin:127.0.0.1:{port}" for vid in mission.vehicle_ids}
-        result, _ = fly_mission(
-            mission, path, FlyOptions(out_dir=out, speedup=speedup, connections=connections, plots=False)
-        )
-        pilot.stop.set()
-        pilot.join(timeout=5)
-    assert pilot.error is None, pilot.error
-    return result
-
-
 def test_an_external_leader_is_predicted_through_10_s_of_lost_data(tmp_path: Path) -> None:
     """The pilot's leader turns on a 30 m circle; its telemetry is lost for 10 s (downlink
     blackout). We predict it from its own speed and turn rate (not frozen, not straight on)
@@ -300,7 +277,7 @@ def test_an_external_leader_is_predicted_through_10_s_of_lost_data(tmp_path: Pat
         failsafe=failsafe,
     )
     speedup = 8.0
-    result = _fly_behind_circling_pilot(mission, path, tmp_path, speedup, "115:125:down@1")
+    result = _fly_behind(CirclingPilot, mission, path, tmp_path, speedup, "--blackout", "115:125:down@1")
     assert result.ok, result.error
     events = [json.loads(ln) for ln in (tmp_path / "events.jsonl").read_text().splitlines()]
     (lost,) = [e for e in events if e["event"] == "link_lost" and e["vehicle"] == 1]
@@ -366,7 +343,7 @@ def test_an_external_leader_lost_for_good_is_replaced_by_a_virtual_one_that_brak
         safety=base.safety.model_copy(update={"min_separation_m": 2.0}),
     )
     speedup = 4.0
-    result = _fly_behind_circling_pilot(mission, path, tmp_path, speedup, "95:10000:down@1")
+    result = _fly_behind(CirclingPilot, mission, path, tmp_path, speedup, "--blackout", "95:10000:down@1")
     # the formation flew on, but a lost vehicle is never a clean mission
     rung = "land" if trust == "time" else "hold"  # the uncertain one: 30 s before land
     assert (result.ok, result.error) == (False, f"vehicle 1 lost during the formation (failsafe: {rung})")

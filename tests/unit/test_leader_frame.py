@@ -11,7 +11,7 @@ import pytest
 
 from gcs_formation.laws.base import LawInput, LeaderSample
 from gcs_formation.laws.des_follower import DesFollowerLaw
-from gcs_formation.laws.leader_frame import CourseFrame, course_yaw_rad
+from gcs_formation.laws.leader_frame import LeaderFrame, course_yaw_rad
 from gcs_formation.metrics import min_pairwise_separation_m
 from gcs_formation.mission.loader import load_mission
 from gcs_formation.mission.schema import Mission
@@ -23,7 +23,7 @@ MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 
 
 def test_the_frame_follows_a_steady_turn_and_learns_its_rate() -> None:
-    frame = CourseFrame(0.0, 2, period_s=0.01, min_speed_m_s=0.5, rate_filter_s=0.5)
+    frame = LeaderFrame(0.0, 2, period_s=0.01, min_speed_m_s=0.5, rate_filter_s=0.5)
     omega = 0.2  # rad/s
     for k in range(1000):  # 10 s
         psi = omega * 0.01 * k
@@ -33,7 +33,7 @@ def test_the_frame_follows_a_steady_turn_and_learns_its_rate() -> None:
 
 
 def test_the_first_course_sets_the_yaw_without_a_rate_and_slow_leaders_hold_it() -> None:
-    frame = CourseFrame(math.pi / 2, 1, period_s=0.01, min_speed_m_s=0.5, rate_filter_s=0.5)
+    frame = LeaderFrame(math.pi / 2, 1, period_s=0.01, min_speed_m_s=0.5, rate_filter_s=0.5)
     frame.update(np.array([0.3 + 0.0j]))  # too slow: no course
     assert (frame.yaw_rad[0], frame.rate_rad_s[0]) == (math.pi / 2, 0.0)
     frame.update(np.array([1.0 + 0.0j]))  # first course: North, taken at once
