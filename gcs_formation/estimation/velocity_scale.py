@@ -100,6 +100,26 @@ class VelocityScale:
             vel_ned_m_s[:, 0] = v.real
             vel_ned_m_s[:, 1] = v.imag
 
+    def to_reported(self, rows: np.ndarray, vel_ned_m_s: np.ndarray) -> np.ndarray:
+        """The velocities (m, 3) [m/s] to command ``rows`` (m,) so that their positions move
+        at ``vel_ned_m_s`` (m, 3): the inverse of :meth:`correct`, ``(v - offset) / factor``
+        horizontally (a new array; vertical as given).
+
+        An autopilot's velocity loop flies its own velocity estimate, which is what it
+        reports; where that estimate is off the way its positions move (PX4 SIH: a wandering
+        0.1-0.4 m/s), a vehicle told ``v`` moves at ``factor * v + offset`` and its position
+        loop pulls it back only as far as its gain allows. Told this, it moves as commanded.
+        Both terms are undone: the offset is learnt after the factor, so the offset alone
+        leaves ``(factor - 1) v``, and a factor on its bound (a wander the factor tried to
+        follow) is 0.1 m/s at 1 m/s."""
+        out = np.array(vel_ned_m_s, dtype=float)
+        factor, offset = self.factor[rows], self.offset_m_s[rows]
+        if (factor != 1.0).any() or offset.any():
+            v = (out[:, 0] + 1j * out[:, 1] - offset) / factor
+            out[:, 0] = v.real
+            out[:, 1] = v.imag
+        return out
+
     def _learn(self, new: np.ndarray, pos: np.ndarray, vel: np.ndarray, sampled_s: np.ndarray) -> None:
         p = pos[:, 0] + 1j * pos[:, 1]
         v = vel[:, 0] + 1j * vel[:, 1]

@@ -27,6 +27,7 @@ from gcs_formation.logs import EventLog
 from gcs_formation.mavlink.messages import Setpoint
 from gcs_formation.mavlink.vehicle import VehicleSession
 from gcs_formation.mission.schema import FlightConfig, Mission
+from gcs_formation.models.limits import RowLimits
 from gcs_formation.models.reference import PositionReference
 from gcs_formation.orchestrator import plans
 from gcs_formation.orchestrator.core import FleetObservation, FormationController
@@ -58,6 +59,7 @@ class FlightPhases:
     failsafes: FailsafeResponse
     controller: FormationController | None
     reference: PositionReference | None
+    sent_limits: RowLimits | None
     stream: dict[int, Setpoint]
     stream_period_s: float
     setpoint_hold_s: float
@@ -211,14 +213,17 @@ class FlightPhases:
             position_loop_m_s=gains * tracking.leash_m if wants_targets else None,
         )
         self.failsafes.controller = self.controller
+        if tracking.velocity_offset == "compensate":
+            self.sent_limits = RowLimits(self.controller.shaper.limits)
         if wants_targets:
             self.reference = PositionReference(self.controller.shaper.limits, gains, tracking.leash_m)
-            self.events.write(
-                "tracking",
-                self.clock(),
-                setpoint="position_velocity",
-                why=f"flight.tracking: {tracking.setpoint}",
-            )
+        self.events.write(
+            "tracking",
+            self.clock(),
+            setpoint="position_velocity" if wants_targets else "velocity",
+            velocity_offset=tracking.velocity_offset,
+            why=f"flight.tracking: {tracking.setpoint}",
+        )
         # why: a full collection walking the set-up objects mid-formation is a multi-ms stall
         # of the control tick; freeze them out of the collector until the formation ends.
         assert self._frozen_depth > 0, "build the controller inside _frozen_heap()"

@@ -38,6 +38,7 @@ from gcs_formation.mavlink.router import FleetRouter
 from gcs_formation.mavlink.vehicle import VehicleSession
 from gcs_formation.mission.schema import Mission
 from gcs_formation.models import velocity_lag_s
+from gcs_formation.models.limits import RowLimits
 from gcs_formation.models.reference import PositionReference
 from gcs_formation.orchestrator.core import FleetObservation, FleetSetpoints, FormationController
 from gcs_formation.orchestrator.failsafes import FailsafeAbort, FailsafeResponse
@@ -152,6 +153,9 @@ class FlightRunner(FlightPhases):
         self.controller: FormationController | None = None
         #: the formation's position targets (``flight.tracking``), built with the controller
         self.reference: PositionReference | None = None
+        #: the limits the sent velocities are kept in, when offsets are compensated (built
+        #: with the controller; None: sent as commanded)
+        self.sent_limits: RowLimits | None = None
         self.frame_height_m = self.flight.frame_height_m
         self.late_stream_ticks = 0
         self.fail_silent = False
@@ -294,8 +298,9 @@ class FlightRunner(FlightPhases):
                 row_sessions = self._streamed_sessions()
                 sessions = [row_sessions[r] for r in out.rows.tolist()]
                 pos = self._position_targets(now_s, out)
+                vel = self._sent_velocities(out)
                 accel = out.accel_ff_ned_m_s2
-                send_velocity_setpoints(sessions, out.vel_ned_m_s, accel, out.yaw_rad, int(now_s * 1000), pos)
+                send_velocity_setpoints(sessions, vel, accel, out.yaw_rad, int(now_s * 1000), pos)
             if self.controller.phases is not None and self.controller.phases.events:
                 self._write_phase_events(self.controller.phases)
             return
@@ -305,6 +310,16 @@ class FlightRunner(FlightPhases):
             s = self.sessions.get(vid)
             if s is not None:
                 s.send_setpoint(sp, int(now_s * 1000))
+
+    def _sent_velocities(self, out: FleetSetpoints) -> np.ndarray:
+        """The velocities (m, 3) [m/s] sent for ``out``'s: less each vehicle's offset between
+        its reported velocity and its positions' motion (``flight.tracking.velocity_offset``,
+        :meth:`VelocityScale.to_reported`), so that it moves as commanded, and inside the
+        velocity limits again. What the law commanded is what is recorded."""
+        if self.sent_limits is None:
+            return out.vel_ned_m_s
+        vel = self.fleet.velocity_scale.to_reported(out.rows, out.vel_ned_m_s)
+        return self.sent_limits.of(out.rows).project(vel)
 
     def _position_targets(self, now_s: float, out: FleetSetpoints) -> np.ndarray | None:
         """The position targets (m, 3) sent with ``out``'s velocities, in the frame of the

@@ -28,10 +28,13 @@ def test_diamond_b_t2(px4: Path, tmp_path: Path) -> None:
     assert not any(Path(f"/tmp/px4_lock-{i}").exists() for i in started["instances"].values())
     assert all(r.final_landed and r.autopilot == "px4" for r in f.result.reports.values())
     with unless_starved(f.metrics, f.out):
-        # today's PX4 SIH figure, not the bar (issue: <= 0.3 m): 60-120 s max 0.73-0.96 m (mean
-        # 0.28 m) with the velocity offset of estimation/velocity_scale.py, 1.18-1.76 m (mean
-        # 0.54-0.88 m) without it: SIH's reported velocity wanders 0.1-0.4 m/s off its positions
-        assert late.max() <= 2.0 and late.mean() <= 0.5
+        # today's PX4 SIH figure, not quite the bar (issue: <= 0.3 m): 60-120 s max 0.26-0.51 m
+        # (mean 0.10-0.19 m) in four runs with the velocities sent in the vehicles' reported
+        # terms (flight.tracking.velocity_offset), 0.73-0.96 m (mean 0.28-0.33 m) sent as
+        # commanded, 1.18-1.76 m (mean 0.54-0.88 m) before the laws saw velocities on their
+        # positions' terms: SIH's reported velocity wanders 0.1-0.4 m/s off its positions.
+        # The mean's band fails a return to sending the velocities as commanded.
+        assert late.max() <= 0.75 and late.mean() <= 0.25
 
 
 def test_backstepping_3_z_t1(px4: Path, tmp_path: Path) -> None:

@@ -158,3 +158,56 @@ def test_velocity_scale_offset_follows_a_constant_difference_exactly() -> None:
     scale = VelocityScale(1)
     _replay_offset(scale, lambda t: 0.2 + 0j, 40.0)
     assert abs(scale.factor[0] * (1j - 0.2) + scale.offset_m_s[0] - 1j) < 2e-3
+
+
+def _fly_a_drifting_estimate(compensate: bool, seconds: float = 80.0) -> float:
+    """A vehicle told 1 m/s East with a position target (:class:`PositionReference`, gain
+    0.95 1/s as PX4's MPC_XY_P) whose autopilot flies its own velocity estimate, which is
+    off its positions' motion by PX4 SIH's kind of wander (0.3 m/s turning over 15 s, plus
+    0.1 m/s): the largest distance [m] from 20 s on between its positions and where a
+    vehicle that flew the command would be. Its reports (20 Hz, 2 mm position noise) are
+    what :class:`VelocityScale` learns from; ``compensate`` sends
+    :meth:`VelocityScale.to_reported` of the command instead of the command."""
+    rng = np.random.default_rng(9)
+    scale = VelocityScale(1)
+    ref = PositionReference(_limits(1), 0.95, leash_m=1.0)
+    rows = np.array([0])
+    cmd = np.array([[0.0, 1.0, 0.0]])
+    pos = np.array([[0.0, 0.0, -10.0]])
+    dt = 0.05
+    worst = 0.0
+    for k in range(int(seconds / dt)):
+        t = k * dt
+        drift = 0.3 * np.exp(2j * np.pi * t / 15.0) + 0.1
+        seen = pos + rng.normal(0.0, 0.002, (1, 3))
+        target = ref.advance(t, rows, seen, cmd)
+        sent = scale.to_reported(rows, cmd) if compensate else cmd
+        flown = sent + 0.95 * (target - seen)  # what its velocity loop makes its estimate
+        scale.correct(seen, flown.copy(), np.array([t]))
+        if t >= 20.0:
+            worst = max(worst, float(np.hypot(pos[0, 0], pos[0, 1] - t)))
+        pos = pos + (flown + np.array([[drift.real, drift.imag, 0.0]])) * dt
+    return worst
+
+
+def test_velocity_sent_in_reported_terms_keeps_a_drifting_estimate_on_its_track() -> None:
+    """Sent as commanded, the vehicle sits off its track by its estimate's drift over the
+    position gain (0.39 m); sent as :meth:`VelocityScale.to_reported` it moves as commanded,
+    within what the offset's filter trails (0.07 m; the offset alone, without undoing the
+    factor the wander pushed onto its bound, 0.17 m)."""
+    assert _fly_a_drifting_estimate(compensate=False) > 0.35
+    assert _fly_a_drifting_estimate(compensate=True) < 0.1
+
+
+def test_velocity_sent_in_reported_terms_inverts_the_correction() -> None:
+    scale = VelocityScale(2)
+    cmd = np.array([[1.0, 2.0, -0.5], [0.0, 0.0, 0.0]])
+    assert np.array_equal(scale.to_reported(np.array([0, 1]), cmd), cmd)
+    scale.offset_m_s[1] = 0.2 - 0.1j
+    scale.factor[1] = 1.025 * np.exp(1j * 0.01)
+    sent = scale.to_reported(np.array([1, 0]), cmd)  # row 1, then row 0
+    v = (1.0 + 2.0j - (0.2 - 0.1j)) / scale.factor[1]
+    assert sent == pytest.approx(np.array([[v.real, v.imag, -0.5], [0.0, 0.0, 0.0]]))
+    # and back: what the positions would move at, told that
+    assert scale.factor[1] * (sent[0, 0] + 1j * sent[0, 1]) + scale.offset_m_s[1] == pytest.approx(1.0 + 2.0j)
+    assert cmd[0] == pytest.approx([1.0, 2.0, -0.5])  # the command itself is left as it was
