@@ -50,6 +50,9 @@ class ArduPilotCopter:
     position_gain_1_s = 1.0
     #: a GUIDED velocity step is 95 % done after 1.6 s: back-stepping flies velocities only
     slow_velocity_loop = False
+    #: its reports agree with its positions to 2.5 % (a factor the targets take out);
+    #: compensated anyway, the pigeon D-T1 on ArduCopter SITL did not form (2.06 m)
+    velocity_estimate_drifts = False
 
     def mode_name(self, custom_mode: int) -> str:
         return COPTER_MODES.get(custom_mode, f"MODE{custom_mode}")

@@ -114,6 +114,10 @@ class AutopilotAdapter(Protocol):
     #: even a law that closes a firm position loop itself: ``flight.tracking.setpoint:
     #: auto`` then sends position targets behind back-stepping too
     slow_velocity_loop: bool
+    #: the velocity estimate its velocity loop flies (and reports) drifts off the way its
+    #: positions move: ``flight.tracking.velocity_offset: auto`` then sends the formation's
+    #: velocities in the terms of its reports (VelocityScale.to_reported)
+    velocity_estimate_drifts: bool
 
     def mode_name(self, custom_mode: int) -> str: ...
     def formation_mode(self) -> CommandSpec: ...

@@ -79,6 +79,9 @@ class Px4:
     #: SIH answers an OFFBOARD velocity step only 88 % after 5 s; back-stepping's Z-T1 at
     #: copter scale (15-20 s) flew 3.6-4.1 m with position targets, 6.2-7.2 m without
     slow_velocity_loop = True
+    #: SIH's velocity estimate wanders 0.1-0.4 m/s off its positions' motion; sent in its
+    #: terms, the diamond's vehicles sit 0.08-0.15 m from their targets instead of 0.32-0.47 m
+    velocity_estimate_drifts = True
 
     def mode_name(self, custom_mode_value: int) -> str:
         main, sub = split_mode(custom_mode_value)

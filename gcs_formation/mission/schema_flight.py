@@ -241,14 +241,16 @@ class TrackingConfig(StrictModel):
         "second of ArduCopter's velocity lag at 1 m/s; the autopilot flies at most its "
         "position gain (about 1 1/s) times this on top of the velocity.",
     )
-    velocity_offset: Literal["compensate", "ignore"] = Field(
-        "compensate",
+    velocity_offset: Literal["auto", "compensate", "ignore"] = Field(
+        "auto",
         description="'compensate': each formation velocity is sent in the terms of the vehicle's "
         "own reports: the velocity its autopilot flies is its own estimate, which is what it "
         "reports, and PX4 SIH's wanders 0.1-0.4 m/s off the way its positions move; the "
         "offset and scale learnt between the two (as for the laws' measurements) are undone, "
-        "then the velocity is kept within the velocity limits. 'ignore': sent as the law "
-        "commands.",
+        "then the velocity is kept within the velocity limits (PX4 SIH diamond 0.75-0.91 -> "
+        "0.26-0.51 m). 'ignore': sent as the law commands. 'auto': compensate on PX4, ignore "
+        "on ArduPilot (whose reports agree with its positions to 2.5 %; compensated, the "
+        "pigeon D-T1 on ArduCopter SITL did not form, 2.06 m where it flies 0.02-0.03 m).",
     )
 
 

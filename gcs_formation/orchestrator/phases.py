@@ -213,7 +213,10 @@ class FlightPhases:
             position_loop_m_s=gains * tracking.leash_m if wants_targets else None,
         )
         self.failsafes.controller = self.controller
-        if tracking.velocity_offset == "compensate":
+        compensate = tracking.velocity_offset == "compensate" or (
+            tracking.velocity_offset == "auto" and self._all_adapters("velocity_estimate_drifts")
+        )
+        if compensate:
             self.sent_limits = RowLimits(self.controller.shaper.limits)
         if wants_targets:
             self.reference = PositionReference(self.controller.shaper.limits, gains, tracking.leash_m)
@@ -221,7 +224,7 @@ class FlightPhases:
             "tracking",
             self.clock(),
             setpoint="position_velocity" if wants_targets else "velocity",
-            velocity_offset=tracking.velocity_offset,
+            velocity_offset="compensate" if compensate else "ignore",
             why=f"flight.tracking: {tracking.setpoint}",
         )
         # why: a full collection walking the set-up objects mid-formation is a multi-ms stall
@@ -239,8 +242,13 @@ class FlightPhases:
         law = self.mission.formation.law
         if law == "des_follower":
             return True
+        return law == "backstepping" and self._all_adapters("slow_velocity_loop")
+
+    def _all_adapters(self, fact: str) -> bool:
+        """Whether the mission's vehicles have adapters and each says ``fact`` (a boolean
+        attribute of :class:`AutopilotAdapter`)."""
         adapters = [self.adapters[vid] for vid in self.mission.vehicle_ids if vid in self.adapters]
-        return law == "backstepping" and bool(adapters) and all(a.slow_velocity_loop for a in adapters)
+        return bool(adapters) and all(bool(getattr(a, fact)) for a in adapters)
 
     @contextmanager
     def _frozen_heap(self) -> Iterator[None]:

@@ -312,10 +312,10 @@ class FlightRunner(FlightPhases):
                 s.send_setpoint(sp, int(now_s * 1000))
 
     def _sent_velocities(self, out: FleetSetpoints) -> np.ndarray:
-        """The velocities (m, 3) [m/s] sent for ``out``'s: less each vehicle's offset between
-        its reported velocity and its positions' motion (``flight.tracking.velocity_offset``,
-        :meth:`VelocityScale.to_reported`), so that it moves as commanded, and inside the
-        velocity limits again. What the law commanded is what is recorded."""
+        """The velocities (m, 3) [m/s] sent for ``out``'s: in each vehicle's reported terms
+        when ``flight.tracking.velocity_offset`` compensates (:meth:`VelocityScale.to_reported`:
+        the vehicle then moves as commanded), and inside the velocity limits again; else as
+        commanded. What the law commanded is what is recorded."""
         if self.sent_limits is None:
             return out.vel_ned_m_s
         vel = self.fleet.velocity_scale.to_reported(out.rows, out.vel_ned_m_s)

@@ -487,8 +487,9 @@ def test_backstepping_on_px4_gets_position_targets(tmp_path: Path) -> None:
     masks = formation_type_masks(f.out)
     assert masks and all(m & 0b111 == 0 for m in masks), masks
     events = read_events(f.out / "events.jsonl")
-    assert [(e["setpoint"], e["why"]) for e in events if e["event"] == "tracking"] == [
-        ("position_velocity", "flight.tracking: auto")
+    # and on PX4 (its velocity estimate drifts) auto sends the velocities in its reported terms
+    assert [(e["setpoint"], e["velocity_offset"], e["why"]) for e in events if e["event"] == "tracking"] == [
+        ("position_velocity", "compensate", "flight.tracking: auto")
     ]
     assert_flight_hygiene(f)
 
@@ -536,8 +537,8 @@ def test_the_shield_acts_under_position_targets_and_keeps_the_separation(tmp_pat
     )
     assert f.mission.safety.separation_m == 2.0  # the default
     events = read_events(f.out / "events.jsonl")
-    assert [(e["setpoint"], e["why"]) for e in events if e["event"] == "tracking"] == [
-        ("position_velocity", "flight.tracking: auto")
+    assert [(e["setpoint"], e["velocity_offset"], e["why"]) for e in events if e["event"] == "tracking"] == [
+        ("position_velocity", "ignore", "flight.tracking: auto")  # ArduPilot: as commanded
     ]
     counts: dict[int, int] = {}
     start = next(e["wall"] for e in events if e["event"] == "formation_start")
