@@ -94,13 +94,17 @@ class Pilot(threading.Thread):
             time.sleep(12.0 / self.speedup)
             self.flying.set()
             while not self.stop.is_set():
-                self.conn.mav.set_position_target_local_ned_send(
-                    0, 1, 1, 1, 3527, 0, 0, 0, 0.0, 1.0, 0.0, 0, 0, 0, 0, 0
-                )
+                self._send_setpoint()
                 self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
                 time.sleep(0.05)
         except Exception as exc:  # reported by the test, never swallowed
             self.error = repr(exc)
+
+    def _send_setpoint(self) -> None:
+        """1 m/s East, velocity only (type_mask 3527)."""
+        self.conn.mav.set_position_target_local_ned_send(
+            0, 1, 1, 1, 3527, 0, 0, 0, 0.0, 1.0, 0.0, 0, 0, 0, 0, 0
+        )
 
 
 def _fly_behind(
@@ -190,22 +194,10 @@ class SpinningPilot(Pilot):
 
     RATE_RAD_S = 0.1
 
-    def run(self) -> None:
-        try:
-            self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
-            self._until_ack(176, 1, 4)  # GUIDED
-            self._until_ack(400, 1)  # arm
-            self._until_ack(22, 0, 0, 0, 0, 0, 0, 10.0)  # take off to 10 m
-            time.sleep(12.0 / self.speedup)
-            self.flying.set()
-            while not self.stop.is_set():
-                self.conn.mav.set_position_target_local_ned_send(
-                    0, 1, 1, 1, 1479, 0, 0, 0, 0.0, 0.0, 0.0, 0, 0, 0, 0, self.RATE_RAD_S
-                )
-                self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
-                time.sleep(0.05)
-        except Exception as exc:  # reported by the test, never swallowed
-            self.error = repr(exc)
+    def _send_setpoint(self) -> None:
+        self.conn.mav.set_position_target_local_ned_send(
+            0, 1, 1, 1, 1479, 0, 0, 0, 0.0, 0.0, 0.0, 0, 0, 0, 0, self.RATE_RAD_S
+        )
 
 
 def test_the_diamond_turns_with_an_external_leaders_heading(tmp_path: Path) -> None:
